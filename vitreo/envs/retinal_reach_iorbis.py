@@ -1,0 +1,370 @@
+"""``vitreo/RetinalReach-iORBIS-v0``: reach a retinal target with the iORBIS through a scleral trocar."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from vitreo.envs import common
+from vitreo.envs import eye as eyemod
+from vitreo.envs import iorbis_kinematics as kin
+from vitreo.envs import iorbis_model as im
+
+CONTROL_HZ = 50  # policy rate over the 1 kHz physics (20 substeps)
+MAX_EPISODE_STEPS = 400  # 8 s of simulated time
+STANDOFF_MM = 0.5  # the tip stops 0.5 mm above the retinal target (issue #2)
+SUCCESS_TIP_ERROR_MM = 0.05
+# "Slows down": the tip counts as arrived when it is within SUCCESS_TIP_ERROR_MM and moving slower than
+# this. 0.2 mm/s is essentially at rest for a tool whose insertion joint runs at up to 8.62 mm/s.
+SUCCESS_SPEED_MM_S = 0.2
+TARGET_PATCH_DEG = 20.0  # targets are drawn in a ±20° patch around the posterior pole (issue #2)
+TIP_SPEED_MAX_MM_S = 5.0  # full-scale tip speed of the Cartesian action mode (chosen, below d3's 8.62 mm/s)
+# Start-state randomization about the home keyframe (chosen): roll/pitch ±3°, insertion ±1 mm.
+START_ANGLE_NOISE_RAD = math.radians(3.0)
+START_DEPTH_NOISE_M = 1e-3
+
+# Reward weights (chosen so that the terms have similar magnitude over an episode)
+W_TIP = 0.1  # per mm of tip-to-goal distance
+W_RCM = 1.0  # per mm of RCM error
+W_FORCE = 0.005  # per mN of scleral force
+W_ACTION = 0.01  # per unit of squared action norm
+SUCCESS_BONUS = 10.0
+FAULT_PENALTY = 10.0
+
+STATE_LABELS = (
+    "theta1_rad", "theta2_rad", "d3_mm", "theta4_rad",
+    "theta1_vel_rad_s", "theta2_vel_rad_s", "d3_vel_mm_s", "theta4_vel_rad_s",
+    "tip_x_mm", "tip_y_mm", "tip_z_mm",
+    "goal_x_mm", "goal_y_mm", "goal_z_mm",
+    "tip_to_goal_x_mm", "tip_to_goal_y_mm", "tip_to_goal_z_mm",
+    "rcm_err_x_mm", "rcm_err_y_mm", "rcm_err_z_mm",
+    "eye_rotvec_x_rad", "eye_rotvec_y_rad", "eye_rotvec_z_rad",
+)
+
+
+class RetinalReachIORBISEnv(gym.Env):
+    """Reach a retinal target with the iORBIS manipulator while the tool pivots in the scleral trocar.
+
+    **Task.** The iORBIS (Chen et al. 2021) holds a 23G instrument inserted through a trocar on the
+    sclera, 3.5 mm behind the limbus. A target is drawn on the retina, in the ±20° patch around the
+    posterior pole that the microscope sees through the pupil. The tip must reach the stand-off point
+    0.5 mm above the target (along the retina's normal) and come to rest there. The robot's parallelogram
+    keeps the remote centre of motion mechanically at the trocar; the eye is free to rotate in its orbit,
+    so a tool that leaves the incision line pushes the sclera (scleral force) and rotates the eye.
+
+    **Action space** (``action_mode``), ``Box(-1, 1)``; values outside are clipped, NaN/inf or a wrong
+    shape raise ``ValueError``:
+
+    ============  ===  ==========================================================================
+    mode          dim  meaning (×full scale)
+    ============  ===  ==========================================================================
+    ``joint``     4    joint velocities θ1, θ2, d3, θ4 × Table 4's maximum speeds
+                       (48 °/s, 100 °/s, 8.62 mm/s, 45 °/s) — the default
+    ``tip``       3    tool-tip velocity in the eye frame × 5 mm/s, resolved to joint velocities
+                       by the inverse of the Jacobian of eq. (9) (the RCM holds mechanically)
+    ============  ===  ==========================================================================
+
+    **Observation** (``obs_mode="state"``): ``float32`` vector of 23 (see ``STATE_LABELS``):
+
+    =======  ====================================================  =========
+    index    quantity                                              unit
+    =======  ====================================================  =========
+    0-3      joint positions θ1, θ2, d3, θ4                        rad, mm
+    4-7      joint velocities                                      rad/s, mm/s
+    8-10     tool tip, eye frame                                   mm
+    11-13    goal (stand-off point), eye frame                     mm
+    14-16    goal − tip, eye frame                                 mm
+    17-19    RCM error vector (tool axis → trocar), eye frame      mm
+    20-22    eye orientation in the orbit, rotation vector         rad
+    =======  ====================================================  =========
+
+    With ``obs_mode="pixels"`` the observation is a dict ``{"state": <the vector>, "pixels": uint8
+    (H, W, 3)}`` holding the microscope image (``image_size`` square, 128 by default, rendered
+    off-screen on the CPU).
+
+    Eye frame: origin at the eye centre, ``+z`` towards the cornea / microscope (see ``vitreo.envs.eye``).
+
+    **Reward**: the sum of the terms in ``info`` (``reward_tip`` = −0.1/mm of goal distance,
+    ``reward_rcm`` = −1/mm of RCM error, ``reward_force`` = −0.005/mN of scleral force, ``reward_action``
+    = −0.01·|a|², ``reward_success`` = +10 on success, ``reward_fault`` = −10 on a fault).
+
+    **Starting state**: the home keyframe (RCM at the trocar, tool aimed at the posterior pole, tip 6 mm
+    inside) with θ1, θ2 perturbed by up to ±3° and the insertion by ±1 mm; a target drawn uniformly by
+    area in the patch (``options={"target_angles": (theta, phi)}`` or ``{"target": xyz_eye_m}`` fixes it).
+
+    **Episode end**: *terminated* on success (tip within 0.05 mm of the goal and slower than 0.2 mm/s;
+    ``info["is_success"]``) or on a fault (``info["fault"]``): ``retina_contact`` (tip at or beyond the
+    retina), ``rcm_error`` (> 1 mm), ``scleral_force`` (> 200 mN), ``instability`` (MuJoCo reported bad
+    accelerations/velocities/positions), ``non_finite_state``, ``tool_left_eye`` (tip pulled out through
+    the trocar). *Truncated* after ``max_episode_steps`` (400 = 8 s at 50 Hz).
+
+    **Info** (every step): every reward term, ``is_success``, ``tip_error_mm``, ``rcm_error_mm``,
+    ``scleral_force_mN``, ``tip_speed_mm_s``, ``eye_rotation_deg``; ``fault`` when a limit ended it.
+
+    **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip"), ``render_mode``
+    (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``assembly_errors``
+    (:class:`~vitreo.envs.iorbis_kinematics.AssemblyErrors`, none by default), ``eye``
+    (:class:`~vitreo.envs.eye.EyeParams`), ``randomize_start`` (True).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+    robot = "iorbis"
+
+    def __init__(self, obs_mode: str = "state", action_mode: str = "joint", render_mode: str | None = None,
+                 image_size: int = 128, max_episode_steps: int = MAX_EPISODE_STEPS,
+                 assembly_errors: kin.AssemblyErrors = kin.NO_ERRORS, eye: eyemod.EyeParams | None = None,
+                 randomize_start: bool = True) -> None:
+        if obs_mode not in ("state", "pixels"):
+            raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
+        if action_mode not in ("joint", "tip"):
+            raise ValueError(f"action_mode must be 'joint' or 'tip', got {action_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if max_episode_steps < 1:
+            raise ValueError("max_episode_steps must be at least 1")
+        self.obs_mode, self.action_mode, self.render_mode = obs_mode, action_mode, render_mode
+        self.image_size, self.max_episode_steps = int(image_size), int(max_episode_steps)
+        self.randomize_start = randomize_start
+        self.config = im.IorbisConfig(errors=assembly_errors, offscreen_size=max(256, self.image_size),
+                                      **({"eye": eye} if eye is not None else {}))
+        self.eye = self.config.eye
+        self.model = im.build_model(self.config)
+        self.data = mujoco.MjData(self.model)
+        self.control_dt = 1.0 / CONTROL_HZ
+        self.n_substeps = int(round(self.control_dt / self.model.opt.timestep))
+
+        m = self.model
+        self._jnt_qpos = np.array([m.joint(n).qposadr[0] for n in kin.JOINT_NAMES])
+        self._jnt_dof = np.array([m.joint(n).dofadr[0] for n in kin.JOINT_NAMES])
+        self._eye_qpos = m.joint("eye_ball").qposadr[0]
+        self._axial_qpos = m.joint("trocar0_axial").qposadr[0]
+        self._lat_qpos = np.array([m.joint(n).qposadr[0] for n in ("trocar0_lat_x", "trocar0_lat_y")])
+        self._lat_dof = np.array([m.joint(n).dofadr[0] for n in ("trocar0_lat_x", "trocar0_lat_y")])
+        self._tip_site = m.site("tool_tip").id
+        self._trocar_site = m.site("trocar0").id
+        self._target_site = m.site("target").id
+        self._tool_body = m.body("tool").id
+        self._eye_body = m.body("eye").id
+        self._key_home = m.key("home").id
+        self.eye_center = np.asarray(self.config.eye_pos_m, dtype=float)
+        self.rcm_world = self.eye_center + self.eye.trocar_positions()[0]
+        self.vmax = np.array([kin.MAX_SPEED[n] for n in kin.JOINT_NAMES])
+        self._obs_scale = np.array([1.0, 1.0, 1e3, 1.0, 1.0, 1.0, 1e3, 1.0])
+
+        n_act = 4 if action_mode == "joint" else 3
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_act,), dtype=np.float32)
+        state_space = gym.spaces.Box(-np.inf, np.inf, shape=(len(STATE_LABELS),), dtype=np.float32)
+        if obs_mode == "state":
+            self.observation_space = state_space
+        else:
+            self.observation_space = gym.spaces.Dict({
+                "state": state_space,
+                "pixels": gym.spaces.Box(0, 255, shape=(self.image_size, self.image_size, 3), dtype=np.uint8),
+            })
+        self._renderer: common.MicroscopeRenderer | None = None
+        self.goal_eye = np.zeros(3)
+        self.target_eye = np.zeros(3)
+        self._steps = 0
+        self._warn0 = (0, 0, 0, 0)
+        self._metrics: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        m, d = self.model, self.data
+        mujoco.mj_resetDataKeyframe(m, d, self._key_home)
+        if "target" in options:
+            target = np.asarray(options["target"], dtype=float)
+            if target.shape != (3,) or not np.isfinite(target).all():
+                raise ValueError(f"options['target'] must be a finite eye-frame point (3,), got {target!r}")
+            target = target / np.linalg.norm(target) * self.eye.retina_radius_m
+        elif "target_angles" in options:
+            th, ph = options["target_angles"]
+            target = eyemod.retina_point(self.eye, th, ph)
+        else:
+            target = eyemod.sample_retinal_targets(self.eye, self.np_random, 1,
+                                                   math.radians(TARGET_PATCH_DEG))[0]
+        self.target_eye = target
+        self.goal_eye = eyemod.standoff_point(self.eye, target, STANDOFF_MM * 1e-3)
+        m.site_pos[self._target_site] = target
+
+        q = d.qpos[self._jnt_qpos].copy()
+        if self.randomize_start:
+            q[0] += self.np_random.uniform(-START_ANGLE_NOISE_RAD, START_ANGLE_NOISE_RAD)
+            q[1] += self.np_random.uniform(-START_ANGLE_NOISE_RAD, START_ANGLE_NOISE_RAD)
+            q[2] += self.np_random.uniform(-START_DEPTH_NOISE_M, START_DEPTH_NOISE_M)
+        d.qpos[self._jnt_qpos] = q
+        d.act[:4] = q
+        # the trocar sits on the tool axis at the RCM: its distance from the tip is the insertion depth
+        tip = kin.tip_position(q, self.config.errors)
+        d.qpos[self._axial_qpos] = float(np.linalg.norm(tip))
+        mujoco.mj_forward(m, d)
+        self._steps = 0
+        self._warn0 = common.warning_counts(d)
+        self._update_metrics()
+        return self._observation(), self._info({}, None)
+
+    def step(self, action):
+        a = common.check_action(action, self.action_space.shape)
+        d = self.data
+        d.ctrl[:4] = self._joint_velocity(a)
+        mujoco.mj_step(self.model, d, nstep=self.n_substeps)
+        self._steps += 1
+
+        fault = None
+        warn = common.warning_counts(d)
+        if not common.state_is_finite(d):
+            fault = common.FAULT_NON_FINITE
+        elif warn != self._warn0:
+            fault = common.FAULT_INSTABILITY
+            self._warn0 = warn
+        if fault is None:
+            self._update_metrics()
+            fault = self._safety_fault()
+        else:  # the state can no longer be trusted: report the metrics as unknown
+            self._metrics = dict.fromkeys(self._metrics, float("nan"))
+
+        mt = self._metrics
+        success = fault is None and mt["tip_error_mm"] <= SUCCESS_TIP_ERROR_MM and \
+            mt["tip_speed_mm_s"] <= SUCCESS_SPEED_MM_S
+        terms = self._reward_terms(a, success, fault)
+        reward = float(sum(terms.values()))
+        terminated = success or fault is not None
+        truncated = (not terminated) and self._steps >= self.max_episode_steps
+        obs = self._observation() if fault is None else self._safe_observation()
+        return obs, reward, terminated, truncated, self._info(terms, fault, success)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self._render_microscope()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------ internals
+    def _joint_velocity(self, a: np.ndarray) -> np.ndarray:
+        if self.action_mode == "joint":
+            return a * self.vmax
+        # Cartesian tip velocity in the eye frame -> RCM (world-aligned) frame -> joints, eq. (9)
+        v_eye = a * (TIP_SPEED_MAX_MM_S * 1e-3)
+        v_world = self._eye_rot @ v_eye
+        q = self.data.qpos[self._jnt_qpos]
+        jac = kin.jacobian(q, kin.NO_ERRORS)
+        try:
+            qd3 = np.linalg.solve(jac, v_world)
+        except np.linalg.LinAlgError:
+            qd3 = np.linalg.lstsq(jac, v_world, rcond=1e-9)[0]
+        qd = np.array([qd3[0], qd3[1], qd3[2], 0.0])
+        scale = np.max(np.abs(qd) / self.vmax)
+        return qd / scale if scale > 1.0 else qd
+
+    def _update_metrics(self) -> None:
+        d = self.data
+        eye_quat = d.qpos[self._eye_qpos:self._eye_qpos + 4]
+        self._eye_rot = common.quat_to_mat(eye_quat)
+        self._eye_rotvec = common.quat_to_rotvec(eye_quat)
+        center = d.xpos[self._eye_body]
+        tip_w = d.site_xpos[self._tip_site]
+        axis = d.xmat[self._tool_body].reshape(3, 3)[:, 2]  # z_t: along the shaft towards the tip
+        trocar_w = d.site_xpos[self._trocar_site]
+        w = trocar_w - tip_w
+        rcm_vec_w = w - np.dot(w, axis) * axis
+        rt = self._eye_rot.T
+        self._tip_eye = rt @ (tip_w - center)
+        self._rcm_vec_eye = rt @ rcm_vec_w
+        tip_vel = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, tip_vel, 0)
+        lat = d.qpos[self._lat_qpos]
+        latv = d.qvel[self._lat_dof]
+        k, c = self.eye.sclera_stiffness_n_per_m, self.eye.sclera_damping_ns_per_m
+        force = math.hypot(k * lat[0] + c * latv[0], k * lat[1] + c * latv[1])
+        self._metrics = {
+            "tip_error_mm": float(np.linalg.norm(self.goal_eye - self._tip_eye) * 1e3),
+            "rcm_error_mm": float(np.linalg.norm(rcm_vec_w) * 1e3),
+            "scleral_force_mN": force * 1e3,
+            "tip_speed_mm_s": float(np.linalg.norm(tip_vel[3:]) * 1e3),
+            "eye_rotation_deg": math.degrees(float(np.linalg.norm(self._eye_rotvec))),
+            "tip_radius_mm": float(np.linalg.norm(self._tip_eye) * 1e3),
+            "trocar_depth_mm": float(d.qpos[self._axial_qpos] * 1e3),
+        }
+
+    def _safety_fault(self) -> str | None:
+        mt = self._metrics
+        if mt["tip_radius_mm"] >= self.eye.retina_radius_m * 1e3:
+            return common.FAULT_RETINA_CONTACT
+        if mt["trocar_depth_mm"] <= 0.0:
+            return common.FAULT_TOOL_OUT
+        if mt["rcm_error_mm"] > common.RCM_ERROR_LIMIT_MM:
+            return common.FAULT_RCM_ERROR
+        if mt["scleral_force_mN"] > common.SCLERAL_FORCE_LIMIT_MN:
+            return common.FAULT_SCLERAL_FORCE
+        return None
+
+    def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
+        mt = self._metrics
+        if not math.isfinite(mt["tip_error_mm"]):  # after a numerical fault
+            base = {"reward_tip": 0.0, "reward_rcm": 0.0, "reward_force": 0.0}
+        else:
+            base = {"reward_tip": -W_TIP * mt["tip_error_mm"], "reward_rcm": -W_RCM * mt["rcm_error_mm"],
+                    "reward_force": -W_FORCE * mt["scleral_force_mN"]}
+        base["reward_action"] = -W_ACTION * float(np.dot(a, a))
+        base["reward_success"] = SUCCESS_BONUS if success else 0.0
+        base["reward_fault"] = -FAULT_PENALTY if fault is not None else 0.0
+        return base
+
+    def _state_vector(self) -> np.ndarray:
+        d = self.data
+        q = d.qpos[self._jnt_qpos] * self._obs_scale[:4]
+        qd = d.qvel[self._jnt_dof] * self._obs_scale[4:]
+        tip = self._tip_eye * 1e3
+        goal = self.goal_eye * 1e3
+        return np.concatenate([q, qd, tip, goal, goal - tip, self._rcm_vec_eye * 1e3,
+                               self._eye_rotvec]).astype(np.float32)
+
+    def _safe_observation(self):
+        """Observation after a numerical fault: zeros where the state is not finite."""
+        state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
+        if self.obs_mode == "state":
+            return state
+        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
+
+    def _observation(self):
+        state = self._state_vector()
+        if self.obs_mode == "state":
+            return state
+        return {"state": state, "pixels": self._render_microscope()}
+
+    def _render_microscope(self) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = common.MicroscopeRenderer(self.model, self.image_size)
+        return self._renderer.render(self.data)
+
+    def _info(self, terms: dict, fault: str | None, success: bool = False) -> dict:
+        info = dict(terms)
+        info.update(self._metrics)
+        info["is_success"] = bool(success)
+        if fault is not None:
+            info["fault"] = fault
+        return info
+
+    # ------------------------------------------------------------------ helpers for experts and tools
+    def with_errors(self, errors: kin.AssemblyErrors) -> "RetinalReachIORBISEnv":
+        """A new environment identical to this one but with other assembly errors."""
+        return RetinalReachIORBISEnv(self.obs_mode, self.action_mode, self.render_mode, self.image_size,
+                                     self.max_episode_steps, errors, self.eye, self.randomize_start)
+
+    def model_hash(self) -> str:
+        """A hash of the compiled model (for dataset metadata)."""
+        import hashlib
+
+        buf = bytearray(mujoco.mj_sizeModel(self.model))
+        mujoco.mj_saveModel(self.model, None, buf)
+        return hashlib.sha256(bytes(buf)).hexdigest()[:16]
+
