@@ -25,9 +25,6 @@ RCM_ERROR_LIMIT_MM = 1.0
 # (section 3.2, their ref. [45]); above it the sclera is at risk.
 SCLERAL_FORCE_LIMIT_MN = 200.0
 
-_BAD_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
-                 mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADCTRL)
-
 
 def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     """Validate an action: right shape, finite; return it as float64 clipped to [-1, 1].
@@ -41,19 +38,25 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
         raise ValueError(f"action must be a numeric array of shape {shape}, got {type(action).__name__}") from exc
     if a.shape != shape:
         raise ValueError(f"action must have shape {shape}, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        bad = [i for i in range(a.size) if not math.isfinite(a.flat[i])]
+    finite = np.isfinite(a)
+    if not finite.all():
+        bad = np.flatnonzero(~finite).tolist()
         raise ValueError(f"action contains NaN or inf at index {bad}: {a.tolist()}")
-    return np.clip(a, -1.0, 1.0)
+    return np.minimum(np.maximum(a, -1.0), 1.0)
 
 
-def warning_counts(data: mujoco.MjData) -> tuple[int, ...]:
-    """Counters of MuJoCo's numerical-instability warnings."""
-    return tuple(int(data.warning[w].number) for w in _BAD_WARNINGS)
+def warning_count(data: mujoco.MjData) -> int:
+    """Total of MuJoCo's warning counters (bad qacc/qvel/qpos/ctrl, full buffers, bad inertia).
+
+    MuJoCo checks positions and velocities for NaN, inf and runaway values at every physics step and
+    accelerations after it; a change of this total between two control steps means one of those checks
+    fired during the substeps."""
+    return int(data.warning.number.sum())
 
 
 def state_is_finite(data: mujoco.MjData) -> bool:
-    return bool(np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all() and np.isfinite(data.act).all())
+    """True when no position, velocity or actuator state is NaN or inf (NaN and inf propagate into sums)."""
+    return math.isfinite(float(data.qpos.sum()) + float(data.qvel.sum()) + float(data.act.sum()))
 
 
 def quat_to_mat(quat: np.ndarray) -> np.ndarray:
@@ -69,13 +72,30 @@ def quat_to_rotvec(quat: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_mat(v: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula for a rotation vector (axis * angle)."""
+    """Rotation matrix of a rotation vector (axis * angle)."""
     th = math.sqrt(float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2)
     if th < 1e-12:
         return np.eye(3)
-    k = np.asarray(v, dtype=float) / th
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(th) * kx + (1.0 - math.cos(th)) * (kx @ kx)
+    quat = np.empty(4)
+    mujoco.mju_axisAngle2Quat(quat, np.asarray(v, dtype=float) / th, th)
+    return quat_to_mat(quat)
+
+
+def rotate_by_rotvec(rv, v, inverse: bool = False) -> tuple[float, float, float]:
+    """Rotate the 3-vector ``v`` by the rotation vector ``rv`` (Rodrigues), in plain floats (fast path)."""
+    rx, ry, rz = float(rv[0]), float(rv[1]), float(rv[2])
+    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
+    th = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if th < 1e-12:
+        return vx, vy, vz
+    kx, ky, kz = rx / th, ry / th, rz / th
+    if inverse:
+        th = -th
+    c, s = math.cos(th), math.sin(th)
+    dot = (kx * vx + ky * vy + kz * vz) * (1.0 - c)
+    return (vx * c + (ky * vz - kz * vy) * s + kx * dot,
+            vy * c + (kz * vx - kx * vz) * s + ky * dot,
+            vz * c + (kx * vy - ky * vx) * s + kz * dot)
 
 
 class MicroscopeRenderer:

@@ -140,6 +140,13 @@ def singularity_margin(q: np.ndarray, l_p: float = L_P_M) -> tuple[float, float]
     return abs(math.cos(float(q[1]))), abs(float(q[2]) - l_p)
 
 
+def tip_position_nominal(theta1: float, theta2: float, d3: float, l_p: float = L_P_M) -> tuple[float, float, float]:
+    """Scalar fast path of eqs. (2)-(4) without assembly errors (for controllers)."""
+    h = d3 - l_p
+    s1, c1, s2, c2 = math.sin(theta1), math.cos(theta1), math.sin(theta2), math.cos(theta2)
+    return s2 * h, -s1 * c2 * h, c1 * c2 * h
+
+
 def inverse_kinematics(p: np.ndarray, l_p: float = L_P_M, tol: float = 1e-9) -> np.ndarray:
     """Closed-form inverse kinematics of eqs. (5)-(7) for the error-free mechanism.
 
@@ -160,6 +167,17 @@ def inverse_kinematics(p: np.ndarray, l_p: float = L_P_M, tol: float = 1e-9) -> 
     theta2 = sgn * math.atan(px / rho)  # eq. (6)
     d3 = sgn * r + l_p  # eq. (7)
     return np.array([theta1, theta2, d3])
+
+
+def inverse_kinematics_scalar(px: float, py: float, pz: float, l_p: float = L_P_M,
+                              tol: float = 1e-9) -> tuple[float, float, float]:
+    """:func:`inverse_kinematics` on plain floats, returning a tuple (controllers' fast path)."""
+    rho = math.sqrt(py * py + pz * pz)
+    r = math.sqrt(px * px + rho * rho)
+    if r < tol or rho < tol:
+        return tuple(inverse_kinematics(np.array([px, py, pz]), l_p, tol))  # raises SingularityError
+    sgn = 1.0 if pz >= 0 else -1.0
+    return -sgn * math.asin(py / rho), sgn * math.atan(px / rho), sgn * r + l_p
 
 
 def centreline(q: np.ndarray, err: AssemblyErrors = NO_ERRORS, l_x: float = L_X_M,

@@ -137,12 +137,14 @@ class RetinalReachIORBISEnv(gym.Env):
         self.n_substeps = int(round(self.control_dt / self.model.opt.timestep))
 
         m = self.model
-        self._jnt_qpos = np.array([m.joint(n).qposadr[0] for n in kin.JOINT_NAMES])
-        self._jnt_dof = np.array([m.joint(n).dofadr[0] for n in kin.JOINT_NAMES])
+        q0, v0 = m.joint(kin.JOINT_NAMES[0]).qposadr[0], m.joint(kin.JOINT_NAMES[0]).dofadr[0]
+        if [m.joint(n).qposadr[0] for n in kin.JOINT_NAMES] != list(range(q0, q0 + 4)):
+            raise RuntimeError("the iORBIS joints must be consecutive in the compiled model")
+        self._jnt_qpos, self._jnt_dof = slice(q0, q0 + 4), slice(v0, v0 + 4)  # contiguous: views, no copies
         self._eye_qpos = m.joint("eye_ball").qposadr[0]
         self._axial_qpos = m.joint("trocar0_axial").qposadr[0]
-        self._lat_qpos = np.array([m.joint(n).qposadr[0] for n in ("trocar0_lat_x", "trocar0_lat_y")])
-        self._lat_dof = np.array([m.joint(n).dofadr[0] for n in ("trocar0_lat_x", "trocar0_lat_y")])
+        lq, lv = m.joint("trocar0_lat_x").qposadr[0], m.joint("trocar0_lat_x").dofadr[0]
+        self._lat_qpos, self._lat_dof = slice(lq, lq + 2), slice(lv, lv + 2)
         self._tip_site = m.site("tool_tip").id
         self._trocar_site = m.site("trocar0").id
         self._target_site = m.site("target").id
@@ -168,8 +170,13 @@ class RetinalReachIORBISEnv(gym.Env):
         self.goal_eye = np.zeros(3)
         self.target_eye = np.zeros(3)
         self._steps = 0
-        self._warn0 = (0, 0, 0, 0)
+        self._warn0 = 0
         self._metrics: dict[str, float] = {}
+        self._eye_rot_flat = np.zeros(9)
+        self._eye_rot = self._eye_rot_flat.reshape(3, 3)  # a view: filled in place
+        self._eye_rotvec = np.zeros(3)
+        self._tip_vel = np.zeros(6)
+        self._state_buf = np.zeros(len(STATE_LABELS))
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -204,7 +211,7 @@ class RetinalReachIORBISEnv(gym.Env):
         d.qpos[self._axial_qpos] = float(np.linalg.norm(tip))
         mujoco.mj_forward(m, d)
         self._steps = 0
-        self._warn0 = common.warning_counts(d)
+        self._warn0 = common.warning_count(d)
         self._update_metrics()
         return self._observation(), self._info({}, None)
 
@@ -216,16 +223,18 @@ class RetinalReachIORBISEnv(gym.Env):
         self._steps += 1
 
         fault = None
-        warn = common.warning_counts(d)
-        if not common.state_is_finite(d):
-            fault = common.FAULT_NON_FINITE
-        elif warn != self._warn0:
-            fault = common.FAULT_INSTABILITY
+        warn = common.warning_count(d)
+        if warn != self._warn0:
             self._warn0 = warn
-        if fault is None:
+            fault = common.FAULT_INSTABILITY if common.state_is_finite(d) else common.FAULT_NON_FINITE
+        else:
             self._update_metrics()
-            fault = self._safety_fault()
-        else:  # the state can no longer be trusted: report the metrics as unknown
+            if not math.isfinite(self._metrics["tip_error_mm"] + self._metrics["scleral_force_mN"]):
+                fault = common.FAULT_NON_FINITE
+            else:
+                fault = self._safety_fault()
+        if fault in (common.FAULT_INSTABILITY, common.FAULT_NON_FINITE):
+            # the state can no longer be trusted: report the metrics as unknown
             self._metrics = dict.fromkeys(self._metrics, float("nan"))
 
         mt = self._metrics
@@ -268,31 +277,31 @@ class RetinalReachIORBISEnv(gym.Env):
     def _update_metrics(self) -> None:
         d = self.data
         eye_quat = d.qpos[self._eye_qpos:self._eye_qpos + 4]
-        self._eye_rot = common.quat_to_mat(eye_quat)
-        self._eye_rotvec = common.quat_to_rotvec(eye_quat)
-        center = d.xpos[self._eye_body]
+        rot = self._eye_rot
+        mujoco.mju_quat2Mat(self._eye_rot_flat, eye_quat)
+        mujoco.mju_quat2Vel(self._eye_rotvec, eye_quat, 1.0)
         tip_w = d.site_xpos[self._tip_site]
-        axis = d.xmat[self._tool_body].reshape(3, 3)[:, 2]  # z_t: along the shaft towards the tip
-        trocar_w = d.site_xpos[self._trocar_site]
-        w = trocar_w - tip_w
-        rcm_vec_w = w - np.dot(w, axis) * axis
-        rt = self._eye_rot.T
-        self._tip_eye = rt @ (tip_w - center)
-        self._rcm_vec_eye = rt @ rcm_vec_w
-        tip_vel = np.zeros(6)
-        mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, tip_vel, 0)
-        lat = d.qpos[self._lat_qpos]
-        latv = d.qvel[self._lat_dof]
+        axis = d.xmat[self._tool_body][2::3]  # z_t: along the shaft towards the tip
+        w = d.site_xpos[self._trocar_site] - tip_w
+        rcm_vec_w = w - (w @ axis) * axis
+        self._tip_eye = (tip_w - d.xpos[self._eye_body]) @ rot  # R^T (tip - centre)
+        self._rcm_vec_eye = rcm_vec_w @ rot
+        mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, self._tip_vel, 0)
+        lx, ly = d.qpos[self._lat_qpos].tolist()
+        vx, vy = d.qvel[self._lat_dof].tolist()
         k, c = self.eye.sclera_stiffness_n_per_m, self.eye.sclera_damping_ns_per_m
-        force = math.hypot(k * lat[0] + c * latv[0], k * lat[1] + c * latv[1])
+        e = (self.goal_eye - self._tip_eye).tolist()
+        t = self._tip_eye.tolist()
+        r = rcm_vec_w.tolist()
+        v = self._tip_vel[3:].tolist()
         self._metrics = {
-            "tip_error_mm": float(np.linalg.norm(self.goal_eye - self._tip_eye) * 1e3),
-            "rcm_error_mm": float(np.linalg.norm(rcm_vec_w) * 1e3),
-            "scleral_force_mN": force * 1e3,
-            "tip_speed_mm_s": float(np.linalg.norm(tip_vel[3:]) * 1e3),
-            "eye_rotation_deg": math.degrees(float(np.linalg.norm(self._eye_rotvec))),
-            "tip_radius_mm": float(np.linalg.norm(self._tip_eye) * 1e3),
-            "trocar_depth_mm": float(d.qpos[self._axial_qpos] * 1e3),
+            "tip_error_mm": math.hypot(*e) * 1e3,
+            "rcm_error_mm": math.hypot(*r) * 1e3,
+            "scleral_force_mN": math.hypot(k * lx + c * vx, k * ly + c * vy) * 1e3,
+            "tip_speed_mm_s": math.hypot(*v) * 1e3,
+            "eye_rotation_deg": math.degrees(math.hypot(*self._eye_rotvec.tolist())),
+            "tip_radius_mm": math.hypot(*t) * 1e3,
+            "trocar_depth_mm": float(d.qpos[self._axial_qpos]) * 1e3,
         }
 
     def _safety_fault(self) -> str | None:
@@ -320,13 +329,18 @@ class RetinalReachIORBISEnv(gym.Env):
         return base
 
     def _state_vector(self) -> np.ndarray:
-        d = self.data
-        q = d.qpos[self._jnt_qpos] * self._obs_scale[:4]
-        qd = d.qvel[self._jnt_dof] * self._obs_scale[4:]
-        tip = self._tip_eye * 1e3
-        goal = self.goal_eye * 1e3
-        return np.concatenate([q, qd, tip, goal, goal - tip, self._rcm_vec_eye * 1e3,
-                               self._eye_rotvec]).astype(np.float32)
+        d, buf = self.data, self._state_buf
+        buf[0:4] = d.qpos[self._jnt_qpos]
+        buf[4:8] = d.qvel[self._jnt_dof]
+        buf[0:8] *= self._obs_scale
+        buf[8:11] = self._tip_eye
+        buf[11:14] = self.goal_eye
+        buf[8:14] *= 1e3
+        buf[14:17] = buf[11:14] - buf[8:11]
+        buf[17:20] = self._rcm_vec_eye
+        buf[17:20] *= 1e3
+        buf[20:23] = self._eye_rotvec
+        return buf.astype(np.float32)
 
     def _safe_observation(self):
         """Observation after a numerical fault: zeros where the state is not finite."""

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from vitreo.envs import iorbis_kinematics as kin
-from vitreo.envs.common import rotvec_to_mat
+from vitreo.envs.common import rotate_by_rotvec
 from vitreo.envs.retinal_reach_iorbis import TIP_SPEED_MAX_MM_S
 
 # Fraction of the remaining distance covered per control step near the goal (chosen: a 100 ms time
@@ -50,25 +50,25 @@ class IORBISReachExpert:
 
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
-        s = np.asarray(s, dtype=np.float64)
-        delta_eye = s[14:17] * 1e-3  # goal - tip, eye frame [m]
-        rot = rotvec_to_mat(s[20:23])
-        delta = rot @ delta_eye  # world (= RCM frame) axes
-        dist = math.sqrt(float(delta @ delta))
-        step = min(APPROACH_FRACTION * dist, MAX_STEP_M)
-        move = delta * (step / dist) if dist > 0 else delta
+        s = s.tolist() if isinstance(s, np.ndarray) else list(s)
+        rv = s[20:23]
+        # goal - tip, from the eye frame to the world (= RCM frame) axes [m]
+        dx, dy, dz = rotate_by_rotvec(rv, (s[14] * 1e-3, s[15] * 1e-3, s[16] * 1e-3))
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        f = min(APPROACH_FRACTION, MAX_STEP_M / dist) if dist > 0 else 0.0
+        mx, my, mz = dx * f, dy * f, dz * f  # this control step's move of the tip
         if self.action_mode == "tip":
-            v_eye = rot.T @ move / self.control_dt
-            a = v_eye / self.tip_speed_max
+            v = rotate_by_rotvec(rv, (mx, my, mz), inverse=True)
+            k = 1.0 / (self.control_dt * self.tip_speed_max)
+            a = np.array(v) * k
             n = float(np.max(np.abs(a)))
             return (a / n if n > 1.0 else a).astype(np.float32)
 
-        q = np.array([s[0], s[1], s[2] * 1e-3, s[3]])
-        tip = kin.tip_position(q)  # nominal model of the mechanism, RCM frame
-        q_next = kin.inverse_kinematics(tip + move)
-        qd = np.zeros(4)
-        qd[:3] = (q_next - q[:3]) / self.control_dt
-        scale = float(np.max(np.abs(qd) / self.vmax))
-        if scale > 1.0:
-            qd /= scale
-        return (qd / self.vmax).astype(np.float32)
+        t1, t2, d3 = s[0], s[1], s[2] * 1e-3
+        px, py, pz = kin.tip_position_nominal(t1, t2, d3)  # nominal mechanism, RCM frame
+        n1, n2, n3 = kin.inverse_kinematics_scalar(px + mx, py + my, pz + mz)
+        inv_dt = 1.0 / self.control_dt
+        qd = np.array([(n1 - t1) * inv_dt, (n2 - t2) * inv_dt, (n3 - d3) * inv_dt, 0.0])
+        a = qd / self.vmax
+        scale = float(np.max(np.abs(a)))
+        return (a / scale if scale > 1.0 else a).astype(np.float32)
