@@ -49,6 +49,12 @@ SCLERA_STIFFNESS_N_PER_M = 130.0
 # oscillation close to critically: the eye's effective mass at the trocar is I/r^2 ~ 3e-3 kg, so
 # critical damping is 2*sqrt(k m) ~ 1.2 N s/m; we take 1.0 N s/m.
 SCLERA_DAMPING_NS_PER_M = 1.0
+# Numerical design of the trocar coupling (chosen): the follower's joints carry 1 g of armature so that
+# the pin constraint sees enough mass to be stiff, and the pin's impedance is close to hard (0.99-0.999):
+# under a 15 mN load the pin then stretches by < 1 um, against the 125 um offset the sclera's spring
+# takes — the offset of the lateral slides stays the RCM error to within 1 %.
+FOLLOWER_ARMATURE_KG = 1e-3
+PIN_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
 
 
 @dataclass(frozen=True)
@@ -325,13 +331,14 @@ def add_trocar_coupling(spec: mujoco.MjSpec, tool: mujoco.MjsBody, eye: EyeParam
     f.gravcomp = 1.0
     ax = f.add_joint(name=f"trocar{i}_axial", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, -1])
     ax.limited = mujoco.mjtLimited.mjLIMITED_FALSE
-    ax.armature = 1e-4
+    ax.armature = FOLLOWER_ARMATURE_KG
     for name, axis in (("lat_x", [1, 0, 0]), ("lat_y", [0, 1, 0])):
         jj = f.add_joint(name=f"trocar{i}_{name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
         jj.stiffness = [eye.sclera_stiffness_n_per_m, 0, 0]
         jj.damping = [eye.sclera_damping_ns_per_m, 0, 0]
-        jj.armature = 1e-4
+        jj.armature = FOLLOWER_ARMATURE_KG
     f.add_site(name=f"trocar{i}_on_tool", size=[0.2e-3] * 3, group=3)
     eq = spec.add_equality(name=f"trocar{i}_pin", type=mujoco.mjtEq.mjEQ_CONNECT,
                            objtype=mujoco.mjtObj.mjOBJ_SITE, name1=f"trocar{i}_on_tool", name2=f"trocar{i}")
     eq.solref = [0.002, 1.0]
+    eq.solimp = list(PIN_SOLIMP)
