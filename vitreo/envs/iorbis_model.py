@@ -162,7 +162,7 @@ def build_spec(cfg: IorbisConfig) -> mujoco.MjSpec:
         vmax = kin.MAX_SPEED.get(name) or kin.STAGE_MAX_SPEED[name]
         a = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         kp = ARMATURE[name] * SERVO_OMEGA_RAD_S**2
-        a.set_to_intvelocity(kp=kp, kv=2.0 * ARMATURE[name] * SERVO_OMEGA_RAD_S)
+        a.set_to_intvelocity(kp=kp, dampratio=1.0)  # MuJoCo sets kv from the joint's effective inertia
         a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         a.ctrlrange = [-vmax, vmax]
         if math.isfinite(lim[0]):

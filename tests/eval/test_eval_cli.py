@@ -1,0 +1,75 @@
+"""`vitreo eval`, `vitreo quickstart` and `vitreo bench env` from the command line."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from vitreo.cli import main
+from vitreo.eval.metrics import stats, wilson_interval
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    lo, hi = wilson_interval(200, 200)
+    assert hi == 1.0 and lo == pytest.approx(0.9812, abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_stats_ignore_non_finite():
+    s = stats([1.0, 2.0, float("nan"), 3.0])
+    assert s["mean"] == 2.0 and s["max"] == 3.0
+
+
+def test_eval_writes_metrics_and_report(tmp_path, capsys):
+    out = tmp_path / "ev"
+    rc = main(["eval", "--env", "vitreo/RetinalReach-iORBIS-v0", "--policy", "analytic", "--episodes", "4",
+               "--seed", "11", "--out", str(out)])
+    assert rc == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("env_id", "policy", "episodes", "success_rate", "success_ci95", "tip_error_mm", "rcm_error_mm",
+                "scleral_force_mN"):
+        assert key in m
+    for key in ("tip_error_mm", "rcm_error_mm", "scleral_force_mN"):
+        assert set(m[key]) >= {"mean", "p95", "max"}
+    assert m["episodes"] == 4 and len(m["per_episode"]) == 4
+    assert [e["seed"] for e in m["per_episode"]] == [11, 12, 13, 14]
+    assert m["success_rate"] == 1.0
+    report = (out / "report.md").read_text()
+    assert "success rate" in report and "RCM error" in report
+    assert report in capsys.readouterr().out  # the same table is printed
+    assert json.loads((out / "config.json").read_text())["episodes"] == 4
+
+
+def test_eval_is_deterministic(tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        main(["eval", "--episodes", "2", "--seed", "3", "--out", str(tmp_path / name)])
+        runs.append(json.loads((tmp_path / name / "metrics.json").read_text()))
+    assert runs[0]["per_episode"] == runs[1]["per_episode"]
+
+
+def test_unknown_env_is_a_clear_cli_error(tmp_path, capsys):
+    rc = main(["eval", "--env", "vitreo/Nope-v0", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "unknown environment id 'vitreo/Nope-v0'" in capsys.readouterr().err
+
+
+def test_console_script_quickstart(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "vitreo.cli", "quickstart", "--episodes", "3", "--out",
+                        str(tmp_path / "qs")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "success rate" in r.stdout
+    assert (tmp_path / "qs" / "metrics.json").exists()
+
+
+def test_bench_env_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "env", "--steps", "300", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["env_physics_steps_per_s"] > 0 and r["raw_mj_step_steps_per_s"] > 0
+    assert r["env_over_raw"] == pytest.approx(r["env_physics_steps_per_s"] / r["raw_mj_step_steps_per_s"])
+    assert r["expert_act_ms"]["p99"] >= r["expert_act_ms"]["p50"] > 0
+    assert "ratio env / raw" in capsys.readouterr().out
