@@ -44,6 +44,37 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     raise ValueError(f"unknown benchmark {args.what!r}")
 
 
+def _cmd_demos(args: argparse.Namespace) -> int:
+    from vitreo.datasets.demos import DemosConfig, Interrupted, run
+
+    cfg = DemosConfig(env_id=args.env, episodes=args.episodes, root=args.root, obs=args.obs, workers=args.workers,
+                      seed=args.seed, keep_failures=args.keep_failures, backend=args.backend,
+                      ray_address=args.ray_address, commit_every=args.commit_every)
+    try:
+        s = run(cfg)
+    except Interrupted as exc:
+        print(f"vitreo demos: {exc}", file=sys.stderr)
+        return 130
+    print(f"{s['root']}: {s['episodes']} episodes, {s['frames']} frames "
+          f"({s['written_now']} written now in {s['seconds']:.1f} s)")
+    return 0
+
+
+def _cmd_dataset(args: argparse.Namespace) -> int:
+    from vitreo.datasets.check import check_dataset
+
+    problems, summary = check_dataset(args.dir)
+    for line in summary:
+        print(line)
+    if problems:
+        print(f"{len(problems)} problem(s):", file=sys.stderr)
+        for p in problems:
+            print(f"  - {p}", file=sys.stderr)
+        return 1
+    print("dataset OK")
+    return 0
+
+
 def _cmd_envs(args: argparse.Namespace) -> int:
     from vitreo.envs import ENV_IDS
 
@@ -79,6 +110,26 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", default=None, help="also write the figures to this JSON file")
     b.set_defaults(func=_cmd_bench)
 
+    d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
+    d.add_argument("--env", default=DEFAULT_ENV)
+    d.add_argument("--episodes", type=int, default=50)
+    d.add_argument("--root", required=True, help="dataset folder (created, or resumed when it exists)")
+    d.add_argument("--obs", choices=["state", "pixels"], default="state")
+    d.add_argument("--workers", type=int, default=1)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--keep-failures", action="store_true", help="also keep failed expert episodes (flagged)")
+    d.add_argument("--backend", choices=["local", "ray"], default="local")
+    d.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: local)")
+    d.add_argument("--commit-every", type=int, default=5,
+                   help="episodes per atomic commit (Ctrl-C/SIGTERM always commit what is complete)")
+    d.set_defaults(func=_cmd_demos)
+
+    ds = sub.add_parser("dataset", help="dataset tools")
+    ds_sub = ds.add_subparsers(dest="dataset_command", required=True)
+    chk = ds_sub.add_parser("check", help="verify a LeRobotDataset folder")
+    chk.add_argument("dir")
+    chk.set_defaults(func=_cmd_dataset)
+
     v = sub.add_parser("envs", help="list the registered environment ids")
     v.set_defaults(func=_cmd_envs)
     return p
@@ -88,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"vitreo {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

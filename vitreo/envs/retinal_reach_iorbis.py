@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import gymnasium as gym
@@ -133,6 +134,9 @@ class RetinalReachIORBISEnv(gym.Env):
         self.eye = self.config.eye
         self.model = im.build_model(self.config)
         self.data = mujoco.MjData(self.model)
+        buf = np.empty(mujoco.mj_sizeModel(self.model), dtype=np.uint8)
+        mujoco.mj_saveModel(self.model, None, buf)
+        self._model_hash = hashlib.sha256(buf.tobytes()).hexdigest()[:16]
         self.control_dt = 1.0 / CONTROL_HZ
         self.n_substeps = int(round(self.control_dt / self.model.opt.timestep))
 
@@ -375,10 +379,6 @@ class RetinalReachIORBISEnv(gym.Env):
                                      self.max_episode_steps, errors, self.eye, self.randomize_start)
 
     def model_hash(self) -> str:
-        """A hash of the compiled model (for dataset metadata)."""
-        import hashlib
-
-        buf = bytearray(mujoco.mj_sizeModel(self.model))
-        mujoco.mj_saveModel(self.model, None, buf)
-        return hashlib.sha256(bytes(buf)).hexdigest()[:16]
+        """A hash of the compiled model as built (before any reset moved the target site)."""
+        return self._model_hash
 

@@ -1,0 +1,370 @@
+"""``vitreo demos``: analytic-expert demonstrations written as a LeRobotDataset (format v3.0).
+
+Episode *slots* 0..N-1 each become one episode. Slot ``i`` first tries seed ``seed + i``; when the
+expert does not succeed cleanly there (and ``keep_failures`` is off) it tries further seeds derived
+from ``(seed, i, attempt)``. Which seed fills a slot therefore depends only on the slot, never on the
+number of workers or on interruptions, and re-running a command fills exactly the missing slots.
+
+One worker records and writes in-process. ``workers=K`` splits the missing slots into K contiguous
+ranges; each worker process records *and writes* its range into a shard dataset of its own next to the
+root, and the shards are merged into the root with LeRobot's ``aggregate_datasets`` when they finish
+(or are interrupted). ``backend="ray"`` runs the same shard jobs as Ray tasks.
+
+Interruption: Ctrl-C or SIGTERM stops at the next episode boundary, commits what is complete and exits
+with status 130; the dataset at ``root`` loads, and the same command resumes it. See ``store.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+import vitreo.envs as venvs
+from vitreo.datasets.features import IMAGE_KEY, features_for
+from vitreo.datasets.rollout import MAX_ATTEMPTS, is_clean, record_episode, slot_seed
+from vitreo.datasets.store import SIDECAR, DatasetStore, _exchange, is_dataset, read_sidecar, staging_path
+from vitreo.policies import make_expert
+
+INTERRUPTED_EXIT = 130
+
+
+class Interrupted(Exception):
+    """Raised when a demo run was stopped by Ctrl-C or SIGTERM after committing its complete episodes."""
+
+
+@dataclass
+class DemosConfig:
+    """Configuration of ``vitreo demos`` (saved as ``meta/vitreo_demos_config.json`` in the dataset)."""
+
+    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
+    episodes: int = 50
+    root: str = "outputs/demos"
+    obs: str = "state"
+    workers: int = 1
+    seed: int = 0
+    keep_failures: bool = False
+    backend: str = "local"
+    ray_address: str | None = None
+    commit_every: int = 5
+    image_size: int = 128
+    repo_id: str | None = None
+    progress: bool = True
+
+    def resolved_repo_id(self) -> str:
+        return self.repo_id or f"vitreo/{Path(self.root).resolve().name}"
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM set a flag checked at episode boundaries (never mid-write)."""
+
+    def __init__(self) -> None:
+        self.stop = False
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread (e.g. inside a Ray task)
+                pass
+        return self
+
+    def _handle(self, signum, frame):  # noqa: ARG002
+        self.stop = True
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+def _env_kwargs(cfg: DemosConfig) -> dict:
+    kw = {"obs_mode": cfg.obs}
+    if cfg.obs == "pixels":
+        kw["image_size"] = cfg.image_size
+    return kw
+
+
+def dataset_card(sidecar: dict, root: Path) -> str:
+    """The dataset card (README.md of the dataset folder) for the dataset at ``root``."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    eps = sidecar["episodes"]
+    kept = sum(1 for e in eps if e.get("kept_failure"))
+    feats = "\n".join(f"| `{k}` | {v['dtype']} | {tuple(v['shape'])} |" for k, v in info["features"].items())
+    return f"""---
+tags: [LeRobot, vitreo, surgical-robotics, remote-center-of-motion]
+---
+# {sidecar['repo_id']}
+
+Demonstrations of the analytic RCM expert of vitreo on `{sidecar['env_id']}`, recorded in simulation
+(MuJoCo) with `vitreo demos`. Format: LeRobotDataset v{info.get('codebase_version', '3.0')}, written by
+LeRobot's own writer; load it with
+
+```python
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+ds = LeRobotDataset("{sidecar['repo_id']}", root="<this folder>")
+```
+
+- episodes: {len(eps)} ({kept} kept failures, flagged in `meta/vitreo.json`), frames: {info['total_frames']},
+  {info['fps']} frames per second (the control rate)
+- task per episode: {", ".join(sorted({e['task'] for e in eps}))!s}
+- `action` is the commanded, normalized action (the environment's action space), not the next state
+- per-frame diagnostics: `rcm_error_mm` (trocar to tool axis), `tip_error_mm` (tip to goal),
+  `scleral_force_mN`; `next.reward`, `next.done`, `next.success` are the outcome of the frame's action
+- `meta/vitreo.json` holds the env id, the compiled model's hash ({sidecar['model_hash']}) and each
+  episode's seed, so every episode can be regenerated
+
+| feature | dtype | shape |
+|---|---|---|
+{feats}
+
+The papers behind the robot models: see the vitreo README ("Papers").
+"""
+
+
+def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=None, stop: _StopFlag | None = None,
+               bar=None) -> int:
+    """Record and write ``slots`` into the dataset at ``root``; return the number written."""
+    env = venvs.make(cfg.env_id, **_env_kwargs(cfg))
+    expert = make_expert(cfg.env_id, env)
+    base = env.unwrapped
+    store = DatasetStore(root, cfg.resolved_repo_id(), fps=base.metadata["render_fps"],
+                         features=features_for(env, cfg.obs), env_id=cfg.env_id, model_hash=base.model_hash(),
+                         robot_type=base.robot, commit_every=cfg.commit_every)
+    store.card = dataset_card
+    written = 0
+    own_stop = stop is None
+    ctx = _StopFlag() if own_stop else None
+    stop = ctx.__enter__() if own_stop else stop
+    try:
+        for slot in slots:
+            if stop.stop:
+                break
+            ep = None
+            for attempt in range(MAX_ATTEMPTS):
+                ep = record_episode(env, expert, slot_seed(cfg.seed, slot, attempt), slot)
+                if is_clean(ep) or cfg.keep_failures or stop.stop:
+                    break
+            if stop.stop:
+                break  # the episode in progress is not written
+            if not (is_clean(ep) or cfg.keep_failures):
+                raise RuntimeError(f"the expert failed on {MAX_ATTEMPTS} seeds for slot {slot} "
+                                   f"(last fault: {ep.fault}); use --keep-failures to record failures")
+            store.add(ep, kept_failure=not is_clean(ep))
+            written += 1
+            if progress_queue is not None:
+                progress_queue.put(ep.length)
+            if bar is not None:
+                bar.update(1)
+                bar.frames += ep.length
+                bar.set_postfix(frames=bar.frames, fps=f"{bar.frames / max(time.perf_counter() - bar.t0, 1e-9):.0f}")
+        store.commit()
+    except BaseException:
+        store.commit()  # keep every complete episode
+        raise
+    finally:
+        env.close()
+        if own_stop:
+            ctx.__exit__(None, None, None)
+    if stop.stop:
+        raise Interrupted(f"stopped after writing {written} episodes")
+    return written
+
+
+def _shard_job(cfg_dict: dict, shard_root: str, slots: list[int], queue=None) -> int:
+    """A worker's job: write ``slots`` into its own shard dataset. Runs in a separate process."""
+    cfg = DemosConfig(**cfg_dict)
+    try:
+        return _run_range(cfg, Path(shard_root), slots, progress_queue=queue)
+    except Interrupted:
+        return -1
+
+
+def _shard_dirs(root: Path) -> list[Path]:
+    return sorted(root.parent.glob(f".{root.name}.shard-*"))
+
+
+def merge_shards(root: Path, repo_id: str) -> int:
+    """Merge every shard dataset next to ``root`` into ``root`` (LeRobot's ``aggregate_datasets``)."""
+    shards = [s for s in _shard_dirs(root) if is_dataset(s)]
+    for s in _shard_dirs(root):
+        if not is_dataset(s):
+            shutil.rmtree(s, ignore_errors=True)
+    stage = staging_path(root)
+    for s in _shard_dirs(root):
+        shutil.rmtree(staging_path(s), ignore_errors=True)
+    if not shards:
+        return 0
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    sources = ([root] if is_dataset(root) else []) + shards
+    shutil.rmtree(stage, ignore_errors=True)
+    aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources, aggr_root=stage)
+    side = None
+    for src in sources:
+        sc = read_sidecar(src)
+        if side is None:
+            side = dict(sc, episodes=[])
+        for e in sc["episodes"]:
+            side["episodes"].append(dict(e, episode_index=len(side["episodes"])))
+    (stage / SIDECAR).write_text(json.dumps(side, indent=1))
+    (stage / "README.md").write_text(dataset_card(side, stage))
+    if root.exists():
+        _exchange(stage, root)
+        shutil.rmtree(stage)
+    else:
+        os.rename(stage, root)
+    n = sum(len(read_sidecar(s)["episodes"]) for s in shards)
+    for s in shards:
+        shutil.rmtree(s)
+    return n
+
+
+def run(cfg: DemosConfig) -> dict:
+    """Generate demonstrations until ``root`` holds ``cfg.episodes`` episodes; return a summary."""
+    if cfg.episodes < 1:
+        raise ValueError("--episodes must be at least 1")
+    if cfg.obs not in ("state", "pixels"):
+        raise ValueError(f"--obs must be 'state' or 'pixels', got {cfg.obs!r}")
+    if cfg.workers < 1:
+        raise ValueError("--workers must be at least 1")
+    if cfg.backend not in ("local", "ray"):
+        raise ValueError(f"--backend must be 'local' or 'ray', got {cfg.backend!r}")
+    if cfg.env_id not in venvs.ENV_IDS:
+        raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
+    root = Path(cfg.root).resolve()
+    root.parent.mkdir(parents=True, exist_ok=True)
+    recovered = merge_shards(root, cfg.resolved_repo_id())  # shards a killed multi-worker run left behind
+    done = read_sidecar(root).get("episodes", []) if is_dataset(root) else []
+    have = {e["slot"] for e in done}
+    missing = [s for s in range(cfg.episodes) if s not in have]
+    t0 = time.perf_counter()
+    interrupted = False
+    bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(missing), unit="ep", desc="demos",
+               disable=not cfg.progress)
+    bar.frames, bar.t0 = 0, t0
+    try:
+        if missing:
+            if cfg.workers == 1 and cfg.backend == "local":
+                try:
+                    _run_range(cfg, root, missing, bar=bar)
+                except Interrupted:
+                    interrupted = True
+            else:
+                interrupted = _run_parallel(cfg, root, missing, bar)
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - t0
+    side = read_sidecar(root) if is_dataset(root) else {"episodes": []}
+    summary = {"root": str(root), "episodes": len(side["episodes"]), "requested": cfg.episodes,
+               "written_now": len(side["episodes"]) - len(done), "recovered_from_shards": recovered,
+               "frames": int(sum(e["length"] for e in side["episodes"])), "seconds": elapsed,
+               "interrupted": interrupted}
+    if interrupted:
+        raise Interrupted(f"interrupted: {summary['episodes']} of {cfg.episodes} episodes are committed in "
+                          f"{root}; run the same command again to resume")
+    return summary
+
+
+def _split(slots: list[int], k: int) -> list[list[int]]:
+    k = min(k, len(slots))
+    n, r = divmod(len(slots), k)
+    out, i = [], 0
+    for j in range(k):
+        m = n + (1 if j < r else 0)
+        out.append(slots[i:i + m])
+        i += m
+    return out
+
+
+def _run_parallel(cfg: DemosConfig, root: Path, missing: list[int], bar) -> bool:
+    """Run shard jobs on worker processes (or Ray) and merge them; True when interrupted."""
+    parts = _split(missing, cfg.workers)
+    shard_roots = [str(root.parent / f".{root.name}.shard-{p[0]:06d}") for p in parts]
+    cfg_dict = asdict(cfg)
+    cfg_dict["progress"] = False
+    interrupted = False
+    if cfg.backend == "ray":
+        interrupted = _run_ray(cfg, cfg_dict, shard_roots, parts, bar)
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        queue = ctx.Queue()
+        procs = [ctx.Process(target=_shard_job, args=(cfg_dict, sr, p, queue), daemon=False)
+                 for sr, p in zip(shard_roots, parts)]
+        with _StopFlag() as stop:
+            for p in procs:
+                p.start()
+            while any(p.is_alive() for p in procs):
+                if stop.stop and not interrupted:
+                    interrupted = True
+                    for p in procs:
+                        if p.is_alive():
+                            os.kill(p.pid, signal.SIGTERM)
+                _drain(queue, bar, timeout=0.2)
+            _drain(queue, bar, timeout=0.0)
+            for p in procs:
+                p.join()
+            failed = [p.exitcode for p in procs if p.exitcode not in (0,)]
+        merge_shards(root, cfg.resolved_repo_id())
+        if failed and not interrupted:
+            raise RuntimeError(f"{len(failed)} demo worker(s) failed (exit codes {failed}); the episodes they "
+                               f"completed were merged into {root}; see the log above")
+    return interrupted
+
+
+def _drain(queue, bar, timeout: float) -> None:
+    import queue as q
+
+    try:
+        while True:
+            n = queue.get(timeout=timeout)
+            bar.update(1)
+            bar.frames += n
+            bar.set_postfix(frames=bar.frames, fps=f"{bar.frames / max(time.perf_counter() - bar.t0, 1e-9):.0f}")
+            timeout = 0.0
+    except q.Empty:
+        pass
+
+
+def _run_ray(cfg: DemosConfig, cfg_dict: dict, shard_roots: list[str], parts: list[list[int]], bar) -> bool:
+    try:
+        import ray
+    except ImportError as exc:  # pragma: no cover - ray is a dependency
+        raise ValueError("--backend ray needs the 'ray' package") from exc
+    started = False
+    if not ray.is_initialized():
+        if cfg.ray_address:
+            ray.init(address=cfg.ray_address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False)
+        started = True
+    interrupted = False
+    try:
+        job = ray.remote(_shard_job)
+        refs = [job.remote(cfg_dict, sr, p) for sr, p in zip(shard_roots, parts)]
+        with _StopFlag() as stop:
+            pending = list(refs)
+            while pending:
+                ready, pending = ray.wait(pending, timeout=0.5)
+                for r in ready:
+                    ray.get(r)
+                    bar.update(len(parts[refs.index(r)]))
+                if stop.stop:
+                    interrupted = True
+                    for r in pending:
+                        ray.cancel(r, force=True)
+                    break
+    finally:
+        if started:
+            ray.shutdown()
+        merge_shards(Path(shard_roots[0]).parent / Path(cfg.root).resolve().name, cfg.resolved_repo_id())
+    return interrupted

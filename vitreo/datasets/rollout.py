@@ -1,0 +1,98 @@
+"""Expert rollouts as in-memory episodes, ready to be written as LeRobotDataset episodes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vitreo.datasets.features import ENV_STATE_KEY, IMAGE_KEY, METRIC_KEYS, STATE_KEY, env_state
+
+REACH_TASK = "reach the retinal target"
+MAX_ATTEMPTS = 50  # seeds tried per episode slot before giving up on finding a successful expert episode
+
+
+def slot_seed(base_seed: int, slot: int, attempt: int) -> int:
+    """The environment seed of ``attempt`` at episode ``slot``: deterministic, independent of workers."""
+    if attempt == 0:
+        return int(base_seed + slot)
+    return int(np.random.SeedSequence([base_seed, slot, attempt]).generate_state(1)[0])
+
+
+@dataclass
+class Episode:
+    """One recorded episode: per-frame arrays plus what the dataset's episode metadata needs."""
+
+    seed: int
+    slot: int
+    task: str
+    success: bool
+    fault: str | None
+    frames: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def length(self) -> int:
+        return len(self.frames["action"])
+
+
+def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK) -> Episode:
+    """Run ``policy`` on ``env`` from ``seed`` and keep every frame (observation, commanded action,
+    metrics of the observed state, reward/done/success of the step)."""
+    obs, info = env.reset(seed=seed)
+    policy.reset(seed)
+    pixels = isinstance(obs, dict)
+    cols: dict[str, list] = {k: [] for k in (STATE_KEY, "action", *METRIC_KEYS, "next.reward", "next.done",
+                                             "next.success")}
+    if pixels:
+        cols[IMAGE_KEY] = []
+    while True:
+        state = obs["state"] if pixels else obs
+        action = np.asarray(policy.act(obs), dtype=np.float32)
+        cols[STATE_KEY].append(state)
+        if pixels:
+            cols[IMAGE_KEY].append(obs["pixels"])
+        cols["action"].append(action)
+        for k in METRIC_KEYS:
+            cols[k].append(info[k])
+        obs, reward, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+        cols["next.reward"].append(reward)
+        cols["next.done"].append(done)
+        cols["next.success"].append(bool(info.get("is_success", False)))
+        if done:
+            break
+    frames = {
+        STATE_KEY: np.asarray(cols[STATE_KEY], dtype=np.float32),
+        "action": np.asarray(cols["action"], dtype=np.float32),
+        "next.reward": np.asarray(cols["next.reward"], dtype=np.float32)[:, None],
+        "next.done": np.asarray(cols["next.done"], dtype=bool)[:, None],
+        "next.success": np.asarray(cols["next.success"], dtype=bool)[:, None],
+    }
+    frames[ENV_STATE_KEY] = env_state(frames[STATE_KEY])
+    for k in METRIC_KEYS:
+        frames[k] = np.asarray(cols[k], dtype=np.float32)[:, None]
+    if pixels:
+        frames[IMAGE_KEY] = np.asarray(cols[IMAGE_KEY], dtype=np.uint8)
+    return Episode(seed=seed, slot=slot, task=task, success=bool(info.get("is_success", False)),
+                   fault=info.get("fault"), frames=frames)
+
+
+def is_clean(ep: Episode) -> bool:
+    """A successful, fault-free episode (the default filter of ``vitreo demos``)."""
+    return ep.success and ep.fault is None
+
+
+def check_finite(ep: Episode) -> None:
+    """Refuse frames with NaN or inf before anything is written (LeRobot checks dtype and shape only)."""
+    for key, arr in ep.frames.items():
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            bad = np.argwhere(~np.isfinite(arr.reshape(len(arr), -1)))
+            frame = int(bad[0, 0])
+            raise ValueError(f"episode (seed {ep.seed}) has a non-finite value in feature {key!r} at frame "
+                             f"{frame}; nothing of this episode was written")
+
+
+def mean_or_nan(x) -> float:
+    x = [v for v in x if math.isfinite(v)]
+    return float(np.mean(x)) if x else float("nan")

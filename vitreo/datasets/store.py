@@ -1,0 +1,206 @@
+"""Crash-safe writing of LeRobotDatasets through LeRobot's own writer.
+
+LeRobot's writer keeps parquet and video files open between episodes and completes them in
+``finalize()``; a process killed before that leaves files a reader cannot open. vitreo therefore never
+writes into the dataset folder the user named. It writes into a *staging* twin next to it — made of hard
+links to the committed data and video files (LeRobot appends new episodes to new files, never to
+finalized ones) and copies of the small ``meta/`` files it rewrites — and *commits* by finalizing the
+staging dataset and atomically exchanging the two folders (``renameat2(RENAME_EXCHANGE)``).
+
+So the named folder always holds the last committed dataset, complete and loadable. A commit happens
+every ``commit_every`` episodes and when the writer is closed; Ctrl-C and SIGTERM close it, so only the
+episode in progress is lost. After SIGKILL (or a power cut) at most the episodes since the last commit
+are lost, and the leftover staging folder is discarded by the next run.
+
+Alongside LeRobot's metadata, ``meta/vitreo.json`` (vitreo's own file) holds the environment id, the
+hash of the compiled model and, per episode, its seed, slot, success and fault.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import shutil
+from pathlib import Path
+
+from vitreo.datasets.features import IMAGE_KEY
+from vitreo.datasets.rollout import Episode, check_finite
+
+SIDECAR = "meta/vitreo.json"
+AT_FDCWD = -100
+RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> None:
+    """Atomically swap two directories (Linux ``renameat2``); fall back to two renames elsewhere."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        fn = None
+    if fn is not None:
+        fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+        if fn(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) == 0:
+            return
+        err = ctypes.get_errno()
+        if err not in (22, 38):  # EINVAL / ENOSYS: not supported here
+            raise OSError(err, f"could not exchange {a} and {b}: {os.strerror(err)}")
+    tmp = b.with_name(b.name + ".old")
+    os.rename(b, tmp)
+    os.rename(a, b)
+    os.rename(tmp, a)
+
+
+def staging_path(root: Path) -> Path:
+    return root.parent / f".{root.name}.staging"
+
+
+def is_dataset(root: Path) -> bool:
+    return (root / "meta" / "info.json").is_file()
+
+
+def read_sidecar(root: Path) -> dict:
+    p = root / SIDECAR
+    return json.loads(p.read_text()) if p.is_file() else {}
+
+
+def _link_tree(src: Path, dst: Path) -> None:
+    """Hard-link the data and video files of ``src`` into ``dst``; copy ``meta/`` and top-level files."""
+    for dirpath, _, files in os.walk(src):
+        rel = Path(dirpath).relative_to(src)
+        (dst / rel).mkdir(parents=True, exist_ok=True)
+        mutable = rel.parts[:1] == ("meta",) or rel == Path(".")
+        for f in files:
+            s, d = Path(dirpath) / f, dst / rel / f
+            if mutable:
+                shutil.copy2(s, d)
+            else:
+                os.link(s, d)
+
+
+class DatasetStore:
+    """Append episodes to a LeRobotDataset at ``root`` with atomic commits (see the module docstring)."""
+
+    def __init__(self, root: str | Path, repo_id: str, fps: int, features: dict, env_id: str, model_hash: str,
+                 robot_type: str, commit_every: int = 5, image_writer_threads: int = 4) -> None:
+        import datasets as hf_datasets
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
+
+        hf_datasets.disable_progress_bars()  # one progress bar (vitreo's), not one per episode
+
+        self._LeRobotDataset = LeRobotDataset
+        self.root = Path(root).resolve()
+        self.repo_id, self.fps, self.features = repo_id, fps, features
+        self.robot_type, self.commit_every = robot_type, max(1, int(commit_every))
+        self.image_writer_threads = image_writer_threads if IMAGE_KEY in features else 0
+        self.stage = staging_path(self.root)
+        self._ds = None
+        self._pending = 0
+        self._staged: list[dict] = []
+        self.card = None  # optional callable(sidecar) -> README text written at each commit
+        if self.root.exists() and not is_dataset(self.root):
+            if any(self.root.iterdir()):
+                raise ValueError(f"{self.root} exists and is not a LeRobotDataset (no meta/info.json); "
+                                 "choose another --root or remove it")
+            self.root.rmdir()
+        self.sidecar = read_sidecar(self.root) if is_dataset(self.root) else {}
+        if self.sidecar:
+            if self.sidecar.get("env_id") != env_id:
+                raise ValueError(f"{self.root} holds episodes of {self.sidecar.get('env_id')!r}, not {env_id!r}")
+            self._check_features()
+        else:
+            self.sidecar = {"format": "vitreo-demos/1", "env_id": env_id, "model_hash": model_hash,
+                            "repo_id": repo_id, "episodes": []}
+        if self.sidecar.get("model_hash") != model_hash:
+            self.sidecar.setdefault("model_hashes", [self.sidecar.get("model_hash")])
+            if model_hash not in self.sidecar["model_hashes"]:
+                self.sidecar["model_hashes"].append(model_hash)
+
+    # -------------------------------------------------------------- state
+    @property
+    def committed_episodes(self) -> list[dict]:
+        return self.sidecar["episodes"]
+
+    def _check_features(self) -> None:
+        info = json.loads((self.root / "meta" / "info.json").read_text())
+        have = set(info["features"]) - {"timestamp", "frame_index", "episode_index", "index", "task_index"}
+        if have != set(self.features):
+            raise ValueError(f"{self.root} has features {sorted(have)}, but this run writes "
+                             f"{sorted(self.features)} (another --obs mode?); use another --root")
+
+    def _open(self):
+        if self._ds is not None:
+            return self._ds
+        if self.stage.exists():
+            shutil.rmtree(self.stage)  # left over from a killed run: never committed
+        kw = {"image_writer_threads": self.image_writer_threads}
+        if is_dataset(self.root):
+            _link_tree(self.root, self.stage)
+            self._ds = self._LeRobotDataset.resume(self.repo_id, root=self.stage, **kw)
+        else:
+            self._ds = self._LeRobotDataset.create(self.repo_id, fps=self.fps, features=self.features,
+                                                   root=self.stage, robot_type=self.robot_type,
+                                                   use_videos=True, metadata_buffer_size=1, **kw)
+        return self._ds
+
+    # -------------------------------------------------------------- writing
+    def add(self, ep: Episode, kept_failure: bool = False) -> None:
+        """Write one episode (validated first: nothing is written if any value is NaN or inf)."""
+        check_finite(ep)
+        ds = self._open()
+        n = ep.length
+        keys = list(self.features)
+        for i in range(n):
+            frame = {k: ep.frames[k][i] for k in keys}
+            frame["task"] = ep.task
+            ds.add_frame(frame)
+        ds.save_episode()
+        entry = {"episode_index": len(self.committed_episodes) + self._pending, "seed": ep.seed, "slot": ep.slot,
+                 "task": ep.task, "length": n, "success": ep.success, "fault": ep.fault}
+        if kept_failure:
+            entry["kept_failure"] = True
+        self._staged.append(entry)
+        self._pending += 1
+        if self._pending >= self.commit_every:
+            self.commit()
+
+    def commit(self) -> None:
+        """Finalize the staging dataset and make it the dataset at ``root`` atomically."""
+        if self._ds is None:
+            return
+        ds, self._ds = self._ds, None
+        if ds.has_pending_frames():
+            ds.clear_episode_buffer()
+        ds.finalize()
+        if self._pending == 0:
+            shutil.rmtree(self.stage, ignore_errors=True)
+            return
+        sidecar = dict(self.sidecar, episodes=self.committed_episodes + self._staged)
+        (self.stage / SIDECAR).write_text(json.dumps(sidecar, indent=1))
+        if self.card is not None:
+            (self.stage / "README.md").write_text(self.card(sidecar, self.stage))
+        if self.root.exists():
+            _exchange(self.stage, self.root)
+            shutil.rmtree(self.stage)
+        else:
+            os.rename(self.stage, self.root)
+        self.sidecar = sidecar
+        self._staged = []
+        self._pending = 0
+
+    def discard(self) -> None:
+        """Drop everything not yet committed (the episode in progress and staged episodes)."""
+        ds, self._ds = self._ds, None
+        if ds is not None:
+            try:
+                ds.writer.cancel_pending_videos()
+                ds.finalize()
+            except Exception:  # noqa: BLE001 - the staging folder is deleted anyway
+                pass
+        shutil.rmtree(self.stage, ignore_errors=True)
+        self._staged = []
+        self._pending = 0
+
+    def close(self) -> None:
+        self.commit()
