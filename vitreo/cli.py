@@ -41,6 +41,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             bench.write_json(r, args.json)
             print(f"wrote {args.json}")
         return 0
+    if args.what == "demos":
+        r = bench.run_demos(bench.BenchDemosConfig(env_id=args.env, speedup_episodes=args.episodes))
+        print(bench.format_demos(r))
+        if args.json:
+            bench.write_json(r, args.json)
+            print(f"wrote {args.json}")
+        return 0
     raise ValueError(f"unknown benchmark {args.what!r}")
 
 
@@ -104,9 +111,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
-    b.add_argument("what", choices=["env"])
+    b.add_argument("what", choices=["env", "demos"])
     b.add_argument("--env", default=DEFAULT_ENV)
     b.add_argument("--steps", type=int, default=4000, help="control steps to time")
+    b.add_argument("--episodes", type=int, default=100, help="demos: episodes of the 1- vs 2-worker runs")
     b.add_argument("--json", default=None, help="also write the figures to this JSON file")
     b.set_defaults(func=_cmd_bench)
 
@@ -120,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--keep-failures", action="store_true", help="also keep failed expert episodes (flagged)")
     d.add_argument("--backend", choices=["local", "ray"], default="local")
     d.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: local)")
-    d.add_argument("--commit-every", type=int, default=5,
+    d.add_argument("--commit-every", type=int, default=10,
                    help="episodes per atomic commit (Ctrl-C/SIGTERM always commit what is complete)")
     d.set_defaults(func=_cmd_demos)
 

@@ -21,7 +21,7 @@ import os
 import shutil
 import signal
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
@@ -52,10 +52,11 @@ class DemosConfig:
     keep_failures: bool = False
     backend: str = "local"
     ray_address: str | None = None
-    commit_every: int = 5
+    commit_every: int = 10
     image_size: int = 128
     repo_id: str | None = None
     progress: bool = True
+    env_kwargs: dict = field(default_factory=dict)  # extra environment arguments (e.g. max_episode_steps)
 
     def resolved_repo_id(self) -> str:
         return self.repo_id or f"vitreo/{Path(self.root).resolve().name}"
@@ -86,7 +87,7 @@ class _StopFlag:
 
 
 def _env_kwargs(cfg: DemosConfig) -> dict:
-    kw = {"obs_mode": cfg.obs}
+    kw = dict(cfg.env_kwargs, obs_mode=cfg.obs)
     if cfg.obs == "pixels":
         kw["image_size"] = cfg.image_size
     return kw
@@ -296,7 +297,10 @@ def _run_parallel(cfg: DemosConfig, root: Path, missing: list[int], bar) -> bool
     else:
         import multiprocessing as mp
 
-        ctx = mp.get_context("spawn")
+        import lerobot.datasets.aggregate  # noqa: F401  (imported once here, inherited by forked workers)
+
+        # fork: the workers inherit the imported libraries instead of importing torch and LeRobot again
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         queue = ctx.Queue()
         procs = [ctx.Process(target=_shard_job, args=(cfg_dict, sr, p, queue), daemon=False)
                  for sr, p in zip(shard_roots, parts)]

@@ -83,7 +83,7 @@ class DatasetStore:
     """Append episodes to a LeRobotDataset at ``root`` with atomic commits (see the module docstring)."""
 
     def __init__(self, root: str | Path, repo_id: str, fps: int, features: dict, env_id: str, model_hash: str,
-                 robot_type: str, commit_every: int = 5, image_writer_threads: int = 4) -> None:
+                 robot_type: str, commit_every: int = 10, image_writer_threads: int = 4) -> None:
         import datasets as hf_datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
 

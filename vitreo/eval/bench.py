@@ -7,6 +7,7 @@ how fast the machine is.
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -108,3 +109,90 @@ def write_json(r: dict, path: str) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(r, indent=2))
+
+
+# ----------------------------------------------------------------------------------------------- demos
+GOAL_DEMOS_SPEEDUP = 1.6  # issue #3: 2 workers vs 1 on 2 cores
+
+
+@dataclass
+class BenchDemosConfig:
+    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
+    rollout_episodes: int = 20
+    state_episodes: int = 20
+    pixel_episodes: int = 4
+    speedup_episodes: int = 100
+    seed: int = 0
+
+
+def run_demos(cfg: BenchDemosConfig) -> dict:
+    """Throughput of demonstration generation, measured side by side in one process."""
+    import shutil
+    import tempfile
+
+    from vitreo.datasets.demos import DemosConfig, _run_range
+    from vitreo.datasets.demos import run as run_demos_job
+    from vitreo.datasets.rollout import record_episode
+
+    import lerobot.datasets.aggregate  # noqa: F401  (import cost is paid before any timing)
+
+    tmp = Path(tempfile.mkdtemp(prefix="vitreo-bench-demos-"))
+    try:
+        env = venvs.make(cfg.env_id)
+        expert = make_expert(cfg.env_id, env)
+        t0 = time.perf_counter()
+        frames = sum(record_episode(env, expert, cfg.seed + i, i).length for i in range(cfg.rollout_episodes))
+        rollout_fps = frames / (time.perf_counter() - t0)
+        env.close()
+
+        def written_fps(obs: str, n: int) -> float:
+            root = tmp / f"write-{obs}"
+            c = DemosConfig(env_id=cfg.env_id, episodes=n, root=str(root), obs=obs, seed=cfg.seed, progress=False)
+            _run_range(c, root, [0])  # warm-up: first dataset creation, encoder start-up
+            shutil.rmtree(root)
+            t = time.perf_counter()
+            _run_range(c, root, list(range(n)))
+            dt = time.perf_counter() - t
+            from vitreo.datasets.store import read_sidecar
+
+            return sum(e["length"] for e in read_sidecar(root)["episodes"]) / dt
+
+        state_fps = written_fps("state", cfg.state_episodes)
+        pixel_fps = written_fps("pixels", cfg.pixel_episodes)
+
+        times = {}
+        for k in (1, 2):
+            root = tmp / f"workers-{k}"
+            t = time.perf_counter()
+            s = run_demos_job(DemosConfig(env_id=cfg.env_id, episodes=cfg.speedup_episodes, root=str(root),
+                                          workers=k, seed=cfg.seed, progress=False))
+            times[k] = time.perf_counter() - t
+            assert s["episodes"] == cfg.speedup_episodes
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    r = {
+        "bench": "demos",
+        "env_id": cfg.env_id,
+        "config": asdict(cfg),
+        "rollout_frames_per_s": rollout_fps,
+        "written_state_frames_per_s": state_fps,
+        "written_video_frames_per_s": pixel_fps,
+        "workers_1_seconds": times[1],
+        "workers_2_seconds": times[2],
+        "speedup_2_over_1": times[1] / times[2],
+        "speedup_goal": GOAL_DEMOS_SPEEDUP,
+        "cpu_count": os.cpu_count(),
+    }
+    r["goals_met"] = bool(r["speedup_2_over_1"] >= GOAL_DEMOS_SPEEDUP)
+    return r
+
+
+def format_demos(r: dict) -> str:
+    return "\n".join([
+        f"vitreo bench demos — {r['env_id']} ({r['cpu_count']} CPUs)",
+        f"  expert rollout, no writing      : {r['rollout_frames_per_s']:,.0f} frames/s",
+        f"  written, state only             : {r['written_state_frames_per_s']:,.0f} frames/s",
+        f"  written, 128x128 video          : {r['written_video_frames_per_s']:,.0f} frames/s",
+        f"  {r['config']['speedup_episodes']} episodes, 1 worker / 2 workers : {r['workers_1_seconds']:.1f} s / "
+        f"{r['workers_2_seconds']:.1f} s -> speed-up {r['speedup_2_over_1']:.2f} (goal >= {r['speedup_goal']})",
+    ])

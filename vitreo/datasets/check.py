@@ -1,0 +1,130 @@
+"""``vitreo dataset check DIR``: verify that a LeRobotDataset folder is complete and consistent."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from vitreo.datasets.store import read_sidecar
+
+
+def _finite(x) -> bool:
+    try:
+        return bool(np.isfinite(np.asarray(x, dtype=float)).all())
+    except (TypeError, ValueError):
+        return True  # non-numeric stats entries (none expected) are not our concern here
+
+
+def _count_video_frames(path: Path) -> int:
+    import av
+
+    with av.open(str(path)) as c:
+        return sum(1 for _ in c.decode(video=0))
+
+
+def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[str], list[str]]:
+    """Check the dataset at ``root``. Returns ``(problems, summary_lines)``; no problems means OK."""
+    root = Path(root)
+    problems: list[str] = []
+    summary: list[str] = []
+    info_path = root / "meta" / "info.json"
+    if not root.is_dir():
+        return [f"{root} does not exist or is not a folder"], summary
+    if not info_path.is_file():
+        return [f"{root} is not a LeRobotDataset: meta/info.json is missing"], summary
+    try:
+        info = json.loads(info_path.read_text())
+    except json.JSONDecodeError as exc:
+        return [f"meta/info.json is not valid JSON: {exc}"], summary
+    side = read_sidecar(root)
+    repo_id = repo_id or side.get("repo_id") or f"local/{root.resolve().name}"
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    try:
+        ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
+        hf = ds.hf_dataset
+    except Exception as exc:  # noqa: BLE001 - any failure to load is the finding
+        return [f"LeRobotDataset({repo_id!r}, root={str(root)!r}) does not load: {type(exc).__name__}: {exc}"], summary
+
+    fps = info["fps"]
+    eps = ds.meta.episodes
+    n_eps, n_rows = len(eps), len(hf)
+    summary.append(f"{root}: {n_eps} episodes, {n_rows} frames at {fps} fps, codebase {info.get('codebase_version')}")
+    if info["total_episodes"] != n_eps:
+        problems.append(f"info.json total_episodes={info['total_episodes']} but meta/episodes has {n_eps} rows")
+    if info["total_frames"] != n_rows:
+        problems.append(f"info.json total_frames={info['total_frames']} but the data files hold {n_rows} rows")
+    lengths = list(eps["length"])
+    if sum(lengths) != n_rows:
+        problems.append(f"episode lengths add up to {sum(lengths)}, not to the {n_rows} data rows")
+    ep_idx = list(eps["episode_index"])
+    if ep_idx != list(range(n_eps)):
+        problems.append(f"episode indices are not contiguous 0..{n_eps - 1}: {ep_idx[:10]}...")
+
+    # frame-level columns
+    cols = hf.with_format("numpy")
+    ts = np.asarray(cols["timestamp"], dtype=float)
+    fi = np.asarray(cols["frame_index"], dtype=int)
+    ei = np.asarray(cols["episode_index"], dtype=int)
+    idx = np.asarray(cols["index"], dtype=int)
+    tol = ds.tolerance_s
+    bad_ts = np.flatnonzero(np.abs(ts - fi / fps) > tol)
+    if bad_ts.size:
+        problems.append(f"{bad_ts.size} frames have timestamp != frame_index / fps (first at row {bad_ts[0]})")
+    if not np.array_equal(idx, np.arange(n_rows)):
+        problems.append("the global frame index is not 0..N-1 in order")
+    start = 0
+    for e, n in zip(ep_idx, lengths):
+        seg_e, seg_f = ei[start:start + n], fi[start:start + n]
+        if not (np.all(seg_e == e) and np.array_equal(seg_f, np.arange(n))):
+            problems.append(f"episode {e}: rows {start}..{start + n - 1} are not its frames 0..{n - 1}")
+            break
+        start += n
+    for key, ft in info["features"].items():
+        if ft["dtype"] in ("float32", "float64") and key in hf.column_names:
+            arr = np.asarray(cols[key], dtype=float)
+            if not np.isfinite(arr).all():
+                problems.append(f"feature {key!r} holds NaN or inf values")
+
+    # videos: every file decodes with as many frames as the episodes it holds
+    for vkey in ds.meta.video_keys:
+        per_file: dict[Path, int] = defaultdict(int)
+        for e in range(n_eps):
+            ch, fl = eps[f"videos/{vkey}/chunk_index"][e], eps[f"videos/{vkey}/file_index"][e]
+            path = root / ds.meta.video_path.format(video_key=vkey, chunk_index=ch, file_index=fl)
+            per_file[path] += lengths[e]
+            t0, t1 = eps[f"videos/{vkey}/from_timestamp"][e], eps[f"videos/{vkey}/to_timestamp"][e]
+            if not math.isclose((t1 - t0) * fps, lengths[e], abs_tol=0.5):
+                problems.append(f"episode {e}: video span {t1 - t0:.3f} s does not match its {lengths[e]} frames")
+        for path, expected in sorted(per_file.items()):
+            if not path.is_file():
+                problems.append(f"video file {path.relative_to(root)} is missing")
+                continue
+            try:
+                got = _count_video_frames(path)
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"video file {path.relative_to(root)} does not decode: {exc}")
+                continue
+            if got != expected:
+                problems.append(f"video file {path.relative_to(root)} has {got} frames, its episodes have {expected}")
+        summary.append(f"video {vkey}: {len(per_file)} file(s) decoded")
+
+    # statistics
+    stats = ds.meta.stats or {}
+    if not stats:
+        problems.append("meta/stats.json is missing or empty")
+    for key, st in stats.items():
+        for name, val in st.items():
+            if not _finite(val):
+                problems.append(f"stats of {key!r} ({name}) are not finite")
+
+    if side:
+        if len(side.get("episodes", [])) != n_eps:
+            problems.append(f"meta/vitreo.json lists {len(side['episodes'])} episodes, the dataset has {n_eps}")
+        summary.append(f"env {side.get('env_id')}, model hash {side.get('model_hash')}")
+    return problems, summary
