@@ -8,6 +8,8 @@ import os
 
 # Off-screen rendering on the CPU; must be set before mujoco creates a GL context.
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The SVT-AV1 encoder LeRobot uses for videos prints its whole configuration per episode at level 3.
+os.environ.setdefault("SVT_LOG", "1")
 
 from vitreo import envs  # noqa: E402  (registers the gymnasium ids)
 

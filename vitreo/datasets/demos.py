@@ -300,6 +300,8 @@ def _run_parallel(cfg: DemosConfig, root: Path, missing: list[int], bar) -> bool
         import lerobot.datasets.aggregate  # noqa: F401  (imported once here, inherited by forked workers)
 
         # fork: the workers inherit the imported libraries instead of importing torch and LeRobot again
+        # (5-8 s each on 2 cores). The only threads this process runs at that point are tqdm's monitor and
+        # the queue's feeder, which the workers never touch. ("forkserver" measured slower here.)
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         queue = ctx.Queue()
         procs = [ctx.Process(target=_shard_job, args=(cfg_dict, sr, p, queue), daemon=False)
