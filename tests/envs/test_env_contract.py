@@ -122,8 +122,8 @@ def test_info_carries_reward_terms_that_sum_to_the_reward():
     env.reset(seed=1)
     _, r, _, _, info = env.step(env.action_space.sample())
     terms = [k for k in info if k.startswith("reward_")]
-    assert set(terms) == {"reward_tip", "reward_rcm", "reward_force", "reward_action", "reward_success",
-                          "reward_fault"}
+    assert set(terms) == {"reward_progress", "reward_tip", "reward_rcm", "reward_force", "reward_action",
+                          "reward_success", "reward_fault"}
     assert sum(info[k] for k in terms) == pytest.approx(r)
     for k in ("is_success", "rcm_error_mm", "tip_error_mm", "scleral_force_mN"):
         assert k in info

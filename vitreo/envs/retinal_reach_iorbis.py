@@ -27,13 +27,18 @@ TIP_SPEED_MAX_MM_S = 5.0  # full-scale tip speed of the Cartesian action mode (c
 START_ANGLE_NOISE_RAD = math.radians(3.0)
 START_DEPTH_NOISE_M = 1e-3
 
-# Reward weights (chosen so that the terms have similar magnitude over an episode)
-W_TIP = 0.1  # per mm of tip-to-goal distance
-W_RCM = 1.0  # per mm of RCM error
-W_FORCE = 0.005  # per mN of scleral force
-W_ACTION = 0.01  # per unit of squared action norm
+# Reward weights (chosen). The progress term is potential-based: over an episode it sums to the distance
+# covered (about 15 mm from the start to a goal), whatever the path. The fault penalty (20) is larger
+# than the progress plus bonus a reckless policy could collect before hitting the retina, so crashing never
+# pays; the small per-step distance term rewards getting there sooner; RCM error and scleral force cost
+# what they cost (1 per mm, 1 per 200 mN), per step.
+W_PROGRESS = 1.0  # per mm of distance to the goal removed in the step
+W_TIP = 0.01  # per mm of remaining distance, per step
+W_RCM = 1.0  # per mm of RCM error, per step
+W_FORCE = 0.005  # per mN of scleral force, per step
+W_ACTION = 0.01  # per unit of squared action norm, per step
 SUCCESS_BONUS = 10.0
-FAULT_PENALTY = 10.0
+FAULT_PENALTY = 20.0
 
 STATE_LABELS = (
     "theta1_rad", "theta2_rad", "d3_mm", "theta4_rad",
@@ -88,9 +93,10 @@ class RetinalReachIORBISEnv(gym.Env):
 
     Eye frame: origin at the eye centre, ``+z`` towards the cornea / microscope (see ``vitreo.envs.eye``).
 
-    **Reward**: the sum of the terms in ``info`` (``reward_tip`` = −0.1/mm of goal distance,
-    ``reward_rcm`` = −1/mm of RCM error, ``reward_force`` = −0.005/mN of scleral force, ``reward_action``
-    = −0.01·|a|², ``reward_success`` = +10 on success, ``reward_fault`` = −10 on a fault).
+    **Reward**: the sum of the terms in ``info``: ``reward_progress`` = +1 per mm of goal distance removed
+    in the step (potential-based: it sums to the distance covered), ``reward_tip`` = −0.01/mm of remaining
+    distance, ``reward_rcm`` = −1/mm of RCM error, ``reward_force`` = −0.005/mN of scleral force,
+    ``reward_action`` = −0.01·|a|², ``reward_success`` = +10 on success, ``reward_fault`` = −20 on a fault.
 
     **Starting state**: the home keyframe (RCM at the trocar, tool aimed at the posterior pole, tip 6 mm
     inside) with θ1, θ2 perturbed by up to ±3° and the insertion by ±1 mm; a target drawn uniformly by
@@ -217,6 +223,7 @@ class RetinalReachIORBISEnv(gym.Env):
         self._steps = 0
         self._warn0 = common.warning_count(d)
         self._update_metrics()
+        self._prev_tip_error_mm = self._metrics["tip_error_mm"]
         return self._observation(), self._info({}, None)
 
     def step(self, action):
@@ -323,10 +330,12 @@ class RetinalReachIORBISEnv(gym.Env):
     def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
         mt = self._metrics
         if not math.isfinite(mt["tip_error_mm"]):  # after a numerical fault
-            base = {"reward_tip": 0.0, "reward_rcm": 0.0, "reward_force": 0.0}
+            base = {"reward_progress": 0.0, "reward_tip": 0.0, "reward_rcm": 0.0, "reward_force": 0.0}
         else:
-            base = {"reward_tip": -W_TIP * mt["tip_error_mm"], "reward_rcm": -W_RCM * mt["rcm_error_mm"],
+            base = {"reward_progress": W_PROGRESS * (self._prev_tip_error_mm - mt["tip_error_mm"]),
+                    "reward_tip": -W_TIP * mt["tip_error_mm"], "reward_rcm": -W_RCM * mt["rcm_error_mm"],
                     "reward_force": -W_FORCE * mt["scleral_force_mN"]}
+            self._prev_tip_error_mm = mt["tip_error_mm"]
         base["reward_action"] = -W_ACTION * float(np.dot(a, a))
         base["reward_success"] = SUCCESS_BONUS if success else 0.0
         base["reward_fault"] = -FAULT_PENALTY if fault is not None else 0.0

@@ -1,0 +1,182 @@
+"""``vitreo train bc``: behaviour cloning from a LeRobotDataset written by ``vitreo demos``.
+
+The dataset is read once through LeRobot (``LeRobotDataset``: its parquet rows, its stats, its videos
+decoded with PyAV) into memory, so training steps never wait on disk or video decoding. Normalization
+uses the dataset's own statistics (``meta/stats.json``). Targets are chunks of the next ``chunk``
+actions of the same episode; positions past the episode's end are masked out of the loss.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vitreo.datasets.features import IMAGE_KEY, STATE_KEY
+from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
+from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, prepare_run_dir, rng_state,
+                                 save_checkpoint, seed_everything, set_rng_state)
+
+
+@dataclass
+class BCConfig:
+    dataset: str = ""
+    out: str = "runs/bc"
+    steps: int = 3000
+    seed: int = 0
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    chunk: int = 8
+    hidden: int = 256
+    layers: int = 3
+    n_action_steps: int = 1
+    save_every: int = 1000
+    log_every: int = 100
+    progress: bool = True
+
+
+class InMemoryDemos:
+    """A vitreo LeRobotDataset held as tensors, with chunked action targets."""
+
+    def __init__(self, root: str | Path, chunk: int) -> None:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        from vitreo.datasets.store import read_sidecar
+
+        root = Path(root)
+        if not (root / "meta" / "info.json").is_file():
+            raise ValueError(f"--dataset {root} is not a LeRobotDataset (meta/info.json is missing)")
+        repo_id = read_sidecar(root).get("repo_id", f"local/{root.name}")
+        ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
+        cols = ds.hf_dataset.with_format("numpy")
+        self.state = torch.as_tensor(np.asarray(cols[STATE_KEY], dtype=np.float32))
+        actions = np.asarray(cols["action"], dtype=np.float32)
+        ep = np.asarray(cols["episode_index"], dtype=np.int64)
+        n, self.action_dim = actions.shape
+        # chunk targets: actions t..t+chunk-1 of the same episode, masked past its end
+        idx = np.arange(n)[:, None] + np.arange(chunk)[None, :]
+        idx_c = np.minimum(idx, n - 1)
+        valid = (idx < n) & (ep[idx_c] == ep[:, None])
+        self.actions = torch.as_tensor(actions[idx_c])
+        self.mask = torch.as_tensor(valid.astype(np.float32))
+        stats = ds.meta.stats
+        self.state_mean = np.asarray(stats[STATE_KEY]["mean"], dtype=np.float64)
+        self.state_std = np.maximum(np.asarray(stats[STATE_KEY]["std"], dtype=np.float64), 1e-3)
+        self.action_mean = np.asarray(stats["action"]["mean"], dtype=np.float64)
+        self.action_std = np.maximum(np.asarray(stats["action"]["std"], dtype=np.float64), 1e-3)
+        self.images = self._decode_images(ds, root) if IMAGE_KEY in ds.meta.video_keys else None
+        self.n = n
+        self.episodes = int(ds.num_episodes)
+
+    @staticmethod
+    def _decode_images(ds, root: Path) -> torch.Tensor:
+        """Decode every video file once, in order, and gather each row's frame (uint8, N x 3 x H x W)."""
+        import av
+
+        eps = ds.meta.episodes
+        fps = ds.meta.fps
+        frames: list[np.ndarray] = []
+        cache: dict[Path, np.ndarray] = {}
+        for e in range(ds.num_episodes):
+            ch = eps[f"videos/{IMAGE_KEY}/chunk_index"][e]
+            fl = eps[f"videos/{IMAGE_KEY}/file_index"][e]
+            path = root / ds.meta.video_path.format(video_key=IMAGE_KEY, chunk_index=ch, file_index=fl)
+            if path not in cache:
+                with av.open(str(path)) as c:
+                    cache[path] = np.stack([f.to_ndarray(format="rgb24") for f in c.decode(video=0)])
+            start = int(round(eps[f"videos/{IMAGE_KEY}/from_timestamp"][e] * fps))
+            frames.append(cache[path][start:start + eps["length"][e]])
+        return torch.as_tensor(np.concatenate(frames)).permute(0, 3, 1, 2).contiguous()
+
+    def batch(self, idx: torch.Tensor):
+        img = self.images[idx].float() / 255.0 if self.images is not None else None
+        return self.state[idx], img, self.actions[idx], self.mask[idx]
+
+
+def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
+    return BCNetConfig(state_dim=data.state.shape[1], action_dim=data.action_dim, chunk=cfg.chunk,
+                       hidden=cfg.hidden, layers=cfg.layers,
+                       image_size=int(data.images.shape[-1]) if data.images is not None else None,
+                       n_action_steps=cfg.n_action_steps, state_mean=data.state_mean.tolist(),
+                       state_std=data.state_std.tolist(), action_mean=data.action_mean.tolist(),
+                       action_std=data.action_std.tolist())
+
+
+def train(cfg: BCConfig, resume: bool = False) -> dict:
+    """Train (or resume) a BC run; returns the final figures."""
+    if not cfg.dataset:
+        raise ValueError("bc needs --dataset DIR (a LeRobotDataset from `vitreo demos`)")
+    if cfg.steps < 1:
+        raise ValueError("--steps must be at least 1")
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    out = prepare_run_dir(cfg.out, resume, cfg)
+    data = InMemoryDemos(cfg.dataset, cfg.chunk)
+    seed_everything(cfg.seed)
+    net = BCNet(_net_config(cfg, data))
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    step = 0
+    if resume:
+        ck = latest_checkpoint(out, ("model.safetensors", "bc_config.json", "trainer.pt"))
+        try:
+            from safetensors.torch import load_file
+
+            net.load_state_dict(load_file(str(ck / "model.safetensors")))
+            state = torch.load(ck / "trainer.pt", weights_only=False)
+        except Exception as exc:  # noqa: BLE001
+            raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["generator"])
+        set_rng_state(state["rng"])
+        step = int(state["step"])
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)),
+                                              last_epoch=step - 1 if step > 0 else -1)
+    log = CsvLog(out / "log.csv", ["step", "loss", "lr", "samples_per_s", "data_wait_fraction"])
+
+    def write_ck(folder: Path) -> None:
+        save_bc(net, folder)
+        torch.save({"optimizer": opt.state_dict(), "generator": gen.get_state(), "rng": rng_state(),
+                    "step": step}, folder / "trainer.pt")
+
+    a_mean = torch.as_tensor(data.action_mean, dtype=torch.float32)
+    a_std = torch.as_tensor(data.action_std, dtype=torch.float32)
+    t_data = t_total = 0.0
+    samples = 0
+    loss_val = float("nan")
+    bar = tqdm(total=cfg.steps, initial=step, desc="train bc", unit="step", disable=not cfg.progress)
+    net.train()
+    while step < cfg.steps:
+        t0 = time.perf_counter()
+        idx = torch.randint(0, data.n, (cfg.batch_size,), generator=gen)
+        state, img, act, mask = data.batch(idx)
+        t1 = time.perf_counter()
+        target = (act - a_mean) / a_std
+        pred = net(state, img)
+        loss = (((pred - target) ** 2).mean(-1) * mask).sum() / mask.sum()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        step += 1
+        t2 = time.perf_counter()
+        t_data += t1 - t0
+        t_total += t2 - t0
+        samples += cfg.batch_size
+        loss_val = loss.item()
+        bar.update(1)
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            bar.set_postfix(loss=f"{loss_val:.4f}")
+            log.write(step=step, loss=loss_val, lr=sched.get_last_lr()[0], samples_per_s=samples / t_total,
+                      data_wait_fraction=t_data / t_total)
+        if step % cfg.save_every == 0 or step == cfg.steps:
+            save_checkpoint(out, step, write_ck)
+    bar.close()
+    log.close()
+    return {"run": str(out), "steps": step, "final_loss": loss_val, "samples_per_s": samples / max(t_total, 1e-9),
+            "data_wait_fraction": t_data / max(t_total, 1e-9), "episodes": data.episodes, "frames": data.n}

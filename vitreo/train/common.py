@@ -1,0 +1,116 @@
+"""What every training entry point shares: run folders, atomic checkpoints, RNG state, CSV logs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import shutil
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+LAST = "last"  # text file in checkpoints/ naming the newest complete checkpoint folder
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, incomplete or unreadable."""
+
+
+def prepare_run_dir(out: str | Path, resume: bool, config) -> Path:
+    """Create ``out`` for a new run (refusing to overwrite one) or check it for ``--resume``."""
+    out = Path(out)
+    if resume:
+        if not (out / "checkpoints" / LAST).is_file():
+            raise CheckpointError(f"--resume: {out} has no checkpoint to resume from (checkpoints/{LAST} missing)")
+        return out
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "config.json", {"kind": type(config).__name__, **asdict(config)})
+    return out
+
+
+def write_json(path: Path, obj) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2, default=str)
+    os.replace(tmp, path)
+
+
+def rng_state() -> dict:
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def set_rng_state(state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def save_checkpoint(run_dir: Path, step: int, write) -> Path:
+    """Write a checkpoint atomically: ``write(folder)`` fills a temporary folder, which is renamed into
+    place, and only then does ``checkpoints/last`` point at it. A kill at any moment leaves the previous
+    checkpoint as the latest one."""
+    ck = Path(run_dir) / "checkpoints"
+    ck.mkdir(parents=True, exist_ok=True)
+    name = f"step-{step:09d}"
+    tmp = Path(tempfile.mkdtemp(dir=ck, prefix=f".{name}."))
+    write(tmp)
+    final = ck / name
+    if final.exists():
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+    fd, tmpf = tempfile.mkstemp(dir=ck, prefix=".last.")
+    with os.fdopen(fd, "w") as f:
+        f.write(name)
+    os.replace(tmpf, ck / LAST)
+    return final
+
+
+def latest_checkpoint(run_dir: str | Path, required: tuple[str, ...] = ()) -> Path:
+    """The newest complete checkpoint folder of a run, or a clear :class:`CheckpointError`."""
+    run_dir = Path(run_dir)
+    ck = run_dir / "checkpoints"
+    last = ck / LAST
+    if not run_dir.exists():
+        raise CheckpointError(f"{run_dir} does not exist")
+    if not last.is_file():
+        raise CheckpointError(f"{run_dir} has no checkpoint (checkpoints/{LAST} is missing)")
+    folder = ck / last.read_text().strip()
+    if not folder.is_dir():
+        raise CheckpointError(f"checkpoints/{LAST} names {folder.name}, which does not exist")
+    for f in required:
+        if not (folder / f).is_file():
+            raise CheckpointError(f"checkpoint {folder} is incomplete: {f} is missing")
+    return folder
+
+
+class CsvLog:
+    """Append-only CSV log (``log.csv``) that survives resumes."""
+
+    def __init__(self, path: Path, fields: list[str]) -> None:
+        self.path, self.fields = Path(path), fields
+        new = not self.path.exists()
+        self._f = open(self.path, "a", newline="")
+        self._w = csv.DictWriter(self._f, fieldnames=fields)
+        if new:
+            self._w.writeheader()
+
+    def write(self, **row) -> None:
+        self._w.writerow({k: row.get(k, "") for k in self.fields})
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
