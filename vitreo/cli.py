@@ -82,6 +82,37 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    algo = args.algo
+    common = {"out": args.out, "seed": args.seed, "progress": True}
+    if algo == "bc":
+        from vitreo.train.bc import BCConfig, train
+
+        if not args.dataset:
+            raise ValueError("bc trains from demonstrations: pass --dataset DIR")
+        cfg = BCConfig(dataset=args.dataset, **common, **({"steps": args.steps} if args.steps else {}))
+        r = train(cfg, resume=args.resume)
+    elif algo in ("act", "diffusion"):
+        from vitreo.train.lerobot_train import LeRobotTrainConfig, train
+
+        if not args.dataset:
+            raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR")
+        cfg = LeRobotTrainConfig(policy=algo, dataset=args.dataset, **common,
+                                 **({"steps": args.steps} if args.steps else {}))
+        r = train(cfg, resume=args.resume)
+    else:
+        from vitreo.train.sb3 import SB3Config, train
+
+        if args.dataset:
+            raise ValueError(f"{algo} learns from the environment: pass --env ID, not --dataset")
+        cfg = SB3Config(algo=algo, env_id=args.env or DEFAULT_ENV, residual=args.residual,
+                        safety_filter=args.safety_filter, **common, **({"steps": args.steps} if args.steps else {}))
+        r = train(cfg, resume=args.resume)
+    for k, v in r.items():
+        print(f"{k}: {v}")
+    return 0
+
+
 def _cmd_envs(args: argparse.Namespace) -> int:
     from vitreo.envs import ENV_IDS
 
@@ -102,7 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="evaluate a policy on seeded episodes")
     e.add_argument("--env", default=DEFAULT_ENV, help="environment id (see `vitreo envs`)")
-    e.add_argument("--policy", default="analytic", help="'analytic' (the environment's expert)")
+    e.add_argument("--policy", default="analytic",
+                   help="'analytic' (the environment's expert), a `vitreo train` run folder or a LeRobot checkpoint")
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", default="outputs/eval")
@@ -137,6 +169,20 @@ def build_parser() -> argparse.ArgumentParser:
     chk = ds_sub.add_parser("check", help="verify a LeRobotDataset folder")
     chk.add_argument("dir")
     chk.set_defaults(func=_cmd_dataset)
+
+    t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env)")
+    t.add_argument("algo", choices=["bc", "act", "diffusion", "ppo", "sac"])
+    src = t.add_mutually_exclusive_group()
+    src.add_argument("--dataset", default=None, help="LeRobotDataset folder (bc, act, diffusion)")
+    src.add_argument("--env", default=None, help="environment id (ppo, sac)")
+    t.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
+    t.add_argument("--steps", type=int, default=None, help="training steps (env steps for ppo/sac)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    t.add_argument("--residual", action="store_true", help="ppo/sac: learn a residual on the analytic expert")
+    t.add_argument("--safety-filter", action="store_true",
+                   help="ppo/sac: project commands so the tool keeps the RCM and clears the retina")
+    t.set_defaults(func=_cmd_train)
 
     v = sub.add_parser("envs", help="list the registered environment ids")
     v.set_defaults(func=_cmd_envs)

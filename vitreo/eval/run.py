@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 import vitreo.envs as venvs
 from vitreo.eval.metrics import EpisodeRecord, summarize
-from vitreo.policies import make_policy
+from vitreo.policies import load_policy, make_policy
 
 
 @dataclass
@@ -55,9 +55,17 @@ def run(cfg: EvalConfig) -> dict:
     """Evaluate ``cfg.policy`` on ``cfg.episodes`` seeded episodes; return the metrics dictionary."""
     if cfg.episodes < 1:
         raise ValueError("episodes must be at least 1")
-    env = venvs.make(cfg.env_id, **cfg.env_kwargs)
+    if cfg.env_id not in venvs.ENV_IDS:
+        raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
+    policy, env_kwargs = None, dict(cfg.env_kwargs)
+    if cfg.policy != "analytic":
+        policy = load_policy(cfg.policy)
+        env_kwargs.setdefault("obs_mode", policy.obs_mode)
+    env = venvs.make(cfg.env_id, **env_kwargs)
+    if policy is not None and hasattr(policy, "wrap_env"):
+        env = policy.wrap_env(env)
     try:
-        policy = make_policy(cfg.policy, cfg.env_id, env)
+        policy = policy or make_policy(cfg.policy, cfg.env_id, env)
         records = []
         seeds = range(cfg.seed, cfg.seed + cfg.episodes)
         for s in tqdm(seeds, desc=f"eval {cfg.policy}", unit="ep", disable=not cfg.progress):

@@ -1,0 +1,119 @@
+"""Wrappers for learning under the RCM constraint: residual actions on top of the expert, and a safety
+filter that projects commands before they reach the robot."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+
+from vitreo.envs import iorbis_kinematics as kin
+
+RESIDUAL_SCALE = 0.3  # the learned residual spans ±30 % of full speed around the expert (chosen)
+# Safety margins (chosen): keep the predicted tip 0.3 mm inside the retina (the goal is 0.5 mm above it)
+# and at least 1 mm inside the trocar; allow at most 0.1 mm of predicted RCM error.
+RETINA_MARGIN_M = 0.3e-3
+MIN_DEPTH_M = 1.0e-3
+MAX_RCM_ERROR_M = 0.1e-3
+
+
+class ResidualWrapper(gym.Wrapper):
+    """The agent's action is added to the analytic expert's: ``a_robot = clip(a_expert + 0.3 * a)``."""
+
+    def __init__(self, env: gym.Env, scale: float = RESIDUAL_SCALE) -> None:
+        super().__init__(env)
+        from vitreo.policies import make_expert
+
+        self.expert = make_expert(env.unwrapped.spec.id if env.unwrapped.spec else "vitreo/RetinalReach-iORBIS-v0",
+                                  env)
+        self.scale = scale
+        self._obs = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.expert.reset(kwargs.get("seed"))
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        from vitreo.envs.common import check_action
+
+        a = check_action(action, self.action_space.shape)
+        total = np.clip(self.expert.act(self._obs) + self.scale * a, -1.0, 1.0).astype(np.float32)
+        obs, r, term, trunc, info = self.env.step(total)
+        self._obs = obs
+        info["residual_norm"] = float(np.linalg.norm(self.scale * a))
+        return obs, r, term, trunc, info
+
+
+class SafetyFilterWrapper(gym.Wrapper):
+    """Project each command so that, one control step ahead, the tool keeps the RCM at the trocar, stays
+    inside the eye and clear of the retina.
+
+    The prediction uses the robot's nominal kinematics: the joints move by ``a * vmax * dt``; the tip and
+    the tool axis follow from eqs. (2)-(4) of Chen et al. 2021. If the command would violate a limit, it
+    is scaled down to the largest safe fraction (bisection on ``[0, 1]``; zero velocity is safe from a safe
+    state). ``info`` reports ``safety_intervened`` and ``safety_correction`` (|a - a_safe|) every step;
+    :meth:`stats` sums them up.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if base.action_mode != "joint":
+            raise ValueError("the safety filter works on joint-velocity actions (action_mode='joint')")
+        self.base = base
+        self.steps = 0
+        self.interventions = 0
+        self.correction_sum = 0.0
+
+    def _safe(self, q: np.ndarray, a: np.ndarray) -> bool:
+        b = self.base
+        qn = q.copy()
+        qn[:4] += a * b.vmax * b.control_dt
+        tip = kin.tip_position(qn, kin.NO_ERRORS) + b.rcm_world - b.eye_center
+        tip_eye = tip @ b._eye_rot  # into the eye frame (eye rotation held over one step)
+        if math.sqrt(float(tip_eye @ tip_eye)) > b.eye.retina_radius_m - RETINA_MARGIN_M:
+            return False
+        trocar = b.data.site_xpos[b._trocar_site] - b.eye_center
+        u = kin.tool_axis(qn)
+        w = trocar - tip
+        depth = -float(w @ u)  # distance from the trocar down the shaft to the tip
+        if depth < MIN_DEPTH_M:
+            return False
+        perp = w + depth * u
+        return math.sqrt(float(perp @ perp)) <= MAX_RCM_ERROR_M
+
+    def filter(self, a: np.ndarray) -> np.ndarray:
+        q = self.base.data.qpos[self.base._jnt_qpos].copy()
+        if self._safe(q, a):
+            return a
+        lo, hi = 0.0, 1.0
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            if self._safe(q, mid * a):
+                lo = mid
+            else:
+                hi = mid
+        return lo * a
+
+    def step(self, action):
+        from vitreo.envs.common import check_action
+
+        a = check_action(action, self.action_space.shape)
+        safe = self.filter(a)
+        delta = float(np.linalg.norm(a - safe))
+        self.steps += 1
+        if delta > 0:
+            self.interventions += 1
+            self.correction_sum += delta
+        obs, r, term, trunc, info = self.env.step(safe.astype(np.float32))
+        info["safety_intervened"] = delta > 0
+        info["safety_correction"] = delta
+        return obs, r, term, trunc, info
+
+    def stats(self) -> dict:
+        return {"steps": self.steps, "interventions": self.interventions,
+                "intervention_rate": self.interventions / max(self.steps, 1),
+                "mean_correction": self.correction_sum / max(self.interventions, 1)}

@@ -1,0 +1,107 @@
+"""``vitreo train act|diffusion``: LeRobot's own training (``lerobot-train``) on a vitreo dataset.
+
+vitreo only supplies the dataset (local root, offline), the device and the step budget; the run folder
+is LeRobot's usual layout (``checkpoints/<step>/pretrained_model``, ``checkpoints/last``), plus
+``vitreo_config.json`` and a ``log.csv`` of the losses parsed from LeRobot's log lines.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from vitreo.train.common import CheckpointError, CsvLog, write_json
+
+POLICIES = ("act", "diffusion")
+_STEP_LINE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
+
+
+@dataclass
+class LeRobotTrainConfig:
+    policy: str = "act"
+    dataset: str = ""
+    out: str = "runs/act"
+    steps: int = 1000
+    seed: int = 0
+    batch_size: int = 8
+    save_every: int = 500
+    progress: bool = True
+
+
+def _parse_step(tok: str) -> int:
+    tok = tok.upper()
+    mult = {"K": 1_000, "M": 1_000_000}.get(tok[-1:], 1)
+    return int(float(tok[:-1] if mult > 1 else tok) * mult)
+
+
+def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
+    exe = str(Path(sys.executable).with_name("lerobot-train"))
+    if resume:
+        cfg_path = Path(cfg.out) / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        return [exe, f"--config_path={cfg_path}", "--resume=true", f"--steps={cfg.steps}"]
+    from vitreo.datasets.store import read_sidecar
+
+    repo_id = read_sidecar(Path(cfg.dataset)).get("repo_id", f"local/{Path(cfg.dataset).name}")
+    cmd = [exe, f"--dataset.repo_id={repo_id}", f"--dataset.root={Path(cfg.dataset).resolve()}",
+           f"--policy.type={cfg.policy}", "--policy.device=cpu", "--policy.push_to_hub=false",
+           f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}", f"--output_dir={Path(cfg.out).resolve()}",
+           f"--save_freq={cfg.save_every}", "--env_eval_freq=0", "--log_freq=10", "--wandb.enable=false",
+           "--num_workers=0", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
+    info = Path(cfg.dataset) / "meta" / "info.json"
+    if info.is_file() and '"video"' in info.read_text():
+        # offline: ImageNet weights cannot be downloaded; the ResNet backbone trains from scratch
+        cmd.append("--policy.pretrained_backbone_weights=null")
+    return cmd
+
+
+def train(cfg: LeRobotTrainConfig, resume: bool = False) -> dict:
+    if cfg.policy not in POLICIES:
+        raise ValueError(f"unknown LeRobot policy {cfg.policy!r}; use one of {POLICIES}")
+    out = Path(cfg.out)
+    if resume:
+        if not (out / "checkpoints" / "last" / "pretrained_model" / "train_config.json").is_file():
+            raise CheckpointError(f"--resume: {out} has no LeRobot checkpoint (checkpoints/last/pretrained_model)")
+    else:
+        if not cfg.dataset or not (Path(cfg.dataset) / "meta" / "info.json").is_file():
+            raise ValueError(f"{cfg.policy} needs --dataset DIR, a LeRobotDataset (got {cfg.dataset!r})")
+        if out.exists() and any(out.iterdir()):
+            raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        if out.exists():
+            out.rmdir()  # LeRobot creates its output folder itself
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = lerobot_train_command(cfg, resume)
+    env = dict(os.environ, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, bufsize=1)
+    tail: list[str] = []
+    log = None
+    pending: list[dict] = []  # LeRobot creates the run folder at its first checkpoint; rows wait for it
+    last_loss = float("nan")
+    for line in proc.stdout:
+        tail = (tail + [line])[-60:]
+        if cfg.progress:
+            sys.stderr.write(line)
+        m = _STEP_LINE.search(line)
+        if m:
+            last_loss = float(m.group(2))
+            pending.append({"step": _parse_step(m.group(1)), "loss": last_loss})
+        if pending and (log is not None or out.is_dir()):
+            log = log or CsvLog(out / "log.csv", ["step", "loss"])
+            for row in pending:
+                log.write(**row)
+            pending.clear()
+    rc = proc.wait()
+    if pending and out.is_dir():
+        log = log or CsvLog(out / "log.csv", ["step", "loss"])
+        for row in pending:
+            log.write(**row)
+    if log is not None:
+        log.close()
+    if rc != 0:
+        raise RuntimeError(f"lerobot-train failed (exit {rc}); its last lines:\n{''.join(tail[-25:])}")
+    write_json(out / "vitreo_config.json", {"kind": "LeRobotTrainConfig", **asdict(cfg)})
+    return {"run": str(out), "steps": cfg.steps, "final_loss": last_loss,
+            "checkpoint": str(out / "checkpoints" / "last" / "pretrained_model")}

@@ -1,0 +1,228 @@
+"""``vitreo train ppo|sac``: stable-baselines3 on a vitreo environment.
+
+Observations are normalized by ``VecNormalize`` (its statistics are checkpointed); rewards are the
+environment's own, unscaled. ``--residual`` makes the agent add to the analytic expert's action;
+``--safety-filter`` projects every command so the tool keeps the RCM and stays clear of the retina, and
+the run reports how often and how much it intervened.
+"""
+
+from __future__ import annotations
+
+import pickle
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import vitreo.envs as venvs
+from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, prepare_run_dir, rng_state,
+                                 save_checkpoint, seed_everything, set_rng_state, write_json)
+
+ALGOS = ("ppo", "sac")
+
+
+@dataclass
+class SB3Config:
+    algo: str = "ppo"
+    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
+    out: str = "runs/ppo"
+    steps: int = 50_000
+    seed: int = 0
+    n_envs: int = 4
+    residual: bool = False
+    safety_filter: bool = False
+    save_every: int = 10_000
+    max_episode_steps: int = 400
+    progress: bool = True
+
+
+def make_env_fn(cfg: SB3Config, rank: int):
+    def thunk():
+        from stable_baselines3.common.monitor import Monitor
+
+        from vitreo.policies.wrappers import ResidualWrapper, SafetyFilterWrapper
+
+        env = venvs.make(cfg.env_id, max_episode_steps=cfg.max_episode_steps)
+        if cfg.safety_filter:
+            env = SafetyFilterWrapper(env)
+        if cfg.residual:
+            env = ResidualWrapper(env)
+        env = Monitor(env, info_keywords=("is_success",))
+        env.reset(seed=cfg.seed + rank)
+        return env
+
+    return thunk
+
+
+def make_vec_env(cfg: SB3Config):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return DummyVecEnv([make_env_fn(cfg, i) for i in range(cfg.n_envs)])
+
+
+def _new_model(cfg: SB3Config, venv):
+    from stable_baselines3 import PPO, SAC
+
+    if cfg.algo == "ppo":
+        # 256 steps x n_envs per rollout, 4 epochs of minibatches of 256: a fast-updating setting for
+        # short CPU budgets (chosen)
+        return PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=4, learning_rate=3e-4, gamma=0.99,
+                   gae_lambda=0.95, ent_coef=0.0, seed=cfg.seed, verbose=0, device="cpu")
+    return SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000, learning_rate=3e-4,
+               train_freq=1, gradient_steps=1, gamma=0.99, seed=cfg.seed, verbose=0, device="cpu")
+
+
+def _load_model(cfg: SB3Config, folder: Path, venv):
+    from stable_baselines3 import PPO, SAC
+
+    cls = PPO if cfg.algo == "ppo" else SAC
+    try:
+        model = cls.load(folder / "model.zip", env=venv, device="cpu")
+        if cfg.algo == "sac":
+            model.load_replay_buffer(folder / "replay_buffer.pkl")
+    except Exception as exc:  # noqa: BLE001
+        raise CheckpointError(f"checkpoint {folder} is unreadable: {type(exc).__name__}: {exc}") from exc
+    return model
+
+
+def train(cfg: SB3Config, resume: bool = False) -> dict:
+    if cfg.algo not in ALGOS:
+        raise ValueError(f"unknown SB3 algorithm {cfg.algo!r}; use one of {ALGOS}")
+    if cfg.env_id not in venvs.ENV_IDS:
+        raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
+    if cfg.steps < 1:
+        raise ValueError("--steps must be at least 1")
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    out = prepare_run_dir(cfg.out, resume, cfg)
+    seed_everything(cfg.seed)
+    venv = make_vec_env(cfg)
+    if resume:
+        ck = latest_checkpoint(out, ("model.zip", "vecnormalize.pkl", "trainer.pt"))
+        try:
+            venv = VecNormalize.load(str(ck / "vecnormalize.pkl"), venv)
+            state = torch.load(ck / "trainer.pt", weights_only=False)
+        except Exception as exc:  # noqa: BLE001
+            raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
+        model = _load_model(cfg, ck, venv)
+        set_rng_state(state["rng"])
+        counters = state["counters"]
+    else:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0)
+        model = _new_model(cfg, venv)
+        counters = {"interventions": 0, "filtered_steps": 0, "correction_sum": 0.0}
+    log = CsvLog(out / "log.csv", ["step", "episodes", "mean_return", "success_rate", "intervention_rate",
+                                   "steps_per_s"])
+
+    def write_ck(folder: Path) -> None:
+        model.save(folder / "model.zip")
+        venv.save(str(folder / "vecnormalize.pkl"))
+        if cfg.algo == "sac":
+            model.save_replay_buffer(folder / "replay_buffer.pkl")
+        torch.save({"rng": rng_state(), "counters": dict(counters), "step": model.num_timesteps},
+                   folder / "trainer.pt")
+
+    bar = tqdm(total=cfg.steps, initial=model.num_timesteps, desc=f"train {cfg.algo}", unit="step",
+               disable=not cfg.progress)
+    t0 = time.perf_counter()
+    start_steps = model.num_timesteps
+    next_save = (model.num_timesteps // cfg.save_every + 1) * cfg.save_every
+
+    class Progress(BaseCallback):
+        def _on_step(self) -> bool:
+            nonlocal next_save
+            bar.update(self.training_env.num_envs)
+            for info in self.locals.get("infos", []):
+                if "safety_intervened" in info:
+                    counters["filtered_steps"] += 1
+                    counters["interventions"] += int(info["safety_intervened"])
+                    counters["correction_sum"] += float(info["safety_correction"])
+            if self.num_timesteps >= next_save:
+                next_save += cfg.save_every
+                _log_row()
+                save_checkpoint(out, self.num_timesteps, write_ck)
+            return True
+
+    def _log_row() -> None:
+        buf = list(model.ep_info_buffer)
+        rets = [e["r"] for e in buf]
+        succ = [float(e.get("is_success", 0.0)) for e in buf]
+        rate = counters["interventions"] / max(counters["filtered_steps"], 1)
+        log.write(step=model.num_timesteps, episodes=len(buf), mean_return=np.mean(rets) if rets else "",
+                  success_rate=np.mean(succ) if succ else "", intervention_rate=rate if cfg.safety_filter else "",
+                  steps_per_s=(model.num_timesteps - start_steps) / max(time.perf_counter() - t0, 1e-9))
+        if rets:
+            bar.set_postfix(ret=f"{np.mean(rets):.1f}", succ=f"{np.mean(succ):.2f}")
+
+    if not resume:
+        save_checkpoint(out, 0, write_ck)  # the initial policy, for before/after comparisons
+    remaining = cfg.steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=Progress(), reset_num_timesteps=False, progress_bar=False)
+    _log_row()
+    save_checkpoint(out, model.num_timesteps, write_ck)
+    bar.close()
+    log.close()
+    venv.close()
+    result = {"run": str(out), "steps": int(model.num_timesteps),
+              "steps_per_s": (model.num_timesteps - start_steps) / max(time.perf_counter() - t0, 1e-9)}
+    if cfg.safety_filter:
+        result["safety_filter"] = {
+            "steps": counters["filtered_steps"], "interventions": counters["interventions"],
+            "intervention_rate": counters["interventions"] / max(counters["filtered_steps"], 1),
+            "mean_correction": counters["correction_sum"] / max(counters["interventions"], 1)}
+        write_json(out / "safety_filter.json", result["safety_filter"])
+    return result
+
+
+class SB3Policy:
+    """A trained SB3 run as a vitreo policy: observation normalization as in training, deterministic."""
+
+    def __init__(self, model, obs_rms, clip_obs: float, epsilon: float, cfg: SB3Config) -> None:
+        self.model, self.obs_rms, self.clip_obs, self.epsilon, self.cfg = model, obs_rms, clip_obs, epsilon, cfg
+        self.name = cfg.algo
+        self._expert = None
+        self._filter = None
+
+    @classmethod
+    def load(cls, run_dir: str | Path, checkpoint: str | Path | None = None) -> "SB3Policy":
+        import json
+
+        from stable_baselines3 import PPO, SAC
+
+        run_dir = Path(run_dir)
+        cfgd = json.loads((run_dir / "config.json").read_text())
+        cfgd.pop("kind", None)
+        cfg = SB3Config(**cfgd)
+        ck = Path(checkpoint) if checkpoint else latest_checkpoint(run_dir, ("model.zip", "vecnormalize.pkl"))
+        try:
+            model = (PPO if cfg.algo == "ppo" else SAC).load(ck / "model.zip", device="cpu")
+            with open(ck / "vecnormalize.pkl", "rb") as f:
+                vn = pickle.load(f)
+        except Exception as exc:  # noqa: BLE001
+            raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
+        return cls(model, vn.obs_rms, vn.clip_obs, vn.epsilon, cfg)
+
+    def wrap_env(self, env: gym.Env) -> gym.Env:
+        """The wrappers the policy was trained with (residual / safety filter), around an evaluation env."""
+        from vitreo.policies.wrappers import ResidualWrapper, SafetyFilterWrapper
+
+        if self.cfg.safety_filter:
+            env = SafetyFilterWrapper(env)
+        if self.cfg.residual:
+            env = ResidualWrapper(env)
+        return env
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, observation) -> np.ndarray:
+        obs = np.clip((np.asarray(observation) - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
+                      -self.clip_obs, self.clip_obs)
+        a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
+        return np.asarray(a, dtype=np.float32)
