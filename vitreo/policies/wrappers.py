@@ -51,7 +51,7 @@ class SafetyFilterWrapper(gym.Wrapper):
     """Project each command so that, one control step ahead, the tool keeps the RCM at the trocar, stays
     inside the eye and clear of the retina.
 
-    The prediction uses the robot's nominal kinematics: the joints move by ``a * vmax * dt``; the tip and
+    The prediction uses the robot's nominal kinematics: the servo set-points move by ``a * vmax * dt``; the tip and
     the tool axis follow from eqs. (2)-(4) of Chen et al. 2021. If the command would violate a limit, it
     is scaled down to the largest safe fraction (bisection on ``[0, 1]``; zero velocity is safe from a safe
     state). ``info`` reports ``safety_intervened`` and ``safety_correction`` (|a - a_safe|) every step;
@@ -86,7 +86,9 @@ class SafetyFilterWrapper(gym.Wrapper):
         return math.sqrt(float(perp @ perp)) <= MAX_RCM_ERROR_M
 
     def filter(self, a: np.ndarray) -> np.ndarray:
-        q = self.base.data.qpos[self.base._jnt_qpos].copy()
+        # predict from the servo set-points (the integrated commands), which the joints follow with a lag:
+        # predicting from the measured joints would miss the motion still to come
+        q = self.base.data.act[:4].copy()
         if self._safe(q, a):
             return a
         lo, hi = 0.0, 1.0

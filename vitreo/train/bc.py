@@ -122,6 +122,8 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     step = 0
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)))  # cosine decay to 0
     if resume:
         ck = latest_checkpoint(out, ("model.safetensors", "bc_config.json", "trainer.pt"))
         try:
@@ -132,17 +134,16 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         except Exception as exc:  # noqa: BLE001
             raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
         opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
         gen.set_state(state["generator"])
         set_rng_state(state["rng"])
         step = int(state["step"])
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)),
-                                              last_epoch=step - 1 if step > 0 else -1)
     log = CsvLog(out / "log.csv", ["step", "loss", "lr", "samples_per_s", "data_wait_fraction"])
 
     def write_ck(folder: Path) -> None:
         save_bc(net, folder)
-        torch.save({"optimizer": opt.state_dict(), "generator": gen.get_state(), "rng": rng_state(),
-                    "step": step}, folder / "trainer.pt")
+        torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
+                    "rng": rng_state(), "step": step}, folder / "trainer.pt")
 
     a_mean = torch.as_tensor(data.action_mean, dtype=torch.float32)
     a_std = torch.as_tensor(data.action_std, dtype=torch.float32)

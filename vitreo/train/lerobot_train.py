@@ -49,7 +49,7 @@ def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
     cmd = [exe, f"--dataset.repo_id={repo_id}", f"--dataset.root={Path(cfg.dataset).resolve()}",
            f"--policy.type={cfg.policy}", "--policy.device=cpu", "--policy.push_to_hub=false",
            f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}", f"--output_dir={Path(cfg.out).resolve()}",
-           f"--save_freq={cfg.save_every}", "--env_eval_freq=0", "--log_freq=10", "--wandb.enable=false",
+           f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={max(1, min(10, cfg.steps))}", "--wandb.enable=false",
            "--num_workers=0", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
     info = Path(cfg.dataset) / "meta" / "info.json"
     if info.is_file() and '"video"' in info.read_text():

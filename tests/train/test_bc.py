@@ -1,0 +1,109 @@
+"""Behaviour cloning learns the reach task and its runs save, load and resume exactly."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import vitreo  # noqa: F401
+from vitreo.eval.metrics import summarize
+from vitreo.eval.run import rollout
+from vitreo.policies import load_policy
+from vitreo.policies.bc import BCPolicy, load_bc
+from vitreo.train.bc import BCConfig, train
+from vitreo.train.common import CheckpointError, latest_checkpoint
+
+ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
+
+
+@pytest.fixture(scope="module")
+def bc_run(demos50, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bc") / "run"
+    r = train(BCConfig(dataset=str(demos50), out=str(out), steps=3000, progress=False))
+    return out, r
+
+
+def test_bc_on_50_demos_reaches_80_percent(bc_run):
+    out, r = bc_run
+    assert r["episodes"] == 50 and r["data_wait_fraction"] < 0.1
+    policy = load_policy(str(out))
+    env = gym.make(ENV_ID)
+    s = summarize([rollout(env, policy, 10_000 + i) for i in range(50)])  # seeds unseen in the demos
+    assert s["success_rate"] >= 0.8, s
+    assert (out / "log.csv").read_text().count("\n") >= 30
+    assert (out / "config.json").is_file()
+
+
+def test_bc_save_load_same_actions(bc_run):
+    out, _ = bc_run
+    ck = latest_checkpoint(out)
+    a, b = BCPolicy.load(ck), BCPolicy.load(ck)
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=3)
+    for _ in range(20):
+        x, y = a.act(obs), b.act(obs)
+        np.testing.assert_array_equal(x, y)
+        obs, *_ = env.step(x)
+
+
+def test_bc_resume_is_exact(demos_small, tmp_path):
+    full = train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "full"), steps=60, save_every=30,
+                          progress=False))
+    assert full["steps"] == 60
+    # an interruption right after the step-30 checkpoint: the same run folder without its step-60 checkpoint
+    part = tmp_path / "part"
+    shutil.copytree(tmp_path / "full", part)
+    shutil.rmtree(part / "checkpoints" / "step-000000060")
+    (part / "checkpoints" / "last").write_text("step-000000030")
+    r = train(BCConfig(dataset=str(demos_small), out=str(part), steps=60, save_every=30, progress=False), resume=True)
+    assert r["steps"] == 60
+    w_full = load_bc(latest_checkpoint(tmp_path / "full")).state_dict()
+    w_part = load_bc(latest_checkpoint(part)).state_dict()
+    for k in w_full:
+        torch.testing.assert_close(w_full[k], w_part[k], rtol=0, atol=0)
+
+
+def test_bc_errors_are_clear(demos_small, tmp_path):
+    with pytest.raises(ValueError, match="not a LeRobotDataset"):
+        train(BCConfig(dataset=str(tmp_path), out=str(tmp_path / "x"), steps=5, progress=False))
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "none"), steps=5, progress=False), resume=True)
+    out = tmp_path / "run"
+    train(BCConfig(dataset=str(demos_small), out=str(out), steps=5, save_every=5, progress=False))
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(BCConfig(dataset=str(demos_small), out=str(out), steps=5, progress=False))
+    model = latest_checkpoint(out) / "model.safetensors"
+    model.write_bytes(model.read_bytes()[:100])  # corrupt
+    with pytest.raises(ValueError, match="unreadable"):
+        load_policy(str(out))
+
+
+@pytest.mark.slow
+def test_killed_bc_run_resumes_from_its_last_checkpoint(demos_small, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "vitreo.cli", "train", "bc", "--dataset", str(demos_small), "--out", str(out),
+           "--steps", "100000"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=dict(os.environ, HF_HUB_OFFLINE="1"))
+    t0 = time.time()
+    while not (out / "checkpoints" / "last").exists():
+        assert time.time() - t0 < 300 and proc.poll() is None
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    ck = latest_checkpoint(out, ("model.safetensors", "trainer.pt"))
+    step = int(ck.name.split("-")[1])
+    assert step >= 1000
+    r = subprocess.run([sys.executable, "-m", "vitreo.cli", "train", "bc", "--dataset", str(demos_small), "--out",
+                        str(out), "--steps", str(step + 200), "--resume"], capture_output=True, text=True,
+                       env=dict(os.environ, HF_HUB_OFFLINE="1"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert latest_checkpoint(out).name == f"step-{step + 200:09d}"

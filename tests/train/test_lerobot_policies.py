@@ -1,0 +1,41 @@
+"""`vitreo train act|diffusion` run LeRobot's training; the checkpoints load and act in the env."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import vitreo  # noqa: F401
+from vitreo.eval.run import rollout
+from vitreo.policies import load_policy
+from vitreo.train.lerobot_train import LeRobotTrainConfig, train
+
+ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["act", "diffusion"])
+def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
+    out = tmp_path / policy
+    r = train(LeRobotTrainConfig(policy=policy, dataset=str(demos_small), out=str(out), steps=4, save_every=2,
+                                 batch_size=4, progress=False))
+    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    assert (out / "log.csv").is_file() and (out / "vitreo_config.json").is_file()
+    assert np.isfinite(r["final_loss"])
+    env = gym.make(ENV_ID, max_episode_steps=12)
+    pol = load_policy(str(out))
+    rec = rollout(env, pol, 0)  # acts in the env: valid actions every step
+    assert rec.steps >= 1
+    # save -> load -> same actions (Diffusion samples noise: same torch seed, same actions)
+    obs, _ = env.reset(seed=2)
+    outs = []
+    for _ in range(2):
+        p = load_policy(str(out))
+        p.reset()
+        torch.manual_seed(0)
+        outs.append(p.act(obs))
+    np.testing.assert_allclose(outs[0], outs[1], atol=1e-6)
+    # resume continues LeRobot's run to the new step budget
+    train(LeRobotTrainConfig(policy=policy, dataset=str(demos_small), out=str(out), steps=6, save_every=2,
+                             batch_size=4, progress=False), resume=True)
+    assert (out / "checkpoints" / "000006").is_dir()

@@ -1,0 +1,98 @@
+"""stable-baselines3 PPO / SAC on the reach task: learning, wrappers, save/load and resume."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import vitreo  # noqa: F401
+from vitreo.eval.metrics import summarize
+from vitreo.eval.run import rollout
+from vitreo.policies import make_expert
+from vitreo.policies.wrappers import ResidualWrapper, SafetyFilterWrapper
+from vitreo.train.common import latest_checkpoint
+from vitreo.train.sb3 import SB3Config, SB3Policy, train
+
+ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
+PPO_MARGIN = 15.0  # return improvement over the initial policy required after 30k steps (stated margin)
+
+
+def mean_return(policy, seeds):
+    env = policy.wrap_env(gym.make(ENV_ID))
+    return summarize([rollout(env, policy, s) for s in seeds])["mean_return"]
+
+
+@pytest.mark.slow
+def test_ppo_improves_the_return_within_a_short_budget(tmp_path):
+    out = tmp_path / "ppo"
+    train(SB3Config(algo="ppo", out=str(out), steps=30_000, save_every=15_000, progress=False))
+    seeds = range(500, 510)
+    initial = mean_return(SB3Policy.load(out, out / "checkpoints" / "step-000000000"), seeds)
+    final = mean_return(SB3Policy.load(out), seeds)
+    assert final >= initial + PPO_MARGIN, (initial, final)
+
+
+def test_sac_checkpoint_resume_restores_buffer_normalization_and_step(tmp_path):
+    from stable_baselines3 import SAC
+
+    out = tmp_path / "sac"
+    cfg = SB3Config(algo="sac", out=str(out), steps=1200, save_every=1200, n_envs=2, progress=False)
+    train(cfg)
+    ck = latest_checkpoint(out)
+    assert ck.name == "step-000001200"
+    m = SAC.load(ck / "model.zip")
+    m.load_replay_buffer(ck / "replay_buffer.pkl")
+    assert m.replay_buffer.size() * 2 == 1200  # 2 envs: 600 slots of 2 transitions
+    r = train(SB3Config(algo="sac", out=str(out), steps=1600, save_every=1200, n_envs=2, progress=False), resume=True)
+    assert r["steps"] == 1600
+    m2 = SAC.load(latest_checkpoint(out) / "model.zip")
+    m2.load_replay_buffer(latest_checkpoint(out) / "replay_buffer.pkl")
+    assert m2.replay_buffer.size() * 2 == 1600  # the buffer carried over and grew
+    # Adam's step count carried over: one gradient step per vector step after learning_starts=1000, i.e.
+    # (1200-1000)/2 = 100 before the resume and 300 after it (only 200 were taken since the resume)
+    st = m2.policy.actor.optimizer.state_dict()["state"]
+    assert int(next(iter(st.values()))["step"]) == 300
+    rows = (out / "log.csv").read_text().strip().splitlines()
+    assert rows[-1].startswith("1600,")
+
+
+def test_sb3_save_load_same_actions(tmp_path):
+    out = tmp_path / "ppo_small"
+    train(SB3Config(algo="ppo", out=str(out), steps=1024, save_every=1024, n_envs=2, progress=False))
+    a, b = SB3Policy.load(out), SB3Policy.load(out)
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=1)
+    for _ in range(10):
+        x, y = a.act(obs), b.act(obs)
+        np.testing.assert_array_equal(x, y)
+        obs, *_ = env.step(x)
+
+
+def test_safety_filter_keeps_the_tool_off_the_retina():
+    env = SafetyFilterWrapper(gym.make(ENV_ID))
+    env.reset(seed=0)
+    for _ in range(300):  # full-speed insertion: unfiltered this hits the retina in under 3 s
+        _, _, term, trunc, info = env.step(np.array([0.0, 0.0, -1.0, 0.0]))
+        assert info.get("fault") is None
+        if term or trunc:
+            break
+    s = env.stats()
+    assert s["interventions"] > 0 and 0 < s["intervention_rate"] <= 1 and s["mean_correction"] > 0
+    assert info["tip_radius_mm"] < env.unwrapped.eye.retina_radius_m * 1e3
+    # and pulling out: the filter keeps the tip inside the trocar
+    env.reset(seed=0)
+    for _ in range(150):
+        _, _, term, _, info = env.step(np.array([0.0, 0.0, 1.0, 0.0]))
+        assert info.get("fault") is None
+    assert info["trocar_depth_mm"] >= 0.9
+
+
+def test_residual_with_zero_action_is_the_expert():
+    env = ResidualWrapper(gym.make(ENV_ID))
+    zero = type("Zero", (), {"reset": lambda self, seed=None: None, "act": lambda self, o: np.zeros(4)})()
+    s = summarize([rollout(env, zero, i) for i in range(5)])
+    assert s["success_rate"] == 1.0
+    plain = gym.make(ENV_ID)
+    exp = summarize([rollout(plain, make_expert(ENV_ID, plain), i) for i in range(5)])
+    assert s["mean_return"] == pytest.approx(exp["mean_return"])
+    torch.manual_seed(0)
