@@ -48,6 +48,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             bench.write_json(r, args.json)
             print(f"wrote {args.json}")
         return 0
+    if args.what == "train":
+        r = bench.run_train(bench.BenchTrainConfig(env_id=args.env))
+        print(bench.format_train(r))
+        if args.json:
+            bench.write_json(r, args.json)
+            print(f"wrote {args.json}")
+        return 0
     raise ValueError(f"unknown benchmark {args.what!r}")
 
 
@@ -143,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
-    b.add_argument("what", choices=["env", "demos"])
+    b.add_argument("what", choices=["env", "demos", "train"])
     b.add_argument("--env", default=DEFAULT_ENV)
     b.add_argument("--steps", type=int, default=4000, help="control steps to time")
     b.add_argument("--episodes", type=int, default=100, help="demos: episodes of the 1- vs 2-worker runs")

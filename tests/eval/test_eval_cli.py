@@ -73,3 +73,18 @@ def test_bench_env_json(tmp_path, capsys):
     assert r["env_over_raw"] == pytest.approx(r["env_physics_steps_per_s"] / r["raw_mj_step_steps_per_s"])
     assert r["expert_act_ms"]["p99"] >= r["expert_act_ms"]["p50"] > 0
     assert "ratio env / raw" in capsys.readouterr().out
+
+
+def test_bench_demos_and_train_report_their_figures():
+    from vitreo.eval.bench import BenchDemosConfig, BenchTrainConfig, format_demos, format_train, run_demos, run_train
+
+    d = run_demos(BenchDemosConfig(rollout_episodes=2, state_episodes=2, pixel_episodes=1, speedup_episodes=4))
+    for k in ("rollout_frames_per_s", "written_state_frames_per_s", "written_video_frames_per_s"):
+        assert d[k] > 0
+    assert d["speedup_2_over_1"] == pytest.approx(d["workers_1_seconds"] / d["workers_2_seconds"])
+    assert d["rollout_frames_per_s"] > d["written_state_frames_per_s"] > d["written_video_frames_per_s"]
+    assert "speed-up" in format_demos(d)
+    t = run_train(BenchTrainConfig(demo_episodes=2, bc_steps=20, ppo_steps=512))
+    assert t["bc_samples_per_s"] > 0 and 0 <= t["bc_data_wait_fraction"] <= 1
+    assert t["ppo_ratio"] == pytest.approx(t["ppo_steps_per_s_ours"] / t["ppo_steps_per_s_reacher_v5"])
+    assert "Reacher-v5" in format_train(t)

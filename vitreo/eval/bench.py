@@ -196,3 +196,98 @@ def format_demos(r: dict) -> str:
         f"  {r['config']['speedup_episodes']} episodes, 1 worker / 2 workers : {r['workers_1_seconds']:.1f} s / "
         f"{r['workers_2_seconds']:.1f} s -> speed-up {r['speedup_2_over_1']:.2f} (goal >= {r['speedup_goal']})",
     ])
+
+
+# ----------------------------------------------------------------------------------------------- train
+GOAL_BC_DATA_WAIT = 0.1  # issue #4: fraction of BC step time spent waiting for data
+GOAL_PPO_RATIO = 0.8  # issue #4: SB3 PPO steps/s on our reach task / on gymnasium's Reacher-v5
+
+
+@dataclass
+class BenchTrainConfig:
+    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
+    demo_episodes: int = 20
+    bc_steps: int = 1000
+    ppo_steps: int = 16_384
+    seed: int = 0
+
+
+def _ppo_steps_per_s(env_fns, steps: int, seed: int) -> float:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from vitreo.train.sb3 import _new_model, SB3Config
+
+    venv = VecNormalize(DummyVecEnv(env_fns), norm_obs=True, norm_reward=False, clip_obs=10.0)
+    model = _new_model(SB3Config(algo="ppo", seed=seed), venv)
+    assert isinstance(model, PPO)
+    model.learn(total_timesteps=2048)  # warm-up
+    t = time.perf_counter()
+    model.learn(total_timesteps=steps, reset_num_timesteps=False)
+    n = steps
+    dt = time.perf_counter() - t
+    venv.close()
+    return n / dt
+
+
+def run_train(cfg: BenchTrainConfig) -> dict:
+    """BC throughput and data-wait share; PPO steps/s on our task vs Reacher-v5 with the same settings."""
+    import shutil
+    import tempfile
+
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+
+    from vitreo.datasets.demos import DemosConfig
+    from vitreo.datasets.demos import run as run_demos_job
+    from vitreo.train.bc import BCConfig
+    from vitreo.train.bc import train as train_bc
+    from vitreo.train.sb3 import SB3Config, make_env_fn
+
+    tmp = Path(tempfile.mkdtemp(prefix="vitreo-bench-train-"))
+    try:
+        run_demos_job(DemosConfig(env_id=cfg.env_id, episodes=cfg.demo_episodes, root=str(tmp / "demos"),
+                                  workers=2, seed=cfg.seed, progress=False))
+        bc = train_bc(BCConfig(dataset=str(tmp / "demos"), out=str(tmp / "bc"), steps=cfg.bc_steps,
+                               save_every=cfg.bc_steps, progress=False))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    sb3cfg = SB3Config(algo="ppo", env_id=cfg.env_id, seed=cfg.seed)
+    ours = _ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed)
+
+    def reacher(i):
+        def thunk():
+            env = Monitor(gym.make("Reacher-v5"))
+            env.reset(seed=cfg.seed + i)
+            return env
+        return thunk
+
+    theirs = _ppo_steps_per_s([reacher(i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed)
+    r = {
+        "bench": "train",
+        "env_id": cfg.env_id,
+        "config": asdict(cfg),
+        "bc_samples_per_s": bc["samples_per_s"],
+        "bc_data_wait_fraction": bc["data_wait_fraction"],
+        "bc_data_wait_goal": GOAL_BC_DATA_WAIT,
+        "ppo_steps_per_s_ours": ours,
+        "ppo_steps_per_s_reacher_v5": theirs,
+        "ppo_ratio": ours / theirs,
+        "ppo_ratio_goal": GOAL_PPO_RATIO,
+        "ppo_settings": f"PPO MlpPolicy, {sb3cfg.n_envs} envs (DummyVecEnv + VecNormalize), n_steps 256, "
+                        "batch 256, 4 epochs, CPU",
+    }
+    r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO)
+    return r
+
+
+def format_train(r: dict) -> str:
+    return "\n".join([
+        f"vitreo bench train — {r['env_id']}",
+        f"  BC samples/s                    : {r['bc_samples_per_s']:,.0f}",
+        f"  BC share of step time on data   : {r['bc_data_wait_fraction']:.3f}   (goal <= {r['bc_data_wait_goal']})",
+        f"  SB3 PPO steps/s, ours / Reacher-v5 : {r['ppo_steps_per_s_ours']:,.0f} / "
+        f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f}   (goal >= {r['ppo_ratio_goal']})",
+        f"  ({r['ppo_settings']})",
+        f"  goals met                       : {'yes' if r['goals_met'] else 'NO'}",
+    ])
