@@ -25,12 +25,8 @@ def train(dataset, policy, out, extra=()):
     return ckpt
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("policy", ["act", "diffusion"])
-def test_lerobot_trains_on_the_state_dataset(policy, state_dataset, tmp_path):
-    train(state_dataset, policy, tmp_path / policy)
-
-
+# State-only datasets are trained by `vitreo train act|diffusion` (tests/train/test_lerobot_policies.py),
+# which runs this same lerobot-train; here LeRobot is driven directly, on the video dataset.
 @pytest.mark.slow
 @pytest.mark.parametrize("policy", ["act", "diffusion"])
 def test_lerobot_trains_on_the_pixels_dataset(policy, pixels_dataset, tmp_path):

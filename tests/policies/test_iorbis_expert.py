@@ -58,5 +58,5 @@ def test_expert_works_from_pixel_observations():
 
 def test_unknown_policy_is_a_clear_error():
     env = gym.make(ENV_ID)
-    with pytest.raises(ValueError, match="unknown policy"):
+    with pytest.raises(ValueError, match="neither .analytic. nor an existing run folder"):
         make_policy("runs/none", ENV_ID, env)
