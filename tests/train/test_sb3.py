@@ -54,6 +54,14 @@ def test_sac_checkpoint_resume_restores_buffer_normalization_and_step(tmp_path):
     assert int(next(iter(st.values()))["step"]) == 300
     rows = (out / "log.csv").read_text().strip().splitlines()
     assert rows[-1].startswith("1600,")
+    # save -> load -> same actions
+    a, b = SB3Policy.load(out), SB3Policy.load(out)
+    obs, _ = gym.make(ENV_ID).reset(seed=4)
+    np.testing.assert_array_equal(a.act(obs), b.act(obs))
+    # a corrupt checkpoint is a clear error
+    (latest_checkpoint(out) / "model.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="unreadable"):
+        SB3Policy.load(out)
 
 
 def test_sb3_save_load_same_actions(tmp_path):
