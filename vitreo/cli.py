@@ -9,23 +9,44 @@ DEFAULT_ENV = "vitreo/RetinalReach-iORBIS-v0"
 
 
 def _cmd_quickstart(args: argparse.Namespace) -> int:
-    from vitreo.eval.run import EvalConfig, run
+    """The whole loop on built-in defaults: expert demos -> BC -> evaluation against the analytic baseline."""
+    from pathlib import Path
 
-    print(f"vitreo quickstart: the analytic iORBIS expert on {args.episodes} seeded retinal targets "
-          f"({DEFAULT_ENV})")
-    m = run(EvalConfig(env_id=DEFAULT_ENV, policy="analytic", episodes=args.episodes, seed=args.seed,
-                       out=args.out))
-    print(open(f"{args.out}/report.md").read())
-    print(f"wrote {args.out}/metrics.json and {args.out}/report.md")
-    return 0 if m["success_rate"] > 0 else 1
+    from vitreo.datasets.demos import DemosConfig
+    from vitreo.datasets.demos import run as run_demos
+    from vitreo.eval.run import EvalConfig
+    from vitreo.eval.run import run as run_eval
+    from vitreo.train.bc import BCConfig
+    from vitreo.train.bc import train as train_bc
+
+    out = Path(args.out)
+    print(f"vitreo quickstart -> {out}/  ({DEFAULT_ENV})")
+    print(f"[1/3] {args.episodes} analytic-expert demonstrations -> {out}/demos (LeRobotDataset)")
+    run_demos(DemosConfig(env_id=DEFAULT_ENV, episodes=args.episodes, root=str(out / "demos"), workers=2,
+                          seed=args.seed))
+    bc_dir = out / "bc"
+    print(f"[2/3] behaviour cloning, {args.bc_steps} steps -> {bc_dir}")
+    if (bc_dir / "checkpoints" / "last").exists():
+        print("      (already trained; delete the folder to train again)")
+    else:
+        train_bc(BCConfig(dataset=str(out / "demos"), out=str(bc_dir), steps=args.bc_steps, seed=args.seed,
+                          save_every=args.bc_steps))
+    print(f"[3/3] BC vs the analytic baseline on the grid of visible retinal targets -> {out}/eval")
+    m = run_eval(EvalConfig(env_id=DEFAULT_ENV, policy=str(bc_dir), baseline="analytic", targets="grid",
+                            seed=args.seed, out=str(out / "eval"), workers=2))
+    print(open(out / "eval" / "report.md").read())
+    print(f"outputs: dataset {out}/demos, BC run {bc_dir}, metrics {out}/eval/metrics.json, "
+          f"report {out}/eval/report.md, coverage map {out}/eval/coverage_map.png")
+    return 0 if m["baseline_summary"]["success_rate"] > 0 else 1
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from vitreo.eval.run import EvalConfig, run
 
     kwargs = {"action_mode": args.action_mode} if args.action_mode else {}
-    run(EvalConfig(env_id=args.env, policy=args.policy, episodes=args.episodes, seed=args.seed, out=args.out,
-                   env_kwargs=kwargs))
+    baseline = args.baseline if args.baseline != "none" else None
+    run(EvalConfig(env_id=args.env, policy=args.policy, baseline=baseline, episodes=args.episodes, seed=args.seed,
+                   targets=args.targets, out=args.out, env_kwargs=kwargs, workers=args.workers))
     print(open(f"{args.out}/report.md").read())
     print(f"wrote {args.out}/metrics.json and {args.out}/report.md")
     return 0
@@ -133,7 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quickstart", help="run the built-in demo on its defaults")
-    q.add_argument("--episodes", type=int, default=10)
+    q.add_argument("--episodes", type=int, default=30, help="expert demonstrations to record")
+    q.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning training steps")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--out", default="outputs/quickstart")
     q.set_defaults(func=_cmd_quickstart)
@@ -142,7 +164,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--env", default=DEFAULT_ENV, help="environment id (see `vitreo envs`)")
     e.add_argument("--policy", default="analytic",
                    help="'analytic' (the environment's expert), a `vitreo train` run folder or a LeRobot checkpoint")
-    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--baseline", default="none", choices=["analytic", "none"],
+                   help="also evaluate the analytic expert on the same seeds and targets")
+    e.add_argument("--targets", choices=["random", "grid"], default="random",
+                   help="random: seeded targets; grid: the fixed grid of visible retinal points (coverage)")
+    e.add_argument("--workers", type=int, default=1, help="worker processes")
+    e.add_argument("--episodes", type=int, default=50, help="episodes (random targets)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", default="outputs/eval")
     e.add_argument("--action-mode", choices=["joint", "tip"], default=None,

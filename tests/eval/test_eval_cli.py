@@ -58,11 +58,31 @@ def test_unknown_env_is_a_clear_cli_error(tmp_path, capsys):
 
 
 def test_console_script_quickstart(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "vitreo.cli", "quickstart", "--episodes", "3", "--out",
-                        str(tmp_path / "qs")], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert "success rate" in r.stdout
-    assert (tmp_path / "qs" / "metrics.json").exists()
+    r = subprocess.run([sys.executable, "-m", "vitreo.cli", "quickstart", "--episodes", "3", "--bc-steps", "50",
+                        "--out", str(tmp_path / "qs")], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "success rate" in r.stdout and "coverage" in r.stdout
+    for f in ("demos/meta/info.json", "bc/checkpoints/last", "eval/metrics.json", "eval/report.md",
+              "eval/coverage_map.png"):
+        assert (tmp_path / "qs" / f).exists(), f
+
+
+def test_eval_against_the_baseline_on_the_grid(tmp_path):
+    from vitreo.eval.run import EvalConfig, run
+
+    m = run(EvalConfig(policy="analytic", baseline="analytic", targets="grid", out=str(tmp_path / "g"), workers=2,
+                       progress=False))
+    assert m["episodes"] > 300 and m["coverage"] == 1.0 and m["coverage_vs_baseline"] == 1.0
+    assert m["per_episode"] == m["baseline_per_episode"]  # identical seeds and targets, deterministic
+    assert set(m["rcm_share_over_mm"]) == {"0.1", "0.5"}
+    m1 = run(EvalConfig(policy="analytic", episodes=6, out=str(tmp_path / "w1"), workers=1, progress=False))
+    m2 = run(EvalConfig(policy="analytic", episodes=6, out=str(tmp_path / "w2"), workers=2, progress=False))
+    assert m1["per_episode"] == m2["per_episode"]  # workers do not change results
+    assert m1["coverage"] is None  # coverage is defined on the grid
+    png = (tmp_path / "g" / "coverage_map.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    report = (tmp_path / "g" / "report.md").read_text()
+    assert "| metric | analytic | analytic |" in report
 
 
 def test_bench_env_json(tmp_path, capsys):

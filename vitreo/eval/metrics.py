@@ -9,6 +9,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 Z_95 = 1.959963984540054  # two-sided 95% normal quantile
+COVERAGE_RCM_LIMIT_MM = 0.5  # a target counts as reached only if the RCM error stayed <= 0.5 mm (issue #5)
+RCM_SHARE_THRESHOLDS_MM = (0.1, 0.5)
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -47,11 +49,19 @@ class EpisodeRecord:
     target_eye_mm: list[float] | None = None
 
     def add_step(self, info: dict, reward: float) -> None:
+        """Record a step. The RCM error is kept for the steps the tool is inside the eye."""
         self.steps += 1
         self.ret += float(reward)
-        self.rcm_error_mm.append(float(info["rcm_error_mm"]))
+        if not info.get("trocar_depth_mm", 1.0) <= 0.0:
+            self.rcm_error_mm.append(float(info["rcm_error_mm"]))
         self.scleral_force_mN.append(float(info["scleral_force_mN"]))
         self.tip_error_mm.append(float(info["tip_error_mm"]))
+
+    @property
+    def reached(self) -> bool:
+        """Counts for coverage: success, no fault, RCM error <= 0.5 mm throughout."""
+        rcm = [x for x in self.rcm_error_mm if math.isfinite(x)]
+        return self.success and self.fault is None and (max(rcm) if rcm else 0.0) <= COVERAGE_RCM_LIMIT_MM
 
     def finish(self, info: dict, control_dt: float) -> None:
         self.success = bool(info.get("is_success", False))
@@ -68,6 +78,7 @@ class EpisodeRecord:
         d["rcm_error_mm"] = stats(self.rcm_error_mm)
         d["scleral_force_mN"] = stats(self.scleral_force_mN)
         d["return"] = d.pop("ret")
+        d["reached"] = self.reached
         return d
 
 
@@ -88,6 +99,9 @@ def summarize(episodes: list[EpisodeRecord]) -> dict:
         "rcm_error_mm": stats(rcm),
         "scleral_force_mN": stats(force),
         "time_to_target_s": stats(ttt),
+        "rcm_share_over_mm": {f"{t:g}": (float(np.mean([x > t for x in rcm])) if rcm else float("nan"))
+                              for t in RCM_SHARE_THRESHOLDS_MM},
+        "reached": int(sum(e.reached for e in episodes)),
         "faults": dict(sorted(faults.items())),
         "fault_rate": sum(faults.values()) / n if n else float("nan"),
         "mean_return": float(np.mean([e.ret for e in episodes])) if n else float("nan"),

@@ -1,4 +1,14 @@
-"""``vitreo eval``: run a policy on seeded episodes and write ``metrics.json`` and ``report.md``."""
+"""``vitreo eval``: a policy and the analytic baseline on the same seeds and the same retinal targets.
+
+Writes ``metrics.json`` (summary and per episode, for policy and baseline), ``report.md`` (the side-by-
+side table, also printed), ``config.json`` and, with ``--targets grid``, ``coverage_map.png``.
+
+Targets: ``random`` draws each episode's target from its seed (the environment's own sampling);
+``grid`` runs one episode per point of the environment's fixed grid of visible retinal points, so that
+``coverage`` — the fraction of the grid the policy reaches (success, no fault, RCM error <= 0.5 mm
+throughout) — is comparable across policies. Episodes run in worker processes; every episode's seed and
+target are fixed by its index, so results do not depend on the number of workers.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +19,7 @@ import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 import vitreo.envs as venvs
@@ -22,10 +33,13 @@ class EvalConfig:
 
     env_id: str = "vitreo/RetinalReach-iORBIS-v0"
     policy: str = "analytic"
+    baseline: str | None = None  # e.g. "analytic": evaluated on the same seeds and targets
     episodes: int = 50
     seed: int = 0
+    targets: str = "random"  # "random" | "grid"
     out: str = "outputs/eval"
     env_kwargs: dict = field(default_factory=dict)
+    workers: int = 1
     progress: bool = True
 
 
@@ -44,66 +58,147 @@ def rollout(env, policy, seed: int, options: dict | None = None) -> EpisodeRecor
     return rec
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def _atomic_write(path: Path, text: str | bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
+    with os.fdopen(fd, "wb" if isinstance(text, bytes) else "w") as f:
         f.write(text)
     os.replace(tmp, path)
 
 
-def run(cfg: EvalConfig) -> dict:
-    """Evaluate ``cfg.policy`` on ``cfg.episodes`` seeded episodes; return the metrics dictionary."""
-    if cfg.episodes < 1:
-        raise ValueError("episodes must be at least 1")
-    if cfg.env_id not in venvs.ENV_IDS:
-        raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
+def episode_plan(cfg: EvalConfig) -> list[tuple[int, dict | None]]:
+    """(seed, reset options) of every episode: identical for the policy and the baseline."""
+    if cfg.targets == "random":
+        return [(cfg.seed + i, None) for i in range(cfg.episodes)]
+    if cfg.targets == "grid":
+        env = venvs.make(cfg.env_id)
+        from vitreo.envs.eye import visible_target_grid
+
+        grid = visible_target_grid(env.unwrapped.eye)
+        env.close()
+        return [(cfg.seed + i, {"target": p.tolist()}) for i, p in enumerate(grid)]
+    raise ValueError(f"--targets must be 'random' or 'grid', got {cfg.targets!r}")
+
+
+def _make(cfg: EvalConfig, spec: str):
+    """Environment and policy for ``spec`` (the environment is made to suit the policy)."""
     policy, env_kwargs = None, dict(cfg.env_kwargs)
-    if cfg.policy != "analytic":
-        policy = load_policy(cfg.policy)
+    if spec != "analytic":
+        policy = load_policy(spec)
         env_kwargs.setdefault("obs_mode", policy.obs_mode)
     env = venvs.make(cfg.env_id, **env_kwargs)
     if policy is not None and hasattr(policy, "wrap_env"):
         env = policy.wrap_env(env)
+    return env, policy or make_policy(spec, cfg.env_id, env)
+
+
+def _run_chunk(args) -> list[EpisodeRecord]:
+    cfg, spec, plan = args
+    import torch
+
+    torch.set_num_threads(1)
+    env, policy = _make(cfg, spec)
     try:
-        policy = policy or make_policy(cfg.policy, cfg.env_id, env)
-        records = []
-        seeds = range(cfg.seed, cfg.seed + cfg.episodes)
-        for s in tqdm(seeds, desc=f"eval {cfg.policy}", unit="ep", disable=not cfg.progress):
-            records.append(rollout(env, policy, s))
+        return [rollout(env, policy, seed, opts) for seed, opts in plan]
     finally:
         env.close()
-    metrics = {"env_id": cfg.env_id, "policy": cfg.policy, "seed": cfg.seed, **summarize(records),
-               "per_episode": [r.summary() for r in records]}
+
+
+def evaluate(cfg: EvalConfig, spec: str, plan: list, desc: str) -> list[EpisodeRecord]:
+    """Run ``plan`` with the policy ``spec``, in ``cfg.workers`` processes; records in plan order."""
+    workers = max(1, min(cfg.workers, len(plan)))
+    if workers == 1:
+        env, policy = _make(cfg, spec)
+        try:
+            return [rollout(env, policy, s, o) for s, o in tqdm(plan, desc=desc, unit="ep", disable=not cfg.progress)]
+        finally:
+            env.close()
+    import multiprocessing as mp
+
+    size = math.ceil(len(plan) / (4 * workers))
+    chunks = [plan[i:i + size] for i in range(0, len(plan), size)]
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    out: list[EpisodeRecord] = []
+    with ctx.Pool(workers) as pool, tqdm(total=len(plan), desc=desc, unit="ep", disable=not cfg.progress) as bar:
+        for recs in pool.imap(_run_chunk, [(cfg, spec, c) for c in chunks]):
+            out.extend(recs)
+            bar.update(len(recs))
+    return out
+
+
+def run(cfg: EvalConfig) -> dict:
+    """Evaluate ``cfg.policy`` (and ``cfg.baseline``) and write the outputs; return the metrics."""
+    if cfg.episodes < 1:
+        raise ValueError("episodes must be at least 1")
+    if cfg.env_id not in venvs.ENV_IDS:
+        raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
+    if cfg.baseline not in (None, "analytic"):
+        raise ValueError(f"--baseline must be 'analytic' (or omitted), got {cfg.baseline!r}")
+    if cfg.policy != "analytic":
+        load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
+    plan = episode_plan(cfg)
+    recs = evaluate(cfg, cfg.policy, plan, f"eval {cfg.policy}")
+    base = evaluate(cfg, cfg.baseline, plan, f"eval {cfg.baseline}") if cfg.baseline else None
+    grid = cfg.targets == "grid"
+    summ = summarize(recs)
+    metrics = {"env_id": cfg.env_id, "policy": cfg.policy, "baseline": cfg.baseline, "targets": cfg.targets,
+               "seed": cfg.seed, **summ}
+    metrics["coverage"] = summ["reached"] / len(recs) if grid else None
+    if base is not None:
+        bsum = summarize(base)
+        metrics["baseline_summary"] = bsum
+        bcov = bsum["reached"] / len(base) if grid else None
+        metrics["baseline_summary"]["coverage"] = bcov
+        metrics["coverage_vs_baseline"] = (metrics["coverage"] / bcov) if grid and bcov else None
+    else:
+        metrics["coverage_vs_baseline"] = None
+    metrics["per_episode"] = [r.summary() for r in recs]
+    if base is not None:
+        metrics["baseline_per_episode"] = [r.summary() for r in base]
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     _atomic_write(out / "config.json", json.dumps(asdict(cfg), indent=2))
     _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, allow_nan=True))
-    report = render_report(metrics)
-    _atomic_write(out / "report.md", report)
+    _atomic_write(out / "report.md", render_report(metrics))
+    if grid:
+        from vitreo.eval.coverage_map import coverage_map_png
+
+        env = venvs.make(cfg.env_id)
+        _atomic_write(out / "coverage_map.png", coverage_map_png(env.unwrapped.eye, recs, base))
+        env.close()
     return metrics
 
 
-def _fmt(x: float, digits: int = 4) -> str:
+def _fmt(x, digits: int = 4) -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
-def render_report(m: dict) -> str:
-    """The Markdown report: one table of the summary metrics."""
+def _rows(m: dict) -> list[tuple[str, str]]:
     lo, hi = m["success_ci95"]
-    rows = [
-        ("episodes", str(m["episodes"])),
-        ("success rate (95% Wilson CI)", f"{m['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]"),
-    ]
-    for key, label in (("tip_error_mm", "final tip error [mm]"), ("rcm_error_mm", "RCM error [mm]"),
+    rows = [("episodes", str(m["episodes"])),
+            ("success rate (95% Wilson CI)", f"{m['success_rate']:.3f} [{lo:.3f}, {hi:.3f}]")]
+    for key, label in (("tip_error_mm", "final tip error [mm]"), ("rcm_error_mm", "RCM error, tool inside [mm]"),
                        ("scleral_force_mN", "scleral force [mN]"), ("time_to_target_s", "time to target [s]")):
         s = m[key]
         rows.append((f"{label} mean / p95 / max", f"{_fmt(s['mean'])} / {_fmt(s['p95'])} / {_fmt(s['max'])}"))
-    faults = ", ".join(f"{k}: {v}" for k, v in m["faults"].items()) or "none"
-    rows.append(("faults", faults))
+    share = m["rcm_share_over_mm"]
+    rows.append(("share of steps with RCM error > 0.1 / > 0.5 mm", f"{_fmt(share['0.1'])} / {_fmt(share['0.5'])}"))
+    rows.append(("faults", ", ".join(f"{k}: {v}" for k, v in m["faults"].items()) or "none"))
+    rows.append(("coverage", _fmt(m.get("coverage"), 3)))
     rows.append(("mean return", _fmt(m["mean_return"], 2)))
-    width = max(len(r[0]) for r in rows)
-    lines = [f"# Evaluation: `{m['policy']}` on `{m['env_id']}`", "",
-             f"Seeds {m['seed']} to {m['seed'] + m['episodes'] - 1}.", "",
-             f"| {'metric'.ljust(width)} | value |", f"|{'-' * (width + 2)}|-------|"]
-    lines += [f"| {k.ljust(width)} | {v} |" for k, v in rows]
+    return rows
+
+
+def render_report(m: dict) -> str:
+    """The Markdown report: the policy's metrics, side by side with the baseline's when there is one."""
+    pol = _rows(m)
+    head = [f"# Evaluation: `{m['policy']}` on `{m['env_id']}`", "",
+            f"{m['episodes']} episodes, {m['targets']} targets, seeds from {m['seed']}."]
+    if m.get("baseline_summary"):
+        base = _rows({**m["baseline_summary"]})
+        head.append(f"Baseline: `{m['baseline']}` on the same seeds and targets. "
+                    f"Coverage vs baseline: {_fmt(m.get('coverage_vs_baseline'), 3)}.")
+        lines = head + ["", f"| metric | {m['policy']} | {m['baseline']} |", "|---|---|---|"]
+        lines += [f"| {k} | {v} | {b} |" for (k, v), (_, b) in zip(pol, base)]
+    else:
+        lines = head + ["", "| metric | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in pol]
     return "\n".join(lines) + "\n"
