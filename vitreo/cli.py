@@ -46,7 +46,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     kwargs = {"action_mode": args.action_mode} if args.action_mode else {}
     baseline = args.baseline if args.baseline != "none" else None
     run(EvalConfig(env_id=args.env, policy=args.policy, baseline=baseline, episodes=args.episodes, seed=args.seed,
-                   targets=args.targets, out=args.out, env_kwargs=kwargs, workers=args.workers))
+                   targets=args.targets, out=args.out, env_kwargs=kwargs, workers=args.workers, rerun=args.rerun,
+                   rerun_episodes=args.rerun_episodes))
+    if args.rerun:
+        print(f"wrote the rerun dashboard {args.rerun} (open it with `vitreo view {args.rerun}`)")
     print(open(f"{args.out}/report.md").read())
     print(f"wrote {args.out}/metrics.json and {args.out}/report.md")
     return 0
@@ -141,6 +144,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    if not Path(args.file).is_file():
+        raise FileNotFoundError(f"no such recording: {args.file}")
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    cmd = [exe, args.file] + (["--web-viewer", "--bind", "127.0.0.1"] if args.web else [])
+    print("running:", " ".join(cmd))
+    return subprocess.call(cmd)
+
+
 def _cmd_envs(args: argparse.Namespace) -> int:
     from vitreo.envs import ENV_IDS
 
@@ -169,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--targets", choices=["random", "grid"], default="random",
                    help="random: seeded targets; grid: the fixed grid of visible retinal points (coverage)")
     e.add_argument("--workers", type=int, default=1, help="worker processes")
+    e.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a rerun dashboard of the episodes")
+    e.add_argument("--rerun-episodes", type=int, default=20, help="episodes per policy in the dashboard")
     e.add_argument("--episodes", type=int, default=50, help="episodes (random targets)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", default="outputs/eval")
@@ -217,6 +235,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--safety-filter", action="store_true",
                    help="ppo/sac: project commands so the tool keeps the RCM and clears the retina")
     t.set_defaults(func=_cmd_train)
+
+    vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")
+    vw.add_argument("file")
+    vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
+    vw.set_defaults(func=_cmd_view)
 
     v = sub.add_parser("envs", help="list the registered environment ids")
     v.set_defaults(func=_cmd_envs)

@@ -1,6 +1,7 @@
 """`vitreo eval`, `vitreo quickstart` and `vitreo bench env` from the command line."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -108,3 +109,28 @@ def test_bench_demos_and_train_report_their_figures():
     assert t["bc_samples_per_s"] > 0 and 0 <= t["bc_data_wait_fraction"] <= 1
     assert t["ppo_ratio"] == pytest.approx(t["ppo_steps_per_s_ours"] / t["ppo_steps_per_s_reacher_v5"])
     assert "Reacher-v5" in format_train(t)
+
+
+def test_rerun_dashboard_verifies_and_has_the_documented_entities(tmp_path):
+    from pathlib import Path
+
+    from vitreo.eval.dashboard import entity_paths
+    from vitreo.eval.run import EvalConfig, run
+
+    rrd = tmp_path / "run.rrd"
+    run(EvalConfig(policy="analytic", baseline="analytic", episodes=2, out=str(tmp_path / "e"), rerun=str(rrd),
+                   env_kwargs={"obs_mode": "pixels", "image_size": 32}, progress=False))
+    rerun = str(Path(sys.executable).with_name("rerun"))
+    env = dict(os.environ, RERUN_ANALYTICS="false")
+    v = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120, env=env)
+    assert v.returncode == 0, v.stderr[-2000:]
+    assert "verified without error" in v.stdout + v.stderr
+    p = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120, env=env)
+    for role in ("policy", "baseline"):
+        for path in entity_paths(role) + [f"/{role}/microscope", f"/{role}/actions/a0"]:
+            assert path in p.stdout, path
+
+
+def test_view_needs_an_existing_recording(tmp_path, capsys):
+    assert main(["view", str(tmp_path / "missing.rrd")]) == 2
+    assert "no such recording" in capsys.readouterr().err

@@ -47,6 +47,7 @@ class EpisodeRecord:
     tip_error_mm: list[float] = field(default_factory=list)
     ret: float = 0.0
     target_eye_mm: list[float] | None = None
+    trace: dict | None = field(default=None, repr=False, compare=False)  # per-step data for dashboards
 
     def add_step(self, info: dict, reward: float) -> None:
         """Record a step. The RCM error is kept for the steps the tool is inside the eye."""
@@ -73,7 +74,7 @@ class EpisodeRecord:
     def summary(self) -> dict:
         """The per-episode entry of ``metrics.json``."""
         d = asdict(self)
-        for k in ("rcm_error_mm", "scleral_force_mN", "tip_error_mm"):
+        for k in ("rcm_error_mm", "scleral_force_mN", "tip_error_mm", "trace"):
             d.pop(k)
         d["rcm_error_mm"] = stats(self.rcm_error_mm)
         d["scleral_force_mN"] = stats(self.scleral_force_mN)

@@ -41,20 +41,43 @@ class EvalConfig:
     env_kwargs: dict = field(default_factory=dict)
     workers: int = 1
     progress: bool = True
+    rerun: str | None = None  # write a rerun recording (.rrd) of the first `rerun_episodes` episodes
+    rerun_episodes: int = 20
 
 
-def rollout(env, policy, seed: int, options: dict | None = None) -> EpisodeRecord:
-    """Run one episode to its end and record it."""
+def _trace_step(trace: dict, base, obs, action, info, reward) -> None:
+    trace["tip_mm"].append((base._tip_eye * 1e3).tolist())
+    axis = base.data.xmat[base._tool_body][2::3] @ base._eye_rot  # shaft direction in the eye frame
+    trace["axis"].append(axis.tolist())
+    trace["action"].append(np.asarray(action, dtype=float).tolist())
+    for k in ("rcm_error_mm", "tip_error_mm", "scleral_force_mN"):
+        trace[k].append(float(info[k]))
+    trace["reward"].append(float(reward))
+    if isinstance(obs, dict):
+        trace.setdefault("image", []).append(obs["pixels"])
+
+
+def rollout(env, policy, seed: int, options: dict | None = None, trace: bool = False) -> EpisodeRecord:
+    """Run one episode to its end and record it (with per-step traces for dashboards if ``trace``)."""
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(seed)
-    rec = EpisodeRecord(seed=seed, target_eye_mm=[round(x * 1e3, 4) for x in env.unwrapped.target_eye])
-    control_dt = env.unwrapped.control_dt
+    base = env.unwrapped
+    rec = EpisodeRecord(seed=seed, target_eye_mm=[round(x * 1e3, 4) for x in base.target_eye])
+    tr = {k: [] for k in ("tip_mm", "axis", "action", "rcm_error_mm", "tip_error_mm", "scleral_force_mN",
+                          "reward")} if trace else None
+    control_dt = base.control_dt
     while True:
-        obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+        action = policy.act(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
         rec.add_step(info, reward)
+        if tr is not None:
+            _trace_step(tr, base, obs, action, info, reward)
         if terminated or truncated:
             break
     rec.finish(info, control_dt)
+    if tr is not None:
+        tr["target_mm"] = rec.target_eye_mm
+        rec.trace = tr
     return rec
 
 
@@ -98,18 +121,21 @@ def _run_chunk(args) -> list[EpisodeRecord]:
     torch.set_num_threads(1)
     env, policy = _make(cfg, spec)
     try:
-        return [rollout(env, policy, seed, opts) for seed, opts in plan]
+        return [rollout(env, policy, seed, opts, trace=tr) for seed, opts, tr in plan]
     finally:
         env.close()
 
 
 def evaluate(cfg: EvalConfig, spec: str, plan: list, desc: str) -> list[EpisodeRecord]:
     """Run ``plan`` with the policy ``spec``, in ``cfg.workers`` processes; records in plan order."""
+    n_trace = cfg.rerun_episodes if cfg.rerun else 0
+    plan = [(s, o, i < n_trace) for i, (s, o) in enumerate(plan)]
     workers = max(1, min(cfg.workers, len(plan)))
     if workers == 1:
         env, policy = _make(cfg, spec)
         try:
-            return [rollout(env, policy, s, o) for s, o in tqdm(plan, desc=desc, unit="ep", disable=not cfg.progress)]
+            return [rollout(env, policy, s, o, trace=t)
+                    for s, o, t in tqdm(plan, desc=desc, unit="ep", disable=not cfg.progress)]
         finally:
             env.close()
     import multiprocessing as mp
@@ -159,13 +185,39 @@ def run(cfg: EvalConfig) -> dict:
     _atomic_write(out / "config.json", json.dumps(asdict(cfg), indent=2))
     _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, allow_nan=True))
     _atomic_write(out / "report.md", render_report(metrics))
+    env = venvs.make(cfg.env_id)
+    eye = env.unwrapped.eye
+    env.close()
     if grid:
         from vitreo.eval.coverage_map import coverage_map_png
 
-        env = venvs.make(cfg.env_id)
-        _atomic_write(out / "coverage_map.png", coverage_map_png(env.unwrapped.eye, recs, base))
-        env.close()
+        _atomic_write(out / "coverage_map.png", coverage_map_png(eye, recs, base))
+    if cfg.rerun:
+        write_dashboard(cfg, eye, plan, recs, base)
     return metrics
+
+
+def write_dashboard(cfg: EvalConfig, eye, plan, recs, base) -> Path:
+    """The rerun recording of the traced episodes, policy and baseline side by side."""
+    from vitreo.eval.dashboard import Recorder
+
+    grid = None
+    if cfg.targets == "grid":
+        grid = np.array([o["target"] for _, o in plan]) * 1e3
+    else:
+        from vitreo.envs.eye import visible_target_grid
+
+        grid = visible_target_grid(eye) * 1e3
+    roles = {"policy": recs, **({"baseline": base} if base is not None else {})}
+    rec = Recorder(cfg.rerun, eye, grid, list(roles))
+    for role, rs in roles.items():
+        for i, r in enumerate(rs):
+            if getattr(r, "trace", None) is not None:
+                rec.episode(role, i, r.trace, r.summary())
+        if cfg.targets == "grid":
+            rec.colour_grid(role, [r.reached for r in rs])
+    rec.close()
+    return Path(cfg.rerun)
 
 
 def _fmt(x, digits: int = 4) -> str:
