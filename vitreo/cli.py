@@ -152,7 +152,11 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if not Path(args.file).is_file():
         raise FileNotFoundError(f"no such recording: {args.file}")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    cmd = [exe, args.file] + (["--web-viewer", "--bind", "127.0.0.1"] if args.web else [])
+    if args.web:
+        # serve the web viewer and the recording on localhost; the URL to open is printed by rerun
+        cmd = [exe, args.file, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port)]
+    else:
+        cmd = [exe, args.file]
     print("running:", " ".join(cmd))
     return subprocess.call(cmd)
 
@@ -239,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")
     vw.add_argument("file")
     vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
+    vw.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
     vw.set_defaults(func=_cmd_view)
 
     v = sub.add_parser("envs", help="list the registered environment ids")
