@@ -293,7 +293,7 @@ def _run_parallel(cfg: DemosConfig, root: Path, missing: list[int], bar) -> bool
     cfg_dict["progress"] = False
     interrupted = False
     if cfg.backend == "ray":
-        interrupted = _run_ray(cfg, cfg_dict, shard_roots, parts, bar)
+        interrupted = _run_ray(cfg, cfg_dict, root, shard_roots, parts, bar)
     else:
         import multiprocessing as mp
 
@@ -341,7 +341,8 @@ def _drain(queue, bar, timeout: float) -> None:
         pass
 
 
-def _run_ray(cfg: DemosConfig, cfg_dict: dict, shard_roots: list[str], parts: list[list[int]], bar) -> bool:
+def _run_ray(cfg: DemosConfig, cfg_dict: dict, root: Path, shard_roots: list[str], parts: list[list[int]],
+             bar) -> bool:
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - ray is a dependency
@@ -372,5 +373,5 @@ def _run_ray(cfg: DemosConfig, cfg_dict: dict, shard_roots: list[str], parts: li
     finally:
         if started:
             ray.shutdown()
-        merge_shards(Path(shard_roots[0]).parent / Path(cfg.root).resolve().name, cfg.resolved_repo_id())
+        merge_shards(root, cfg.resolved_repo_id())
     return interrupted
