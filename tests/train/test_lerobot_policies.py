@@ -35,27 +35,27 @@ def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
         torch.manual_seed(0)
         outs.append(p.act(obs))
     np.testing.assert_allclose(outs[0], outs[1], atol=1e-6)
+    if policy != "act":
+        return  # the LeRobot-side checks below are the same for both policies; ACT is the cheaper one
+    _lerobot_eval(out, tmp_path)
     # resume continues LeRobot's run to the new step budget
     train(LeRobotTrainConfig(policy=policy, dataset=str(demos_small), out=str(out), steps=6, save_every=2,
                              batch_size=4, progress=False), resume=True)
     assert (out / "checkpoints" / "000006").is_dir()
 
 
-@pytest.mark.slow
-def test_lerobot_eval_runs_a_vitreo_trained_act_policy_on_a_vitreo_env(demos_small, tmp_path):
-    """LeRobot's own evaluation script, through the `vitreo` EnvConfig (plugin lerobot_env_vitreo)."""
+def _lerobot_eval(run_dir, tmp_path):
+    """LeRobot's own evaluation script runs the checkpoint on a vitreo env (EnvConfig type `vitreo`, from
+    the plugin lerobot_env_vitreo)."""
     import json
     import os
     import subprocess
     import sys
     from pathlib import Path
 
-    out = tmp_path / "act"
-    train(LeRobotTrainConfig(policy="act", dataset=str(demos_small), out=str(out), steps=2, save_every=2,
-                             batch_size=4, progress=False))
     exe = str(Path(sys.executable).with_name("lerobot-eval"))
-    r = subprocess.run([exe, f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}", "--env.type=vitreo",
-                        "--env.episode_length=10", "--eval.n_episodes=2", "--eval.batch_size=1",
+    r = subprocess.run([exe, f"--policy.path={run_dir / 'checkpoints' / 'last' / 'pretrained_model'}",
+                        "--env.type=vitreo", "--env.episode_length=10", "--eval.n_episodes=2", "--eval.batch_size=1",
                         "--policy.device=cpu", f"--output_dir={tmp_path / 'lerobot_eval'}"],
                        capture_output=True, text=True, timeout=600, env=dict(os.environ, HF_HUB_OFFLINE="1"))
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]

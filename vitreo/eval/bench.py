@@ -209,10 +209,11 @@ class BenchTrainConfig:
     demo_episodes: int = 20
     bc_steps: int = 1000
     ppo_steps: int = 16_384
+    ppo_warmup: int = 2048
     seed: int = 0
 
 
-def _ppo_steps_per_s(env_fns, steps: int, seed: int) -> float:
+def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -221,7 +222,7 @@ def _ppo_steps_per_s(env_fns, steps: int, seed: int) -> float:
     venv = VecNormalize(DummyVecEnv(env_fns), norm_obs=True, norm_reward=False, clip_obs=10.0)
     model = _new_model(SB3Config(algo="ppo", seed=seed), venv)
     assert isinstance(model, PPO)
-    model.learn(total_timesteps=2048)  # warm-up
+    model.learn(total_timesteps=warmup)  # warm-up (first rollouts, lazy initialisations)
     t = time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
     n = steps
@@ -253,7 +254,8 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     sb3cfg = SB3Config(algo="ppo", env_id=cfg.env_id, seed=cfg.seed)
-    ours = _ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed)
+    ours = _ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed,
+                            cfg.ppo_warmup)
 
     def reacher(i):
         def thunk():
@@ -262,7 +264,7 @@ def run_train(cfg: BenchTrainConfig) -> dict:
             return env
         return thunk
 
-    theirs = _ppo_steps_per_s([reacher(i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed)
+    theirs = _ppo_steps_per_s([reacher(i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed, cfg.ppo_warmup)
     r = {
         "bench": "train",
         "env_id": cfg.env_id,
