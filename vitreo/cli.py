@@ -58,28 +58,21 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from vitreo.eval import bench
 
-    if args.what == "env":
-        r = bench.run(bench.BenchEnvConfig(env_id=args.env, control_steps=args.steps))
-        print(bench.format_result(r))
-        if args.json:
-            bench.write_json(r, args.json)
-            print(f"wrote {args.json}")
-        return 0
-    if args.what == "demos":
-        r = bench.run_demos(bench.BenchDemosConfig(env_id=args.env, speedup_episodes=args.episodes))
-        print(bench.format_demos(r))
-        if args.json:
-            bench.write_json(r, args.json)
-            print(f"wrote {args.json}")
-        return 0
-    if args.what == "train":
-        r = bench.run_train(bench.BenchTrainConfig(env_id=args.env))
-        print(bench.format_train(r))
-        if args.json:
-            bench.write_json(r, args.json)
-            print(f"wrote {args.json}")
-        return 0
-    raise ValueError(f"unknown benchmark {args.what!r}")
+    benches = {
+        "env": lambda: (bench.run(bench.BenchEnvConfig(env_id=args.env, control_steps=args.steps)),
+                        bench.format_result),
+        "demos": lambda: (bench.run_demos(bench.BenchDemosConfig(env_id=args.env, speedup_episodes=args.episodes)),
+                          bench.format_demos),
+        "train": lambda: (bench.run_train(bench.BenchTrainConfig(env_id=args.env)), bench.format_train),
+    }
+    if args.what not in benches:
+        raise ValueError(f"unknown benchmark {args.what!r}")
+    result, fmt = benches[args.what]()
+    print(fmt(result))
+    if args.json:
+        bench.write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
 
 
 def _cmd_demos(args: argparse.Namespace) -> int:
