@@ -17,8 +17,10 @@ ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
 @pytest.mark.parametrize("policy", ["act", "diffusion"])
 def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
     out = tmp_path / policy
+    # Diffusion denoises 100 times per prediction by default (~1 min on 2 CPU cores); 5 keeps the test short
+    extra = ["--policy.num_inference_steps=5"] if policy == "diffusion" else []
     r = train(LeRobotTrainConfig(policy=policy, dataset=str(demos_small), out=str(out), steps=4, save_every=2,
-                                 batch_size=4, progress=False))
+                                 batch_size=4, progress=False, extra_args=extra))
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
     assert (out / "log.csv").is_file() and (out / "vitreo_config.json").is_file()
     assert np.isfinite(r["final_loss"])

@@ -11,7 +11,7 @@ import os
 import re
 import subprocess
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from vitreo.train.common import CheckpointError, CsvLog, write_json
@@ -30,6 +30,7 @@ class LeRobotTrainConfig:
     batch_size: int = 8
     save_every: int = 500
     progress: bool = True
+    extra_args: list[str] = field(default_factory=list)  # passed to lerobot-train as they are
 
 
 def _parse_step(tok: str) -> int:
@@ -51,6 +52,7 @@ def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
            f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}", f"--output_dir={Path(cfg.out).resolve()}",
            f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={max(1, min(10, cfg.steps))}", "--wandb.enable=false",
            "--num_workers=0", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
+    cmd += list(cfg.extra_args)
     info = Path(cfg.dataset) / "meta" / "info.json"
     if info.is_file() and '"video"' in info.read_text():
         # offline: ImageNet weights cannot be downloaded; the ResNet backbone trains from scratch
