@@ -102,5 +102,9 @@ def test_broken_rcm_rotates_the_eye_and_shows_as_scleral_force():
     # torque balance on the eye: orbital stiffness * angle = force * lever arm (trocar at the radius,
     # force tangential)
     assert EYE.stiffness_nm_per_rad * angle == pytest.approx(force * EYE.radius_m, rel=0.1)
-    # 1 mm of RCM error costs 130 mN (the 100-150 mN range measured ex vivo)
-    assert EYE.sclera_stiffness_n_per_m * 1e-3 * 1e3 == pytest.approx(130.0)
+    # the force MuJoCo applies through the lateral slides is the scleral stiffness times the offset:
+    # 130 mN per mm of RCM error, in the 100-150 mN range measured ex vivo
+    dofs = [m.joint(n).dofadr[0] for n in ("trocar0_lat_x", "trocar0_lat_y")]
+    applied = np.linalg.norm(d.qfrc_passive[dofs])
+    assert applied == pytest.approx(force, rel=0.02)
+    assert applied / (offset * 1e3) * 1e3 == pytest.approx(130.0, rel=0.02)  # mN per mm

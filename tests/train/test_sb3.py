@@ -3,7 +3,6 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 
 import vitreo  # noqa: F401
 from vitreo.eval.metrics import summarize
@@ -103,4 +102,3 @@ def test_residual_with_zero_action_is_the_expert():
     plain = gym.make(ENV_ID)
     exp = summarize([rollout(plain, make_expert(ENV_ID, plain), i) for i in range(5)])
     assert s["mean_return"] == pytest.approx(exp["mean_return"])
-    torch.manual_seed(0)
