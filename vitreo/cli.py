@@ -154,6 +154,16 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return subprocess.call(cmd)
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from vitreo.eval import analyses
+
+    mod = analyses.load(args.analysis)
+    cfg = mod.config_from_args(args)
+    mod.run(cfg)
+    print(f"wrote {args.out}/{args.analysis}.json, {args.analysis}.md and plots")
+    return 0
+
+
 def _cmd_envs(args: argparse.Namespace) -> int:
     from vitreo.envs import ENV_IDS
 
@@ -239,6 +249,20 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
     vw.set_defaults(func=_cmd_view)
 
+    an = sub.add_parser("analyze", help="reproduce a paper's analysis (writes JSON, Markdown tables, PNG plots)")
+    an_sub = an.add_subparsers(dest="analysis", required=True)
+    from vitreo.eval.analyses import ANALYSES
+
+    for name, (module, help_text) in ANALYSES.items():
+        import importlib
+        import importlib.util
+
+        if importlib.util.find_spec(module) is None:  # an analysis not written yet
+            continue
+        a = an_sub.add_parser(name, help=help_text)
+        a.add_argument("--out", required=True, help="output folder")
+        importlib.import_module(module).add_arguments(a)  # modules keep their heavy imports inside run()
+        a.set_defaults(func=_cmd_analyze)
     v = sub.add_parser("envs", help="list the registered environment ids")
     v.set_defaults(func=_cmd_envs)
     return p

@@ -13,8 +13,9 @@ METRIC_KEYS = ("rcm_error_mm", "tip_error_mm", "scleral_force_mN")
 NEXT_KEYS = ("next.reward", "next.done", "next.success")
 
 # The environment state ACT and Diffusion Policy need when there is no image: the goal in the eye frame
-# and the eye's rotation, taken from the state vector (indices of STATE_LABELS).
-ENV_STATE_SLICE = slice(11, 23)
+# and the eye's rotation. Every vitreo env ends its state vector with these 12 entries (goal, goal - tip,
+# RCM error vector, eye rotation vector; see the env protocol in vitreo.envs.common).
+ENV_STATE_SLICE = slice(-12, None)
 
 
 def env_state(state: np.ndarray) -> np.ndarray:
@@ -25,12 +26,9 @@ def env_state(state: np.ndarray) -> np.ndarray:
 def features_for(env, obs_mode: str) -> dict:
     """Feature specification (LeRobot format) for ``env`` recorded with ``obs_mode``."""
     base = env.unwrapped
-    from vitreo.envs.retinal_reach_iorbis import STATE_LABELS
-
-    labels = list(STATE_LABELS)
+    labels = list(base.STATE_LABELS)
     n_act = int(np.prod(env.action_space.shape))
-    act_names = ([f"{j}_vel_norm" for j in ("theta1", "theta2", "d3", "theta4")] if base.action_mode == "joint"
-                 else ["tip_vx_norm", "tip_vy_norm", "tip_vz_norm"])
+    act_names = list(base.ACTION_NAMES[base.action_mode])
     feats = {
         STATE_KEY: {"dtype": "float32", "shape": (len(labels),), "names": labels},
         ENV_STATE_KEY: {"dtype": "float32", "shape": (len(labels[ENV_STATE_SLICE]),),

@@ -1,4 +1,21 @@
-"""Pieces every vitreo environment shares: action checking, fault names, stability checks, rendering."""
+"""Pieces every vitreo environment shares: action checking, fault names, stability checks, rendering.
+
+The vitreo environment protocol
+-------------------------------
+Datasets (``vitreo.datasets``), evaluation, dashboards and the LeRobot adapter work with any vitreo env
+through these members of the unwrapped environment (``RetinalReachIORBISEnv`` is the reference):
+
+- ``STATE_LABELS`` (names of the state vector; its **last 12 entries** are, in the eye frame, the goal
+  [mm], goal − tip [mm], the RCM error vector [mm] and the eye's rotation vector [rad] — the
+  ``observation.environment_state`` of the datasets) and ``ACTION_NAMES`` (``{action_mode: names}``);
+- ``obs_mode`` (``"state"`` | ``"pixels"``: ``{"state", "pixels"}`` dict), ``action_mode``, ``image_size``,
+  ``control_dt`` [s], ``n_substeps``, ``model``, ``data``, ``model_hash``, ``eye`` (:class:`EyeParams`);
+- ``target_eye`` (the episode's retinal target, eye frame, m), ``_tip_eye`` (tool tip, eye frame, m),
+  ``_tool_body`` (body id of the tool whose z axis is the shaft), ``_eye_rot`` (eye rotation matrix);
+- ``reset(options={"target": xyz_eye_m})`` reaches that target (``--targets grid`` of ``vitreo eval``);
+- ``info`` holds every reward term, ``is_success``, ``rcm_error_mm``, ``tip_error_mm``,
+  ``scleral_force_mN`` and ``fault`` (one of :data:`FAULTS` or ``None``).
+"""
 
 from __future__ import annotations
 

@@ -51,6 +51,12 @@ STATE_LABELS = (
 )
 
 
+ACTION_NAMES = {
+    "joint": tuple(f"{j}_vel_norm" for j in ("theta1", "theta2", "d3", "theta4")),
+    "tip": ("tip_vx_norm", "tip_vy_norm", "tip_vz_norm"),
+}
+
+
 class RetinalReachIORBISEnv(gym.Env):
     """Reach a retinal target with the iORBIS manipulator while the tool pivots in the scleral trocar.
 
@@ -118,6 +124,8 @@ class RetinalReachIORBISEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+    STATE_LABELS = STATE_LABELS
+    ACTION_NAMES = ACTION_NAMES
     robot = "iorbis"
 
     def __init__(self, obs_mode: str = "state", action_mode: str = "joint", render_mode: str | None = None,
