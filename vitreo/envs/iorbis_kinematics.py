@@ -11,7 +11,9 @@ RCM, i.e. inside the eye, when ``d3 < l_p``), ``theta4`` roll of the instrument 
 Assembly errors: ``phi`` angular misalignment of the double-prismatic joint, ``delta`` and ``epsilon``
 radial misalignments along ``X_t`` and ``Y_t``.
 
-All lengths in metres, angles in radians. The functions broadcast over leading dimensions of ``q``.
+All lengths in metres, angles in radians. The functions broadcast over leading dimensions of ``q``; the
+fields of :class:`AssemblyErrors` may also be arrays that broadcast with ``q[..., 0]`` (many error sets at
+once, as in the assembly-error analyses).
 
 Structure of eqs. (2)-(4), used to build the MuJoCo model (``iorbis_model.py``)::
 
@@ -78,7 +80,7 @@ def tip_position(q: np.ndarray, err: AssemblyErrors = NO_ERRORS, l_x: float = L_
     """Tool-tip position ``p_tip`` in the RCM frame, eqs. (2)-(4). ``q[..., :3] = (theta1, theta2, d3)``."""
     t1, t2, d3, _ = _split(q)
     s1, c1, s2, c2 = np.sin(t1), np.cos(t1), np.sin(t2), np.cos(t2)
-    sp, cp = math.sin(err.phi), math.cos(err.phi)
+    sp, cp = np.sin(err.phi), np.cos(err.phi)  # numpy: the errors may be arrays that broadcast with q
     h = d3 - l_p
     px = s2 * h + c2 * err.delta + l_x * (cp - 1.0)  # eq. (2)
     py = -s1 * c2 * h + s1 * s2 * err.delta + l_x * s1 * sp - c1 * err.epsilon  # eq. (3)
@@ -123,7 +125,7 @@ def jacobian(q: np.ndarray, err: AssemblyErrors = NO_ERRORS, l_x: float = L_X_M,
     """Jacobian of eq. (9): ``d p_tip / d (theta1, theta2, d3)``, shape ``(..., 3, 3)``."""
     t1, t2, d3, _ = _split(q)
     s1, c1, s2, c2 = np.sin(t1), np.cos(t1), np.sin(t2), np.cos(t2)
-    sp = math.sin(err.phi)
+    sp = np.sin(err.phi)
     h = d3 - l_p
     dl, ep = err.delta, err.epsilon
     zero = np.zeros_like(t1)
