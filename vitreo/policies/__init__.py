@@ -14,8 +14,22 @@ def _iorbis_reach(env):
     return IORBISReachExpert(env)
 
 
+def _iorbis_tool_change(env):
+    from vitreo.policies.tool_change_expert import ToolChangeExpert
+
+    return ToolChangeExpert(env)
+
+
+def _tum_reach(env, method: str = "extended"):
+    from vitreo.policies.tum_expert import TUMReachExpert
+
+    return TUMReachExpert(env, method=method)
+
+
 EXPERTS = {
     "vitreo/RetinalReach-iORBIS-v0": _iorbis_reach,
+    "vitreo/ToolChange-iORBIS-v0": _iorbis_tool_change,
+    "vitreo/RetinalReach-TUM-v0": _tum_reach,
 }
 
 
