@@ -1,0 +1,204 @@
+"""Analytic state-machine expert for ``vitreo/ToolChange-iORBIS-v0`` (Chen et al. 2021, section 3.3).
+
+The procedure of section 3.3, as a sequence of phases, each a target for the seven axes (stage X_o,
+Y_o, Z_o and joints θ1, θ2, d3, θ4) and a clamp command:
+
+===============  ===========================================================================================
+phase            what happens (and when the next phase starts)
+===============  ===========================================================================================
+``retract``      d3 withdraws the tip along the tool axis, out through the trocar, 2.5 mm beyond the RCM;
+                 θ1, θ2 stay, so the RCM holds (next: the task reports the tool outside the eye)
+``to_return``    the initial pose θ1 = θ2 = θ4 = 0 while the stage carries the robot to 20 mm before the
+                 current instrument's (empty) holder on the shelf
+``dock_return``  the stage connects the holders: a straight 20 mm move to the docking position (next: the
+                 stage has settled there)
+``release``      clamp command −1: the shelf holder takes the instrument (next: the end effector is empty)
+``undock``       the stage backs off 20 mm, then goes to 20 mm before the requested instrument's holder
+``dock_pick``    connects the holders as above
+``grip``         clamp command +1: the end-effector holder takes the requested instrument
+``to_entry``     backs off, then the stage returns to its home (the RCM at the trocar) while the joints
+                 go to the goal's θ1, θ2 (closed-form IK, eqs. 5-7) with the tip 2.5 mm outside (next:
+                 stage and joints settled)
+``insert``       d3 advances the tip along the axis through the trocar to the goal; the stage stays
+===============  ===========================================================================================
+
+Speeds (Table 4). The expert keeps its own copy of the servo set-points (the actuators integrate the
+commanded velocities, so the set-point is the integral of what the expert sent). Each control step it
+moves the set-points toward the phase's target along a straight line in the 7-axis space, at the largest
+speed at which no axis exceeds Table 4's maximum (48 °/s, 100 °/s, 8.62 mm/s, 45 °/s; 84.03, 84.03,
+9.62 mm/s): the slowest axis of a move runs at its limit, the others in proportion. A phase that ends at
+a docking or insertion pose waits until the measured positions have settled on the target; via points are
+passed as soon as the set-point reaches them. The stage is commanded only while the task reports the tool
+outside the eye.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vitreo.envs import iorbis_kinematics as kin
+from vitreo.envs import tool_change_iorbis as tc
+
+# Settling tolerances before a connection, a transfer or the insertion (chosen): 2 um on the stage (10
+# times below its own 20 um repeatability, section 4.4) and 2e-5 rad on the joints (0.1 um at the tip 6 mm
+# inside); measured velocities below 0.05 mm/s and 1e-3 rad/s.
+STAGE_SETTLE_M = 2e-6
+JOINT_SETTLE = (2e-5, 2e-5, 2e-6, 2e-5)  # rad, rad, m, rad
+STAGE_SPEED_SETTLE_MM_S = 0.05
+JOINT_SPEED_SETTLE = 1e-3
+CLAMP_HOLD_STEPS = 2  # control steps the clamp command is held before the transfer is checked (chosen)
+
+PHASES = ("retract", "to_return", "dock_return", "release", "undock_return", "to_pick", "dock_pick", "grip",
+          "undock_pick", "to_entry", "insert")
+
+
+class ToolChangeExpert:
+    """State-machine expert of the automatic instrument change (state or pixels observations)."""
+
+    name = "analytic"
+
+    def __init__(self, env) -> None:
+        base = env.unwrapped
+        self.action_mode = base.action_mode
+        self.control_dt = base.control_dt
+        self.vmax = np.concatenate([base.stage_vmax, base.vmax])  # 7 axes: stage xyz, joints
+        self.stage_home = base.stage_home.copy()
+        self.shelf = base.shelf_stage_positions.copy()
+        self.approach = base.dock_approach.copy()
+        self.dock_joints = base.dock_joints.copy()
+        self.rcm_world = base.rcm_world.copy()
+        self.eye_center = base.eye_center.copy()
+        self.tip_speed_max = tc.TIP_SPEED_MAX_MM_S * 1e-3
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new change; ``seed`` is accepted for the policy interface (the expert is deterministic)."""
+        self.phase = "retract"
+        self._sp: np.ndarray | None = None
+        self._hold = 0
+        self._waypoints: list[tuple[np.ndarray, bool]] = []
+        self.phase_log: list[tuple[str, int]] = []
+        self._t = 0
+
+    # -------------------------------------------------------------- helpers
+    @staticmethod
+    def _parse(s):
+        pos = np.array([s[8] * 1e-3, s[9] * 1e-3, s[10] * 1e-3, s[0], s[1], s[2] * 1e-3, s[3]])
+        vel = np.array([s[11], s[12], s[13], s[4], s[5], s[6], s[7]])  # mm/s and rad/s (d3 mm/s)
+        held = int(np.argmax(s[14:17])) if max(s[14:17]) > 0.5 else -1
+        req = int(np.argmax(s[17:20]))
+        inserted = s[23] > 0.5
+        return pos, vel, held, req, inserted
+
+    def _goal_joints(self, s) -> np.ndarray:
+        goal_w = np.array(s[27:30], dtype=float) * 1e-3 + self.eye_center - self.rcm_world
+        return np.array(kin.inverse_kinematics(goal_w))
+
+    def _settled(self, pos, vel, target) -> bool:
+        err = np.abs(pos - target)
+        if np.any(err[:3] > STAGE_SETTLE_M) or np.any(err[3:] > np.asarray(JOINT_SETTLE)):
+            return False
+        return bool(np.all(np.abs(vel[:3]) < STAGE_SPEED_SETTLE_MM_S) and np.all(np.abs(vel[3:]) < JOINT_SPEED_SETTLE))
+
+    def _enter(self, phase: str, waypoints: list[tuple[np.ndarray, bool]]) -> None:
+        """Start ``phase`` with its targets: (7-axis target, wait until settled there)."""
+        self.phase = phase
+        self._waypoints = list(waypoints)
+        self._hold = 0
+        self.phase_log.append((phase, self._t))
+
+    def _move(self, pos, vel) -> tuple[np.ndarray, bool]:
+        """Velocity (7 axes, SI) toward the current waypoint; True when the last waypoint is reached."""
+        while self._waypoints:
+            target, settle = self._waypoints[0]
+            delta = target - self._sp
+            t_need = float(np.max(np.abs(delta) / self.vmax))
+            if t_need > 1e-12:
+                v = delta / max(t_need, self.control_dt)
+                self._sp = self._sp + v * self.control_dt
+                return v, False
+            if settle and not self._settled(pos, vel, target):
+                return np.zeros(7), False
+            self._waypoints.pop(0)
+        return np.zeros(7), True
+
+    # -------------------------------------------------------------- policy
+    def act(self, observation) -> np.ndarray:
+        s = observation["state"] if isinstance(observation, dict) else observation
+        s = np.asarray(s, dtype=float)
+        pos, vel, held, req, inserted = self._parse(s)
+        if self._sp is None:
+            self._sp = pos.copy()
+            start = held
+            self._start = start
+            retract = pos.copy()
+            retract[5] = self.dock_joints[2]
+            self._enter("retract", [(retract, False)])
+        clamp = 0.0
+        v, done = self._move(pos, vel)
+        ph = self.phase
+        if ph == "retract" and done and not inserted:
+            self._to_holder("to_return", self._start, pos)
+        elif ph == "to_return" and done:
+            self._enter("dock_return", [(self._dock_target(self._start), True)])
+        elif ph == "dock_return" and done:
+            self._enter("release", [])
+        elif ph == "release":
+            clamp = -1.0
+            self._hold += 1
+            if held < 0 and self._hold >= CLAMP_HOLD_STEPS:
+                self._enter("undock_return", [(self._predock_target(self._start), False)])
+        elif ph == "undock_return" and done:
+            self._to_holder("to_pick", req, pos)
+        elif ph == "to_pick" and done:
+            self._enter("dock_pick", [(self._dock_target(req), True)])
+        elif ph == "dock_pick" and done:
+            self._enter("grip", [])
+        elif ph == "grip":
+            clamp = 1.0
+            self._hold += 1
+            if held == req and self._hold >= CLAMP_HOLD_STEPS:
+                self._enter("undock_pick", [(self._predock_target(req), False)])
+        elif ph == "undock_pick" and done:
+            q = self._goal_joints(s)
+            entry = np.concatenate([self.stage_home, [q[0], q[1], self.dock_joints[2], 0.0]])
+            self._enter("to_entry", [(entry, True)])
+        elif ph == "to_entry" and done:
+            q = self._goal_joints(s)
+            self._enter("insert", [(np.concatenate([self.stage_home, [q[0], q[1], q[2], 0.0]]), False)])
+        self._t += 1
+        if inserted and self.phase not in ("to_entry", "insert"):
+            v[:3] = 0.0  # never move the stage with the tool in the eye
+        return self._action(v, clamp, s)
+
+    def _dock_target(self, holder: int) -> np.ndarray:
+        return np.concatenate([self.shelf[holder], self.dock_joints])
+
+    def _predock_target(self, holder: int) -> np.ndarray:
+        return np.concatenate([self.shelf[holder] + self.approach, self.dock_joints])
+
+    def _to_holder(self, phase: str, holder: int, pos) -> None:
+        self._enter(phase, [(self._predock_target(holder), False)])
+
+    def _action(self, v: np.ndarray, clamp: float, s) -> np.ndarray:
+        a = np.zeros(8)
+        a[0:3] = v[0:3] / self.vmax[0:3]
+        if self.action_mode == "joint":
+            a[3:7] = v[3:7] / self.vmax[3:7]
+        else:
+            jac = kin.jacobian(np.array([s[0], s[1], s[2] * 1e-3]))
+            v_world = jac @ v[3:6]
+            rv = s[36:39]
+            from vitreo.envs.common import rotate_by_rotvec
+
+            a[3:6] = np.array(rotate_by_rotvec(rv, v_world, inverse=True)) / self.tip_speed_max
+            a[6] = v[6] / self.vmax[6]
+        a[7] = clamp
+        n = float(np.max(np.abs(a[:7])))
+        if n > 1.0 + 1e-9:
+            a[:7] /= n
+            # keep the set-point copy honest when the action had to be scaled (tip mode)
+            self._sp = self._sp - v * self.control_dt * (1.0 - 1.0 / n)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
