@@ -8,7 +8,6 @@ import gymnasium as gym
 ENV_IDS = {
     "vitreo/RetinalReach-iORBIS-v0": "vitreo.envs.retinal_reach_iorbis:RetinalReachIORBISEnv",
     "vitreo/ToolChange-iORBIS-v0": "vitreo.envs.tool_change_iorbis:ToolChangeIORBISEnv",
-    "vitreo/ToolChange-iORBIS-v0": "vitreo.envs.tool_change_iorbis:ToolChangeIORBISEnv",
     "vitreo/RetinalReach-TUM-v0": "vitreo.envs.retinal_reach_tum:RetinalReachTUMEnv",
 }
 

@@ -26,15 +26,8 @@ def _tum_reach(env, method: str = "extended"):
     return TUMReachExpert(env, method=method)
 
 
-def _iorbis_tool_change(env):
-    from vitreo.policies.tool_change_expert import ToolChangeExpert
-
-    return ToolChangeExpert(env)
-
-
 EXPERTS = {
     "vitreo/RetinalReach-iORBIS-v0": _iorbis_reach,
-    "vitreo/ToolChange-iORBIS-v0": _iorbis_tool_change,
     "vitreo/ToolChange-iORBIS-v0": _iorbis_tool_change,
     "vitreo/RetinalReach-TUM-v0": _tum_reach,
 }
