@@ -48,9 +48,10 @@ MAX_STEP_M = 0.1e-3  # largest tip waypoint step per control step (5 mm/s at 50 
 K_T_PER_S = 50.0
 K_RCM_PER_S = 25.0
 TRAVEL_MARGIN_M = 0.2e-3  # stop 0.2 mm before a travel end (chosen: 2 control steps at full speed)
-# Smallest singular value of the unit-scaled J_ext / J_tip N below which we call it singular (chosen):
-# 1e-3 is a condition number ~1e3 for a matrix of unit-order columns; the robot's travel stays above 0.1.
-SINGULAR_TOL = 1e-3
+# Smallest/largest singular value of the unit-scaled J_ext (or J_tip N) below which we call it singular
+# (chosen): J_ext's ratio is 0.083 with the axis along -x_B, 0.027 at the travel's largest tilt (57°) and
+# falls to 0.005 about 7° before the axis is perpendicular to x_B, where it reaches 0.
+SINGULAR_TOL = 5e-3
 METHODS = ("extended", "task_priority")
 
 
