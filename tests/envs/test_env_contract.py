@@ -44,17 +44,31 @@ def test_same_seed_gives_identical_rollouts(env_id):
     assert not np.array_equal(a[0], c[0])  # another seed, another target
 
 
+def _bad_action(kind: str, n: int):
+    """A bad action for an action space of ``n`` entries (envs differ in their action dimension)."""
+    if kind == "string":
+        return "fast"
+    if kind == "short":
+        return np.zeros(n - 1)
+    if kind == "column":
+        return np.zeros((n, 1))
+    a = np.zeros(n)
+    a[0 if kind == "nan0" else 2] = np.nan if kind == "nan0" else np.inf
+    return a
+
+
 @pytest.mark.parametrize("env_id", ALL_IDS)
-@pytest.mark.parametrize("bad, match", [
-    (np.array([np.nan, 0, 0, 0]), "NaN or inf at index \\[0\\]"),
-    (np.array([0, 0, np.inf, 0]), "NaN or inf at index \\[2\\]"),
-    (np.zeros(3), "shape"),
-    (np.zeros((4, 1)), "shape"),
-    ("fast", "numeric array"),
+@pytest.mark.parametrize("kind, match", [
+    ("nan0", "NaN or inf at index \\[0\\]"),
+    ("inf2", "NaN or inf at index \\[2\\]"),
+    ("short", "shape"),
+    ("column", "shape"),
+    ("string", "numeric array"),
 ])
-def test_bad_actions_raise_a_clear_value_error(env_id, bad, match):
+def test_bad_actions_raise_a_clear_value_error(env_id, kind, match):
     env = gym.make(env_id)
     env.reset(seed=0)
+    bad = _bad_action(kind, env.action_space.shape[0])
     q_before = env.unwrapped.data.qpos.copy()
     with pytest.raises(ValueError, match=match):
         env.step(bad)
@@ -67,7 +81,7 @@ def test_out_of_range_actions_are_clipped(env_id):
     for scale in (1.0, 7.5):
         env = gym.make(env_id)
         env.reset(seed=5)
-        a = np.array([-1.0, 1.0, 1.0, -1.0]) * scale
+        a = np.resize([-1.0, 1.0, 1.0, -1.0], env.action_space.shape) * scale
         outs.append(env.step(a)[0])
     np.testing.assert_array_equal(outs[0], outs[1])
 
@@ -104,12 +118,12 @@ def test_retina_contact_and_rcm_faults():
             break
     assert term and info["fault"] == "retina_contact" and not info["is_success"]
 
-    # move the robot's stage sideways with the tool inserted: the RCM breaks and the episode ends
+    # move the robot's (locked) stage sideways with the tool inserted: the RCM breaks and the episode ends
     env.reset(seed=0)
-    d = env.unwrapped.data
-    ax = env.unwrapped.model.actuator("stage_x").id
+    m = env.unwrapped.model
+    stage = m.body("stage").id
     for _ in range(200):
-        d.ctrl[ax] = 0.02  # 20 mm/s sideways: the sclera is dragged
+        m.body_pos[stage, 0] += 0.4e-3  # 20 mm/s sideways, a control step at a time: the sclera is dragged
         _, _, term, trunc, info = env.step(np.zeros(4))
         if term:
             break

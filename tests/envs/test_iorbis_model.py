@@ -66,3 +66,27 @@ def test_table4_limits_and_speeds_are_enforced_by_the_actuators():
     assert q[1] == pytest.approx(kin.JOINT_LIMITS["theta2"][1], abs=2e-3)
     assert q[2] == pytest.approx(kin.JOINT_LIMITS["d3"][1], abs=1e-4)
     assert q[0] > q_prev[0] and q[3] > q_prev[3]
+
+
+def test_reaching_scene_is_the_same_without_gravity_and_with_the_stage_locked():
+    """The reach env leaves gravity out and locks the stage (IorbisConfig): both must change nothing. The
+    same joint commands on the full scene (stage joints held by their servos, gravity on) and on the
+    lean one give the same tool-tip path and the same scleral deflection."""
+    import mujoco
+
+    paths = []
+    for cfg in (im.IorbisConfig(), im.IorbisConfig(stage_locked=True, gravity=False)):
+        m = im.build_model(cfg)
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+        tip, lat = m.site("tool_tip").id, m.joint("trocar0_lat_x").qposadr[0]
+        out = []
+        for k in range(400):
+            d.ctrl[:4] = [0.2 * np.sin(k / 40), -0.15, 1e-3 * np.cos(k / 30), 0.1]  # theta1, theta2, d3, theta4
+            mujoco.mj_step(m, d, nstep=5)
+            out.append([*d.site_xpos[tip], d.qpos[lat], d.qpos[lat + 1]])
+        paths.append(np.array(out))
+    assert np.ptp(paths[0][:, :3], axis=0).max() > 1e-3  # the tip really moved (by millimetres)
+    # within 5 um: the full scene's stage servos give a little under the tool's reaction (measured 2.9 um)
+    np.testing.assert_allclose(paths[1][:, :3], paths[0][:, :3], atol=5e-6)
+    np.testing.assert_allclose(paths[1][:, 3:], paths[0][:, 3:], atol=5e-6)

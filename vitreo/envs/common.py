@@ -43,23 +43,52 @@ RCM_ERROR_LIMIT_MM = 1.0
 SCLERAL_FORCE_LIMIT_MN = 200.0
 
 
+_IMMUTABLE = (float, int, bool, str, type(None))
+
+
+class StepInfo(dict):
+    """The ``info`` dict of vitreo envs: a plain dict whose deep copy skips immutable values.
+
+    Vectorized runners deep-copy every step's ``info`` (stable-baselines3's ``DummyVecEnv`` does, for each
+    env and step); ``copy.deepcopy`` of a dict of ~20 floats costs ~100 us in pure Python, as much as a
+    third of a control step's physics. Floats, ints, bools and strings cannot change, so a deep copy only
+    needs to recurse into the other values (e.g. a wrapper's ``terminal_observation`` array)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo):
+        import copy
+
+        out = StepInfo()
+        for k, v in self.items():
+            out[k] = v if type(v) in _IMMUTABLE else copy.deepcopy(v, memo)
+        return out
+
+
 def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     """Validate an action: right shape, finite; return it as float64 clipped to [-1, 1].
 
     Raises ``ValueError`` naming the problem (wrong shape, NaN or inf entries) — never lets a bad command
     reach the simulator.
     """
+    if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape == shape:
+        a = action.astype(np.float64)  # the fast path: a float array of the right shape (a copy)
+        if math.isfinite(a.sum()):
+            return a.clip(-1.0, 1.0, out=a)
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"action must be a numeric array of shape {shape}, got {type(action).__name__}") from exc
     if a.shape != shape:
         raise ValueError(f"action must have shape {shape}, got shape {a.shape}")
-    finite = np.isfinite(a)
-    if not finite.all():
-        bad = np.flatnonzero(~finite).tolist()
-        raise ValueError(f"action contains NaN or inf at index {bad}: {a.tolist()}")
-    return np.minimum(np.maximum(a, -1.0), 1.0)
+    # a sum is NaN or inf whenever an entry is (and, harmlessly, for entries near 1e308): one cheap test
+    # on the fast path, the full check only to name the bad entries
+    if not math.isfinite(a.sum()):
+        finite = np.isfinite(a)
+        if not finite.all():
+            bad = np.flatnonzero(~finite).tolist()
+            raise ValueError(f"action contains NaN or inf at index {bad}: {a.tolist()}")
+    return np.clip(a, -1.0, 1.0)
 
 
 def warning_count(data: mujoco.MjData) -> int:

@@ -64,6 +64,14 @@ class IorbisConfig:
     stage_home_m: tuple[float, float, float] = STAGE_HOME_M
     eye_pos_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     offscreen_size: int = 256
+    # Lock the 3-axis stage (no stage joints or actuators). Chen et al. (section 3.3) move the stage only
+    # while the tool is outside the eye; a task that keeps the tool in the eye (reaching) has no use for
+    # the three extra degrees of freedom, and leaving them out makes every physics step ~13 % cheaper.
+    stage_locked: bool = False
+    # Gravity. Every robot body and the trocar follower are gravity-compensated (gravcomp 1, as the real
+    # robot's counterweighted parallelogram) and the eye's centre of mass is its centre of rotation, so
+    # gravity changes nothing in the reaching scene (tested); leaving it out saves ~0.9 us per physics step.
+    gravity: bool = True
 
 
 def home_direction(eye: eyemod.EyeParams, trocar_index: int = 0) -> np.ndarray:
@@ -95,6 +103,11 @@ def build_spec(cfg: IorbisConfig) -> mujoco.MjSpec:
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # Never silently reset the state after a numerical blow-up: the task reports it as a fault.
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    # The only constraints are the trocar pin's three equality rows; MuJoCo's PGS solver settles them in
+    # one or two sweeps and costs ~1.5 us less per physics step than Newton on this model (measured).
+    spec.option.solver = mujoco.mjtSolver.mjSOL_PGS
+    if not cfg.gravity:
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_GRAVITY
     spec.visual.global_.offwidth = cfg.offscreen_size
     spec.visual.global_.offheight = cfg.offscreen_size
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
@@ -114,9 +127,10 @@ def build_spec(cfg: IorbisConfig) -> mujoco.MjSpec:
 
     # --- 3-axis stage (Table 4: X_o, Y_o, Z_o) carrying the RCM frame ---
     base = spec.worldbody.add_body(name="stage_base", pos=(trocar_world - np.asarray(cfg.stage_home_m)).tolist())
-    carriage = base.add_body(name="stage")
+    carriage = base.add_body(name="stage", pos=list(cfg.stage_home_m) if cfg.stage_locked else [0, 0, 0])
     _inertial(carriage, 2.0, [0.01, 0.01, 0.01])
-    for name, axis in zip(kin.STAGE_NAMES, ([1, 0, 0], [0, 1, 0], [0, 0, 1])):
+    stage_names = () if cfg.stage_locked else kin.STAGE_NAMES
+    for name, axis in zip(stage_names, ([1, 0, 0], [0, 1, 0], [0, 0, 1])):
         _joint(carriage, name, mujoco.mjtJoint.mjJNT_SLIDE, axis, kin.STAGE_LIMITS[name])
     carriage.add_site(name="rcm", size=[0.4e-3] * 3, rgba=[1, 0.8, 0, 1], group=3)
 
@@ -157,7 +171,7 @@ def build_spec(cfg: IorbisConfig) -> mujoco.MjSpec:
         b.gravcomp = 1.0
 
     # --- actuators: Table 4 speeds and ranges ---
-    for name in kin.JOINT_NAMES + kin.STAGE_NAMES:
+    for name in kin.JOINT_NAMES + stage_names:
         lim = kin.JOINT_LIMITS.get(name) or kin.STAGE_LIMITS[name]
         vmax = kin.MAX_SPEED.get(name) or kin.STAGE_MAX_SPEED[name]
         a = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
@@ -173,8 +187,9 @@ def build_spec(cfg: IorbisConfig) -> mujoco.MjSpec:
 
     # --- home keyframe: RCM at the trocar, tool inserted HOME_DEPTH_M ---
     q = home_joints(cfg)
-    qpos = [1.0, 0.0, 0.0, 0.0, *cfg.stage_home_m, *q, cfg.home_depth_m, 0.0, 0.0]
-    act = [*q, *cfg.stage_home_m]
+    stage_q = [] if cfg.stage_locked else list(cfg.stage_home_m)
+    qpos = [1.0, 0.0, 0.0, 0.0, *stage_q, *q, cfg.home_depth_m, 0.0, 0.0]
+    act = [*q, *stage_q]
     spec.add_key(name="home", qpos=qpos, act=act)
     return spec
 

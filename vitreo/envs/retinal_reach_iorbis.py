@@ -54,6 +54,7 @@ STATE_LABELS = (
 ACTION_NAMES = {
     "joint": tuple(f"{j}_vel_norm" for j in ("theta1", "theta2", "d3", "theta4")),
     "tip": ("tip_vx_norm", "tip_vy_norm", "tip_vz_norm"),
+    "joint_stage": tuple(f"{j}_vel_norm" for j in ("theta1", "theta2", "d3", "theta4", *kin.STAGE_NAMES)),
 }
 
 
@@ -77,6 +78,10 @@ class RetinalReachIORBISEnv(gym.Env):
                        (48 °/s, 100 °/s, 8.62 mm/s, 45 °/s) — the default
     ``tip``       3    tool-tip velocity in the eye frame × 5 mm/s, resolved to joint velocities
                        by the inverse of the Jacobian of eq. (9) (the RCM holds mechanically)
+    ``joint_stage`` 7   the 4 joint velocities, then the 3-axis stage's velocities × Table 4's speeds
+                       (84.03, 84.03, 9.62 mm/s): the stage carries the mechanism, so moving it
+                       moves the RCM — a controller that knows the assembly errors can keep the
+                       real tool line through the trocar (``IORBISReachExpert(model_errors=...)``)
     ============  ===  ==========================================================================
 
     **Observation** (``obs_mode="state"``): ``float32`` vector of 23 (see ``STATE_LABELS``):
@@ -107,6 +112,8 @@ class RetinalReachIORBISEnv(gym.Env):
     **Starting state**: the home keyframe (RCM at the trocar, tool aimed at the posterior pole, tip 6 mm
     inside) with θ1, θ2 perturbed by up to ±3° and the insertion by ±1 mm; a target drawn uniformly by
     area in the patch (``options={"target_angles": (theta, phi)}`` or ``{"target": xyz_eye_m}`` fixes it).
+    In ``joint_stage`` mode ``options={"stage_offset_m": (x, y, z)}`` starts the stage displaced from home
+    (the setup that aligns a controller's modelled RCM with the trocar; stage frame = world axes).
 
     **Episode end**: *terminated* on success (tip within 0.05 mm of the goal and slower than 0.2 mm/s;
     ``info["is_success"]``) or on a fault (``info["fault"]``): ``retina_contact`` (tip at or beyond the
@@ -117,7 +124,7 @@ class RetinalReachIORBISEnv(gym.Env):
     **Info** (every step): every reward term, ``is_success``, ``tip_error_mm``, ``rcm_error_mm``,
     ``scleral_force_mN``, ``tip_speed_mm_s``, ``eye_rotation_deg``; ``fault`` when a limit ended it.
 
-    **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip"), ``render_mode``
+    **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip" | "joint_stage"), ``render_mode``
     (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``assembly_errors``
     (:class:`~vitreo.envs.iorbis_kinematics.AssemblyErrors`, none by default), ``eye``
     (:class:`~vitreo.envs.eye.EyeParams`), ``randomize_start`` (True).
@@ -134,8 +141,8 @@ class RetinalReachIORBISEnv(gym.Env):
                  randomize_start: bool = True) -> None:
         if obs_mode not in ("state", "pixels"):
             raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
-        if action_mode not in ("joint", "tip"):
-            raise ValueError(f"action_mode must be 'joint' or 'tip', got {action_mode!r}")
+        if action_mode not in ACTION_NAMES:
+            raise ValueError(f"action_mode must be 'joint', 'tip' or 'joint_stage', got {action_mode!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if max_episode_steps < 1:
@@ -143,7 +150,10 @@ class RetinalReachIORBISEnv(gym.Env):
         self.obs_mode, self.action_mode, self.render_mode = obs_mode, action_mode, render_mode
         self.image_size, self.max_episode_steps = int(image_size), int(max_episode_steps)
         self.randomize_start = randomize_start
+        # reaching keeps the tool in the eye: the stage is locked (Chen et al., section 3.3) and gravity,
+        # which changes nothing in this scene, is left out (see IorbisConfig)
         self.config = im.IorbisConfig(errors=assembly_errors, offscreen_size=max(256, self.image_size),
+                                      stage_locked=action_mode != "joint_stage", gravity=False,
                                       **({"eye": eye} if eye is not None else {}))
         self.eye = self.config.eye
         self.model = im.build_model(self.config)
@@ -172,9 +182,13 @@ class RetinalReachIORBISEnv(gym.Env):
         self.eye_center = np.asarray(self.config.eye_pos_m, dtype=float)
         self.rcm_world = self.eye_center + self.eye.trocar_positions()[0]
         self.vmax = np.array([kin.MAX_SPEED[n] for n in kin.JOINT_NAMES])
-        self._obs_scale = np.array([1.0, 1.0, 1e3, 1.0, 1.0, 1.0, 1e3, 1.0])
+        self.stage_vmax = np.array([kin.STAGE_MAX_SPEED[n] for n in kin.STAGE_NAMES])
+        self.home_joints = im.home_joints(self.config)  # (theta1, theta2, d3, theta4) of the home keyframe
+        if action_mode == "joint_stage":
+            self._stage_ctrl = [m.actuator(n).id for n in kin.STAGE_NAMES]
+            self._stage_qpos = [m.joint(n).qposadr[0] for n in kin.STAGE_NAMES]
 
-        n_act = 4 if action_mode == "joint" else 3
+        n_act = len(ACTION_NAMES[action_mode])
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_act,), dtype=np.float32)
         state_space = gym.spaces.Box(-np.inf, np.inf, shape=(len(STATE_LABELS),), dtype=np.float32)
         if obs_mode == "state":
@@ -194,7 +208,8 @@ class RetinalReachIORBISEnv(gym.Env):
         self._eye_rot = self._eye_rot_flat.reshape(3, 3)  # a view: filled in place
         self._eye_rotvec = np.zeros(3)
         self._tip_vel = np.zeros(6)
-        self._state_buf = np.zeros(len(STATE_LABELS))
+        self._goal_t = (0.0, 0.0, 0.0)
+        self._tip_eye_t = self._rcm_eye_t = (0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -215,6 +230,7 @@ class RetinalReachIORBISEnv(gym.Env):
                                                    math.radians(TARGET_PATCH_DEG))[0]
         self.target_eye = target
         self.goal_eye = eyemod.standoff_point(self.eye, target, STANDOFF_MM * 1e-3)
+        self._goal_t = tuple(self.goal_eye.tolist())
         m.site_pos[self._target_site] = target
 
         q = d.qpos[self._jnt_qpos].copy()
@@ -224,8 +240,22 @@ class RetinalReachIORBISEnv(gym.Env):
             q[2] += self.np_random.uniform(-START_DEPTH_NOISE_M, START_DEPTH_NOISE_M)
         d.qpos[self._jnt_qpos] = q
         d.act[:4] = q
-        # the trocar sits on the tool axis at the RCM: its distance from the tip is the insertion depth
         tip = kin.tip_position(q, self.config.errors)
+        if "stage_offset_m" in options:
+            off = np.asarray(options["stage_offset_m"], dtype=float)
+            if self.action_mode != "joint_stage":
+                raise ValueError("options['stage_offset_m'] needs action_mode='joint_stage' (the stage is locked)")
+            if off.shape != (3,) or not np.isfinite(off).all():
+                raise ValueError(f"options['stage_offset_m'] must be a finite (3,) offset in m, got {off!r}")
+            home = np.asarray(self.config.stage_home_m)
+            for name, v in zip(kin.STAGE_NAMES, home + off):
+                lo, hi = kin.STAGE_LIMITS[name]
+                if not lo <= v <= hi:
+                    raise ValueError(f"options['stage_offset_m'] puts {name} at {v:.4f} m, outside [{lo}, {hi}]")
+            d.qpos[self._stage_qpos] = home + off
+            d.act[self._stage_ctrl] = home + off
+            tip = tip + off
+        # the trocar sits on the tool axis at the RCM: its distance from the tip is the insertion depth
         d.qpos[self._axial_qpos] = float(np.linalg.norm(tip))
         mujoco.mj_forward(m, d)
         self._steps = 0
@@ -238,6 +268,8 @@ class RetinalReachIORBISEnv(gym.Env):
         a = common.check_action(action, self.action_space.shape)
         d = self.data
         d.ctrl[:4] = self._joint_velocity(a)
+        if self.action_mode == "joint_stage":
+            d.ctrl[self._stage_ctrl] = a[4:] * self.stage_vmax
         mujoco.mj_step(self.model, d, nstep=self.n_substeps)
         self._steps += 1
 
@@ -280,6 +312,8 @@ class RetinalReachIORBISEnv(gym.Env):
     def _joint_velocity(self, a: np.ndarray) -> np.ndarray:
         if self.action_mode == "joint":
             return a * self.vmax
+        if self.action_mode == "joint_stage":
+            return a[:4] * self.vmax
         # Cartesian tip velocity in the eye frame -> RCM (world-aligned) frame -> joints, eq. (9)
         v_eye = a * (TIP_SPEED_MAX_MM_S * 1e-3)
         v_world = self._eye_rot @ v_eye
@@ -294,32 +328,39 @@ class RetinalReachIORBISEnv(gym.Env):
         return qd / scale if scale > 1.0 else qd
 
     def _update_metrics(self) -> None:
+        # Runs after every control step: plain floats instead of 3-vector numpy operations, which cost
+        # ~1 us each (this keeps env.step's Python share small next to the physics; see `vitreo bench env`).
         d = self.data
         eye_quat = d.qpos[self._eye_qpos:self._eye_qpos + 4]
-        rot = self._eye_rot
         mujoco.mju_quat2Mat(self._eye_rot_flat, eye_quat)
         mujoco.mju_quat2Vel(self._eye_rotvec, eye_quat, 1.0)
-        tip_w = d.site_xpos[self._tip_site]
-        axis = d.xmat[self._tool_body][2::3]  # z_t: along the shaft towards the tip
-        w = d.site_xpos[self._trocar_site] - tip_w
-        rcm_vec_w = w - (w @ axis) * axis
-        self._tip_eye = (tip_w - d.xpos[self._eye_body]) @ rot  # R^T (tip - centre)
-        self._rcm_vec_eye = rcm_vec_w @ rot
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._eye_rot_flat.tolist()
+        tx, ty, tz = d.site_xpos[self._tip_site].tolist()
+        ax, ay, az = d.xmat[self._tool_body][2::3].tolist()  # z_t: along the shaft towards the tip
+        ox, oy, oz = d.site_xpos[self._trocar_site].tolist()
+        cx, cy, cz = d.xpos[self._eye_body].tolist()
+        wx, wy, wz = ox - tx, oy - ty, oz - tz
+        p = wx * ax + wy * ay + wz * az
+        rx, ry, rz = wx - p * ax, wy - p * ay, wz - p * az  # tool axis -> trocar, world frame
+        px, py, pz = tx - cx, ty - cy, tz - cz
+        # R^T v: world -> eye frame
+        te = (px * r00 + py * r10 + pz * r20, px * r01 + py * r11 + pz * r21, px * r02 + py * r12 + pz * r22)
+        re = (rx * r00 + ry * r10 + rz * r20, rx * r01 + ry * r11 + rz * r21, rx * r02 + ry * r12 + rz * r22)
+        self._tip_eye = np.array(te)
+        self._tip_eye_t, self._rcm_eye_t = te, re
         mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, self._tip_vel, 0)
         lx, ly = d.qpos[self._lat_qpos].tolist()
         vx, vy = d.qvel[self._lat_dof].tolist()
         k, c = self.eye.sclera_stiffness_n_per_m, self.eye.sclera_damping_ns_per_m
-        e = (self.goal_eye - self._tip_eye).tolist()
-        t = self._tip_eye.tolist()
-        r = rcm_vec_w.tolist()
+        gx, gy, gz = self._goal_t
         v = self._tip_vel[3:].tolist()
         self._metrics = {
-            "tip_error_mm": math.hypot(*e) * 1e3,
-            "rcm_error_mm": math.hypot(*r) * 1e3,
+            "tip_error_mm": math.hypot(gx - te[0], gy - te[1], gz - te[2]) * 1e3,
+            "rcm_error_mm": math.hypot(rx, ry, rz) * 1e3,
             "scleral_force_mN": math.hypot(k * lx + c * vx, k * ly + c * vy) * 1e3,
             "tip_speed_mm_s": math.hypot(*v) * 1e3,
             "eye_rotation_deg": math.degrees(math.hypot(*self._eye_rotvec.tolist())),
-            "tip_radius_mm": math.hypot(*t) * 1e3,
+            "tip_radius_mm": math.hypot(*te) * 1e3,
             "trocar_depth_mm": float(d.qpos[self._axial_qpos]) * 1e3,
         }
 
@@ -350,18 +391,14 @@ class RetinalReachIORBISEnv(gym.Env):
         return base
 
     def _state_vector(self) -> np.ndarray:
-        d, buf = self.data, self._state_buf
-        buf[0:4] = d.qpos[self._jnt_qpos]
-        buf[4:8] = d.qvel[self._jnt_dof]
-        buf[0:8] *= self._obs_scale
-        buf[8:11] = self._tip_eye
-        buf[11:14] = self.goal_eye
-        buf[8:14] *= 1e3
-        buf[14:17] = buf[11:14] - buf[8:11]
-        buf[17:20] = self._rcm_vec_eye
-        buf[17:20] *= 1e3
-        buf[20:23] = self._eye_rotvec
-        return buf.astype(np.float32)
+        d = self.data
+        q = d.qpos[self._jnt_qpos].tolist()
+        qd = d.qvel[self._jnt_dof].tolist()
+        t = [x * 1e3 for x in self._tip_eye_t]
+        g = [x * 1e3 for x in self._goal_t]
+        return np.array([q[0], q[1], q[2] * 1e3, q[3], qd[0], qd[1], qd[2] * 1e3, qd[3], *t, *g,
+                         g[0] - t[0], g[1] - t[1], g[2] - t[2], *[x * 1e3 for x in self._rcm_eye_t],
+                         *self._eye_rotvec.tolist()], dtype=np.float32)
 
     def _safe_observation(self):
         """Observation after a numerical fault: zeros where the state is not finite."""
@@ -382,7 +419,7 @@ class RetinalReachIORBISEnv(gym.Env):
         return self._renderer.render(self.data)
 
     def _info(self, terms: dict, fault: str | None, success: bool = False) -> dict:
-        info = dict(terms)
+        info = common.StepInfo(terms)
         info.update(self._metrics)
         info["is_success"] = bool(success)
         if fault is not None:
