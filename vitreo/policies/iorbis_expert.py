@@ -12,6 +12,23 @@ the IK reports.
 
 The expert acts in the environment's own action space (joint or tip mode), so datasets, evaluation and
 dashboards treat it like any learned policy.
+
+**The controller's model of the robot** (``model_errors``). The simulated robot may carry true assembly
+errors (``assembly_errors=`` of the environment); the expert uses the nominal mechanism (``None``, the
+default and the behaviour above) or a model with given errors — estimated ones
+(``vitreo analyze assembly-errors``) or the true ones. With the 4 joints alone the model cannot change the
+RCM error: the tool direction is set by theta1, theta2 and the tip position fixes all three of theta1,
+theta2, d3, so the line's offset from the trocar is whatever the mechanism makes it; the model then only
+changes how a Cartesian step is turned into joint steps (``joint`` mode: the model's forward kinematics and
+a fixed-point inverse of it). The iORBIS can move its RCM with its 3-axis stage (Table 4; Chen et al.
+use it to align the RCM with the incision port, section 3.2). In ``action_mode="joint_stage"`` the expert
+uses it: the model's share of the tip position, ``e(theta1, theta2) = p_model - p_nominal`` (eqs. 2-4: it
+does not depend on d3), is cancelled by displacing the stage by ``-e``, so that robot plus stage act as the
+nominal mechanism — tool line through the trocar, tip where the nominal kinematics puts it — as far as the
+model is right. At setup (:meth:`reset_options`, ``stage_offset_m``) the stage starts at ``-e`` of the home
+pose; at every step the expert drives it to ``-e`` of the next joint set-point (a model-based RCM
+correction). With the nominal model the stage stays at home, as in ``joint`` mode. The expert never reads the environment's measured
+RCM error: a real system cannot measure it during surgery, so the correction is only as good as the model.
 """
 
 from __future__ import annotations
@@ -29,6 +46,9 @@ from vitreo.envs.retinal_reach_iorbis import TIP_SPEED_MAX_MM_S
 APPROACH_FRACTION = 0.2
 # Largest Cartesian step per control step (10 mm/s at 50 Hz; d3's 8.62 mm/s usually binds first).
 MAX_STEP_M = 0.2e-3
+# Fixed-point passes of the model's inverse kinematics (chosen: with errors of a few mm against an insertion
+# of >= 5 mm each pass gains more than a decade; three give sub-micrometre steps).
+MODEL_IK_PASSES = 3
 
 
 class IORBISReachExpert:
@@ -36,17 +56,67 @@ class IORBISReachExpert:
 
     name = "analytic"
 
-    def __init__(self, env) -> None:
+    def __init__(self, env, model_errors: kin.AssemblyErrors | None = None) -> None:
         base = env.unwrapped
+        if model_errors is not None and not isinstance(model_errors, kin.AssemblyErrors):
+            raise ValueError(f"model_errors must be an AssemblyErrors or None, got {type(model_errors).__name__}")
+        if model_errors is not None and not all(math.isfinite(x) for x in
+                                                (model_errors.phi, model_errors.delta, model_errors.epsilon)):
+            raise ValueError(f"model_errors must be finite, got {model_errors}")
         self.action_mode = base.action_mode
         self.control_dt = base.control_dt
         self.vmax = base.vmax.copy()
         self.rcm_world = base.rcm_world.copy()
         self.eye_center = base.eye_center.copy()
         self.tip_speed_max = TIP_SPEED_MAX_MM_S * 1e-3
+        # None: the nominal mechanism (the behaviour without this option)
+        self.model_errors = None if model_errors is None or model_errors.is_zero else model_errors
+        self._with_stage = self.action_mode == "joint_stage"
+        if self._with_stage:
+            self.stage_vmax = np.array(base.stage_vmax, dtype=float)
+            home = np.asarray(base.home_joints, dtype=float)
+            self._setup_offset = -self._error_part(home[0], home[1])
+        else:
+            self._setup_offset = np.zeros(3)
+        self._stage_cmd = self._setup_offset.copy()  # stage displacement from home, as commanded
 
     def reset(self, seed: int | None = None) -> None:
-        """The expert is deterministic and stateless; ``seed`` is accepted for the policy interface."""
+        """The expert is deterministic; ``seed`` is accepted for the policy interface. The stage command it
+        integrates restarts from the setup offset of :meth:`reset_options`."""
+        self._stage_cmd = self._setup_offset.copy()
+
+    def reset_options(self) -> dict:
+        """Options for ``env.reset`` that this controller's setup needs: in ``joint_stage`` mode with a
+        model, the stage offset that cancels the model's errors at the home pose (``{}`` otherwise). Pass them to every ``env.reset`` of an episode this expert runs."""
+        if not self._with_stage or self.model_errors is None:
+            return {}
+        return {"stage_offset_m": tuple(self._setup_offset.tolist())}
+
+    # ------------------------------------------------------------------ the model
+    def _model_tip(self, t1: float, t2: float, d3: float) -> np.ndarray:
+        """Tip relative to the mechanism's origin (the nominal RCM), by the controller's model."""
+        if self.model_errors is None:
+            return np.array(kin.tip_position_nominal(t1, t2, d3))
+        return kin.tip_position(np.array([t1, t2, d3]), self.model_errors)
+
+    def _error_part(self, t1: float, t2: float) -> np.ndarray:
+        """The model's errors' share of the tip position, ``p_model - p_nominal`` (independent of d3)."""
+        if self.model_errors is None:
+            return np.zeros(3)
+        return self._model_tip(t1, t2, kin.L_P_M) - np.array(kin.tip_position_nominal(t1, t2, kin.L_P_M))
+
+    def _model_ik(self, p: np.ndarray) -> tuple[float, float, float]:
+        """Joints that put the model's tip at ``p`` (mechanism frame). The errors' share of eqs. (2)-(4)
+        depends on theta1, theta2 only, and slowly: a few fixed-point passes over the closed-form IK of
+        eqs. (5)-(7) converge (each pass shrinks the residual by about |error| / insertion depth)."""
+        if self.model_errors is None:
+            return kin.inverse_kinematics_scalar(float(p[0]), float(p[1]), float(p[2]))
+        q = kin.inverse_kinematics_scalar(float(p[0]), float(p[1]), float(p[2]))
+        for _ in range(MODEL_IK_PASSES):
+            e = self._model_tip(*q) - np.array(kin.tip_position_nominal(*q))
+            r = p - e
+            q = kin.inverse_kinematics_scalar(float(r[0]), float(r[1]), float(r[2]))
+        return q
 
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
@@ -65,10 +135,31 @@ class IORBISReachExpert:
             return (a / n if n > 1.0 else a).astype(np.float32)
 
         t1, t2, d3 = s[0], s[1], s[2] * 1e-3
-        px, py, pz = kin.tip_position_nominal(t1, t2, d3)  # nominal mechanism, RCM frame
-        n1, n2, n3 = kin.inverse_kinematics_scalar(px + mx, py + my, pz + mz)
         inv_dt = 1.0 / self.control_dt
+        if self.model_errors is None and not self._with_stage:  # the nominal expert, unchanged
+            px, py, pz = kin.tip_position_nominal(t1, t2, d3)  # nominal mechanism, RCM frame
+            n1, n2, n3 = kin.inverse_kinematics_scalar(px + mx, py + my, pz + mz)
+        elif not self._with_stage:
+            n1, n2, n3 = self._model_ik(self._model_tip(t1, t2, d3) + np.array([mx, my, mz]))
+        else:
+            return self._act_with_stage(t1, t2, d3, (mx, my, mz))
         qd = np.array([(n1 - t1) * inv_dt, (n2 - t2) * inv_dt, (n3 - d3) * inv_dt, 0.0])
         a = qd / self.vmax
         scale = float(np.max(np.abs(a)))
         return (a / scale if scale > 1.0 else a).astype(np.float32)
+
+    def _act_with_stage(self, t1: float, t2: float, d3: float, move) -> np.ndarray:
+        """``joint_stage`` mode: the next tip relative to the trocar is ``r`` (the model's tip plus the stage
+        displacement, plus this step's move); with the stage at ``-e`` the tip is at the nominal position,
+        so the closed-form IK of ``r`` gives the joints and ``-e`` of them the stage's goal."""
+        inv_dt = 1.0 / self.control_dt
+        r = self._stage_cmd + self._model_tip(t1, t2, d3) + np.asarray(move)
+        n1, n2, n3 = kin.inverse_kinematics_scalar(float(r[0]), float(r[1]), float(r[2]))
+        stage_goal = -self._error_part(n1, n2)
+        qd = np.array([(n1 - t1) * inv_dt, (n2 - t2) * inv_dt, (n3 - d3) * inv_dt, 0.0])
+        sv = (stage_goal - self._stage_cmd) * inv_dt
+        a = np.concatenate([qd / self.vmax, sv / self.stage_vmax])
+        scale = float(np.max(np.abs(a)))
+        a = (a / scale if scale > 1.0 else a).astype(np.float32)
+        self._stage_cmd = self._stage_cmd + a[4:].astype(float) * self.stage_vmax * self.control_dt
+        return a

@@ -1,0 +1,673 @@
+"""``vitreo analyze assembly-errors``: estimate the iORBIS assembly errors from contour distortion.
+
+Chen et al. 2021 (``../shared/seeds/chen2021_iorbis_parallelogram_rcm_tool_change.txt``), section 2.4,
+Figs. 5-6, Table 2. The manipulator is commanded (with the nominal inverse kinematics, eqs. 5-7) to
+follow a circle parallel to the ``X_oY_o`` plane, centre ``(0, 0, 15)`` mm, radius 5 mm. Assembly errors
+distort the tool-tip contour (eqs. 2-4), which a motion-capture system records with ±0.1 mm uniform
+noise. The shape of the contour, projected on the three coordinate planes, gives the errors:
+
+- **phi** from the XY projection: its aspect ratio ``r_XY`` (long over short principal axis) grows with
+  ``|phi|`` (``l_x s1 s_phi`` in eq. 3 scales the contour along ``Y_o``); the long-axis angle ``theta_XY``
+  gives the sign (> 45°: ``phi < 0``). Estimating function: one cubic per sign (``poly3``).
+- **epsilon** from the YZ projection: the ``-s1 epsilon`` term of eq. (4) tilts it; ``phi`` changes its
+  length along ``Y_o``, so ``phi_hat`` is an argument (``poly55``: degree ≤ 5 in two variables, one per
+  sign; ``theta_YZ > 90°``: ``epsilon < 0``).
+- **delta** from the XZ projection: the ``-c1 s2 delta`` term of eq. (4) tilts it (one cubic per sign;
+  ``theta_XZ < 90°``: ``delta < 0``).
+
+Translations of the contour (from ``delta``, ``epsilon``, ``l_x (c_phi - 1)`` — and the unknown origin of
+the motion-capture frame) do not change these shape features: every contour is centred first.
+
+**Features, and where this implementation had to choose.** The paper names the features (aspect ratio and
+long-axis angle of each projected contour) but not how they are computed. We use the contour's second
+moments (principal axes of its 2x2 covariance): the aspect ratio is ``sqrt(lambda_max / lambda_min)`` and
+the long-axis angle the direction of the major axis in [0°, 180°) from the plane's first axis. With them
+the paper's sign rules hold exactly (checked on the fitting data, reported as
+``sign_rules_agree_with_paper``). The YZ and XZ projections of the circle are thin: their width comes
+from the *other* radial error (the YZ projection is thickened by ``delta``, the XZ one by ``epsilon``),
+their tilt from the error sought. Two variants of the magnitude feature are therefore fitted and tested:
+
+- ``"tilt"`` (used for the correction): the slope of the long axis, ``|tan theta|`` — the long-axis
+  angle carries the magnitude as well as the sign, and it is blind to the other error;
+- ``"aspect"``: the projection's height over width ``sqrt(var_2 / var_1)`` along the plane's axes — the
+  literal "aspect ratio of the projected contour"; it mixes in the thickness set by the other error.
+
+Both are reported; the choice of ``"tilt"`` was made before looking at test errors, for the reason above.
+
+**Test** (section 2.4): ``N`` = 20,000 random error sets, uniform in Table 2's ranges (|phi| ≤ 3°,
+|delta|, |epsilon| ≤ 3 mm), contours from the forward kinematics plus uniform ±0.1 mm noise on every
+coordinate; RMS estimation errors. Then the correction: the residual errors ``true - estimate`` after
+the paper's corrections (section 3.1: a microstage shifts the tool by ``-epsilon_hat`` along ``Y_t``, the
+holder by ``-delta_hat`` along ``X_t``; re-aligning the double-prismatic joint removes ``phi_hat``) give
+the RCM precision/accuracy of eq. (11) before and after, for every test set.
+
+**In the environment** (MuJoCo, ``vitreo/RetinalReach-iORBIS-v0``): ``env_error_sets`` error sets drawn
+from the same distribution, ``env_seeds`` episodes each, run with the analytic expert (a) on the robot
+with its true errors and the nominal model, (b) on the robot corrected with the estimates, and, when the
+environment offers the stage to the controller (``action_mode="joint_stage"``), (c) on the uncorrected
+robot with the expert using the *estimated* model (``IORBISReachExpert(model_errors=...)``), and (d) the
+true model. The RCM error, scleral force and faults are the environment's own ``info``.
+
+Outputs: ``assembly-errors.json`` (every number), ``assembly-errors.md``, ``contours.png`` (Fig. 5),
+``estimating_functions.png`` (Fig. 6), ``test_errors.png``, ``rcm_before_after.png``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vitreo.envs import iorbis_kinematics as kin
+from vitreo.eval.analyses import rcm_sensitivity as rs
+
+NAME = "assembly-errors"
+
+# Section 2.4: reference circle parallel to X_oY_o, centre (0, 0, 15) mm, radius 5 mm.
+CIRCLE_CENTER_M = (0.0, 0.0, 0.015)
+CIRCLE_RADIUS_M = 0.005
+# Samples per contour (chosen): one circle in ~4 s at the PhaseSpace system's 26 Hz (section 4.3) is about 100.
+N_CONTOUR_POINTS = 100
+NOISE_MM = 0.1  # ±0.1 mm uniform measurement noise (section 2.4)
+N_TEST = 20_000  # section 2.4
+PHI_MAX_DEG = rs.PHI_MAX_DEG  # Table 2 ranges
+OFFSET_MAX_MM = rs.OFFSET_MAX_MM
+# Fitting data (chosen): 120 noise-free amounts per single-error sweep (60 per sign, as the points of
+# Fig. 6), and for epsilon a 25-level phi axis (0.25° steps) since its estimating function takes phi.
+N_FIT_PER_SIGN = 60
+N_FIT_PHI = 25
+POLY3, POLY55 = 3, 5
+PLANES = {"XY": (0, 1), "YZ": (1, 2), "XZ": (0, 2)}
+FEATURE_VARIANTS = ("tilt", "aspect")
+PRIMARY_VARIANT = "tilt"
+# Environment part (chosen: modest, a few seconds of MuJoCo): 10 error sets x 3 episodes per condition.
+ENV_ERROR_SETS = 10
+ENV_SEEDS = 3
+ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
+# The sign rules of Table 2 ("long-axis angle" column), as (plane, threshold_deg, sign when above).
+SIGN_RULES = {"phi": ("XY", 45.0, -1.0), "epsilon": ("YZ", 90.0, -1.0), "delta": ("XZ", 90.0, +1.0)}
+
+
+@dataclass
+class AssemblyErrorsConfig:
+    out: str = "runs/assembly-errors"
+    n_test: int = N_TEST
+    noise_mm: float = NOISE_MM
+    n_contour_points: int = N_CONTOUR_POINTS
+    phi_max_deg: float = PHI_MAX_DEG
+    offset_max_mm: float = OFFSET_MAX_MM
+    env_error_sets: int = ENV_ERROR_SETS
+    env_seeds: int = ENV_SEEDS
+    seed: int = 0
+    rcm_grid_n: int = 13  # theta1 x theta2 grid (±45°, 7.5° steps) for eq. (11) on every test set (chosen)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--n-test", type=int, default=N_TEST, help="random error sets in the test (paper: 20000)")
+    parser.add_argument("--noise-mm", type=float, default=NOISE_MM, help="uniform measurement noise, ±mm")
+    parser.add_argument("--n-contour-points", type=int, default=N_CONTOUR_POINTS, help="samples per contour")
+    parser.add_argument("--env-error-sets", type=int, default=ENV_ERROR_SETS,
+                        help="error sets run in the MuJoCo environment (0: skip the environment part)")
+    parser.add_argument("--env-seeds", type=int, default=ENV_SEEDS, help="episodes per error set and condition")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the test and environment error sets")
+    parser.add_argument("--rcm-grid-n", type=int, default=13, help="theta1 x theta2 grid for eq. (11) per test set")
+
+
+def config_from_args(args) -> AssemblyErrorsConfig:
+    return AssemblyErrorsConfig(out=args.out, n_test=args.n_test, noise_mm=args.noise_mm,
+                                n_contour_points=args.n_contour_points, env_error_sets=args.env_error_sets,
+                                env_seeds=args.env_seeds, seed=args.seed, rcm_grid_n=args.rcm_grid_n)
+
+
+def _validate(cfg: AssemblyErrorsConfig) -> None:
+    if cfg.n_test < 1:
+        raise ValueError(f"n_test must be at least 1, got {cfg.n_test}")
+    if not (math.isfinite(cfg.noise_mm) and cfg.noise_mm >= 0):
+        raise ValueError(f"noise_mm must be a finite number >= 0, got {cfg.noise_mm!r}")
+    if cfg.n_contour_points < 8:
+        raise ValueError(f"n_contour_points must be at least 8, got {cfg.n_contour_points}")
+    if cfg.env_error_sets < 0 or cfg.env_seeds < 1:
+        raise ValueError("env_error_sets must be >= 0 and env_seeds >= 1")
+    if cfg.rcm_grid_n < 2:
+        raise ValueError("rcm_grid_n must be at least 2")
+
+
+# ---------------------------------------------------------------------------------------------- contours
+def reference_joints(n: int = N_CONTOUR_POINTS) -> np.ndarray:
+    """``(n, 4)`` joint commands that put the *nominal* tip on the reference circle (IK, eqs. 5-7)."""
+    t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    cx, cy, cz = CIRCLE_CENTER_M
+    pts = np.stack([cx + CIRCLE_RADIUS_M * np.cos(t), cy + CIRCLE_RADIUS_M * np.sin(t), np.full(n, cz)], axis=-1)
+    q = np.zeros((n, 4))
+    q[:, :3] = [kin.inverse_kinematics(p) for p in pts]
+    return q
+
+
+def contours(phi, delta, epsilon, q: np.ndarray, noise_m: float = 0.0, rng=None) -> np.ndarray:
+    """Measured tip contours ``(S, n, 3)`` [m] for ``S`` error sets (arrays ``(S,)``, SI units): the forward
+    kinematics of eqs. (2)-(4) at the commanded joints ``q`` plus uniform noise of ±``noise_m``."""
+    phi, delta, epsilon = np.broadcast_arrays(*(np.atleast_1d(np.asarray(x, float)) for x in (phi, delta, epsilon)))
+    err = kin.AssemblyErrors(phi=phi[:, None], delta=delta[:, None], epsilon=epsilon[:, None])
+    p = kin.tip_position(q[None], err)
+    if noise_m > 0:
+        p = p + (rng or np.random.default_rng()).uniform(-noise_m, noise_m, size=p.shape)
+    return p
+
+
+def contour_features(p: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """Shape features of each projection (see the module docstring), for contours ``(S, n, 3)``.
+
+    Per plane: ``aspect`` = sqrt(lambda_max / lambda_min) of the centred contour's covariance, ``angle_deg``
+    = direction of its major axis in [0, 180) from the plane's first axis, ``tilt`` = |tan(angle)|, and
+    ``axis_ratio`` = sqrt(var_2 / var_1) along the plane's own axes (height over width)."""
+    c = p - p.mean(axis=1, keepdims=True)
+    out = {}
+    for plane, (i, j) in PLANES.items():
+        a, b = c[..., i], c[..., j]
+        sxx, syy, sxy = (a * a).mean(axis=1), (b * b).mean(axis=1), (a * b).mean(axis=1)
+        half_tr, half_diff = 0.5 * (sxx + syy), 0.5 * (sxx - syy)
+        rad = np.sqrt(half_diff ** 2 + sxy ** 2)
+        lmax, lmin = half_tr + rad, np.maximum(half_tr - rad, 1e-30)
+        ang = np.degrees(0.5 * np.arctan2(2.0 * sxy, sxx - syy)) % 180.0
+        out[plane] = {"aspect": np.sqrt(lmax / lmin), "angle_deg": ang, "tilt": np.abs(np.tan(np.radians(ang))),
+                      "axis_ratio": np.sqrt(syy / np.maximum(sxx, 1e-30))}
+    return out
+
+
+def sign_from_angle(kind: str, feats: dict) -> np.ndarray:
+    """The sign of an error from the long-axis angle, by Table 2's rules (XY angle folded to [0, 90])."""
+    plane, thr, above = SIGN_RULES[kind]
+    ang = feats[plane]["angle_deg"]
+    if plane == "XY":
+        ang = np.minimum(ang, 180.0 - ang)
+    return np.where(ang > thr, above, -above)
+
+
+def magnitude_feature(kind: str, feats: dict, variant: str) -> np.ndarray:
+    """The feature the estimating function of ``kind`` takes (besides phi_hat for epsilon)."""
+    if kind == "phi":
+        return feats["XY"]["aspect"] - 1.0
+    plane = "YZ" if kind == "epsilon" else "XZ"
+    return feats[plane]["tilt"] if variant == "tilt" else feats[plane]["axis_ratio"]
+
+
+# ----------------------------------------------------------------------------------- estimating functions
+def _design(x: np.ndarray, y: np.ndarray | None, degree: int) -> np.ndarray:
+    """Polynomial design matrix: ``x^k`` (1-D, ``poly3``) or ``x^i y^j`` with ``i + j <= degree`` (``poly55``).
+
+    ``x`` is the shape feature, which is 0 for an undistorted contour (a circle: aspect ratio 1, no tilt),
+    where the error is 0 whatever ``y`` (= phi) is: the terms without ``x`` are left out, so every
+    estimating function passes through zero error at zero distortion."""
+    if y is None:
+        return np.stack([x ** k for k in range(1, degree + 1)], axis=-1)
+    return np.stack([x ** i * y ** j for i in range(1, degree + 1) for j in range(degree + 1 - i)], axis=-1)
+
+
+@dataclass
+class Branch:
+    """One sign branch of an estimating function: value = sign * poly(scaled features)."""
+
+    sign: float
+    coef: np.ndarray
+    x_scale: float
+    y_scale: float | None
+    degree: int
+    fit_rms: float
+    n_fit: int
+
+    def __call__(self, x: np.ndarray, y: np.ndarray | None = None) -> np.ndarray:
+        yy = None if self.y_scale is None else y / self.y_scale
+        return self.sign * (_design(x / self.x_scale, yy, self.degree) @ self.coef)
+
+    def as_dict(self) -> dict:
+        return {"sign": self.sign, "coefficients": self.coef.tolist(), "x_scale": self.x_scale,
+                "y_scale": self.y_scale, "degree": self.degree, "fitting_rms": self.fit_rms, "n_fit": self.n_fit}
+
+
+def _fit_branch(sign: float, x: np.ndarray, target_abs: np.ndarray, y: np.ndarray | None, degree: int) -> Branch:
+    xs = float(np.max(np.abs(x))) or 1.0
+    ys = None if y is None else (float(np.max(np.abs(y))) or 1.0)
+    a = _design(x / xs, None if y is None else y / ys, degree)
+    coef, *_ = np.linalg.lstsq(a, target_abs, rcond=None)
+    resid = a @ coef - target_abs
+    return Branch(sign, coef, xs, ys, degree, float(np.sqrt(np.mean(resid ** 2))), len(x))
+
+
+def fitting_data(cfg: AssemblyErrorsConfig, q: np.ndarray) -> dict:
+    """Noise-free features of single-error sweeps (phi, delta) and of the (phi, epsilon) grid."""
+    mags = np.linspace(0.0, 1.0, N_FIT_PER_SIGN + 1)[1:]
+    data = {}
+    for kind, vmax in (("phi", cfg.phi_max_deg), ("delta", cfg.offset_max_mm)):
+        amounts = np.concatenate([-mags[::-1], mags]) * vmax
+        args = {"phi": 0.0, "delta": 0.0, "epsilon": 0.0}
+        args[kind] = rs.to_si(kind, amounts)
+        feats = contour_features(contours(args["phi"], args["delta"], args["epsilon"], q))
+        data[kind] = {"amount": amounts, "phi_deg": np.zeros_like(amounts), "feats": feats}
+    eps_amounts = np.concatenate([-mags[::-1], mags]) * cfg.offset_max_mm
+    phis = np.linspace(-cfg.phi_max_deg, cfg.phi_max_deg, N_FIT_PHI)
+    pg, eg = np.meshgrid(phis, eps_amounts, indexing="ij")
+    feats = contour_features(contours(np.radians(pg.ravel()), 0.0, eg.ravel() * 1e-3, q))
+    data["epsilon"] = {"amount": eg.ravel(), "phi_deg": pg.ravel(), "feats": feats}
+    return data
+
+
+def fit_estimators(data: dict, variant: str) -> dict[str, dict[float, Branch]]:
+    """Fit the estimating functions of Table 2 (one per sign and error type) on the fitting data."""
+    est = {}
+    for kind in ("phi", "epsilon", "delta"):
+        d = data[kind]
+        x = magnitude_feature(kind, d["feats"], variant)
+        est[kind] = {}
+        for sign in (-1.0, 1.0):
+            m = np.sign(d["amount"]) == sign
+            y = d["phi_deg"][m] if kind == "epsilon" else None
+            deg = POLY55 if kind == "epsilon" else POLY3
+            est[kind][sign] = _fit_branch(sign, x[m], np.abs(d["amount"][m]), y, deg)
+    return est
+
+
+def estimate(est: dict, feats: dict, variant: str, phi_max_deg: float, offset_max_mm: float) -> dict[str, np.ndarray]:
+    """Estimates (phi in deg, delta and epsilon in mm) from contour features: phi first, then epsilon with
+    phi_hat as an argument, then delta (section 2.4). Each estimate is clipped to its branch's range."""
+    out = {}
+    for kind in ("phi", "epsilon", "delta"):
+        vmax = phi_max_deg if kind == "phi" else offset_max_mm
+        sign = sign_from_angle(kind, feats)
+        x = magnitude_feature(kind, feats, variant)
+        y = out["phi"] if kind == "epsilon" else None
+        val = np.where(sign > 0, est[kind][1.0](x, y), est[kind][-1.0](x, y))
+        out[kind] = np.where(sign > 0, np.clip(val, 0.0, vmax), np.clip(val, -vmax, 0.0))
+    return out
+
+
+def estimate_errors(p: np.ndarray, est: dict, variant: str = PRIMARY_VARIANT, phi_max_deg: float = PHI_MAX_DEG,
+                    offset_max_mm: float = OFFSET_MAX_MM) -> list[kin.AssemblyErrors]:
+    """Estimated :class:`AssemblyErrors` (SI) from measured contours ``(S, n, 3)``."""
+    e = estimate(est, contour_features(p), variant, phi_max_deg, offset_max_mm)
+    return [kin.AssemblyErrors(phi=math.radians(float(a)), delta=float(b) * 1e-3, epsilon=float(c) * 1e-3)
+            for a, b, c in zip(e["phi"], e["delta"], e["epsilon"])]
+
+
+def random_errors(rng, n: int, phi_max_deg: float, offset_max_mm: float) -> dict[str, np.ndarray]:
+    """Error sets uniform in Table 2's ranges (deg, mm)."""
+    return {"phi": rng.uniform(-phi_max_deg, phi_max_deg, n), "delta": rng.uniform(-offset_max_mm, offset_max_mm, n),
+            "epsilon": rng.uniform(-offset_max_mm, offset_max_mm, n)}
+
+
+def _stats(x: np.ndarray) -> dict:
+    x = np.asarray(x, dtype=float)
+    return {"rms": float(np.sqrt(np.mean(x ** 2))), "mean_abs": float(np.mean(np.abs(x))),
+            "p95_abs": float(np.percentile(np.abs(x), 95)), "max_abs": float(np.max(np.abs(x)))}
+
+
+def _dist(x: np.ndarray, bound: float) -> dict:
+    x = np.asarray(x, dtype=float)
+    return {"mean": float(x.mean()), "median": float(np.median(x)), "p95": float(np.percentile(x, 95)),
+            "max": float(x.max()), "fraction_below_bound": float(np.mean(x <= bound))}
+
+
+# ------------------------------------------------------------------------------------------------ run
+def run(cfg: AssemblyErrorsConfig) -> dict:
+    _validate(cfg)
+    from tqdm import tqdm
+
+    timings = {}
+    t0 = time.perf_counter()
+    q = reference_joints(cfg.n_contour_points)
+    data = fitting_data(cfg, q)
+    ests = {v: fit_estimators(data, v) for v in FEATURE_VARIANTS}
+    timings["fit_s"] = time.perf_counter() - t0
+
+    # sign rules of Table 2 on the noise-free fitting data
+    sign_ok = {}
+    for kind in ("phi", "epsilon", "delta"):
+        d = data[kind]
+        sign_ok[kind] = float(np.mean(sign_from_angle(kind, d["feats"]) == np.sign(d["amount"])))
+
+    # zero errors and a known error set, noise-free
+    zero_p = contours(0.0, 0.0, 0.0, q)
+    known = {"phi_deg": 1.5, "delta_mm": -1.0, "epsilon_mm": 2.0}  # chosen: mid-range, all three non-zero
+    known_p = contours(math.radians(known["phi_deg"]), known["delta_mm"] * 1e-3, known["epsilon_mm"] * 1e-3, q)
+    checks = {}
+    for v in FEATURE_VARIANTS:
+        z = estimate(ests[v], contour_features(zero_p), v, cfg.phi_max_deg, cfg.offset_max_mm)
+        k = estimate(ests[v], contour_features(known_p), v, cfg.phi_max_deg, cfg.offset_max_mm)
+        checks[v] = {"zero_errors_estimate": {kk: float(vv[0]) for kk, vv in z.items()},
+                     "known_set_estimate": {kk: float(vv[0]) for kk, vv in k.items()}}
+
+    # test on N random error sets with noise (chunks, for memory and a progress bar)
+    t1 = time.perf_counter()
+    rng = np.random.default_rng(cfg.seed)
+    truth = random_errors(rng, cfg.n_test, cfg.phi_max_deg, cfg.offset_max_mm)
+    est_all = {v: {k: np.empty(cfg.n_test) for k in ("phi", "epsilon", "delta")} for v in FEATURE_VARIANTS}
+    chunk = 5000
+    for s in tqdm(range(0, cfg.n_test, chunk), desc="assembly-error test sets", unit="chunk", leave=False):
+        sl = slice(s, s + chunk)
+        p = contours(np.radians(truth["phi"][sl]), truth["delta"][sl] * 1e-3, truth["epsilon"][sl] * 1e-3, q,
+                     cfg.noise_mm * 1e-3, rng)
+        feats = contour_features(p)
+        for v in FEATURE_VARIANTS:
+            e = estimate(ests[v], feats, v, cfg.phi_max_deg, cfg.offset_max_mm)
+            for k in e:
+                est_all[v][k][sl] = e[k]
+    timings["test_s"] = time.perf_counter() - t1
+    test = {}
+    for v in FEATURE_VARIANTS:
+        test[v] = {k: _stats(est_all[v][k] - truth[k]) for k in ("phi", "epsilon", "delta")}
+        test[v]["sign_correct"] = {k: float(np.mean(np.sign(est_all[v][k]) == np.sign(truth[k])))
+                                   for k in ("phi", "epsilon", "delta")}
+
+    # RCM precision / accuracy of eq. (11) before and after correcting with the estimates
+    t2 = time.perf_counter()
+    qg = rs.joint_grid(rs.ANGLE_RANGE_DEG, cfg.rcm_grid_n)
+    before = rs.best_rcm(np.radians(truth["phi"]), truth["delta"] * 1e-3, truth["epsilon"] * 1e-3, qg)
+    e = est_all[PRIMARY_VARIANT]
+    after = rs.best_rcm(np.radians(truth["phi"] - e["phi"]), (truth["delta"] - e["delta"]) * 1e-3,
+                        (truth["epsilon"] - e["epsilon"]) * 1e-3, qg)
+    rcm = {"grid_n": cfg.rcm_grid_n, "bound_mm": rs.PRECISION_BOUND_MM}
+    for name, r in (("before", before), ("after", after)):
+        rcm[name] = {"precision_mm": _dist(r["precision_m"] * 1e3, rs.PRECISION_BOUND_MM),
+                     "accuracy_mm": _dist(r["accuracy_m"] * 1e3, rs.PRECISION_BOUND_MM)}
+    timings["rcm_s"] = time.perf_counter() - t2
+
+    # the environment
+    t3 = time.perf_counter()
+    env_res = run_env_comparison(cfg, ests[PRIMARY_VARIANT], q) if cfg.env_error_sets > 0 else None
+    timings["env_s"] = time.perf_counter() - t3
+    timings["total_s"] = time.perf_counter() - t0
+
+    result = {
+        "paper": "Chen et al. 2021, section 2.4, Figs. 5-6, Table 2",
+        "reference_circle": {"center_mm": [c * 1e3 for c in CIRCLE_CENTER_M], "radius_mm": CIRCLE_RADIUS_M * 1e3,
+                             "n_points": cfg.n_contour_points},
+        "ranges": {"phi_deg": cfg.phi_max_deg, "delta_mm": cfg.offset_max_mm, "epsilon_mm": cfg.offset_max_mm},
+        "noise_mm": cfg.noise_mm,
+        "n_test": cfg.n_test,
+        "primary_variant": PRIMARY_VARIANT,
+        "sign_rules_agree_with_paper": sign_ok,
+        "estimating_functions": {v: {k: {("negative" if s < 0 else "positive"): b.as_dict() for s, b in br.items()}
+                                     for k, br in ests[v].items()} for v in FEATURE_VARIANTS},
+        "checks": {"known_set": known, **checks},
+        "test": test,
+        "rcm_eq11": rcm,
+        "environment": env_res,
+        "timings_s": timings,
+    }
+    from vitreo.eval.analyses import write_outputs
+
+    write_outputs(cfg.out, NAME, cfg, result, markdown(result), _figures(result, data, ests, q, truth, est_all))
+    return result
+
+
+# ----------------------------------------------------------------------------------------- environment
+def run_env_comparison(cfg: AssemblyErrorsConfig, est: dict, q: np.ndarray) -> dict:
+    """Before/after in MuJoCo: the robot with true errors, the analytic expert; see the module docstring."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import vitreo  # noqa: F401  (registers the environments)
+    from vitreo.eval.run import rollout
+    from vitreo.policies.iorbis_expert import IORBISReachExpert
+
+    rng = np.random.default_rng(cfg.seed + 1)
+    truth = random_errors(rng, cfg.env_error_sets, cfg.phi_max_deg, cfg.offset_max_mm)
+    p = contours(np.radians(truth["phi"]), truth["delta"] * 1e-3, truth["epsilon"] * 1e-3, q,
+                 cfg.noise_mm * 1e-3, rng)
+    est_sets = estimate_errors(p, est, PRIMARY_VARIANT, cfg.phi_max_deg, cfg.offset_max_mm)
+    true_sets = [kin.AssemblyErrors(phi=math.radians(a), delta=b * 1e-3, epsilon=c * 1e-3)
+                 for a, b, c in zip(truth["phi"], truth["delta"], truth["epsilon"])]
+
+    probe = gym.make(ENV_ID)
+    stage_ok = "joint_stage" in getattr(probe.unwrapped, "ACTION_NAMES", {})
+    probe.close()
+    conditions = {
+        "uncorrected (true errors, nominal model)": lambda t, e: (t, "joint", None),
+        "robot corrected with the estimates (section 3.1)": lambda t, e: (_residual(t, e), "joint", None),
+    }
+    if stage_ok:
+        conditions["stage: expert with the nominal model"] = lambda t, e: (t, "joint_stage", None)
+        conditions["stage: expert with the estimated model"] = lambda t, e: (t, "joint_stage", e)
+        conditions["stage: expert with the true model"] = lambda t, e: (t, "joint_stage", t)
+
+    out = {"env_id": ENV_ID, "error_sets": cfg.env_error_sets, "episodes_per_set": cfg.env_seeds,
+           "stage_control_available": stage_ok,
+           "true_errors": [{"phi_deg": a, "delta_mm": b, "epsilon_mm": c}
+                           for a, b, c in zip(truth["phi"], truth["delta"], truth["epsilon"])],
+           "estimated_errors": [{"phi_deg": math.degrees(e.phi), "delta_mm": e.delta * 1e3, "epsilon_mm": e.epsilon * 1e3}
+                                for e in est_sets],
+           "conditions": {}}
+    bar = tqdm(total=len(conditions) * cfg.env_error_sets * cfg.env_seeds, desc="env episodes", leave=False)
+    for cname, make in conditions.items():
+        rcm, force, eye, n_succ, faults, per_set = [], [], [], 0, {}, []
+        for t, e in zip(true_sets, est_sets):
+            errors, mode, model = make(t, e)
+            env = gym.make(ENV_ID, assembly_errors=errors, action_mode=mode)
+            expert = IORBISReachExpert(env, model_errors=model)
+            set_rcm = []
+            for k in range(cfg.env_seeds):
+                opts = expert.reset_options() if hasattr(expert, "reset_options") else None
+                rec = rollout(env, expert, cfg.seed + k, options=opts)
+                r = [x for x in rec.rcm_error_mm if math.isfinite(x)]
+                rcm += r
+                set_rcm += r
+                force += [x for x in rec.scleral_force_mN if math.isfinite(x)]
+                n_succ += int(rec.success)
+                if rec.fault:
+                    faults[rec.fault] = faults.get(rec.fault, 0) + 1
+                bar.update()
+            env.close()
+            per_set.append({"rcm_error_mm_max": max(set_rcm) if set_rcm else float("nan"),
+                            "rcm_error_mm_mean": float(np.mean(set_rcm)) if set_rcm else float("nan")})
+        n = cfg.env_error_sets * cfg.env_seeds
+        out["conditions"][cname] = {
+            "episodes": n, "success_rate": n_succ / n, "faults": faults,
+            "rcm_error_mm": {"mean": float(np.mean(rcm)), "p95": float(np.percentile(rcm, 95)), "max": float(np.max(rcm))},
+            "scleral_force_mN": {"mean": float(np.mean(force)), "max": float(np.max(force))},
+            "per_set": per_set,
+        }
+    bar.close()
+    return out
+
+
+def _residual(true: kin.AssemblyErrors, est: kin.AssemblyErrors) -> kin.AssemblyErrors:
+    return kin.AssemblyErrors(phi=true.phi - est.phi, delta=true.delta - est.delta, epsilon=true.epsilon - est.epsilon)
+
+
+# ------------------------------------------------------------------------------------------- reporting
+def markdown(res: dict) -> str:
+    u = {"phi": "deg", "epsilon": "mm", "delta": "mm"}
+    L = [
+        "# iORBIS assembly-error estimation from contour distortion (Chen et al. 2021, section 2.4)",
+        "",
+        f"Reference circle: centre {res['reference_circle']['center_mm']} mm, radius "
+        f"{res['reference_circle']['radius_mm']:g} mm, {res['reference_circle']['n_points']} samples, commanded "
+        f"with the nominal IK. Test: N = {res['n_test']} error sets uniform in |phi| ≤ {res['ranges']['phi_deg']:g}°, "
+        f"|delta|, |epsilon| ≤ {res['ranges']['delta_mm']:g} mm, uniform ±{res['noise_mm']:g} mm noise on every "
+        f"coordinate. Primary feature variant: `{res['primary_variant']}` (see the module docstring).",
+        "",
+        "## Estimating functions (Table 2)",
+        "",
+        "| estimate | variant | sign rule | branch | model | fitting points | fitting RMS error |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rules = {"phi": "theta_XY > 45° → negative", "epsilon": "theta_YZ > 90° → negative",
+             "delta": "theta_XZ > 90° → positive"}
+    for v, fe in res["estimating_functions"].items():
+        for k in ("phi", "epsilon", "delta"):
+            if k == "phi" and v != res["primary_variant"]:
+                continue  # phi's function does not depend on the variant
+            for br in ("negative", "positive"):
+                b = fe[k][br]
+                model = "poly55 (phi_hat, feature)" if k == "epsilon" else "poly3"
+                L.append(f"| {k} [{u[k]}] | {v if k != 'phi' else 'aspect r_XY'} | {rules[k]} | {br} | {model} | "
+                         f"{b['n_fit']} | {b['fitting_rms']:.4f} {u[k]} |")
+    L += ["", "Sign rules of Table 2 on the noise-free fitting data (fraction classified right): " +
+          ", ".join(f"{k} {v:.3f}" for k, v in res["sign_rules_agree_with_paper"].items()), "",
+          "## Test: RMS estimation errors", "",
+          "| variant | error | RMS | mean abs | 95th pct abs | max abs | sign right |", "|---|---|---|---|---|---|---|"]
+    for v, t in res["test"].items():
+        for k in ("phi", "epsilon", "delta"):
+            s = t[k]
+            L.append(f"| {v} | {k} [{u[k]}] | {s['rms']:.4f} | {s['mean_abs']:.4f} | {s['p95_abs']:.4f} | "
+                     f"{s['max_abs']:.4f} | {t['sign_correct'][k]:.3f} |")
+    ch = res["checks"]
+    L += ["", "## Checks (noise-free)", "",
+          "| variant | zero errors → estimate (deg, mm, mm) | known set " +
+          f"(phi {ch['known_set']['phi_deg']}°, delta {ch['known_set']['delta_mm']} mm, epsilon "
+          f"{ch['known_set']['epsilon_mm']} mm) → estimate |", "|---|---|---|"]
+    for v in FEATURE_VARIANTS:
+        z, k = ch[v]["zero_errors_estimate"], ch[v]["known_set_estimate"]
+        L.append(f"| {v} | {z['phi']:.2e}, {z['delta']:.2e}, {z['epsilon']:.2e} | "
+                 f"{k['phi']:.4f}°, {k['delta']:.4f} mm, {k['epsilon']:.4f} mm |")
+    r = res["rcm_eq11"]
+    L += ["", f"## RCM precision / accuracy of eq. (11) before and after correction (all {res['n_test']} test sets, "
+          f"{r['grid_n']}×{r['grid_n']} centrelines over ±45°)", "",
+          f"| | mean [mm] | median | 95th pct | max | fraction ≤ {r['bound_mm']} mm |", "|---|---|---|---|---|---|"]
+    for when in ("before", "after"):
+        for q in ("precision_mm", "accuracy_mm"):
+            d = r[when][q]
+            L.append(f"| {q.split('_')[0]} {when} | {d['mean']:.4f} | {d['median']:.4f} | {d['p95']:.4f} | "
+                     f"{d['max']:.4f} | {d['fraction_below_bound']:.4f} |")
+    env = res["environment"]
+    if env:
+        L += ["", f"## In the environment ({env['env_id']}, MuJoCo): {env['error_sets']} error sets × "
+              f"{env['episodes_per_set']} episodes per condition", "",
+              "| condition | episodes | success | faults | RCM error mean [mm] | p95 | max | scleral force mean [mN] | max |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for cname, c in env["conditions"].items():
+            L.append(f"| {cname} | {c['episodes']} | {c['success_rate']:.2f} | {c['faults'] or '—'} | "
+                     f"{c['rcm_error_mm']['mean']:.4f} | {c['rcm_error_mm']['p95']:.4f} | {c['rcm_error_mm']['max']:.4f} | "
+                     f"{c['scleral_force_mN']['mean']:.2f} | {c['scleral_force_mN']['max']:.2f} |")
+        if not env["stage_control_available"]:
+            L += ["", "The environment offers no stage control to the controller here, so the rows with the "
+                  "expert's own (estimated / true) model are not run."]
+        L += ["", "| set | true phi [deg] | delta [mm] | epsilon [mm] | estimated phi | delta | epsilon |",
+              "|---|---|---|---|---|---|---|"]
+        for i, (t, e) in enumerate(zip(env["true_errors"], env["estimated_errors"])):
+            L.append(f"| {i} | {t['phi_deg']:+.3f} | {t['delta_mm']:+.3f} | {t['epsilon_mm']:+.3f} | "
+                     f"{e['phi_deg']:+.3f} | {e['delta_mm']:+.3f} | {e['epsilon_mm']:+.3f} |")
+    L += ["", "## Against the paper's qualitative statements", ""] + _claims(res)
+    tm = res["timings_s"]
+    L += ["", "Timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in tm.items()), ""]
+    return "\n".join(L)
+
+
+def _claims(res: dict) -> list[str]:
+    out = []
+    fe = res["estimating_functions"][res["primary_variant"]]["phi"]
+    data_note = res.get("_fig6", None)  # noqa: F841 (kept for symmetry; the numbers are in the JSON)
+    sr = res["sign_rules_agree_with_paper"]
+    out.append(f"- *The long-axis angle decides the sign (Table 2's thresholds)*: right on "
+               f"{min(sr.values()) * 100:.1f}% or more of the noise-free fitting points for every error — "
+               f"{'agrees' if min(sr.values()) > 0.99 else 'DISAGREES'}.")
+    out.append(f"- *r_XY = 1 for phi = 0 and grows with |phi|, nonlinearly for phi > 0 and linearly for phi < 0*: "
+               f"see `estimating_functions.png` (a) and `fig6` in the JSON; the positive branch's cubic has "
+               f"curvature coefficient {fe['positive']['coefficients'][2]:+.3f}, the negative one "
+               f"{fe['negative']['coefficients'][2]:+.3f} (in scaled units).")
+    r = res["rcm_eq11"]
+    out.append(f"- *After correcting with the estimates the RCM precision and accuracy will be better than 0.5 mm*: "
+               f"precision ≤ 0.5 mm for {r['after']['precision_mm']['fraction_below_bound'] * 100:.1f}% of the test sets "
+               f"after (vs {r['before']['precision_mm']['fraction_below_bound'] * 100:.1f}% before), accuracy for "
+               f"{r['after']['accuracy_mm']['fraction_below_bound'] * 100:.1f}% (vs "
+               f"{r['before']['accuracy_mm']['fraction_below_bound'] * 100:.1f}%).")
+    return out
+
+
+def _figures(res, data, ests, q, truth, est_all) -> dict[str, bytes]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vitreo.eval.analyses import figure_png
+
+    figs = {}
+    # Fig. 5: contours for each error type
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    for ax, (kind, plane) in zip(axes, (("phi", "XY"), ("epsilon", "YZ"), ("delta", "XZ"))):
+        i, j = PLANES[plane]
+        for amt in (2, 1, 0, -1, -2):
+            args = {"phi": 0.0, "delta": 0.0, "epsilon": 0.0}
+            args[kind] = float(rs.to_si(kind, amt))
+            p = contours(args["phi"], args["delta"], args["epsilon"], q)[0] * 1e3
+            ax.plot(np.r_[p[:, i], p[0, i]], np.r_[p[:, j], p[0, j]], label=f"{amt:+d}")
+        ax.set_xlabel(f"{plane[0]}_o [mm]")
+        ax.set_ylabel(f"{plane[1]}_o [mm]")
+        ax.set_title(f"{kind}: {plane} projection")
+        ax.legend(title="deg" if kind == "phi" else "mm", fontsize=7)
+        ax.grid(alpha=0.3)
+        if plane == "XY":
+            ax.set_aspect("equal")
+    figs["contours.png"] = figure_png(fig)
+
+    # Fig. 6: features vs error and the fitted functions
+    v = res["primary_variant"]
+    fig, axes = plt.subplots(1, 4, figsize=(17, 4))
+    d = data["phi"]
+    axes[0].plot(d["amount"], d["feats"]["XY"]["aspect"], ".", ms=3, label="contours")
+    for s, b in ests[v]["phi"].items():
+        xs = np.linspace(0, b.x_scale, 50)
+        axes[0].plot(b(xs), xs + 1.0, "-", label=f"fit ({'+' if s > 0 else '-'})")
+    axes[0].set_xlabel("phi [deg]")
+    axes[0].set_ylabel("aspect ratio r_XY")
+    axes[0].set_title("(a) aspect ratio")
+    axes[0].legend(fontsize=7)
+    axes[1].plot(d["amount"], np.minimum(d["feats"]["XY"]["angle_deg"], 180 - d["feats"]["XY"]["angle_deg"]), ".", ms=3)
+    axes[1].axhline(45, color="k", ls=":")
+    axes[1].set_xlabel("phi [deg]")
+    axes[1].set_ylabel("long-axis angle theta_XY [deg]")
+    axes[1].set_title("(b) long-axis angle")
+    d = data["epsilon"]
+    m0 = np.isclose(d["phi_deg"], 0.0)
+    for plane, kind, ax in (("YZ", "epsilon", axes[2]), ("XZ", "delta", axes[3])):
+        dd = data[kind]
+        sel = m0 if kind == "epsilon" else slice(None)
+        ax.plot(dd["amount"][sel], magnitude_feature(kind, dd["feats"], v)[sel], ".", ms=3, label=f"{v} (phi = 0)")
+        ax2 = ax.twinx()
+        ax2.plot(dd["amount"][sel], dd["feats"][plane]["angle_deg"][sel], "r.", ms=2)
+        ax2.set_ylabel(f"theta_{plane} [deg]", color="r")
+        ax.set_xlabel(f"{kind} [mm]")
+        ax.set_ylabel(f"feature ({v})")
+        ax.set_title(f"{kind} from the {plane} projection")
+    figs["estimating_functions.png"] = figure_png(fig)
+
+    # test errors
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, k in zip(axes, ("phi", "epsilon", "delta")):
+        for vv in FEATURE_VARIANTS:
+            ax.hist(est_all[vv][k] - truth[k], bins=80, histtype="step", label=vv)
+        ax.set_xlabel(f"{k} estimate − truth [{'deg' if k == 'phi' else 'mm'}]")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"estimation errors over {len(truth['phi'])} random sets")
+    figs["test_errors.png"] = figure_png(fig)
+
+    # before / after
+    r = res["rcm_eq11"]
+    env = res["environment"]
+    fig, axes = plt.subplots(1, 2 if env else 1, figsize=(12 if env else 5.5, 4), squeeze=False)
+    ax = axes[0, 0]
+    names = ["precision before", "precision after", "accuracy before", "accuracy after"]
+    vals = [r["before"]["precision_mm"], r["after"]["precision_mm"], r["before"]["accuracy_mm"], r["after"]["accuracy_mm"]]
+    ax.bar(range(4), [x["mean"] for x in vals], yerr=None, color=["C3", "C2", "C3", "C2"], label="mean")
+    ax.plot(range(4), [x["p95"] for x in vals], "k_", ms=20, label="95th pct")
+    ax.axhline(r["bound_mm"], color="k", ls=":", lw=1)
+    ax.set_xticks(range(4), names, rotation=20)
+    ax.set_ylabel("mm")
+    ax.set_yscale("log")
+    ax.set_title("eq. (11) over the test sets")
+    ax.legend(fontsize=7)
+    if env:
+        ax = axes[0, 1]
+        cn = list(env["conditions"])
+        ax.bar(range(len(cn)), [env["conditions"][c]["rcm_error_mm"]["mean"] for c in cn], color="C0", label="mean")
+        ax.plot(range(len(cn)), [env["conditions"][c]["rcm_error_mm"]["max"] for c in cn], "k_", ms=20, label="max")
+        ax.set_xticks(range(len(cn)), [c.replace(" (", "\n(").replace(": ", ":\n") for c in cn], fontsize=7)
+        ax.set_ylabel("RCM error in MuJoCo [mm]")
+        ax.set_yscale("log")
+        ax.set_title("environment")
+        ax.legend(fontsize=7)
+    figs["rcm_before_after.png"] = figure_png(fig)
+    return figs
