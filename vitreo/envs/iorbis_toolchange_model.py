@@ -57,6 +57,11 @@ DOCK_APPROACH_M = (0.0, -0.020, 0.0)
 # and the impedance close to hard, so a 100 g instrument hangs in its clamp with a deflection of microns.
 CLAMP_SOLREF = (0.002, 1.0)
 CLAMP_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
+# Weight of the clamp's rotational residual against its translational one (MuJoCo's weld ``torquescale``,
+# units of length). At MuJoCo's default of 1 the 100 g instrument, hanging 23° off vertical, tilts in the
+# clamp by 8e-5 rad (8 um at the tip, measured); at 10 by 8e-7 rad: the V-groove holds the adapter's
+# orientation as firmly as its position (chosen).
+CLAMP_TORQUESCALE = 10.0
 
 _INSTRUMENT_RGBA = ((0.85, 0.25, 0.25, 1.0), (0.25, 0.7, 0.3, 1.0), (0.25, 0.4, 0.9, 1.0))
 _HOLDER_RGBA = (0.45, 0.45, 0.5, 1.0)
@@ -175,6 +180,9 @@ def build_spec(cfg: ToolChangeConfig | None = None) -> mujoco.MjSpec:
                                    objtype=mujoco.mjtObj.mjOBJ_SITE, name1=seat, name2=f"instrument{k}_coupler")
             eq.solref = list(CLAMP_SOLREF)
             eq.solimp = list(CLAMP_SOLIMP)
+            data = list(eq.data)
+            data[10] = CLAMP_TORQUESCALE
+            eq.data = data
             eq.active = (holder == "ee" and k == cfg.start_instrument) or \
                 (holder == f"h{k}" and k != cfg.start_instrument)
 

@@ -499,7 +499,7 @@ class ToolChangeIORBISEnv(gym.Env):
         k = self.ee_instrument()
         tip_site = self._inst_tip[k] if k >= 0 else self._ee_tip_site
         tip_w = d.site_xpos[tip_site]
-        axis = d.xmat[self._tool_body][2::3]
+        axis = d.xmat[self._inst_body[k] if k >= 0 else self._tool_body][2::3]  # the shaft's own axis
         tro = d.site_xpos[self._trocar_site]
         w = tro - tip_w
         rcm_vec_w = w - (w @ axis) * axis
