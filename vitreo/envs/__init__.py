@@ -9,6 +9,8 @@ ENV_IDS = {
     "vitreo/RetinalReach-iORBIS-v0": "vitreo.envs.retinal_reach_iorbis:RetinalReachIORBISEnv",
     "vitreo/ToolChange-iORBIS-v0": "vitreo.envs.tool_change_iorbis:ToolChangeIORBISEnv",
     "vitreo/RetinalReach-TUM-v0": "vitreo.envs.retinal_reach_tum:RetinalReachTUMEnv",
+    "vitreo/EyeRotation-TwoArm-v0": "vitreo.envs.two_arm_tasks:EyeRotationTwoArmEnv",
+    "vitreo/RetinalReach-TwoArm-v0": "vitreo.envs.two_arm_tasks:RetinalReachTwoArmEnv",
 }
 
 

@@ -561,3 +561,55 @@ def two_arm_setup(incisions: np.ndarray, retina_radius: float) -> TwoArmSetup:
         arms.append(geom)
     return TwoArmSetup(arms=(arms[0], arms[1]), incisions=np.asarray(incisions, float), setup_targets=targets,
                        home_q_s=np.array(q_s))
+
+
+# --- resolved rates on eq. (32), used by the environments' task modes and by the expert ---------------
+
+
+def trocar_offsets_for_torque(r_q_axes: list[np.ndarray], incisions_w: np.ndarray, torque: np.ndarray,
+                              sclera_stiffness: float) -> np.ndarray:
+    """Offsets ``axis point - incision`` (2, 3) of the two cannulas that make the scleral springs exert
+    ``torque`` on the eye about its centre (the least-force split, forces perpendicular to each cannula).
+
+    The coupling of ``vitreo.envs.eye.add_trocar_coupling`` pulls each incision towards the cannula axis
+    with ``sclera_stiffness`` times the offset: holding the eye turned against its orbit needs offsets."""
+    cols = []
+    for axes, m in zip(r_q_axes, incisions_w):
+        for k in range(2):
+            cols.append(np.cross(m, axes[:, k]))
+    a = np.column_stack(cols)  # torque per unit force along x_Q1, y_Q1, x_Q2, y_Q2
+    f = np.linalg.lstsq(a, np.asarray(torque, float), rcond=None)[0]
+    out = np.zeros((2, 3))
+    for i, axes in enumerate(r_q_axes):
+        out[i] = (axes[:, 0] * f[2 * i] + axes[:, 1] * f[2 * i + 1]) / sclera_stiffness
+    return out
+
+
+def resolved_rates(arms: list[tuple[ArmGeometry, np.ndarray, np.ndarray, np.ndarray]], incisions_w: np.ndarray,
+                   tip_twists: np.ndarray, w_e: np.ndarray, rcm_velocity: np.ndarray,
+                   row_weights: np.ndarray | None = None, prescribed: dict[int, float] | None = None,
+                   damping: float = 1e-4, joint_weights: np.ndarray | None = None) -> np.ndarray:
+    """Joint speeds ``q_h'`` (16,) of both arms from eq. (32).
+
+    ``tip_twists`` (2, 6): the desired twist of each end effector relative to the eye material under it
+    (``x~_i = K_i`` of it); ``w_e``: the desired eye angular velocity; ``rcm_velocity`` (2, 3): a corrective
+    velocity added to each incision constraint's right-hand side (``v_m' = M_i w_e + rcm_velocity_i``, the
+    feedback that keeps — or puts — each cannula at its incision). The eye-fixed point ``t_i`` of eqs.
+    (15)-(20) is the point under the tip, so the tip twists are relative to the retina's own motion.
+    ``prescribed`` fixes some joint speeds (index -> value) and solves for the rest."""
+    tips = [arm_frames(g, p, r, q).g for g, p, r, q in arms]
+    lhs, rhs = unified_system(arms, tips, list(incisions_w))
+    x = np.zeros(13)
+    for i, (g, p, r, q) in enumerate(arms):
+        x[5 * i:5 * i + 5] = five_dof_matrix(arm_frames(g, p, r, q).r_g[:, 2]) @ tip_twists[i]
+    x[10:13] = w_e
+    b = rhs @ x
+    for i, (g, p, r, _) in enumerate(arms):
+        b[10 + 2 * i:12 + 2 * i] += arm_frames(g, p, r, None).r_q[:, :2].T @ rcm_velocity[i]
+    jw = np.ones(16) if joint_weights is None else np.array(joint_weights, float)
+    qd_fixed = np.zeros(16)
+    for k, v in (prescribed or {}).items():
+        qd_fixed[k] = v
+        jw[k] = 0.0
+    b = b - lhs @ qd_fixed
+    return qd_fixed + solve_rates(lhs, b, row_weights, jw, damping)

@@ -26,10 +26,18 @@ def _tum_reach(env, method: str = "extended"):
     return TUMReachExpert(env, method=method)
 
 
+def _two_arm(env):
+    from vitreo.policies.two_arm_expert import TwoArmExpert
+
+    return TwoArmExpert(env)
+
+
 EXPERTS = {
     "vitreo/RetinalReach-iORBIS-v0": _iorbis_reach,
     "vitreo/ToolChange-iORBIS-v0": _iorbis_tool_change,
     "vitreo/RetinalReach-TUM-v0": _tum_reach,
+    "vitreo/EyeRotation-TwoArm-v0": _two_arm,
+    "vitreo/RetinalReach-TwoArm-v0": _two_arm,
 }
 
 

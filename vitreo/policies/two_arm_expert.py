@@ -1,0 +1,89 @@
+"""Analytic expert of the two-arm Stewart + IODR tasks: a resolved-rate controller on eq. (32) of Wei et al.
+
+At every control step the expert reads the arms' configuration from the state (platform poses, IODR
+joints), the eye's rotation and the task's goals, and decides
+
+- the desired motion of each tool tip relative to the retina: arm 1 towards its goal along the straight
+  line (inside the eye by convexity), at 10/s of the remaining distance capped at 3 mm/s; arm 2 (and
+  arm 1 in the eye task) held at its hold point;
+- the desired eye angular velocity: towards the goal orientation at 3/s of the remaining rotation,
+  capped at 8 deg/s (eye task), or back to rest (reach task: the arms steady the eye);
+
+and turns them into joint speeds of both arms with eq. (32) (``two_arm_tasks.compose_rates``): the
+relative tip twists and the eye's angular velocity on the right-hand side, the incision constraints
+(eqs. 30-31) keeping each cannula at its incision — plus the offset whose scleral force holds the eye's
+rotation against the orbit. In the ``joint`` action mode it outputs those joint speeds; in the ``task``
+and ``tip`` modes it outputs the desired tip / eye velocities and the environment resolves the same
+equations. A policy with ``reset(seed)`` and ``act(observation)``, like any learned one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vitreo.envs import two_arm_kinematics as kin
+from vitreo.envs import two_arm_tasks as tt
+
+APPROACH_GAIN = 10.0  # 1/s: tip speed per metre of remaining distance (chosen: 100 ms time constant)
+EYE_GAIN = 3.0  # 1/s: eye angular speed per radian of remaining rotation (chosen: settles in ~1.5 s)
+
+
+class TwoArmExpert:
+    """Eq. (32) resolved-rate expert for ``vitreo/RetinalReach-TwoArm-v0`` and ``vitreo/EyeRotation-TwoArm-v0``."""
+
+    name = "analytic"
+
+    def __init__(self, env) -> None:
+        base = env.unwrapped
+        if not isinstance(base, tt._TwoArmEnv):
+            raise ValueError(f"the two-arm expert drives the two-arm environments, not {type(base).__name__}")
+        self.task = "eye" if isinstance(base, tt.EyeRotationTwoArmEnv) else "reach"
+        self.action_mode = base.action_mode
+        self.setup = base.setup
+        self.eye = base.eye
+        self.home_rot = [g.home_platform()[1] for g in self.setup.arms]
+
+    def reset(self, seed: int | None = None) -> None:
+        """The expert is deterministic and stateless; ``seed`` is accepted for the policy interface."""
+
+    def _poses(self, s: np.ndarray):
+        poses = []
+        for i in range(2):
+            p = s[16 + 6 * i:19 + 6 * i] * 1e-3
+            r = kin.rotvec_to_matrix(s[19 + 6 * i:22 + 6 * i]) @ self.home_rot[i]
+            poses.append((p, r, s[12 + 2 * i:14 + 2 * i].copy()))
+        return poses
+
+    def act(self, observation) -> np.ndarray:
+        s = observation["state"] if isinstance(observation, dict) else observation
+        s = np.asarray(s, dtype=float)
+        eye_rot = kin.rotvec_to_matrix(s[tt.I_EYEROT])
+        hold2 = eye_rot @ (tt.HOLD_GAIN * s[tt.I_TIP2_GOAL] * 1e-3)
+        if self.task == "reach":
+            err = s[tt.I_TIP_GOAL] * 1e-3  # goal - tip, eye frame
+            dist = float(np.linalg.norm(err))
+            vmax = tt.TIP_SPEED_MAX_MM_S * 1e-3
+            v_eye = err * min(APPROACH_GAIN, vmax / dist) if dist > 0 else np.zeros(3)
+            if self.action_mode == "task":
+                return np.append(v_eye / vmax, 0.0).astype(np.float32)
+            if self.action_mode == "tip":
+                return (v_eye / vmax).astype(np.float32)
+            v1, w_e = eye_rot @ v_eye, -tt.STEADY_GAIN * s[tt.I_EYEROT]
+        else:
+            err_rot = kin.matrix_to_rotvec(kin.rotvec_to_matrix(s[tt.I_EYEGOAL]) @ eye_rot.T)  # world frame
+            ang = float(np.linalg.norm(err_rot))
+            wmax = tt.EYE_SPEED_MAX_RAD_S
+            w_e = err_rot * min(EYE_GAIN, wmax / ang) if ang > 0 else np.zeros(3)
+            if self.action_mode == "task":
+                return np.append(w_e / wmax, 0.0).astype(np.float32)
+            hold1 = eye_rot @ (tt.HOLD_GAIN * s[tt.I_TIP_GOAL] * 1e-3)
+            if self.action_mode == "tip":  # the tip mode cannot turn the eye: hold the tool
+                return np.clip(eye_rot.T @ hold1 / (tt.TIP_SPEED_MAX_MM_S * 1e-3), -1, 1).astype(np.float32)
+            v1 = hold1
+        poses = self._poses(s)
+        qd = tt.compose_rates(self.setup, self.eye, poses, eye_rot, (v1, hold2), w_e, self.task == "reach",
+                              tip_row_weight=tt.W_ROW_TIP if self.task == "reach" else tt.W_ROW_TIP_EYE_TASK)
+        a = tt.rates_to_joint_action(qd) / tt.JOINT_SPEED_MAX
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
