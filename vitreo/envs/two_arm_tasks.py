@@ -45,7 +45,7 @@ W_ROW_TIP, W_ROW_EULER, W_ROW_EULER_PRIMARY, W_ROW_RCM = 1.0, 5e-3, 5e-4, 10.0
 # the cannulas mostly translate with their incisions (chosen).
 W_ROW_TIP_EYE_TASK = 2e-2
 # Joint weights of the least-norm resolution (chosen): 1 rad/s of an IODR joint costs like 5 mm/s of a leg.
-JOINT_WEIGHTS = np.array(([1.0] * 6 + [5e-3, 5e-3]) * 2)
+JOINT_WEIGHTS = np.array(([1.0] * 6 + [200.0, 200.0]) * 2)
 START_TILT_NOISE_RAD = math.radians(2.0)  # start randomization: each cannula tilted about its incision
 START_ROLL_NOISE_RAD = math.radians(10.0)  # ... rolled
 START_BEND_NOISE_RAD = math.radians(5.0)  # ... and its tube bent, all uniform in ±
