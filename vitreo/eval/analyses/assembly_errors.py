@@ -41,8 +41,12 @@ the paper's corrections (section 3.1: a microstage shifts the tool by ``-epsilon
 holder by ``-delta_hat`` along ``X_t``; re-aligning the double-prismatic joint removes ``phi_hat``) give
 the RCM precision/accuracy of eq. (11) before and after, for every test set.
 
-**In the environment** (MuJoCo, ``vitreo/RetinalReach-iORBIS-v0``): ``env_error_sets`` error sets drawn
-from the same distribution, ``env_seeds`` episodes each, run with the analytic expert (a) on the robot
+**In MuJoCo.** For ``env_error_sets`` error sets drawn from the same distribution the contours are also
+*measured on the simulated robot*: the compiled iORBIS model with those errors (eqs. 2-4 as body offsets,
+``iorbis_model``), tool out of the eye, its servos commanded along the circle's joint trajectory, the tip
+site recorded relative to the RCM frame plus the ±0.1 mm noise (:func:`measure_contour_mujoco`). These
+estimates drive the correction in the environment (``vitreo/RetinalReach-iORBIS-v0``), ``env_seeds``
+episodes per error set, run with the analytic expert (a) on the robot
 with its true errors and the nominal model, (b) on the robot corrected with the estimates, and, when the
 environment offers the stage to the controller (``action_mode="joint_stage"``), (c) on the uncorrected
 robot with the expert using the *estimated* model (``IORBISReachExpert(model_errors=...)``), and (d) the
@@ -82,6 +86,9 @@ POLY3, POLY55 = 3, 5
 PLANES = {"XY": (0, 1), "YZ": (1, 2), "XZ": (0, 2)}
 FEATURE_VARIANTS = ("tilt", "aspect")
 PRIMARY_VARIANT = "tilt"
+# One lap of the reference circle in MuJoCo takes 8 s (chosen: a tip speed of 3.9 mm/s, well inside Table 4's
+# joint speeds; the servos' tracking lag of 2/omega * v = 0.08 mm is along the contour, which keeps its shape).
+CIRCLE_PERIOD_S = 8.0
 # Environment part (chosen: modest, a few seconds of MuJoCo): 10 error sets x 3 episodes per condition.
 ENV_ERROR_SETS = 10
 ENV_SEEDS = 3
@@ -326,6 +333,24 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
         d = data[kind]
         sign_ok[kind] = float(np.mean(sign_from_angle(kind, d["feats"]) == np.sign(d["amount"])))
 
+    # the data points of Fig. 6 (every number of estimating_functions.png) and the shape of r_XY(phi)
+    fig6 = {}
+    for kind, plane in (("phi", "XY"), ("epsilon", "YZ"), ("delta", "XZ")):
+        d = data[kind]
+        sel = np.isclose(d["phi_deg"], 0.0)
+        fig6[kind] = {"amount": d["amount"][sel].tolist(),
+                      "aspect": d["feats"][plane]["aspect"][sel].tolist(),
+                      "angle_deg": d["feats"][plane]["angle_deg"][sel].tolist(),
+                      "tilt": d["feats"][plane]["tilt"][sel].tolist(),
+                      "axis_ratio": d["feats"][plane]["axis_ratio"][sel].tolist()}
+    r_xy_linearity = {}
+    for name, m in (("negative", data["phi"]["amount"] < 0), ("positive", data["phi"]["amount"] > 0)):
+        x, y = np.abs(data["phi"]["amount"][m]), data["phi"]["feats"]["XY"]["aspect"][m]
+        fit = np.polyval(np.polyfit(x, y, 1), x)
+        r_xy_linearity[name] = {"linear_fit_r2": float(1 - np.sum((y - fit) ** 2) / np.sum((y - y.mean()) ** 2)),
+                                "r_at_max": float(y[np.argmax(x)]),
+                                "max_deviation_from_line": float(np.max(np.abs(y - fit)))}
+
     # zero errors and a known error set, noise-free
     zero_p = contours(0.0, 0.0, 0.0, q)
     known = {"phi_deg": 1.5, "delta_mm": -1.0, "epsilon_mm": 2.0}  # chosen: mid-range, all three non-zero
@@ -387,6 +412,8 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
         "n_test": cfg.n_test,
         "primary_variant": PRIMARY_VARIANT,
         "sign_rules_agree_with_paper": sign_ok,
+        "fig6": fig6,
+        "r_xy_linearity": r_xy_linearity,
         "estimating_functions": {v: {k: {("negative" if s < 0 else "positive"): b.as_dict() for s, b in br.items()}
                                      for k, br in ests[v].items()} for v in FEATURE_VARIANTS},
         "checks": {"known_set": known, **checks},
@@ -402,6 +429,44 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
 
 
 # ----------------------------------------------------------------------------------------- environment
+def measure_contour_mujoco(errors: kin.AssemblyErrors, q: np.ndarray, noise_m: float = 0.0, rng=None,
+                           period_s: float = CIRCLE_PERIOD_S) -> np.ndarray:
+    """The reference circle commanded on the MuJoCo iORBIS with ``errors``: the joint set-points of ``q``
+    (the nominal IK of the circle) fed to the integrated-velocity servos, one lap to settle and one
+    recorded; returns the tip site relative to the RCM frame at each sample, ``(n, 3)`` [m], plus uniform
+    noise of ±``noise_m`` (the motion-capture error)."""
+    import mujoco
+
+    from vitreo.envs import iorbis_model as im
+
+    model = im.build_model(im.IorbisConfig(errors=errors, stage_locked=True))
+    model.eq_active0[:] = 0  # the tool is out of the eye for the calibration: the trocar pin is released
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    jq = [model.joint(n).qposadr[0] for n in kin.JOINT_NAMES]
+    acts = [model.actuator(n).id for n in kin.JOINT_NAMES]
+    data.qpos[jq] = q[0]
+    data.act[acts] = q[0]
+    data.qvel[:] = 0.0
+    mujoco.mj_forward(model, data)
+    n = len(q)
+    dt = period_s / n
+    nstep = max(1, int(round(dt / model.opt.timestep)))
+    dt = nstep * model.opt.timestep
+    tip, rcm = model.site("tool_tip").id, model.site("rcm").id
+    out = np.empty((n, 3))
+    for lap in range(2):
+        for k in range(n):
+            target = q[(k + 1) % n]
+            data.ctrl[acts] = (target - data.act[acts]) / dt
+            mujoco.mj_step(model, data, nstep=nstep)
+            if lap == 1:  # the sample of set-point k + 1
+                out[(k + 1) % n] = data.site_xpos[tip] - data.site_xpos[rcm]
+    if noise_m > 0:
+        out = out + (rng or np.random.default_rng()).uniform(-noise_m, noise_m, size=out.shape)
+    return out
+
+
 def run_env_comparison(cfg: AssemblyErrorsConfig, est: dict, q: np.ndarray) -> dict:
     """Before/after in MuJoCo: the robot with true errors, the analytic expert; see the module docstring."""
     import gymnasium as gym
@@ -413,11 +478,13 @@ def run_env_comparison(cfg: AssemblyErrorsConfig, est: dict, q: np.ndarray) -> d
 
     rng = np.random.default_rng(cfg.seed + 1)
     truth = random_errors(rng, cfg.env_error_sets, cfg.phi_max_deg, cfg.offset_max_mm)
-    p = contours(np.radians(truth["phi"]), truth["delta"] * 1e-3, truth["epsilon"] * 1e-3, q,
-                 cfg.noise_mm * 1e-3, rng)
-    est_sets = estimate_errors(p, est, PRIMARY_VARIANT, cfg.phi_max_deg, cfg.offset_max_mm)
     true_sets = [kin.AssemblyErrors(phi=math.radians(a), delta=b * 1e-3, epsilon=c * 1e-3)
                  for a, b, c in zip(truth["phi"], truth["delta"], truth["epsilon"])]
+    p_fk = contours(np.radians(truth["phi"]), truth["delta"] * 1e-3, truth["epsilon"] * 1e-3, q)
+    p_mj = np.stack([measure_contour_mujoco(t, q) for t in tqdm(true_sets, desc="MuJoCo contours", leave=False)])
+    fk_vs_mj_mm = float(np.max(np.linalg.norm(p_fk - p_mj, axis=-1)) * 1e3)
+    noise = rng.uniform(-cfg.noise_mm * 1e-3, cfg.noise_mm * 1e-3, size=p_mj.shape) if cfg.noise_mm > 0 else 0.0
+    est_sets = estimate_errors(p_mj + noise, est, PRIMARY_VARIANT, cfg.phi_max_deg, cfg.offset_max_mm)
 
     probe = gym.make(ENV_ID)
     stage_ok = "joint_stage" in getattr(probe.unwrapped, "ACTION_NAMES", {})
@@ -433,6 +500,8 @@ def run_env_comparison(cfg: AssemblyErrorsConfig, est: dict, q: np.ndarray) -> d
 
     out = {"env_id": ENV_ID, "error_sets": cfg.env_error_sets, "episodes_per_set": cfg.env_seeds,
            "stage_control_available": stage_ok,
+           "contours_measured_in": "MuJoCo (servos tracking the commanded circle) + uniform noise",
+           "mujoco_vs_forward_kinematics_contour_max_mm": fk_vs_mj_mm,
            "true_errors": [{"phi_deg": a, "delta_mm": b, "epsilon_mm": c}
                            for a, b, c in zip(truth["phi"], truth["delta"], truth["epsilon"])],
            "estimated_errors": [{"phi_deg": math.degrees(e.phi), "delta_mm": e.delta * 1e3, "epsilon_mm": e.epsilon * 1e3}
@@ -534,6 +603,9 @@ def markdown(res: dict) -> str:
     if env:
         L += ["", f"## In the environment ({env['env_id']}, MuJoCo): {env['error_sets']} error sets × "
               f"{env['episodes_per_set']} episodes per condition", "",
+              f"Contours measured on the MuJoCo robot (max deviation from the forward kinematics "
+              f"{env['mujoco_vs_forward_kinematics_contour_max_mm']:.3f} mm: servo lag along the contour) plus the "
+              f"noise; the estimates below come from them.", "",
               "| condition | episodes | success | faults | RCM error mean [mm] | p95 | max | scleral force mean [mN] | max |",
               "|---|---|---|---|---|---|---|---|---|"]
         for cname, c in env["conditions"].items():
@@ -556,16 +628,24 @@ def markdown(res: dict) -> str:
 
 def _claims(res: dict) -> list[str]:
     out = []
-    fe = res["estimating_functions"][res["primary_variant"]]["phi"]
-    data_note = res.get("_fig6", None)  # noqa: F841 (kept for symmetry; the numbers are in the JSON)
     sr = res["sign_rules_agree_with_paper"]
     out.append(f"- *The long-axis angle decides the sign (Table 2's thresholds)*: right on "
-               f"{min(sr.values()) * 100:.1f}% or more of the noise-free fitting points for every error — "
+               f"{min(sr.values()) * 100:.1f}% (the worst of the three) of the noise-free fitting points — "
                f"{'agrees' if min(sr.values()) > 0.99 else 'DISAGREES'}.")
-    out.append(f"- *r_XY = 1 for phi = 0 and grows with |phi|, nonlinearly for phi > 0 and linearly for phi < 0*: "
-               f"see `estimating_functions.png` (a) and `fig6` in the JSON; the positive branch's cubic has "
-               f"curvature coefficient {fe['positive']['coefficients'][2]:+.3f}, the negative one "
-               f"{fe['negative']['coefficients'][2]:+.3f} (in scaled units).")
+    lin = res["r_xy_linearity"]
+    ok = lin["negative"]["max_deviation_from_line"] < 0.1 * lin["positive"]["max_deviation_from_line"]
+    out.append(f"- *r_XY grows with |phi|, nonlinearly for phi > 0 and linearly for phi < 0*: a straight line "
+               f"through r_XY(|phi|) leaves {lin['negative']['max_deviation_from_line']:.4f} at most for phi < 0 "
+               f"(R² {lin['negative']['linear_fit_r2']:.5f}) and {lin['positive']['max_deviation_from_line']:.4f} for "
+               f"phi > 0 (R² {lin['positive']['linear_fit_r2']:.5f}); r_XY at ∓{res['ranges']['phi_deg']:g}°: "
+               f"{lin['negative']['r_at_max']:.3f} / {lin['positive']['r_at_max']:.3f} — "
+               f"{'agrees' if ok else 'DISAGREES'}.")
+    t = res["test"][res["primary_variant"]]
+    out.append(f"- *The method estimates all three errors from the contours*: test RMS {t['phi']['rms']:.4f}° (phi), "
+               f"{t['epsilon']['rms']:.4f} mm (epsilon), {t['delta']['rms']:.4f} mm (delta) with ±{res['noise_mm']:g} mm "
+               f"noise. The literal height-over-width reading of r_YZ, r_XZ (variant `aspect`) gives "
+               f"{res['test']['aspect']['epsilon']['rms']:.3f} / {res['test']['aspect']['delta']['rms']:.3f} mm: the "
+               f"other radial error thickens those projections.")
     r = res["rcm_eq11"]
     out.append(f"- *After correcting with the estimates the RCM precision and accuracy will be better than 0.5 mm*: "
                f"precision ≤ 0.5 mm for {r['after']['precision_mm']['fraction_below_bound'] * 100:.1f}% of the test sets "
