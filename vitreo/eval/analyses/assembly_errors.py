@@ -684,7 +684,7 @@ def _figures(res, data, ests, q, truth, est_all) -> dict[str, bytes]:
 
     # Fig. 6: features vs error and the fitted functions
     v = res["primary_variant"]
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4))
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.2), gridspec_kw={"wspace": 0.45})
     d = data["phi"]
     axes[0].plot(d["amount"], d["feats"]["XY"]["aspect"], ".", ms=3, label="contours")
     for s, b in ests[v]["phi"].items():
@@ -711,6 +711,7 @@ def _figures(res, data, ests, q, truth, est_all) -> dict[str, bytes]:
         ax.set_xlabel(f"{kind} [mm]")
         ax.set_ylabel(f"feature ({v})")
         ax.set_title(f"{kind} from the {plane} projection")
+        ax.legend(fontsize=7, loc="upper center")
     figs["estimating_functions.png"] = figure_png(fig)
 
     # test errors
@@ -727,7 +728,8 @@ def _figures(res, data, ests, q, truth, est_all) -> dict[str, bytes]:
     # before / after
     r = res["rcm_eq11"]
     env = res["environment"]
-    fig, axes = plt.subplots(1, 2 if env else 1, figsize=(12 if env else 5.5, 4), squeeze=False)
+    fig, axes = plt.subplots(1, 2 if env else 1, figsize=(14 if env else 5.5, 4), squeeze=False,
+                             gridspec_kw={"wspace": 0.9} if env else None)
     ax = axes[0, 0]
     names = ["precision before", "precision after", "accuracy before", "accuracy after"]
     vals = [r["before"]["precision_mm"], r["after"]["precision_mm"], r["before"]["accuracy_mm"], r["after"]["accuracy_mm"]]
@@ -742,11 +744,12 @@ def _figures(res, data, ests, q, truth, est_all) -> dict[str, bytes]:
     if env:
         ax = axes[0, 1]
         cn = list(env["conditions"])
-        ax.bar(range(len(cn)), [env["conditions"][c]["rcm_error_mm"]["mean"] for c in cn], color="C0", label="mean")
-        ax.plot(range(len(cn)), [env["conditions"][c]["rcm_error_mm"]["max"] for c in cn], "k_", ms=20, label="max")
-        ax.set_xticks(range(len(cn)), [c.replace(" (", "\n(").replace(": ", ":\n") for c in cn], fontsize=7)
-        ax.set_ylabel("RCM error in MuJoCo [mm]")
-        ax.set_yscale("log")
+        ax.barh(range(len(cn)), [env["conditions"][c]["rcm_error_mm"]["mean"] for c in cn], color="C0", label="mean")
+        ax.plot([env["conditions"][c]["rcm_error_mm"]["max"] for c in cn], range(len(cn)), "k|", ms=20, label="max")
+        ax.set_yticks(range(len(cn)), [c.replace(" (", "\n(") for c in cn], fontsize=7)
+        ax.invert_yaxis()
+        ax.set_xlabel("RCM error in MuJoCo [mm]")
+        ax.set_xscale("log")
         ax.set_title("environment")
         ax.legend(fontsize=7)
     figs["rcm_before_after.png"] = figure_png(fig)
