@@ -6,6 +6,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 import vitreo  # noqa: F401
 from vitreo.envs import iorbis_kinematics as kin
@@ -100,3 +101,14 @@ def test_stage_offset_option_and_model_are_checked():
     with pytest.raises(ValueError, match="shape"):
         env.reset(seed=0)
         env.step(np.zeros(4))
+
+
+def test_joint_stage_mode_passes_gymnasiums_env_checker_and_is_deterministic():
+    env = gym.make(ENV_ID, action_mode="joint_stage", assembly_errors=TRUE)
+    check_env(env.unwrapped, skip_render_check=True)
+    runs = []
+    for _ in range(2):
+        obs, _ = env.reset(seed=3, options={"stage_offset_m": (1e-3, -5e-4, 2e-4)})
+        rng = np.random.default_rng(0)
+        runs.append([env.step(rng.uniform(-1, 1, 7))[0] for _ in range(20)])
+    assert np.array_equal(np.array(runs[0]), np.array(runs[1]))
