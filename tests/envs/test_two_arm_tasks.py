@@ -1,0 +1,145 @@
+"""The two-arm tasks (EyeRotation / RetinalReach, Wei et al. 2007) and their eq. (32) expert."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import vitreo  # noqa: F401
+from vitreo.envs import two_arm_tasks as tt
+from vitreo.policies import make_expert
+
+REACH, EYE = "vitreo/RetinalReach-TwoArm-v0", "vitreo/EyeRotation-TwoArm-v0"
+
+
+def run_expert(env_id, seed, **kwargs):
+    env = gym.make(env_id, **kwargs)
+    pol = make_expert(env_id, env)
+    obs, info0 = env.reset(seed=seed)
+    rcm, infos = [], []
+    while True:
+        obs, r, term, trunc, info = env.step(pol.act(obs))
+        rcm.append(info["rcm_error_mm"])
+        infos.append(info)
+        if term or trunc:
+            break
+    return env.unwrapped, info0, info, max(rcm), infos
+
+
+def test_reach_expert_succeeds_with_the_rcm_held_over_10_seeds():
+    for seed in range(10):
+        base, _, info, rcm_max, infos = run_expert(REACH, seed)
+        assert info["is_success"] and "fault" not in info, (seed, info)
+        assert info["tip_error_mm"] <= tt.SUCCESS_TIP_ERROR_MM
+        assert rcm_max <= 0.05, (seed, rcm_max)  # both cannulas stay at their incisions
+        assert max(i["eye_rotation_deg"] for i in infos) < 0.5  # the eye is steadied
+        assert max(i["tip2_error_mm"] for i in infos) < 0.05  # arm 2 holds its tool
+
+
+@pytest.mark.parametrize("mode", ["joint", "tip"])
+def test_reach_expert_in_the_other_action_modes(mode):
+    _, _, info, rcm_max, _ = run_expert(REACH, 3, action_mode=mode)
+    assert info["is_success"] and rcm_max <= 0.05
+
+
+def test_eye_rotation_expert_turns_the_eye_to_bring_the_target_into_view():
+    for seed in (0, 1, 2):
+        base, info0, info, rcm_max, infos = run_expert(EYE, seed)
+        assert info0["target_visible"] == 0.0  # out of view at the start
+        assert info["is_success"] and "fault" not in info, (seed, info)
+        assert info["target_visible"] == 1.0
+        assert 19.0 <= info["eye_rotation_deg"] <= 31.0  # the eye turned by 20-30 deg
+        assert abs(info["view_angle_deg"] - tt.VIEW_AIM_DEG) < 1.5
+        # holding the eye against its orbit needs ~50 mN per incision = ~0.4 mm of scleral offset; the
+        # cannulas never leave their incisions (fault limit 1 mm)
+        assert rcm_max < 0.8 and max(i["scleral_force_mN"] for i in infos) < 120
+
+
+def test_state_ends_with_the_protocol_entries_of_the_primary_tool():
+    env = gym.make(REACH)
+    obs, _ = env.reset(seed=4)
+    obs, *_ = env.step(np.array([0.3, -0.2, -0.5, 0.1]))
+    base = env.unwrapped
+    assert len(base.STATE_LABELS) == obs.shape[0] == 61
+    assert base.STATE_LABELS[-12:] == ("goal_x_mm", "goal_y_mm", "goal_z_mm", "tip_to_goal_x_mm", "tip_to_goal_y_mm",
+                                       "tip_to_goal_z_mm", "rcm_err_x_mm", "rcm_err_y_mm", "rcm_err_z_mm",
+                                       "eye_rotvec_x_rad", "eye_rotvec_y_rad", "eye_rotvec_z_rad")
+    np.testing.assert_allclose(obs[-12:-9], base.goal_eye * 1e3, rtol=1e-6)
+    np.testing.assert_allclose(obs[-9:-6], (base.goal_eye - base._tip_eye) * 1e3, rtol=1e-5, atol=1e-5)
+    tip = (base.data.site("arm0_tip").xpos - base.data.xpos[base.model.body("eye").id]) @ base._eye_rot
+    np.testing.assert_allclose(obs[tt.I_TIP], tip * 1e3, rtol=1e-6)
+    assert set(base.ACTION_NAMES) == {"task", "tip", "joint"} and len(base.ACTION_NAMES["joint"]) == 16
+
+
+def test_raw_joint_motion_breaks_the_rcm_and_ends_in_a_fault():
+    from vitreo.envs import two_arm_kinematics as kin
+
+    env = gym.make(REACH, action_mode="joint")
+    env.reset(seed=0)
+    base = env.unwrapped
+    g = base.setup.arms[0]
+    forces = []
+    for _ in range(200):
+        # leg speeds that translate platform 1 sideways (perpendicular to its cannula) at 1 mm/s, eq. (1)
+        p, r, _ = base.poses[0]
+        z = kin.arm_frames(g, p, r, None).r_q[:, 2]
+        v = np.cross(z, [0.0, 0.0, 1.0])
+        v *= 1e-3 / np.linalg.norm(v)
+        a = np.zeros(16)
+        a[:6] = kin.stewart_jacobian(g, p, r) @ np.concatenate([v, np.zeros(3)]) / tt.LEG_SPEED_MAX_M_S
+        _, _, term, trunc, info = env.step(a)
+        forces.append(info["scleral_force_mN"])
+        if term or trunc:
+            break
+    assert term and info["fault"] in ("rcm_error", "scleral_force"), info
+    n = len(forces)
+    assert n > 10 and forces[2] < forces[n // 2] < forces[-1]  # the scleral force grows as the RCM breaks
+
+
+def test_driving_the_tip_into_the_retina_is_a_fault():
+    env = gym.make(REACH, action_mode="tip")
+    env.reset(seed=0, options={"target_angles": (0.5, 5.5)})
+    for _ in range(400):
+        _, _, term, trunc, info = env.step(np.array([0.0, 0.0, -1.0]))  # straight down in the eye frame
+        if term or trunc:
+            break
+    assert term and info["fault"] == "retina_contact" and not info["is_success"]
+
+
+def test_fixed_targets_and_bad_options():
+    env = gym.make(REACH)
+    env.reset(seed=0, options={"target_angles": (0.4, 5.3)})
+    from vitreo.envs.eye import retina_angles
+
+    th, ph = retina_angles(env.unwrapped.target_eye)
+    assert th == pytest.approx(0.4) and ph == pytest.approx(5.3 - 2 * math.pi)
+    with pytest.raises(ValueError, match="target"):
+        env.reset(seed=0, options={"target": [np.nan, 0, 0]})
+    with pytest.raises(ValueError, match="action_mode"):
+        gym.make(REACH, action_mode="eye")
+    from vitreo.envs.eye import EyeParams
+
+    with pytest.raises(ValueError, match="two trocars"):
+        gym.make(EYE, eye=EyeParams())
+
+
+def test_pixels_show_the_retina_through_the_pupil():
+    env = gym.make(EYE, obs_mode="pixels", render_mode="rgb_array")
+    obs, _ = env.reset(seed=0)
+    img = obs["pixels"]
+    assert img.shape == (128, 128, 3) and img.dtype == np.uint8
+    centre = img[32:96, 32:96].astype(int)
+    reddish = centre[..., 0] > centre[..., 2] + 40
+    assert reddish.mean() > 0.5 and img.std() > 10  # the retina seen through the pupil (tools cross it)
+    np.testing.assert_array_equal(env.render(), img)
+
+
+def test_eye_goal_rotation_brings_the_target_to_the_aim():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        th, ph = math.radians(rng.uniform(45, 55)), rng.uniform(math.pi, 2 * math.pi)
+        p = np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th)])
+        r = tt.eye_goal_rotation(p, math.radians(25))
+        assert math.degrees(tt.view_angle(p, r)) == pytest.approx(25.0)
+        assert abs(r[2] @ [0, 0, 1]) > 0.8  # about a horizontal axis: the rotation's axis has no z part
