@@ -78,7 +78,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_demos(args: argparse.Namespace) -> int:
     from vitreo.datasets.demos import DemosConfig, Interrupted, run
 
-    cfg = DemosConfig(env_id=args.env, episodes=args.episodes, root=args.root, obs=args.obs, workers=args.workers,
+    envs = args.env or [DEFAULT_ENV]
+    if len(envs) > 1:  # a combined dataset: --episodes of each environment, one common feature layout
+        from vitreo.datasets.combined import CombinedDemosConfig
+        from vitreo.datasets.combined import run as run_combined
+
+        if args.workers != 1 or args.backend != "local":
+            raise ValueError("a combined dataset (several --env) is written by one local worker")
+        s = run_combined(CombinedDemosConfig(env_ids=envs, episodes=args.episodes, root=args.root, obs=args.obs,
+                                             seed=args.seed, keep_failures=args.keep_failures,
+                                             commit_every=args.commit_every))
+        print(f"{s['root']}: {s['episodes']} episodes, {s['frames']} frames, tasks: {', '.join(s['tasks'])} "
+              f"({s['written_now']} written now in {s['seconds']:.1f} s)")
+        return 0
+    cfg = DemosConfig(env_id=envs[0], episodes=args.episodes, root=args.root, obs=args.obs, workers=args.workers,
                       seed=args.seed, keep_failures=args.keep_failures, backend=args.backend,
                       ray_address=args.ray_address, commit_every=args.commit_every)
     try:
@@ -210,7 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=_cmd_bench)
 
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
-    d.add_argument("--env", default=DEFAULT_ENV)
+    d.add_argument("--env", action="append", default=None,
+                   help=f"environment id (default {DEFAULT_ENV}); repeat it for one combined dataset of several "
+                        "environments (--episodes of each, a common state/action layout; see README)")
     d.add_argument("--episodes", type=int, default=50)
     d.add_argument("--root", required=True, help="dataset folder (created, or resumed when it exists)")
     d.add_argument("--obs", choices=["state", "pixels"], default="state")

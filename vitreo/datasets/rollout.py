@@ -38,8 +38,12 @@ class Episode:
 
 def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK) -> Episode:
     """Run ``policy`` on ``env`` from ``seed`` and keep every frame (observation, commanded action,
-    metrics of the observed state, reward/done/success of the step)."""
+    metrics of the observed state, reward/done/success of the step).
+
+    The episode's task string is the environment's own when it sets one per episode (the unwrapped env's
+    ``task_string`` after ``reset``, e.g. "change to instrument 2"), else ``task``."""
     obs, info = env.reset(seed=seed)
+    task = getattr(env.unwrapped, "task_string", None) or task
     policy.reset(seed)
     pixels = isinstance(obs, dict)
     cols: dict[str, list] = {k: [] for k in (STATE_KEY, "action", *METRIC_KEYS, "next.reward", "next.done",

@@ -145,8 +145,9 @@ class DatasetStore:
         return self._ds
 
     # -------------------------------------------------------------- writing
-    def add(self, ep: Episode, kept_failure: bool = False) -> None:
-        """Write one episode (validated first: nothing is written if any value is NaN or inf)."""
+    def add(self, ep: Episode, kept_failure: bool = False, extra: dict | None = None) -> None:
+        """Write one episode (validated first: nothing is written if any value is NaN or inf). ``extra``
+        entries go into the episode's record in ``meta/vitreo.json`` (e.g. its env id in a combined dataset)."""
         check_finite(ep)
         ds = self._open()
         n = ep.length
@@ -160,6 +161,8 @@ class DatasetStore:
                  "task": ep.task, "length": n, "success": ep.success, "fault": ep.fault}
         if kept_failure:
             entry["kept_failure"] = True
+        if extra:
+            entry.update(extra)
         self._staged.append(entry)
         self._pending += 1
         if self._pending >= self.commit_every:
