@@ -33,6 +33,10 @@ their tilt from the error sought. Two variants of the magnitude feature are ther
   literal "aspect ratio of the projected contour"; it mixes in the thickness set by the other error.
 
 Both are reported; the choice of ``"tilt"`` was made before looking at test errors, for the reason above.
+Even the tilt is not entirely blind: for large positive ``phi`` the YZ contour shortens (to a third of its
+length at 3°) and the thickness ``delta`` gives it starts to bias its slope — the epsilon error grows in
+that corner of the range (``test_rms_by_phi``), as the paper's ``epsilon_hat(phi_hat, r_YZ)`` has no
+``delta`` argument either.
 
 **Test** (section 2.4): ``N`` = 20,000 random error sets, uniform in Table 2's ranges (|phi| ≤ 3°,
 |delta|, |epsilon| ≤ 3 mm), contours from the forward kinematics plus uniform ±0.1 mm noise on every
@@ -384,6 +388,17 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
         test[v]["sign_correct"] = {k: float(np.mean(np.sign(est_all[v][k]) == np.sign(truth[k])))
                                    for k in ("phi", "epsilon", "delta")}
 
+    # where the errors come from: RMS by band of the true phi (the YZ contour shortens as phi grows, so the
+    # thickness the other radial error gives it weighs more on the epsilon estimate)
+    edges = np.linspace(-cfg.phi_max_deg, cfg.phi_max_deg, 6)
+    by_phi = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = (truth["phi"] >= lo) & (truth["phi"] <= hi)
+        if m.any():
+            by_phi.append({"phi_deg": [float(lo), float(hi)], "n": int(m.sum()),
+                           **{k: float(np.sqrt(np.mean((est_all[PRIMARY_VARIANT][k][m] - truth[k][m]) ** 2)))
+                              for k in ("phi", "epsilon", "delta")}})
+
     # RCM precision / accuracy of eq. (11) before and after correcting with the estimates
     t2 = time.perf_counter()
     qg = rs.joint_grid(rs.ANGLE_RANGE_DEG, cfg.rcm_grid_n)
@@ -418,6 +433,7 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
                                      for k, br in ests[v].items()} for v in FEATURE_VARIANTS},
         "checks": {"known_set": known, **checks},
         "test": test,
+        "test_rms_by_phi": by_phi,
         "rcm_eq11": rcm,
         "environment": env_res,
         "timings_s": timings,
@@ -581,6 +597,11 @@ def markdown(res: dict) -> str:
             s = t[k]
             L.append(f"| {v} | {k} [{u[k]}] | {s['rms']:.4f} | {s['mean_abs']:.4f} | {s['p95_abs']:.4f} | "
                      f"{s['max_abs']:.4f} | {t['sign_correct'][k]:.3f} |")
+    L += ["", f"RMS errors of the `{res['primary_variant']}` variant by band of the true phi:", "",
+          "| phi band [deg] | sets | phi RMS [deg] | epsilon RMS [mm] | delta RMS [mm] |", "|---|---|---|---|---|"]
+    for b in res["test_rms_by_phi"]:
+        L.append(f"| {b['phi_deg'][0]:+.1f} … {b['phi_deg'][1]:+.1f} | {b['n']} | {b['phi']:.4f} | {b['epsilon']:.4f} | "
+                 f"{b['delta']:.4f} |")
     ch = res["checks"]
     L += ["", "## Checks (noise-free)", "",
           "| variant | zero errors → estimate (deg, mm, mm) | known set " +
