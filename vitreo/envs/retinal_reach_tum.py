@@ -153,7 +153,10 @@ class RetinalReachTUMEnv(gym.Env):
     (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``eye``
     (:class:`~vitreo.envs.eye.EyeParams`), ``tilt_deg`` (base tilt about the paper's z, 20),
     ``eye_rotation_deg`` ((z, y) rest rotation of the eye, (0, 0)), ``eye_center_base_m`` (eye centre
-    in the base frame; None: the default placement), ``randomize_start`` (True).
+    in the base frame; None: the default placement), ``home_target_angles`` (retinal (θ, φ) the home
+    axis aims at; None: the posterior pole), ``home_depth_m`` (tip depth past the trocar at home, 6 mm),
+    ``randomize_start`` (True). A placement whose home pose is
+    beyond the actuators' travel is a ``ValueError``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
@@ -166,7 +169,8 @@ class RetinalReachTUMEnv(gym.Env):
                  eye: eyemod.EyeParams | None = None, tilt_deg: float = tm.DEFAULT_TILT_DEG,
                  eye_rotation_deg: tuple[float, float] = (0.0, 0.0),
                  eye_center_base_m: tuple[float, float, float] | None = None,
-                 randomize_start: bool = True) -> None:
+                 home_target_angles: tuple[float, float] | None = None,
+                 home_depth_m: float = tm.HOME_DEPTH_M, randomize_start: bool = True) -> None:
         if obs_mode not in ("state", "pixels"):
             raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
         if action_mode not in ("joint", "tip"):
@@ -180,6 +184,8 @@ class RetinalReachTUMEnv(gym.Env):
         self.randomize_start = randomize_start
         self.config = tm.TumConfig(tilt_deg=float(tilt_deg), eye_rotation_deg=tuple(eye_rotation_deg),
                                    eye_center_base_m=None if eye_center_base_m is None else tuple(eye_center_base_m),
+                                   home_target_angles=None if home_target_angles is None else tuple(home_target_angles),
+                                   home_depth_m=float(home_depth_m),
                                    offscreen_size=max(256, self.image_size), **({"eye": eye} if eye else {}))
         self.eye = self.config.eye
         self.geom = self.config.geom

@@ -272,5 +272,10 @@ def base_rotation_world(tilt_rad: float) -> np.ndarray:
 
 
 def eye_rotation_world(rot_z_rad: float = 0.0, rot_y_rad: float = 0.0) -> np.ndarray:
-    """World rotation of the eye by the paper's rotations about its ``z`` then ``y`` axes (section II-B)."""
-    return M_PW.T @ rot_z(rot_z_rad) @ rot_y(rot_y_rad) @ M_PW
+    """World rotation of the eye by the paper's rotations about its ``z`` then ``y`` axes (section II-B).
+
+    Sign (inferred; the paper gives none): a positive rotation about ``z`` lifts the trocar towards the
+    microscope, turning the optical axis away from the trocar side. The paper's asymmetric range
+    (-10° to +30°) suggests it: the opposite turn takes the trocar towards the equator, where a tool
+    coming from above cannot pass. ``y`` points from the eye centre towards the trocar side."""
+    return M_PW.T @ rot_z(-rot_z_rad) @ rot_y(rot_y_rad) @ M_PW

@@ -21,7 +21,8 @@ paper's eye rotations; the tool is coupled to the trocar by ``eye.add_trocar_cou
 leaves the RCM drags the sclera (real scleral force) and rotates the eye.
 
 Placement: by default the base is tilted by ``DEFAULT_TILT_DEG`` about the paper's ``z`` and placed so
-that at the home keyframe — the tool through the trocar towards the posterior pole, the tip
+that at the home keyframe — the tool through the trocar towards the posterior pole (or towards
+``home_target_angles``), the tip
 ``HOME_DEPTH_M`` inside — both stages are at their common-mode centre and ``q5 = Q5_HOME_M`` (the
 insertion still has the travel to reach the far retina). ``eye_center_base_m`` places the eye instead
 at a given point of the base frame (the coverage analysis' locations).
@@ -67,9 +68,12 @@ class TumConfig:
     eye_rotation_deg: tuple[float, float] = (0.0, 0.0)  # paper's rotations about z, then y (section II-B)
     eye_center_base_m: tuple[float, float, float] | None = None  # None: the default placement
     home_depth_m: float = HOME_DEPTH_M
+    home_target_angles: tuple[float, float] | None = None  # retinal (theta, phi) the home axis aims at; None: pole
     offscreen_size: int = 256
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.home_depth_m < 2 * self.eye.radius_m:
+            raise ValueError(f"home_depth_m must lie inside the eye, got {self.home_depth_m}")
         if not 0.0 <= self.tilt_deg <= 90.0:
             raise ValueError(f"tilt_deg must lie in [0, 90], got {self.tilt_deg}")
         if len(self.eye_rotation_deg) != 2 or not all(math.isfinite(x) for x in self.eye_rotation_deg):
@@ -100,7 +104,11 @@ def placement(cfg: TumConfig) -> Placement:
     r_wb = kin.base_rotation_world(math.radians(cfg.tilt_deg))
     r_eye = kin.eye_rotation_world(*(math.radians(a) for a in cfg.eye_rotation_deg))
     trocar_w = r_eye @ eye.trocar_positions()[0]
-    pole_w = r_eye @ np.array([0.0, 0.0, -eye.retina_radius_m])
+    if cfg.home_target_angles is None:
+        aim_eye = np.array([0.0, 0.0, -eye.retina_radius_m])  # the posterior pole
+    else:
+        aim_eye = eyemod.retina_point(eye, *cfg.home_target_angles)
+    pole_w = r_eye @ aim_eye
     u_w = (pole_w - trocar_w) / np.linalg.norm(pole_w - trocar_w)
     u_b = r_wb.T @ u_w
     if cfg.eye_center_base_m is None:
@@ -112,6 +120,9 @@ def placement(cfg: TumConfig) -> Placement:
         base_pos = -(r_wb @ np.asarray(cfg.eye_center_base_m, dtype=float))
         trocar_b = r_wb.T @ (trocar_w - base_pos)
     q_home = kin.rcm_inverse_kinematics(trocar_b, trocar_b + cfg.home_depth_m * u_b, g)
+    if not kin.within_travel(q_home):
+        raise ValueError(f"this placement cannot hold the tool through the trocar at home: actuators at "
+                         f"{np.round(q_home * 1e3, 2).tolist()} mm, beyond the ±15 mm travel")
     return Placement(r_wb, base_pos, r_eye, trocar_b, r_wb.T @ (-base_pos), q_home)
 
 
