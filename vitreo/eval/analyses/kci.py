@@ -22,6 +22,9 @@ from its home orientation by the smallest rotation that aligns the cannula (the 
 fixes the rest, section II-C). The arm is set up (``two_arm_kinematics.two_arm_setup``) with every leg
 at its home length when the IODR touches the scan centre. Poses needing a leg outside Table I's range
 are counted (``legs_within_limits_fraction``) but still enter the averages, as in a pure dexterity map.
+Where the scanned point is (nearly) diametrically opposite the incision, the incision-target line passes
+through the eye centre, the retinal normal lies along it and the bending plane flips: the 8-DoF maps show
+a seam there (near Δθ = −20°, Δφ = 0 for the standard set-up).
 
 Outputs: ``kci.json`` (every number of the table, the grid and the maps), ``kci.md``, ``kci_translational.png``
 (Fig. 6), ``kci_rotational.png`` (Fig. 7), ``config.json``.
