@@ -160,10 +160,13 @@ def _cmd_view(args: argparse.Namespace) -> int:
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     if args.web:
         # serve the web viewer and the recording on localhost; the URL to open is printed by rerun
-        cmd = [exe, args.file, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port)]
+        cmd = [exe, args.file, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port),
+               "--port", str(args.grpc_port)]
+        print(f"open http://127.0.0.1:{args.port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{args.grpc_port}%2Fproxy"
+              " in a browser (Ctrl-C stops the server)", flush=True)
     else:
         cmd = [exe, args.file]
-    print("running:", " ".join(cmd))
+    print("running:", " ".join(cmd), flush=True)
     return subprocess.call(cmd)
 
 
@@ -262,6 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("file")
     vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
     vw.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
+    vw.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")
     vw.set_defaults(func=_cmd_view)
 
     an = sub.add_parser("analyze", help="reproduce a paper's analysis (writes JSON, Markdown tables, PNG plots)")
