@@ -77,6 +77,7 @@ I_TIP2, I_TIP2_GOAL, I_RCM2, I_VIEW, I_EYEGOAL, I_TIP = (slice(31, 34), slice(34
                                                         slice(40, 43), slice(43, 46), slice(46, 49))
 I_GOAL, I_TIP_GOAL, I_RCM, I_EYEROT = slice(49, 52), slice(52, 55), slice(55, 58), slice(58, 61)
 
+TIP_ACTION_NAMES = ("tip_vx_norm", "tip_vy_norm", "tip_vz_norm")
 JOINT_ACTION_NAMES = tuple([f"arm{i}_leg{j}_vel_norm" for i in (1, 2) for j in range(1, 7)]
                            + [f"arm{i}_{n}_vel_norm" for i in (1, 2) for n in ("roll", "bend")])
 # joint action order: legs of arm 1, legs of arm 2, (roll, bend) of arm 1, (roll, bend) of arm 2
@@ -192,6 +193,7 @@ class _TwoArmEnv(gym.Env):
     DEFAULT_ACTION_MODE = "task"
     TASK_ACTION_NAMES: tuple[str, ...] = ()
     TIP_ROW_WEIGHT = W_ROW_TIP
+    ACTION_NAMES: dict[str, tuple[str, ...]] = {}
 
     def __init__(self, obs_mode: str = "state", action_mode: str | None = None, render_mode: str | None = None,
                  image_size: int = 128, max_episode_steps: int = MAX_EPISODE_STEPS,
@@ -243,8 +245,6 @@ class _TwoArmEnv(gym.Env):
         self.rcm_world = self.eye.trocar_positions()[0].copy()
 
         n_act = {"task": 4, "tip": 3, "joint": 16}[action_mode]
-        self.ACTION_NAMES = {"task": self.TASK_ACTION_NAMES, "tip": ("tip_vx_norm", "tip_vy_norm", "tip_vz_norm"),
-                             "joint": JOINT_ACTION_NAMES}
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_act,), dtype=np.float32)
         state_space = gym.spaces.Box(-np.inf, np.inf, shape=(len(STATE_LABELS),), dtype=np.float32)
         if obs_mode == "state":
@@ -595,6 +595,7 @@ class RetinalReachTwoArmEnv(_TwoArmEnv):
     """
 
     TASK_ACTION_NAMES = ("tip_vx_norm", "tip_vy_norm", "tip_vz_norm", "bend_vel_norm")
+    ACTION_NAMES = {"task": TASK_ACTION_NAMES, "tip": TIP_ACTION_NAMES, "joint": JOINT_ACTION_NAMES}
 
     def _sample_task(self, options: dict) -> None:
         t = self._fixed_target(options)
@@ -688,6 +689,7 @@ class EyeRotationTwoArmEnv(_TwoArmEnv):
     """
 
     TASK_ACTION_NAMES = ("eye_wx_norm", "eye_wy_norm", "eye_wz_norm", "depth_vel_norm")
+    ACTION_NAMES = {"task": TASK_ACTION_NAMES, "tip": TIP_ACTION_NAMES, "joint": JOINT_ACTION_NAMES}
     TIP_ROW_WEIGHT = W_ROW_TIP_EYE_TASK
 
     def _sample_task(self, options: dict) -> None:
