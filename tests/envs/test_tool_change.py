@@ -279,3 +279,9 @@ def test_repeatability_script_writes_its_tables(tmp_path):
     for name in ("repeatability.json", "repeatability.md", "repeatability.png", "config.json"):
         assert (tmp_path / name).stat().st_size > 0
     assert all(len(e["seat_offset_mm"]) == 3 for e in r["per_episode"])
+
+
+def test_a_retinal_target_option_is_a_clear_error():
+    env = make(ENV_ID)
+    with pytest.raises(ValueError, match="no retinal target"):
+        env.reset(seed=0, options={"target": [0.0, 0.0, -0.011]})

@@ -14,7 +14,10 @@ through these members of the unwrapped environment (``RetinalReachIORBISEnv`` is
   ``_tool_body`` (body id of the tool whose z axis is the shaft), ``_eye_rot`` (eye rotation matrix);
 - ``reset(options={"target": xyz_eye_m})`` reaches that target (``--targets grid`` of ``vitreo eval``);
 - ``info`` holds every reward term, ``is_success``, ``rcm_error_mm``, ``tip_error_mm``,
-  ``scleral_force_mN`` and ``fault`` (one of :data:`FAULTS` or ``None``).
+  ``scleral_force_mN`` and ``fault`` (one of :data:`FAULTS` or ``None``); an env whose tool leaves the eye
+  during an episode also reports ``trocar_depth_mm`` (≤ 0 while outside: those steps carry no RCM error);
+- optionally ``task_string``: the episode's task in words, set by ``reset`` (e.g. "change to instrument 2");
+  the datasets write it as the LeRobot ``task`` of the episode's frames ("reach the retinal target" if absent).
 """
 
 from __future__ import annotations
@@ -31,8 +34,12 @@ FAULT_SCLERAL_FORCE = "scleral_force"
 FAULT_INSTABILITY = "instability"
 FAULT_NON_FINITE = "non_finite_state"
 FAULT_TOOL_OUT = "tool_left_eye"
+# Faults of the automatic tool change (vitreo/ToolChange-iORBIS-v0)
+FAULT_STAGE_MOVED = "stage_moved_with_tool_inserted"
+FAULT_DROPPED = "instrument_dropped"
+FAULT_PUNCTURE = "sclera_puncture"
 FAULTS = (FAULT_RETINA_CONTACT, FAULT_RCM_ERROR, FAULT_SCLERAL_FORCE, FAULT_INSTABILITY, FAULT_NON_FINITE,
-          FAULT_TOOL_OUT)
+          FAULT_TOOL_OUT, FAULT_STAGE_MOVED, FAULT_DROPPED, FAULT_PUNCTURE)
 
 # Safety limits (chosen, with their reasons).
 # An RCM error above 1 mm is several times the TUM robot's ex-vivo maximum of 0.16 mm (Nasseri et al.,

@@ -61,10 +61,10 @@ W_ACTION = 0.01
 SUCCESS_BONUS = 10.0
 FAULT_PENALTY = 20.0
 
-# Faults of this task besides the common ones (``vitreo.envs.common``).
-FAULT_STAGE_MOVED = "stage_moved_with_tool_inserted"
-FAULT_DROPPED = "instrument_dropped"
-FAULT_PUNCTURE = "sclera_puncture"
+# Faults of this task besides the others of ``vitreo.envs.common``.
+FAULT_STAGE_MOVED = common.FAULT_STAGE_MOVED
+FAULT_DROPPED = common.FAULT_DROPPED
+FAULT_PUNCTURE = common.FAULT_PUNCTURE
 
 N = tcm.N_INSTRUMENTS
 STATE_LABELS = (
@@ -288,6 +288,9 @@ class ToolChangeIORBISEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
+        if "target" in options or "target_angles" in options:
+            raise ValueError("ToolChange-iORBIS-v0 has no retinal target to choose: its goal is the start tip "
+                             "position (use options 'start_instrument' and 'request'; --targets random)")
         rng = self.np_random
         start = options.get("start_instrument")
         start = int(rng.integers(N)) if start is None else int(start)
