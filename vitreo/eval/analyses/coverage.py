@@ -388,7 +388,7 @@ def model_vs_sim(cfg: CoverageConfig, eye: eyemod.EyeParams, centre_b: np.ndarra
             "o_r": float((m_r & e_r).sum() / union) if union else float("nan"),
             "o_rv": float((m_rv & e_rv).sum() / union_v) if union_v else float("nan"),
             "v_M": float(m_rv.sum() / vis.sum()), "v_E": float(e_rv.sum() / vis.sum()),
-            "model_reachable": int(m_r.sum()), "sim_reached": int(e_r.sum()),
+            "model_reachable": int(m_r.sum()), "sim_reached": int(e_r.sum()), "simulated": bool(cand.size),
             "_sets": (pts, vis, m_r, e_r)}
     bar.close()
     keys = ("o_r", "o_rv", "v_M", "v_E")
@@ -448,6 +448,14 @@ def render_markdown(res: dict) -> str:
                   f"per rotation)", "", "| | " + " | ".join(f"{z}°" for z in rz) + " | avg. |", "|---|" + "---|" * (len(rz) + 1)]
         for k in ("o_r", "o_rv", "v_M", "v_E"):
             lines.append(f"| {k} | " + " | ".join(_fmt(ms["rotations"][z][k]) for z in rz) + f" | {_fmt(ms['avg'][k])} |")
+        lines.append("| model reachable / reached in sim | " + " | ".join(
+            f"{ms['rotations'][z]['model_reachable']} / {ms['rotations'][z]['sim_reached']}" for z in rz) + " | |")
+        skipped = [z for z in rz if not ms["rotations"][z]["simulated"]]
+        lines += ["", "Areas are counted on an equal-area retinal grid (not projected on a plane); the average "
+                  "skips n/a entries."]
+        if skipped:
+            lines.append(f"Not simulated (the model reaches no grid point, so no start pose exists; E is empty): "
+                         f"{', '.join(z + '°' for z in skipped)}.")
     lines += ["", f"Runtime: {res['runtime_s']['total']:.1f} s (search {res['runtime_s']['search']:.1f} s, "
               f"simulation {res['runtime_s']['sim']:.1f} s)."]
     return "\n".join(lines) + "\n"
