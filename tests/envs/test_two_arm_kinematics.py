@@ -196,3 +196,22 @@ def test_kci_basics():
     np.testing.assert_allclose(jr[:, :6], j[3:, :6] * 0.04)
     with pytest.raises(ValueError, match="axis"):
         kin.rot("w", 0.1)
+
+
+def test_trocar_offsets_produce_the_holding_torque_and_resolved_rates_prescribe_joints():
+    arms = [(g, *g.home_platform(), q) for g, q in zip(SETUP.arms, SETUP.home_q_s)]
+    r_q = [kin.arm_frames(g, p, r, None).r_q for g, p, r, _ in arms]
+    tau = np.array([3e-4, -5e-4, 1e-4])
+    offs = kin.trocar_offsets_for_torque(r_q, SETUP.incisions, tau, 130.0)
+    np.testing.assert_allclose(sum(np.cross(m, 130.0 * d) for m, d in zip(SETUP.incisions, offs)), tau, atol=1e-12)
+    for d, rq in zip(offs, r_q):
+        assert abs(d @ rq[:, 2]) < 1e-15  # perpendicular to the cannula
+    tw = np.zeros((2, 6))
+    tw[0, :3] = [1e-3, 0, -1e-3]
+    rw = np.array([1.0] * 3 + [1e-4] * 2 + [1.0] * 3 + [1e-4] * 2 + [10.0] * 4)  # orientations left free
+    qd = kin.resolved_rates(arms, SETUP.incisions, tw, np.zeros(3), np.zeros((2, 3)), rw, prescribed={7: 0.1})
+    assert qd[7] == 0.1
+    j_h = kin.hybrid_jacobian(*arms[0])
+    np.testing.assert_allclose((j_h @ qd[:8])[:3], tw[0, :3], atol=1e-7)  # the tip moves as asked
+    gf, _ = kin.incision_constraint(*arms[0][:3], SETUP.incisions[0])
+    np.testing.assert_allclose(gf @ qd[:8], 0.0, atol=1e-8)  # ... with the cannula at its incision
