@@ -208,25 +208,32 @@ class BenchTrainConfig:
     env_id: str = "vitreo/RetinalReach-iORBIS-v0"
     demo_episodes: int = 20
     bc_steps: int = 1000
-    ppo_steps: int = 16_384
+    ppo_steps: int = 8192
     ppo_warmup: int = 2048
+    # PPO is timed in alternating rounds (ours, Reacher-v5, ours, ...) so that both see the same machine
+    # load; each side's figure is its best round (the least disturbed), and every round is reported.
+    ppo_rounds: int = 3
     seed: int = 0
 
 
 def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048) -> float:
+    """SB3 PPO environment steps/s with vitreo's PPO settings (``vitreo train ppo``: DummyVecEnv +
+    VecNormalize, the same hyper-parameters and torch thread count), timed after a warm-up."""
+    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from vitreo.train.sb3 import _new_model, SB3Config
+    from vitreo.train.sb3 import SB3Config, _new_model
 
+    torch.set_num_threads(SB3Config.torch_threads)
     venv = VecNormalize(DummyVecEnv(env_fns), norm_obs=True, norm_reward=False, clip_obs=10.0)
     model = _new_model(SB3Config(algo="ppo", seed=seed), venv)
     assert isinstance(model, PPO)
     model.learn(total_timesteps=warmup)  # warm-up (first rollouts, lazy initialisations)
     t = time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
-    n = steps
     dt = time.perf_counter() - t
+    n = model.num_timesteps - warmup
     venv.close()
     return n / dt
 
@@ -237,6 +244,7 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     import tempfile
 
     import gymnasium as gym
+    import torch
     from stable_baselines3.common.monitor import Monitor
 
     from vitreo.datasets.demos import DemosConfig
@@ -245,7 +253,10 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     from vitreo.train.bc import train as train_bc
     from vitreo.train.sb3 import SB3Config, make_env_fn
 
+    if cfg.ppo_rounds < 1 or cfg.ppo_steps < 1:
+        raise ValueError("ppo_rounds and ppo_steps must be at least 1")
     tmp = Path(tempfile.mkdtemp(prefix="vitreo-bench-train-"))
+    threads = torch.get_num_threads()
     try:
         run_demos_job(DemosConfig(env_id=cfg.env_id, episodes=cfg.demo_episodes, root=str(tmp / "demos"),
                                   workers=2, seed=cfg.seed, progress=False))
@@ -254,8 +265,6 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     sb3cfg = SB3Config(algo="ppo", env_id=cfg.env_id, seed=cfg.seed)
-    ours = _ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed,
-                            cfg.ppo_warmup)
 
     def reacher(i):
         def thunk():
@@ -264,7 +273,16 @@ def run_train(cfg: BenchTrainConfig) -> dict:
             return env
         return thunk
 
-    theirs = _ppo_steps_per_s([reacher(i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed, cfg.ppo_warmup)
+    ours_rounds, theirs_rounds = [], []
+    try:
+        for _ in range(cfg.ppo_rounds):
+            ours_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
+                                                cfg.ppo_steps, cfg.seed, cfg.ppo_warmup))
+            theirs_rounds.append(_ppo_steps_per_s([reacher(i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps,
+                                                  cfg.seed, cfg.ppo_warmup))
+    finally:
+        torch.set_num_threads(threads)
+    ours, theirs = max(ours_rounds), max(theirs_rounds)
     r = {
         "bench": "train",
         "env_id": cfg.env_id,
@@ -276,8 +294,12 @@ def run_train(cfg: BenchTrainConfig) -> dict:
         "ppo_steps_per_s_reacher_v5": theirs,
         "ppo_ratio": ours / theirs,
         "ppo_ratio_goal": GOAL_PPO_RATIO,
+        "ppo_rounds_ours": ours_rounds,
+        "ppo_rounds_reacher_v5": theirs_rounds,
+        "ppo_round_ratios": [a / b for a, b in zip(ours_rounds, theirs_rounds)],
         "ppo_settings": f"PPO MlpPolicy, {sb3cfg.n_envs} envs (DummyVecEnv + VecNormalize), n_steps 256, "
-                        "batch 256, 4 epochs, CPU",
+                        f"batch 256, 4 epochs, CPU, {SB3Config.torch_threads} torch thread(s); best of "
+                        f"{cfg.ppo_rounds} alternating rounds of {cfg.ppo_steps} steps",
     }
     r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO)
     return r
@@ -290,6 +312,7 @@ def format_train(r: dict) -> str:
         f"  BC share of step time on data   : {r['bc_data_wait_fraction']:.3f}   (goal <= {r['bc_data_wait_goal']})",
         f"  SB3 PPO steps/s, ours / Reacher-v5 : {r['ppo_steps_per_s_ours']:,.0f} / "
         f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f}   (goal >= {r['ppo_ratio_goal']})",
+        f"  per round: {', '.join(f'{x:.3f}' for x in r['ppo_round_ratios'])}",
         f"  ({r['ppo_settings']})",
         f"  goals met                       : {'yes' if r['goals_met'] else 'NO'}",
     ])
