@@ -213,8 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, default=50, help="episodes (random targets)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", default="outputs/eval")
-    e.add_argument("--action-mode", choices=["joint", "tip"], default=None,
-                   help="the environment's action mode (default: the environment's own)")
+    e.add_argument("--action-mode", choices=["joint", "tip", "task", "joint_stage"], default=None,
+                   help="the environment's action mode (default: the environment's own; which modes an "
+                        "environment has: its class docstring)")
     e.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")

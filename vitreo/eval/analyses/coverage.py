@@ -428,7 +428,7 @@ def render_markdown(res: dict) -> str:
         lines.append(f"| {label} | " + " | ".join(
             str(cols[n]["neighbourhood"][k]) if k == "n" else _fmt(cols[n]["neighbourhood"][k]) for n in names) + " |")
     lines += ["", "## Coverage of the best location per eye rotation", "",
-              "| rotation (z, y) | " + " | ".join("ref" if n == "ref" else f"{n}°" for n in names) + " |", sep + "---|"]
+              "| rotation (z, y) | " + " | ".join("ref" if n == "ref" else f"{n}°" for n in names) + " |", sep]
     for j, (z, y) in enumerate(res["search"]["rotations_deg"]):
         lines.append(f"| ({z:g}, {y:g})° | " + " | ".join(_fmt(cols[n]["per_rotation"][j]) for n in names) + " |")
     sf = res["sphere_fit"]
