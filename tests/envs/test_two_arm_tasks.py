@@ -143,3 +143,27 @@ def test_eye_goal_rotation_brings_the_target_to_the_aim():
         r = tt.eye_goal_rotation(p, math.radians(25))
         assert math.degrees(tt.view_angle(p, r)) == pytest.approx(25.0)
         assert abs(r[2] @ [0, 0, 1]) > 0.8  # about a horizontal axis: the rotation's axis has no z part
+
+
+def test_eye_rotation_keeps_the_legs_off_their_stops():
+    # seed 7: a leg used to run into its Table I minimum and stall the eye; seed 17: the platform's twist
+    # ran into a 0.6 rad stop of the model and the halted platform jerked the eye into an rcm_error fault
+    for seed in (7, 17):
+        _, _, info, rcm_max, infos = run_expert(EYE, seed)
+        assert info["is_success"] and "fault" not in info, (seed, info)
+        assert min(i["leg_limit_margin_mm"] for i in infos) > 2.0  # held near the 3 mm avoidance margin
+        assert max(i["eye_speed_deg_s"] for i in infos) < 12.0  # no jerk (the expert asks for <= 8 deg/s)
+
+
+def test_leg_limit_rows_push_legs_back_into_their_range():
+    from vitreo.envs import two_arm_kinematics as kin
+
+    mid = np.tile((kin.LEG_MIN_M + kin.LEG_MAX_M) / 2, 2)
+    assert tt.leg_limit_rows(mid) is None
+    legs = mid.copy()
+    legs[2] = kin.LEG_MAX_M[2] - 1e-3  # arm 1, leg 3: 1 mm from its maximum
+    legs[7] = kin.LEG_MIN_M[1] + 0.5e-3  # arm 2, leg 2: 0.5 mm from its minimum
+    a, b, w = tt.leg_limit_rows(legs)
+    assert a.shape == (2, 16) and a[0, 2] == 1.0 and a[1, 9] == 1.0  # eq. (32) order: arm 2's legs at 8..13
+    assert b[0] == pytest.approx(-tt.LEG_LIMIT_GAIN * 2e-3) and b[1] == pytest.approx(tt.LEG_LIMIT_GAIN * 2.5e-3)
+    assert np.all(w == tt.W_ROW_LEG_LIMIT)

@@ -588,7 +588,8 @@ def trocar_offsets_for_torque(r_q_axes: list[np.ndarray], incisions_w: np.ndarra
 def resolved_rates(arms: list[tuple[ArmGeometry, np.ndarray, np.ndarray, np.ndarray]], incisions_w: np.ndarray,
                    tip_twists: np.ndarray, w_e: np.ndarray, rcm_velocity: np.ndarray,
                    row_weights: np.ndarray | None = None, prescribed: dict[int, float] | None = None,
-                   damping: float = 1e-4, joint_weights: np.ndarray | None = None) -> np.ndarray:
+                   damping: float = 1e-4, joint_weights: np.ndarray | None = None,
+                   extra_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Joint speeds ``q_h'`` (16,) of both arms from eq. (32).
 
     ``tip_twists`` (2, 6): the desired twist of each end effector relative to the eye material under it
@@ -596,7 +597,9 @@ def resolved_rates(arms: list[tuple[ArmGeometry, np.ndarray, np.ndarray, np.ndar
     velocity added to each incision constraint's right-hand side (``v_m' = M_i w_e + rcm_velocity_i``, the
     feedback that keeps — or puts — each cannula at its incision). The eye-fixed point ``t_i`` of eqs.
     (15)-(20) is the point under the tip, so the tip twists are relative to the retina's own motion.
-    ``prescribed`` fixes some joint speeds (index -> value) and solves for the rest."""
+    ``prescribed`` fixes some joint speeds (index -> value) and solves for the rest. ``extra_rows``
+    ``(A, b, w)`` adds secondary rows ``A q' = b`` with weights ``w`` to the weighted least squares (e.g.
+    joint-limit avoidance), which then compete with the tip rows, not with well-weighted constraints."""
     tips = [arm_frames(g, p, r, q).g for g, p, r, q in arms]
     lhs, rhs = unified_system(arms, tips, list(incisions_w))
     x = np.zeros(13)
@@ -611,5 +614,9 @@ def resolved_rates(arms: list[tuple[ArmGeometry, np.ndarray, np.ndarray, np.ndar
     for k, v in (prescribed or {}).items():
         qd_fixed[k] = v
         jw[k] = 0.0
+    rw = np.ones(lhs.shape[0]) if row_weights is None else np.asarray(row_weights, float)
+    if extra_rows is not None:
+        a_x, b_x, w_x = extra_rows
+        lhs, b, rw = np.vstack([lhs, a_x]), np.concatenate([b, b_x]), np.concatenate([rw, w_x])
     b = b - lhs @ qd_fixed
-    return qd_fixed + solve_rates(lhs, b, row_weights, jw, damping)
+    return qd_fixed + solve_rates(lhs, b, rw, jw, damping)

@@ -52,7 +52,11 @@ MICROSCOPE_FOVY_DEG = 11.5  # about 18 mm across at the pupil plane: the cornea 
 START_RETRACTION_M = 6e-3
 BEND_RANGE_RAD = (0.0, math.pi / 2)  # the tube bends up to 90 deg (chosen; r = 5 mm, arc 7.9 mm)
 PLATFORM_TRAVEL_M = 0.03  # range of the equivalent chain's slides (beyond Table I's reach anyway)
-PLATFORM_TILT_RAD = 0.6  # range of its hinges
+PLATFORM_TILT_RAD = 0.6  # range of its x and y hinges (keeps R_P = Rx Ry Rz away from its gimbal lock at 90 deg)
+# Range of its z hinge (the platform's twist about its normal): no gimbal lock there, and Table I's legs are
+# the real limit; a 0.6 rad stop (joint range and servo target range) was reached inside Table I's range
+# while the arms turned the eye, and the suddenly halted platform jerked the eye.
+PLATFORM_TWIST_RAD = math.pi / 2
 
 
 def wei_eye() -> eyemod.EyeParams:
@@ -151,7 +155,8 @@ def build_spec(cfg: TwoArmConfig | None = None) -> mujoco.MjSpec:
             jt = plat.add_joint(name=f"{a}_{name}", axis=axis,
                                 type=mujoco.mjtJoint.mjJNT_SLIDE if kind == "slide" else mujoco.mjtJoint.mjJNT_HINGE)
             jt.armature = ARMATURE[kind]
-            lim = PLATFORM_TRAVEL_M if kind == "slide" else PLATFORM_TILT_RAD
+            lim = PLATFORM_TRAVEL_M if kind == "slide" else PLATFORM_TWIST_RAD if name == "rz" else PLATFORM_TILT_RAD
+            # (the servo's integrated target has the same range: a stop of either halts the platform)
             jt.limited = mujoco.mjtLimited.mjLIMITED_TRUE
             jt.range = [-lim, lim]
         plat.add_geom(name=f"{a}_platform_plate", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -206,8 +211,8 @@ def build_spec(cfg: TwoArmConfig | None = None) -> mujoco.MjSpec:
         # actuators: integrated-velocity servos
         for name in PLATFORM_JOINTS:
             kind = "slide" if name.startswith("p") else "hinge"
-            _servo(spec, f"{a}_{name}", ARMATURE[kind], PLATFORM_TRAVEL_M if kind == "slide" else PLATFORM_TILT_RAD,
-                   1.0 if kind == "slide" else 10.0)
+            rng = PLATFORM_TRAVEL_M if kind == "slide" else PLATFORM_TWIST_RAD if name == "rz" else PLATFORM_TILT_RAD
+            _servo(spec, f"{a}_{name}", ARMATURE[kind], rng, 1.0 if kind == "slide" else 10.0)
         _servo(spec, f"{a}_roll", ARMATURE["roll"], None, 20.0)
         _servo(spec, f"{a}_bend", ARMATURE["bend"], BEND_RANGE_RAD, 5.0)
     return spec

@@ -46,6 +46,14 @@ W_ROW_TIP, W_ROW_EULER, W_ROW_EULER_PRIMARY, W_ROW_RCM = 1.0, 5e-3, 5e-4, 10.0
 W_ROW_TIP_EYE_TASK = 2e-2
 # Joint weights of the least-norm resolution (chosen): 1 rad/s of an IODR joint costs like 5 mm/s of a leg.
 JOINT_WEIGHTS = np.array(([1.0] * 6 + [200.0, 200.0]) * 2)
+# Leg-limit avoidance (chosen): a leg closer than LEG_LIMIT_MARGIN_M to a Table I limit gets a secondary row
+# asking it to move back at LEG_LIMIT_GAIN times its intrusion into the margin, weighted W_ROW_LEG_LIMIT
+# (between the eye task's tip rows and the incision rows), so the redundancy of the two arms keeps the legs
+# off their end stops instead of stopping them there: a leg held at a limit leaves its platform 5 DoF and
+# the eye task poorly conditioned (the eye then stalls or slips).
+LEG_LIMIT_MARGIN_M = 3e-3
+LEG_LIMIT_GAIN = 2.0  # 1/s
+W_ROW_LEG_LIMIT = 0.2
 START_TILT_NOISE_RAD = math.radians(2.0)  # start randomization: each cannula tilted about its incision
 START_ROLL_NOISE_RAD = math.radians(10.0)  # ... rolled
 START_BEND_NOISE_RAD = math.radians(5.0)  # ... and its tube bent, all uniform in ±
@@ -144,9 +152,11 @@ def compose_rates(setup: kin.TwoArmSetup, eye: eyemod.EyeParams, poses, eye_rot:
                   + [tip_row_weight] * 3 + [W_ROW_EULER] * 2 + [W_ROW_RCM] * 4)
     legs = np.concatenate([kin.stewart_inverse_kinematics(g, p, r) for g, p, r, _ in arms])
     q_s = np.concatenate([q for _, _, _, q in arms])
+    extra = leg_limit_rows(legs)
     fixed = dict(prescribed or {})
     for _ in range(4):
-        qd = kin.resolved_rates(arms, incisions, tw, w_e, rcm_v, rw, fixed, joint_weights=JOINT_WEIGHTS)
+        qd = kin.resolved_rates(arms, incisions, tw, w_e, rcm_v, rw, fixed, joint_weights=JOINT_WEIGHTS,
+                                extra_rows=extra)
         qd = scale_to_speed_limits(qd)
         blocked = limit_violations(qd, legs, q_s)
         if not blocked:
@@ -154,6 +164,23 @@ def compose_rates(setup: kin.TwoArmSetup, eye: eyemod.EyeParams, poses, eye_rot:
         fixed.update(dict.fromkeys(blocked, 0.0))
     qd[blocked] = 0.0
     return qd
+
+
+def leg_limit_rows(legs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Secondary rows (eq. 32 order) pushing every leg within ``LEG_LIMIT_MARGIN_M`` of a Table I limit
+    back into its range; ``None`` when all legs are clear."""
+    lo, hi = np.tile(kin.LEG_MIN_M, 2), np.tile(kin.LEG_MAX_M, 2)
+    rows, rates = [], []
+    for n in range(12):
+        push = max(0.0, lo[n] + LEG_LIMIT_MARGIN_M - legs[n]) - max(0.0, legs[n] - (hi[n] - LEG_LIMIT_MARGIN_M))
+        if push != 0.0:
+            row = np.zeros(16)
+            row[8 * (n // 6) + n % 6] = 1.0
+            rows.append(row)
+            rates.append(LEG_LIMIT_GAIN * push)
+    if not rows:
+        return None
+    return np.array(rows), np.array(rates), np.full(len(rows), W_ROW_LEG_LIMIT)
 
 
 def scale_to_speed_limits(qd_h: np.ndarray) -> np.ndarray:
@@ -650,7 +677,8 @@ class EyeRotationTwoArmEnv(_TwoArmEnv):
     posterior pole in the inferior half (azimuth 180-360°): at rest the microscope cannot see it through the
     pupil. The robot must rotate the eye in its orbit — 20-30°, about a horizontal axis — until the target
     lies 25° from the line of sight (well inside the view), and hold it there, with both tools kept at
-    their incisions and their tips still relative to the retina. The eye turns only physically: the
+    their incisions and their tips inside the vitreous (they are held towards their start points in the
+    eye only weakly: the analytic expert ends 1.2 mm from them on average). The eye turns only physically: the
     cannulas push the incisions, against the orbit's stiffness (2.7e-3 N·m/rad), through the scleral
     coupling (130 N/m). Holding a 25° rotation needs about 50 mN per incision, i.e. an offset of the
     cannula axis from the incision of about 0.4 mm — the price of turning an eye through its incisions.
