@@ -72,6 +72,57 @@ class StepInfo(dict):
         return out
 
 
+class MicroscopeEnvMixin:
+    """The observation, rendering and info plumbing every vitreo task shares (used before ``gym.Env`` in
+    the bases). A task supplies ``_state_vector()``, ``_metrics`` (the float metrics of the last step),
+    ``obs_mode``, ``image_size``, ``model``, ``data`` and ``_renderer`` (``None`` until the first image),
+    and may add entries to the info in ``_info_extra``."""
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self._render_microscope()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _observation(self):
+        state = self._state_vector()
+        if self.obs_mode == "state":
+            return state
+        return {"state": state, "pixels": self._render_microscope()}
+
+    def _safe_observation(self):
+        """Observation after a numerical fault: zeros where the state is not finite (all zeros where it
+        cannot even be computed)."""
+        try:
+            state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
+        except (np.linalg.LinAlgError, ValueError):
+            state = np.zeros(len(self.STATE_LABELS), np.float32)
+        if self.obs_mode == "state":
+            return state
+        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
+
+    def _render_microscope(self) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = MicroscopeRenderer(self.model, self.image_size)
+        return self._renderer.render(self.data)
+
+    def _info(self, terms: dict, fault: str | None, success: bool = False) -> StepInfo:
+        info = StepInfo(terms)
+        info.update(self._metrics)
+        info["is_success"] = bool(success)
+        self._info_extra(info)
+        if fault is not None:
+            info["fault"] = fault
+        return info
+
+    def _info_extra(self, info: dict) -> None:
+        """Task-specific info entries (none by default)."""
+
+
 def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     """Validate an action: right shape, finite; return it as float64 clipped to [-1, 1].
 

@@ -58,7 +58,7 @@ ACTION_NAMES = {
 }
 
 
-class RetinalReachIORBISEnv(gym.Env):
+class RetinalReachIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
     """Reach a retinal target with the iORBIS manipulator while the tool pivots in the scleral trocar.
 
     **Task.** The iORBIS (Chen et al. 2021) holds a 23G instrument inserted through a trocar on the
@@ -298,16 +298,6 @@ class RetinalReachIORBISEnv(gym.Env):
         obs = self._observation() if fault is None else self._safe_observation()
         return obs, reward, terminated, truncated, self._info(terms, fault, success)
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        return self._render_microscope()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
     # ------------------------------------------------------------------ internals
     def _joint_velocity(self, a: np.ndarray) -> np.ndarray:
         if self.action_mode == "joint":
@@ -399,32 +389,6 @@ class RetinalReachIORBISEnv(gym.Env):
         return np.array([q[0], q[1], q[2] * 1e3, q[3], qd[0], qd[1], qd[2] * 1e3, qd[3], *t, *g,
                          g[0] - t[0], g[1] - t[1], g[2] - t[2], *[x * 1e3 for x in self._rcm_eye_t],
                          *self._eye_rotvec.tolist()], dtype=np.float32)
-
-    def _safe_observation(self):
-        """Observation after a numerical fault: zeros where the state is not finite."""
-        state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
-
-    def _observation(self):
-        state = self._state_vector()
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": self._render_microscope()}
-
-    def _render_microscope(self) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = common.MicroscopeRenderer(self.model, self.image_size)
-        return self._renderer.render(self.data)
-
-    def _info(self, terms: dict, fault: str | None, success: bool = False) -> dict:
-        info = common.StepInfo(terms)
-        info.update(self._metrics)
-        info["is_success"] = bool(success)
-        if fault is not None:
-            info["fault"] = fault
-        return info
 
     # ------------------------------------------------------------------ helpers for experts and tools
     def with_errors(self, errors: kin.AssemblyErrors) -> "RetinalReachIORBISEnv":

@@ -83,7 +83,7 @@ def resolve_tip_velocity(q: np.ndarray, trocar_b: np.ndarray, v_tip_b: np.ndarra
     return sol[:5]
 
 
-class RetinalReachTUMEnv(gym.Env):
+class RetinalReachTUMEnv(common.MicroscopeEnvMixin, gym.Env):
     """Reach a retinal target with the TUM micromanipulator, keeping the RCM at the trocar in software.
 
     **Task.** The TUM hybrid parallel-serial micromanipulator (Nasseri et al.; five ±15 mm piezo linear
@@ -317,16 +317,6 @@ class RetinalReachTUMEnv(gym.Env):
         obs = self._observation() if fault is None else self._safe_observation()
         return obs, reward, terminated, truncated, self._info(terms, fault, success)
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        return self._render_microscope()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
     # ------------------------------------------------------------------ internals
     def actuator_positions(self) -> np.ndarray:
         """``q1..q5`` [m] from the equivalent joints (the tendons' lengths, exact)."""
@@ -405,6 +395,10 @@ class RetinalReachTUMEnv(gym.Env):
         base["reward_fault"] = -FAULT_PENALTY if fault is not None else 0.0
         return base
 
+    def _info_extra(self, info: dict) -> None:
+        if self._singular:
+            info["singular"] = True
+
     def _state_vector(self) -> np.ndarray:
         d = self.data
         s = np.empty(len(STATE_LABELS))
@@ -416,33 +410,6 @@ class RetinalReachTUMEnv(gym.Env):
         s[19:22] = self._rcm_vec_eye * 1e3
         s[22:25] = self._eye_rotvec
         return s.astype(np.float32)
-
-    def _safe_observation(self):
-        state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
-
-    def _observation(self):
-        state = self._state_vector()
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": self._render_microscope()}
-
-    def _render_microscope(self) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = common.MicroscopeRenderer(self.model, self.image_size)
-        return self._renderer.render(self.data)
-
-    def _info(self, terms: dict, fault: str | None, success: bool = False) -> dict:
-        info = dict(terms)
-        info.update(self._metrics)
-        info["is_success"] = bool(success)
-        if self._singular:
-            info["singular"] = True
-        if fault is not None:
-            info["fault"] = fault
-        return info
 
     def model_hash(self) -> str:
         """A hash of the compiled model as built (before any reset moved the target site)."""

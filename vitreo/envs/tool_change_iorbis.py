@@ -95,7 +95,7 @@ def task_string(instrument: int) -> str:
     return f"change to instrument {instrument}"
 
 
-class ToolChangeIORBISEnv(gym.Env):
+class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
     """Change the instrument of the iORBIS on its automatic instrument changer, then re-insert it.
 
     **Task** (Chen et al. 2021, sections 3.2-3.3). The iORBIS works through a scleral trocar with one of
@@ -386,16 +386,6 @@ class ToolChangeIORBISEnv(gym.Env):
         obs = self._observation() if fault is None else self._safe_observation()
         return obs, reward, terminated, truncated, self._info(terms, fault, success)
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        return self._render_microscope()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
     # ------------------------------------------------------------------ the changer
     def ee_instrument(self) -> int:
         """The instrument on the end effector, or -1."""
@@ -585,6 +575,11 @@ class ToolChangeIORBISEnv(gym.Env):
         base["reward_fault"] = -FAULT_PENALTY if fault is not None else 0.0
         return base
 
+    def _info_extra(self, info: dict) -> None:
+        info["inserted"] = bool(self.inserted)
+        info["ee_instrument"] = self.ee_instrument()
+        info["requested_instrument"] = self.requested_instrument
+
     def _state_vector(self) -> np.ndarray:
         d = self.data
         s = np.zeros(len(STATE_LABELS))
@@ -608,34 +603,6 @@ class ToolChangeIORBISEnv(gym.Env):
         s[33:36] = self._rcm_vec_eye * 1e3
         s[36:39] = self._eye_rotvec
         return s.astype(np.float32)
-
-    def _safe_observation(self):
-        state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
-
-    def _observation(self):
-        state = self._state_vector()
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": self._render_microscope()}
-
-    def _render_microscope(self) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = common.MicroscopeRenderer(self.model, self.image_size)
-        return self._renderer.render(self.data)
-
-    def _info(self, terms: dict, fault: str | None, success: bool = False) -> dict:
-        info = dict(terms)
-        info.update(self._metrics)
-        info["is_success"] = bool(success)
-        info["inserted"] = bool(self.inserted)
-        info["ee_instrument"] = self.ee_instrument()
-        info["requested_instrument"] = self.requested_instrument
-        if fault is not None:
-            info["fault"] = fault
-        return info
 
     def model_hash(self) -> str:
         """A hash of the compiled model as built (before any reset moved the target site)."""

@@ -211,7 +211,7 @@ def limit_joint_rates(qd_h: np.ndarray, legs: np.ndarray, q_s: np.ndarray) -> np
     return qd
 
 
-class _TwoArmEnv(gym.Env):
+class _TwoArmEnv(common.MicroscopeEnvMixin, gym.Env):
     """Shared machinery of the two-arm tasks (see the subclasses for the task documentation)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
@@ -368,16 +368,6 @@ class _TwoArmEnv(gym.Env):
         obs = self._observation() if fault is None else self._safe_observation()
         return obs, reward, terminated, truncated, self._info(terms, fault, success)
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        return self._render_microscope()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
     def model_hash(self) -> str:
         return self._model_hash
 
@@ -509,34 +499,6 @@ class _TwoArmEnv(gym.Env):
         s[I_RCM] = self._rcm_vecs_eye[0] * 1e3
         s[I_EYEROT] = self._eye_rotvec
         return s.astype(np.float32)
-
-    def _safe_observation(self):
-        try:
-            state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
-        except (np.linalg.LinAlgError, ValueError):
-            state = np.zeros(len(STATE_LABELS), np.float32)
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
-
-    def _observation(self):
-        state = self._state_vector()
-        if self.obs_mode == "state":
-            return state
-        return {"state": state, "pixels": self._render_microscope()}
-
-    def _render_microscope(self) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = common.MicroscopeRenderer(self.model, self.image_size)
-        return self._renderer.render(self.data)
-
-    def _info(self, terms: dict, fault: str | None, success: bool = False) -> dict:
-        info = dict(terms)
-        info.update(self._metrics)
-        info["is_success"] = bool(success)
-        if fault is not None:
-            info["fault"] = fault
-        return info
 
     def _fixed_target(self, options: dict) -> np.ndarray | None:
         if "target" in options:
