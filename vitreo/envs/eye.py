@@ -268,6 +268,26 @@ def _shell_mesh(radius: float, polar_max: float, n_polar: int, n_az: int, inward
     return verts, faces
 
 
+def scene_spec(modelname: str, timestep_s: float, offscreen_size: int, center, extent: float) -> mujoco.MjSpec:
+    """An empty ``MjSpec`` with the settings every vitreo scene shares: radians, the implicit-fast
+    integrator at ``timestep_s``, no automatic reset after a numerical blow-up (the tasks report it as a
+    fault) and no contacts (retina contact and the scleral reaction are modelled explicitly), the
+    off-screen buffer for the microscope image, a soft headlight and the free camera's framing."""
+    spec = mujoco.MjSpec()
+    spec.modelname = modelname
+    spec.compiler.degree = False  # all angles in radians
+    spec.option.timestep = timestep_s
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    spec.visual.global_.offwidth = offscreen_size
+    spec.visual.global_.offheight = offscreen_size
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
+    spec.stat.center = list(center)
+    spec.stat.extent = extent
+    return spec
+
+
 def add_eye(spec: mujoco.MjSpec, eye: EyeParams, pos: tuple[float, float, float] = (0.0, 0.0, 0.0),
             ) -> mujoco.MjsBody:
     """Add the eyeball to ``spec``: a body ``eye`` on a ball joint ``eye_ball`` at its centre.

@@ -96,24 +96,12 @@ def _quat_y_pi() -> list[float]:
 
 def build_spec(cfg: IorbisConfig) -> mujoco.MjSpec:
     """The iORBIS scene as an ``MjSpec`` (eye, stage, RCM mechanism, instrument, microscope)."""
-    spec = mujoco.MjSpec()
-    spec.modelname = "iorbis_eye"
-    spec.compiler.degree = False  # all angles in radians
-    spec.option.timestep = PHYSICS_TIMESTEP_S
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    # Never silently reset the state after a numerical blow-up: the task reports it as a fault.
-    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    spec = eyemod.scene_spec("iorbis_eye", PHYSICS_TIMESTEP_S, cfg.offscreen_size, [0.0, 0.0, 0.0], 0.06)
     # The only constraints are the trocar pin's three equality rows; MuJoCo's PGS solver settles them in
     # one or two sweeps and costs ~1.5 us less per physics step than Newton on this model (measured).
     spec.option.solver = mujoco.mjtSolver.mjSOL_PGS
     if not cfg.gravity:
         spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_GRAVITY
-    spec.visual.global_.offwidth = cfg.offscreen_size
-    spec.visual.global_.offheight = cfg.offscreen_size
-    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
-    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
-    spec.stat.center = [0.0, 0.0, 0.0]
-    spec.stat.extent = 0.06
 
     eye = cfg.eye
     eyemod.add_eye(spec, eye, pos=cfg.eye_pos_m)

@@ -157,18 +157,7 @@ def build_spec(cfg: TumConfig) -> mujoco.MjSpec:
     """The TUM scene as an ``MjSpec``: eye, tilted base, two coupled stages, axial stage, tool, microscope."""
     g, eye = cfg.geom, cfg.eye
     pl = placement(cfg)
-    spec = mujoco.MjSpec()
-    spec.modelname = "tum_eye"
-    spec.compiler.degree = False
-    spec.option.timestep = PHYSICS_TIMESTEP_S
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET | mujoco.mjtDisableBit.mjDSBL_CONTACT
-    spec.visual.global_.offwidth = cfg.offscreen_size
-    spec.visual.global_.offheight = cfg.offscreen_size
-    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
-    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
-    spec.stat.center = [0.0, 0.0, 0.0]
-    spec.stat.extent = 0.08
+    spec = eyemod.scene_spec("tum_eye", PHYSICS_TIMESTEP_S, cfg.offscreen_size, [0.0, 0.0, 0.0], 0.08)
 
     eye_body = eyemod.add_eye(spec, eye)
     eye_body.quat = _mat_quat(pl.r_eye_w)

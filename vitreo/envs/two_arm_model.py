@@ -119,18 +119,7 @@ def build_spec(cfg: TwoArmConfig | None = None) -> mujoco.MjSpec:
     """The two-arm scene as an ``MjSpec``: eye with two trocars, two Stewart arms with IODRs, microscope."""
     cfg = cfg or TwoArmConfig()
     setup = cfg.setup
-    spec = mujoco.MjSpec()
-    spec.modelname = "two_arm_stewart_iodr_eye"
-    spec.compiler.degree = False
-    spec.option.timestep = PHYSICS_TIMESTEP_S
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET | mujoco.mjtDisableBit.mjDSBL_CONTACT
-    spec.visual.global_.offwidth = cfg.offscreen_size
-    spec.visual.global_.offheight = cfg.offscreen_size
-    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
-    spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
-    spec.stat.center = [0.0, 0.0, 0.02]
-    spec.stat.extent = 0.3
+    spec = eyemod.scene_spec("two_arm_stewart_iodr_eye", PHYSICS_TIMESTEP_S, cfg.offscreen_size, [0.0, 0.0, 0.02], 0.3)
 
     eye = cfg.eye
     eyemod.add_eye(spec, eye)
