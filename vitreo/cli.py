@@ -151,8 +151,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
+    import os
     import shutil
-    import subprocess
     from pathlib import Path
 
     if not Path(args.file).is_file():
@@ -167,7 +167,12 @@ def _cmd_view(args: argparse.Namespace) -> int:
     else:
         cmd = [exe, args.file]
     print("running:", " ".join(cmd), flush=True)
-    return subprocess.call(cmd)
+    if not Path(exe).is_file():
+        raise FileNotFoundError(f"the rerun viewer executable was not found ({exe}); is rerun-sdk installed?")
+    # become the viewer: a signal to `vitreo view` (Ctrl-C, kill) then reaches rerun itself, and no viewer
+    # or web server is left running after `vitreo view` has gone
+    os.execv(exe, cmd)
+    return 0  # not reached
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:

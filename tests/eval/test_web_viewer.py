@@ -12,7 +12,9 @@ import asyncio
 import base64
 import io
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -62,6 +64,9 @@ def drawn_pixels(png: bytes) -> tuple[int, int]:
 async def _screenshots(ws_url: str, page_url: str, timeout: float):
     import websockets
 
+    t0 = time.time()
+    deadline = t0 + timeout  # for everything: events arriving while we wait for a reply do not extend it
+
     async with websockets.connect(ws_url, max_size=2**27) as ws:
         counter = 0
 
@@ -70,21 +75,22 @@ async def _screenshots(ws_url: str, page_url: str, timeout: float):
             counter += 1
             await ws.send(json.dumps({"id": counter, "method": method, "params": params}))
             while True:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), timeout))
+                msg = json.loads(await asyncio.wait_for(ws.recv(), max(0.1, deadline - time.time())))
                 if msg.get("id") == counter:
                     return msg.get("result", {})
 
-        await call("Page.enable")
-        await call("Page.navigate", url=page_url)
-        t0 = time.time()
         last = None
-        while time.time() - t0 < timeout:
-            await asyncio.sleep(4)
-            shot = base64.b64decode((await call("Page.captureScreenshot", format="png"))["data"])
-            last = shot
-            left, right = drawn_pixels(shot)
-            if left > 400 and right > 400:  # both sides drawn
-                return shot, time.time() - t0
+        try:
+            await call("Page.navigate", url=page_url)
+            while time.time() < deadline:
+                await asyncio.sleep(4)
+                shot = base64.b64decode((await call("Page.captureScreenshot", format="png"))["data"])
+                last = shot
+                left, right = drawn_pixels(shot)
+                if left > 400 and right > 400:  # both sides drawn
+                    return shot, time.time() - t0
+        except TimeoutError:  # the browser stopped answering before the deadline
+            pass
         return last, None
 
 
@@ -98,14 +104,15 @@ def test_web_viewer_renders_the_recording(tmp_path):
                    progress=False))
     web, grpc, cdp = _free_port(), _free_port(), _free_port()
     server = subprocess.Popen([sys.executable, "-m", "vitreo.cli", "view", str(rrd), "--web", "--port", str(web),
-                               "--grpc-port", str(grpc)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                               "--grpc-port", str(grpc)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              start_new_session=True)
     browser = None
     try:
         _wait_http(f"http://127.0.0.1:{web}/", 60)
         browser = subprocess.Popen(
             [CHROMIUM, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
              "--window-size=1280,800", f"--remote-debugging-port={cdp}", f"--user-data-dir={tmp_path / 'profile'}",
-             "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+             "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         _wait_http(f"http://127.0.0.1:{cdp}/json/version", 60)
         tabs = json.load(urllib.request.urlopen(f"http://127.0.0.1:{cdp}/json"))
         ws_url = next(t["webSocketDebuggerUrl"] for t in tabs if t["type"] == "page")
@@ -116,10 +123,21 @@ def test_web_viewer_renders_the_recording(tmp_path):
                                      f"(coloured pixels left, right: {drawn_pixels(shot) if shot else None}; "
                                      f"screenshot in {tmp_path / 'viewer.png'})")
     finally:
-        for p in (browser, server):
+        for p in (browser, server):  # each in its own session: stop the whole process group
             if p is not None:
-                p.terminate()
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+                _stop_group(p)
+    # `vitreo view --web` becomes the rerun server: stopping it leaves no server behind
+    assert server.returncode is not None
+    with pytest.raises(ProcessLookupError):
+        os.killpg(server.pid, 0)
+
+
+def _stop_group(p: subprocess.Popen) -> None:
+    try:
+        os.killpg(p.pid, signal.SIGTERM)
+        p.wait(10)
+    except ProcessLookupError:
+        pass
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait(10)
