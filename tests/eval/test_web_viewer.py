@@ -128,8 +128,19 @@ def test_web_viewer_renders_the_recording(tmp_path):
                 _stop_group(p)
     # `vitreo view --web` becomes the rerun server: stopping it leaves no server behind
     assert server.returncode is not None
-    with pytest.raises(ProcessLookupError):
-        os.killpg(server.pid, 0)
+    assert _group_gone(server.pid, 15), f"processes of the viewer's group {server.pid} outlived it"
+
+
+def _group_gone(pgid: int, timeout: float) -> bool:
+    """Whether every process of group ``pgid`` has exited (they may take a moment after the leader)."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.2)
+    return False
 
 
 def _stop_group(p: subprocess.Popen) -> None:
