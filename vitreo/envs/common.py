@@ -76,7 +76,8 @@ class MicroscopeEnvMixin:
     """The observation, rendering and info plumbing every vitreo task shares (used before ``gym.Env`` in
     the bases). A task supplies ``_state_vector()``, ``_metrics`` (the float metrics of the last step),
     ``obs_mode``, ``image_size``, ``model``, ``data`` and ``_renderer`` (``None`` until the first image),
-    and may add entries to the info in ``_info_extra``."""
+    ``eye`` (for the retina radius of the default ``_safety_fault``), and may add entries to the info in
+    ``_info_extra``."""
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -118,6 +119,20 @@ class MicroscopeEnvMixin:
         if fault is not None:
             info["fault"] = fault
         return info
+
+    def _safety_fault(self) -> str | None:
+        """The faults of a tool inside the eye (retina contact, tool out of the incision, RCM error,
+        scleral force) from ``_metrics``, in that order; a task with more (tool change) overrides it."""
+        mt = self._metrics
+        if mt["tip_radius_mm"] >= self.eye.retina_radius_m * 1e3:
+            return FAULT_RETINA_CONTACT
+        if mt["trocar_depth_mm"] <= 0.0:
+            return FAULT_TOOL_OUT
+        if mt["rcm_error_mm"] > RCM_ERROR_LIMIT_MM:
+            return FAULT_RCM_ERROR
+        if mt["scleral_force_mN"] > SCLERAL_FORCE_LIMIT_MN:
+            return FAULT_SCLERAL_FORCE
+        return None
 
     def _info_extra(self, info: dict) -> None:
         """Task-specific info entries (none by default)."""

@@ -453,17 +453,6 @@ class _TwoArmEnv(common.MicroscopeEnvMixin, gym.Env):
     def _task_metrics(self) -> None:
         pass
 
-    def _safety_fault(self) -> str | None:
-        mt = self._metrics
-        if mt["tip_radius_mm"] >= self.eye.retina_radius_m * 1e3:
-            return common.FAULT_RETINA_CONTACT
-        if mt["trocar_depth_mm"] <= 0.0:
-            return common.FAULT_TOOL_OUT
-        if mt["rcm_error_mm"] > common.RCM_ERROR_LIMIT_MM:
-            return common.FAULT_RCM_ERROR
-        if mt["scleral_force_mN"] > common.SCLERAL_FORCE_LIMIT_MN:
-            return common.FAULT_SCLERAL_FORCE
-        return None
 
     def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
         mt = self._metrics
