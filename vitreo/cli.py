@@ -193,6 +193,13 @@ def _cmd_envs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vitreo", description="Robot learning for vitreoretinal micro-surgery.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -212,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also evaluate the analytic expert on the same seeds and targets")
     e.add_argument("--targets", choices=["random", "grid"], default="random",
                    help="random: seeded targets; grid: the fixed grid of visible retinal points (coverage)")
-    e.add_argument("--workers", type=int, default=1, help="worker processes")
+    e.add_argument("--workers", type=_positive_int, default=1, help="worker processes")
     e.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a rerun dashboard of the episodes")
     e.add_argument("--rerun-episodes", type=int, default=20, help="episodes per policy in the dashboard")
     e.add_argument("--episodes", type=int, default=50, help="episodes (random targets)")
@@ -238,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--episodes", type=int, default=50)
     d.add_argument("--root", required=True, help="dataset folder (created, or resumed when it exists)")
     d.add_argument("--obs", choices=["state", "pixels"], default="state")
-    d.add_argument("--workers", type=int, default=1)
+    d.add_argument("--workers", type=_positive_int, default=1)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--keep-failures", action="store_true", help="also keep failed expert episodes (flagged)")
     d.add_argument("--backend", choices=["local", "ray"], default="local")
@@ -297,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+    except (ValueError, OSError, RuntimeError) as exc:  # OSError: unreadable input, unwritable --out, ...
         print(f"vitreo {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

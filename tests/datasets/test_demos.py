@@ -18,7 +18,7 @@ import vitreo  # noqa: F401
 from vitreo.datasets.check import check_dataset
 from vitreo.datasets.demos import DemosConfig, run
 from vitreo.datasets.features import IMAGE_KEY
-from vitreo.datasets.rollout import Episode, record_episode
+from vitreo.datasets.rollout import record_episode
 from vitreo.datasets.store import DatasetStore, read_sidecar
 from vitreo.policies import make_expert
 

@@ -171,3 +171,20 @@ def test_truncation_at_the_time_limit():
     for i in range(5):
         _, _, term, trunc, _ = env.step(np.zeros(4))
     assert trunc and not term
+
+
+@pytest.mark.parametrize("env_id, retract", [
+    ("vitreo/RetinalReach-iORBIS-v0", [0.0, 0.0, 1.0, 0.0]),  # d3 grows: the tool backs out along its axis
+    ("vitreo/RetinalReach-TUM-v0", [0.0, 0.0, 0.0, 0.0, -1.0]),  # the axial actuator backs out
+])
+def test_pulling_the_tool_out_is_tool_left_eye_not_retina_contact(env_id, retract):
+    # on the way out the tip crosses the scleral wall at the incision, beyond the retina's radius: that is
+    # the tool leaving the eye, not the tip touching the retina
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    for _ in range(400):
+        _, _, term, trunc, info = env.step(np.array(retract, np.float32))
+        if term or trunc:
+            break
+    assert term and info["fault"] == "tool_left_eye", info
+    assert info["trocar_depth_mm"] <= 0.0

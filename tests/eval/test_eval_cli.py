@@ -135,3 +135,33 @@ def test_rerun_dashboard_verifies_and_has_the_documented_entities(tmp_path):
 def test_view_needs_an_existing_recording(tmp_path, capsys):
     assert main(["view", str(tmp_path / "missing.rrd")]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+def _reject_nan(name):
+    raise AssertionError(f"non-standard JSON constant {name}")
+
+
+def test_outputs_are_strict_json_with_ordinary_permissions(tmp_path):
+    import stat
+
+    from vitreo.eval.run import EvalConfig, run
+
+    # the tip mode cannot turn the eye: no success, so no time to target — a NaN mean, written as null
+    out = tmp_path / "e"
+    run(EvalConfig(env_id="vitreo/EyeRotation-TwoArm-v0", policy="analytic", episodes=1, out=str(out),
+                   env_kwargs={"action_mode": "tip", "max_episode_steps": 20}, progress=False))
+    m = json.loads((out / "metrics.json").read_text(), parse_constant=_reject_nan)
+    assert m["success_rate"] == 0.0 and m["time_to_target_s"]["mean"] is None
+    umask = os.umask(0)
+    os.umask(umask)
+    for p in ("metrics.json", "report.md", "config.json"):
+        assert stat.S_IMODE(os.stat(out / p).st_mode) == 0o666 & ~umask, p  # not mkstemp's owner-only 0600
+
+
+def test_grid_targets_are_refused_where_the_task_has_none(tmp_path, capsys):
+    for env_id in ("vitreo/EyeRotation-TwoArm-v0", "vitreo/ToolChange-iORBIS-v0"):
+        assert main(["eval", "--env", env_id, "--targets", "grid", "--out", str(tmp_path / "g")]) == 2
+        assert "--targets grid" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "--workers", "0", "--out", str(tmp_path / "w")])
+    assert exc.value.code == 2 and "--workers: must be at least 1" in capsys.readouterr().err

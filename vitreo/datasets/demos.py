@@ -27,7 +27,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 import vitreo.envs as venvs
-from vitreo.datasets.features import IMAGE_KEY, features_for
+from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, is_clean, record_episode, slot_seed
 from vitreo.datasets.store import SIDECAR, DatasetStore, _exchange, is_dataset, read_sidecar, staging_path
 from vitreo.policies import make_expert

@@ -13,6 +13,8 @@ through these members of the unwrapped environment (``RetinalReachIORBISEnv`` is
 - ``target_eye`` (the episode's retinal target, eye frame, m), ``_tip_eye`` (tool tip, eye frame, m),
   ``_tool_body`` (body id of the tool whose z axis is the shaft), ``_eye_rot`` (eye rotation matrix);
 - ``reset(options={"target": xyz_eye_m})`` reaches that target (``--targets grid`` of ``vitreo eval``);
+  a task whose goal is not a visible retinal target sets the class attribute ``GRID_TARGETS = False``, and
+  ``vitreo eval --targets grid`` refuses it;
 - ``info`` holds every reward term, ``is_success``, ``rcm_error_mm``, ``tip_error_mm``,
   ``scleral_force_mN`` and ``fault`` (one of :data:`FAULTS` or ``None``); an env whose tool leaves the eye
   during an episode also reports ``trocar_depth_mm`` (≤ 0 while outside: those steps carry no RCM error);
@@ -48,6 +50,10 @@ RCM_ERROR_LIMIT_MM = 1.0
 # 200 mN is the maximum tool-tissue interaction force in eye surgery quoted by Chen et al. 2021
 # (section 3.2, their ref. [45]); above it the sclera is at risk.
 SCLERAL_FORCE_LIMIT_MN = 200.0
+# While the tip passes through the scleral wall at the incision (in or out) it is beyond the retina's
+# radius without touching the retina: within this depth along the shaft from the trocar the retina check
+# does not apply (chosen: 3x the 0.45 mm wall, for the steepest approach of the tasks).
+INCISION_CHANNEL_MM = 1.5
 
 
 _IMMUTABLE = (float, int, bool, str, type(None))
@@ -124,10 +130,12 @@ class MicroscopeEnvMixin:
         """The faults of a tool inside the eye (retina contact, tool out of the incision, RCM error,
         scleral force) from ``_metrics``, in that order; a task with more (tool change) overrides it."""
         mt = self._metrics
-        if mt["tip_radius_mm"] >= self.eye.retina_radius_m * 1e3:
-            return FAULT_RETINA_CONTACT
         if mt["trocar_depth_mm"] <= 0.0:
             return FAULT_TOOL_OUT
+        # within the incision channel the tip is in the scleral wall, beyond the retina's radius without
+        # touching the retina (a tool pulled out would otherwise be reported as retina contact)
+        if mt["tip_radius_mm"] >= self.eye.retina_radius_m * 1e3 and mt["trocar_depth_mm"] > INCISION_CHANNEL_MM:
+            return FAULT_RETINA_CONTACT
         if mt["rcm_error_mm"] > RCM_ERROR_LIMIT_MM:
             return FAULT_RCM_ERROR
         if mt["scleral_force_mN"] > SCLERAL_FORCE_LIMIT_MN:

@@ -25,7 +25,7 @@ Facts (see ``../shared/DESIGN.md``, "Facts from the literature to build the eye 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np

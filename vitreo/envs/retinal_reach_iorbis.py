@@ -122,7 +122,9 @@ class RetinalReachIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
     the trocar). *Truncated* after ``max_episode_steps`` (400 = 8 s at 50 Hz).
 
     **Info** (every step): every reward term, ``is_success``, ``tip_error_mm``, ``rcm_error_mm``,
-    ``scleral_force_mN``, ``tip_speed_mm_s``, ``eye_rotation_deg``; ``fault`` when a limit ended it.
+    ``scleral_force_mN``, ``tip_speed_mm_s``, ``eye_rotation_deg``, ``tip_radius_mm`` (tip from the eye
+    centre), ``trocar_depth_mm`` (tip depth below the trocar along the shaft); ``fault`` when a limit
+    ended it.
 
     **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip" | "joint_stage"), ``render_mode``
     (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``assembly_errors``

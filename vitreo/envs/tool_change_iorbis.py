@@ -43,10 +43,8 @@ STAGE_MOVE_TOLERANCE_M = 0.05e-3
 # The tip enters the eye through the incision when it crosses the scleral surface within this distance
 # of the trocar centre (chosen: the bore of a 23G cannula for a 0.6 mm shaft); elsewhere it punctures.
 TROCAR_ENTRY_RADIUS_M = 0.3e-3
-# While the tip passes through the scleral wall at the incision (in or out) it is beyond the retina's
-# radius without touching the retina: within this distance of the trocar (chosen: 3x the 0.45 mm wall at
-# the steepest approach of the task) the retina check does not apply.
-INCISION_CHANNEL_M = 1.5e-3
+# the depth within which the retina check does not apply (see common.INCISION_CHANNEL_MM)
+INCISION_CHANNEL_M = common.INCISION_CHANNEL_MM * 1e-3
 
 # Reward weights (chosen). Progress is potential-based: +5 when the current instrument is back on the
 # shelf, +5 when the requested one is on the end effector, and up to +5 more as its tip nears the goal
@@ -171,7 +169,8 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
     to the tool axis, also outside the eye), ``scleral_force_mN`` (0 outside), ``trocar_depth_mm`` (tip
     depth below the trocar while inserted, minus the tip's distance to it outside, so ≤ 0 means outside),
     ``inserted``, ``ee_instrument`` (−1: empty), ``requested_instrument``, ``stage_offset_mm`` (stage
-    displacement since insertion, while inserted), ``tip_speed_mm_s``, ``eye_rotation_deg``; ``fault``.
+    displacement since insertion, while inserted), ``tip_speed_mm_s``, ``eye_rotation_deg``,
+    ``tip_radius_mm`` (tip from the eye centre); ``fault``.
 
     **Model** (``iorbis_toolchange_model``): the clamps are weld equalities switched in
     ``MjData.eq_active``; the trocar pin of ``eye.add_trocar_coupling`` is switched off when the tip
@@ -185,6 +184,7 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
     STATE_LABELS = STATE_LABELS
+    GRID_TARGETS = False  # no retinal target: the goal is the start tip position after the change
     ACTION_NAMES = ACTION_NAMES
     robot = "iorbis"
 

@@ -127,7 +127,7 @@ def build_spec(cfg: TwoArmConfig | None = None) -> mujoco.MjSpec:
                              diffuse=[0.8, 0.8, 0.8], castshadow=False)
     spec.worldbody.add_camera(name="microscope", pos=[0, 0, MICROSCOPE_HEIGHT_M], fovy=MICROSCOPE_FOVY_DEG)
 
-    grey, metal, steel = [0.45, 0.47, 0.52, 1], [0.75, 0.75, 0.8, 1], [0.85, 0.85, 0.9, 1]
+    grey, steel = [0.45, 0.47, 0.52, 1], [0.85, 0.85, 0.9, 1]
     nitinol = [0.9, 0.75, 0.35, 1]
     r_tube = kin.BEND_RADIUS_M
     for i, geom in enumerate(setup.arms):

@@ -565,7 +565,8 @@ class RetinalReachTwoArmEnv(_TwoArmEnv):
 
     **Info**: every reward term, ``is_success``, ``tip_error_mm``, ``tip2_error_mm``, ``rcm_error_mm`` (the
     larger of the two tools; per tool ``rcm_error_arm1_mm``/``_arm2_mm``), ``scleral_force_mN`` (likewise),
-    ``tip_speed_mm_s``, ``eye_rotation_deg``, ``eye_speed_deg_s``, ``leg_limit_margin_mm``; ``fault``.
+    ``tip_speed_mm_s``, ``eye_rotation_deg``, ``eye_speed_deg_s``, ``leg_limit_margin_mm``, ``tip_radius_mm``
+    (the farther tip from the eye centre), ``trocar_depth_mm`` (the shallower cannula); ``fault``.
 
     **Arguments**: ``obs_mode``, ``action_mode`` ("task" | "tip" | "joint"), ``render_mode``, ``image_size``
     (128), ``max_episode_steps`` (400), ``eye`` (:class:`~vitreo.envs.eye.EyeParams` with two trocars; the
@@ -668,6 +669,7 @@ class EyeRotationTwoArmEnv(_TwoArmEnv):
     """
 
     TASK_ACTION_NAMES = ("eye_wx_norm", "eye_wy_norm", "eye_wz_norm", "depth_vel_norm")
+    GRID_TARGETS = False  # its targets are peripheral, out of view: the visible grid is no task for it
     ACTION_NAMES = {"task": TASK_ACTION_NAMES, "tip": TIP_ACTION_NAMES, "joint": JOINT_ACTION_NAMES}
     TIP_ROW_WEIGHT = W_ROW_TIP_EYE_TASK
 
@@ -703,7 +705,7 @@ class EyeRotationTwoArmEnv(_TwoArmEnv):
         depth = float(a[3]) * DEPTH_SPEED_MAX_MM_S * 1e-3
         vs = []
         for i in range(2):
-            g, (p, r, q) = self.setup.arms[i], self.poses[i]
+            g, (p, r, _) = self.setup.arms[i], self.poses[i]
             vs.append(self._hold_velocity(i) + depth * kin.arm_frames(g, p, r, None).r_q[:, 2])
             if depth != 0.0:  # inserting moves the hold point with the tip
                 goal = self.goal_eye if i == 0 else self.goal2_eye

@@ -6,7 +6,6 @@ how fast the machine is.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -16,6 +15,7 @@ import mujoco
 import numpy as np
 
 import vitreo.envs as venvs
+from vitreo import fileio
 from vitreo.policies import make_expert
 
 GOAL_ENV_OVER_RAW = 0.5  # issue #2: env.step physics throughput >= half of raw mj_step
@@ -106,9 +106,7 @@ def format_result(r: dict) -> str:
 
 
 def write_json(r: dict, path: str) -> None:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(r, indent=2))
+    fileio.write_json(path, r)
 
 
 # ----------------------------------------------------------------------------------------------- demos

@@ -12,10 +12,7 @@ target are fixed by its index, so results do not depend on the number of workers
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -23,6 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 import vitreo.envs as venvs
+from vitreo import fileio
 from vitreo.eval.metrics import EpisodeRecord, summarize
 from vitreo.policies import load_policy, make_policy
 
@@ -82,10 +80,7 @@ def rollout(env, policy, seed: int, options: dict | None = None, trace: bool = F
 
 
 def _atomic_write(path: Path, text: str | bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "wb" if isinstance(text, bytes) else "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    fileio.atomic_write(path, text)
 
 
 def episode_plan(cfg: EvalConfig) -> list[tuple[int, dict | None]]:
@@ -96,6 +91,10 @@ def episode_plan(cfg: EvalConfig) -> list[tuple[int, dict | None]]:
         env = venvs.make(cfg.env_id)
         from vitreo.envs.eye import visible_target_grid
 
+        if not getattr(env.unwrapped, "GRID_TARGETS", True):
+            env.close()
+            raise ValueError(f"--targets grid: {cfg.env_id} has no task on the grid of visible retinal "
+                             "targets (its goals are of another kind); use --targets random")
         grid = visible_target_grid(env.unwrapped.eye)
         env.close()
         return [(cfg.seed + i, {"target": p.tolist()}) for i, p in enumerate(grid)]
@@ -182,8 +181,8 @@ def run(cfg: EvalConfig) -> dict:
         metrics["baseline_per_episode"] = [r.summary() for r in base]
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "config.json", json.dumps(asdict(cfg), indent=2))
-    _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2, allow_nan=True))
+    _atomic_write(out / "config.json", fileio.json_text(asdict(cfg)))
+    _atomic_write(out / "metrics.json", fileio.json_text(metrics))  # NaN (e.g. no success: no time) -> null
     _atomic_write(out / "report.md", render_report(metrics))
     env = venvs.make(cfg.env_id)
     eye = env.unwrapped.eye

@@ -21,13 +21,14 @@ writes ``repeatability.json`` (every number), ``repeatability.md`` (the tables) 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+from vitreo import fileio
 
 ENV_ID = "vitreo/ToolChange-iORBIS-v0"
 
@@ -110,9 +111,9 @@ def run(cfg: RepeatabilityConfig) -> dict:
     }
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(asdict(cfg), indent=2))
-    (out / "repeatability.json").write_text(json.dumps(result, indent=2))
-    (out / "repeatability.md").write_text(render(result))
+    fileio.write_json(out / "config.json", asdict(cfg))
+    fileio.write_json(out / "repeatability.json", result)
+    fileio.atomic_write(out / "repeatability.md", render(result))
     _plot(per_ep, out / "repeatability.png")
     return result
 

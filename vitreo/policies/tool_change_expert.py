@@ -34,7 +34,6 @@ outside the eye.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

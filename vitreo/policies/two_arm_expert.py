@@ -19,7 +19,6 @@ equations. A policy with ``reset(seed)`` and ``act(observation)``, like any lear
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import os
 import random
 import shutil
@@ -13,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from vitreo import fileio
 
 LAST = "last"  # text file in checkpoints/ naming the newest complete checkpoint folder
 
@@ -36,11 +37,7 @@ def prepare_run_dir(out: str | Path, resume: bool, config) -> Path:
 
 
 def write_json(path: Path, obj) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2, default=str)
-    os.replace(tmp, path)
+    fileio.write_json(path, obj, default=str)
 
 
 def rng_state() -> dict:
@@ -68,14 +65,12 @@ def save_checkpoint(run_dir: Path, step: int, write) -> Path:
     name = f"step-{step:09d}"
     tmp = Path(tempfile.mkdtemp(dir=ck, prefix=f".{name}."))
     write(tmp)
+    fileio.public_mode(tmp, directory=True)  # mkdtemp makes it owner-only
     final = ck / name
     if final.exists():
         shutil.rmtree(final)
     os.rename(tmp, final)
-    fd, tmpf = tempfile.mkstemp(dir=ck, prefix=".last.")
-    with os.fdopen(fd, "w") as f:
-        f.write(name)
-    os.replace(tmpf, ck / LAST)
+    fileio.atomic_write(ck / LAST, name)
     return final
 
 

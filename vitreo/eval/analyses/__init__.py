@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import importlib
 import json
-import os
-import tempfile
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
+
+from vitreo import fileio
 
 ANALYSES = {
     # name: (module, one-line help)
@@ -51,16 +51,7 @@ def _json_default(o):
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    fileio.atomic_write(path, data)
 
 
 def write_outputs(out_dir, name: str, config, result: dict, markdown: str,
@@ -72,7 +63,7 @@ def write_outputs(out_dir, name: str, config, result: dict, markdown: str,
     cfg = asdict(config) if is_dataclass(config) else dict(config)
     atomic_write_bytes(out / "config.json", json.dumps({"kind": type(config).__name__, **cfg}, indent=2,
                                                        default=_json_default).encode())
-    atomic_write_bytes(out / f"{name}.json", json.dumps(result, indent=2, default=_json_default).encode())
+    atomic_write_bytes(out / f"{name}.json", fileio.json_text(result, default=_json_default).encode())
     atomic_write_bytes(out / f"{name}.md", markdown.encode())
     for fname, data in (figures or {}).items():
         atomic_write_bytes(out / fname, data)

@@ -525,7 +525,7 @@ def run_env_comparison(cfg: AssemblyErrorsConfig, est: dict, q: np.ndarray) -> d
            "conditions": {}}
     bar = tqdm(total=len(conditions) * cfg.env_error_sets * cfg.env_seeds, desc="env episodes", leave=False)
     for cname, make in conditions.items():
-        rcm, force, eye, n_succ, faults, per_set = [], [], [], 0, {}, []
+        rcm, force, n_succ, faults, per_set = [], [], 0, {}, []
         for t, e in zip(true_sets, est_sets):
             errors, mode, model = make(t, e)
             env = gym.make(ENV_ID, assembly_errors=errors, action_mode=mode)

@@ -62,7 +62,8 @@ class KCIConfig:
 
 def add_arguments(parser) -> None:
     parser.add_argument("--grid", type=int, default=KCIConfig.grid, help="grid points per axis")
-    parser.add_argument("--half-range-deg", type=float, default=KCIConfig.half_range_deg)
+    parser.add_argument("--half-range-deg", type=float, default=KCIConfig.half_range_deg,
+                        help="half width of the scan around its centre in both Euler angles (paper: 20)")
     parser.add_argument("--bend-deg", type=float, default=KCIConfig.bend_deg, help="IODR bend during the scan")
     parser.add_argument("--no-progress", action="store_true")
 

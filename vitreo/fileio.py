@@ -1,0 +1,65 @@
+"""Writing vitreo's output files: atomically, with ordinary permissions, and as strict JSON.
+
+- :func:`atomic_write` writes to a temporary file beside the target and renames it into place, so a
+  reader (or a kill) never sees half a file. ``tempfile.mkstemp`` creates files readable by the owner
+  only; the file gets the permissions the user's umask gives a new file (0644 under the usual 022).
+- :func:`json_text` turns NaN and infinities (a mean over no episodes, a ratio over an empty set) into
+  ``null``: JSON has no NaN, and strict parsers (JavaScript's ``JSON.parse``, many others) reject it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def public_mode(path: str | Path, directory: bool = False) -> None:
+    """Give ``path`` the permissions of a newly created file (or folder) under the current umask."""
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
+
+
+def atomic_write(path: str | Path, data: str | bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb" if isinstance(data, bytes) else "w") as f:
+            f.write(data)
+        public_mode(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _finite(o):
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
+
+
+def json_text(obj, default=None, indent: int = 2) -> str:
+    """Strict JSON of ``obj``: NaN and infinities become ``null``; ``default`` converts other objects."""
+    if default is not None:
+        obj = json.loads(json.dumps(obj, default=default))  # convert numpy scalars, arrays, dataclasses
+    return json.dumps(_finite(obj), indent=indent, allow_nan=False)
+
+
+def write_json(path: str | Path, obj, default=None) -> Path:
+    """:func:`atomic_write` of :func:`json_text`."""
+    return atomic_write(path, json_text(obj, default=default))
