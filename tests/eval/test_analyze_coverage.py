@@ -113,6 +113,10 @@ def test_quick_analysis_writes_consistent_outputs(tmp_path):
     sf = data["sphere_fit"]["rows"]
     assert sf[0]["noise_mm"] == 0.0 and sf[0]["rcm_error_mm_max"] < 1e-6  # exact markers: exact RCM
     assert sf[1]["rcm_error_mm_median"] < 0.5  # 50 um marker noise: the relocated RCM within 0.5 mm
+    for r in sf:  # implausible fits are rejected, not averaged: no wild relocation survives
+        assert r["misses"] + r["rejected"] <= r["trials"]
+        if r["trials"] > r["misses"] + r["rejected"]:
+            assert r["rcm_error_mm_max"] < 2.0, r
     assert res["runtime_s"]["total"] > 0
 
 

@@ -66,6 +66,10 @@ SPHERE_TRIALS = 200
 # Eye rotations (z, y) of the four registrations (chosen: spread over the section IV range so that the
 # four markers are far apart on the sphere) and of the relocated RCM that is then found automatically.
 REGISTRATION_ROTATIONS_DEG = ((-10.0, 0.0), (30.0, 0.0), (10.0, -10.0), (10.0, 10.0))
+# A sphere fitted to four noisy markers whose radius is this far from the eye's is implausible (adult eyes
+# are 22-26 mm long, i.e. radius +-2 mm around the model's; chosen with a margin): the registration is
+# rejected — a system would ask for it again — instead of relocating the RCM by a wild fit.
+SPHERE_RADIUS_TOLERANCE_MM = 3.0
 RELOCATED_ROTATION_DEG = (20.0, 5.0)
 CHUNK = 2048  # candidates per vectorized block (chosen: ~50 MB of temporaries at 174 points)
 
@@ -313,11 +317,14 @@ def sphere_fit_study(cfg: CoverageConfig, eye: eyemod.EyeParams, centre_b: np.nd
     p5, axis = kin.p5(q), kin.tool_axis(q)
     rows = []
     for sigma in cfg.sphere_noise_mm:
-        errs, centre_errs, radius_errs, misses = [], [], [], 0
+        errs, centre_errs, radius_errs, misses, rejected = [], [], [], 0, 0
         for _ in range(cfg.sphere_trials if sigma > 0 else 1):
             noisy = marks + rng.normal(0.0, sigma * 1e-3, marks.shape)
             try:
                 c, r = fit_sphere(noisy)
+                if abs(r - eye.radius_m) * 1e3 > SPHERE_RADIUS_TOLERANCE_MM:
+                    rejected += 1
+                    continue
                 hit = axis_sphere_intersection(p5, axis, c, r)
             except ValueError:
                 misses += 1
@@ -327,6 +334,7 @@ def sphere_fit_study(cfg: CoverageConfig, eye: eyemod.EyeParams, centre_b: np.nd
             radius_errs.append(abs(r - eye.radius_m) * 1e3)
         e = np.array(errs)
         rows.append({"noise_mm": sigma, "trials": cfg.sphere_trials if sigma > 0 else 1, "misses": misses,
+                     "rejected": rejected,
                      "rcm_error_mm_mean": float(e.mean()) if e.size else float("nan"),
                      "rcm_error_mm_median": float(np.median(e)) if e.size else float("nan"),
                      "rcm_error_mm_p95": float(np.percentile(e, 95)) if e.size else float("nan"),
@@ -434,12 +442,15 @@ def render_markdown(res: dict) -> str:
     sf = res["sphere_fit"]
     lines += ["", "## Automatic RCM location (sphere from four registered markers, axis intersection)", "",
               "| marker noise σ [mm] | trials | RCM error median [mm] | mean | p95 | max | centre error mean [mm] "
-              "| misses |", "|---|---|---|---|---|---|---|---|"]
+              "| misses | rejected |", "|---|---|---|---|---|---|---|---|---|"]
     for r in sf["rows"]:
         lines.append(f"| {r['noise_mm']:g} | {r['trials']} | {_fmt(r['rcm_error_mm_median'])} | "
                      f"{_fmt(r['rcm_error_mm_mean'])} | "
                      f"{_fmt(r['rcm_error_mm_p95'])} | {_fmt(r['rcm_error_mm_max'])} | "
-                     f"{_fmt(r['centre_error_mm_mean'])} | {r['misses']} |")
+                     f"{_fmt(r['centre_error_mm_mean'])} | {r['misses']} | {r['rejected']} |")
+    lines += ["", f"misses: the axis missed the fitted sphere or the markers gave no sphere; rejected: a fitted "
+              f"radius more than {SPHERE_RADIUS_TOLERANCE_MM:g} mm from the eye's (the registration would be "
+              "repeated)."]
     ms = res.get("model_vs_sim")
     if ms:
         rz = list(ms["rotations"])
