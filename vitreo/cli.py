@@ -158,8 +158,10 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if not Path(args.file).is_file():
         raise FileNotFoundError(f"no such recording: {args.file}")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    if not Path(exe).is_file():
+        raise FileNotFoundError(f"the rerun viewer executable was not found ({exe}); is rerun-sdk installed?")
     if args.web:
-        # serve the web viewer and the recording on localhost; the URL to open is printed by rerun
+        # serve the web viewer and the recording on localhost, and say which URL opens the recording
         cmd = [exe, args.file, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port),
                "--port", str(args.grpc_port)]
         print(f"open http://127.0.0.1:{args.port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{args.grpc_port}%2Fproxy"
@@ -167,8 +169,6 @@ def _cmd_view(args: argparse.Namespace) -> int:
     else:
         cmd = [exe, args.file]
     print("running:", " ".join(cmd), flush=True)
-    if not Path(exe).is_file():
-        raise FileNotFoundError(f"the rerun viewer executable was not found ({exe}); is rerun-sdk installed?")
     # become the viewer: a signal to `vitreo view` (Ctrl-C, kill) then reaches rerun itself, and no viewer
     # or web server is left running after `vitreo view` has gone
     os.execv(exe, cmd)

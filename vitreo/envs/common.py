@@ -127,7 +127,7 @@ class MicroscopeEnvMixin:
         return info
 
     def _safety_fault(self) -> str | None:
-        """The faults of a tool inside the eye (retina contact, tool out of the incision, RCM error,
+        """The faults of a tool inside the eye (tool out of the incision, retina contact, RCM error,
         scleral force) from ``_metrics``, in that order; a task with more (tool change) overrides it."""
         mt = self._metrics
         if mt["trocar_depth_mm"] <= 0.0:

@@ -144,8 +144,7 @@ def build_spec(cfg: TwoArmConfig | None = None) -> mujoco.MjSpec:
             jt = plat.add_joint(name=f"{a}_{name}", axis=axis,
                                 type=mujoco.mjtJoint.mjJNT_SLIDE if kind == "slide" else mujoco.mjtJoint.mjJNT_HINGE)
             jt.armature = ARMATURE[kind]
-            lim = PLATFORM_TRAVEL_M if kind == "slide" else PLATFORM_TWIST_RAD if name == "rz" else PLATFORM_TILT_RAD
-            # (the servo's integrated target has the same range: a stop of either halts the platform)
+            lim = _platform_range(name)
             jt.limited = mujoco.mjtLimited.mjLIMITED_TRUE
             jt.range = [-lim, lim]
         plat.add_geom(name=f"{a}_platform_plate", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -200,11 +199,18 @@ def build_spec(cfg: TwoArmConfig | None = None) -> mujoco.MjSpec:
         # actuators: integrated-velocity servos
         for name in PLATFORM_JOINTS:
             kind = "slide" if name.startswith("p") else "hinge"
-            rng = PLATFORM_TRAVEL_M if kind == "slide" else PLATFORM_TWIST_RAD if name == "rz" else PLATFORM_TILT_RAD
-            _servo(spec, f"{a}_{name}", ARMATURE[kind], rng, 1.0 if kind == "slide" else 10.0)
+            _servo(spec, f"{a}_{name}", ARMATURE[kind], _platform_range(name), 1.0 if kind == "slide" else 10.0)
         _servo(spec, f"{a}_roll", ARMATURE["roll"], None, 20.0)
         _servo(spec, f"{a}_bend", ARMATURE["bend"], BEND_RANGE_RAD, 5.0)
     return spec
+
+
+def _platform_range(name: str) -> float:
+    """Half range of joint ``name`` of the platform's equivalent chain — of the joint and of its servo's
+    integrated target alike (a stop of either halts the platform)."""
+    if name.startswith("p"):
+        return PLATFORM_TRAVEL_M
+    return PLATFORM_TWIST_RAD if name == "rz" else PLATFORM_TILT_RAD
 
 
 def _follow(spec: mujoco.MjSpec, joint: str, master: str, poly: list[float]) -> None:

@@ -228,10 +228,11 @@ def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048) -> floa
     model = _new_model(SB3Config(algo="ppo", seed=seed), venv)
     assert isinstance(model, PPO)
     model.learn(total_timesteps=warmup)  # warm-up (first rollouts, lazy initialisations)
+    start = model.num_timesteps  # PPO collects whole rollouts: this may exceed ``warmup``
     t = time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
     dt = time.perf_counter() - t
-    n = model.num_timesteps - warmup
+    n = model.num_timesteps - start
     venv.close()
     return n / dt
 
