@@ -8,7 +8,6 @@ screenshot of the viewer shows the recording drawn, policy and baseline side by 
 
 from __future__ import annotations
 
-import asyncio
 import base64
 import io
 import json
@@ -61,37 +60,42 @@ def drawn_pixels(png: bytes) -> tuple[int, int]:
     return int(coloured[:, :half].sum()), int(coloured[:, half:].sum())
 
 
-async def _screenshots(ws_url: str, page_url: str, timeout: float):
-    import websockets
+def _screenshots(ws_url: str, page_url: str, timeout: float):
+    """Navigate the page to ``page_url`` and screenshot it every few seconds until both halves are drawn or
+    ``timeout`` has passed; returns (last screenshot, seconds until drawn or None).
+
+    The synchronous websockets client, whose ``recv`` takes a timeout: nothing here can wait past the
+    deadline (an asyncio version hung in CI once the deadline had passed)."""
+    from websockets.sync.client import connect
 
     t0 = time.time()
-    deadline = t0 + timeout  # for everything: events arriving while we wait for a reply do not extend it
-
-    async with websockets.connect(ws_url, max_size=2**27) as ws:
+    deadline = t0 + timeout  # for everything: messages arriving while we wait for a reply do not extend it
+    last = None
+    # no proxy for localhost, no keep-alive pings (a busy software-rendering browser answers them late)
+    with connect(ws_url, max_size=2**27, open_timeout=30, close_timeout=5, proxy=None, ping_interval=None) as ws:
         counter = 0
 
-        async def call(method, **params):
+        def call(method, **params):
             nonlocal counter
             counter += 1
-            await ws.send(json.dumps({"id": counter, "method": method, "params": params}))
+            ws.send(json.dumps({"id": counter, "method": method, "params": params}))
             while True:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), max(0.1, deadline - time.time())))
+                msg = json.loads(ws.recv(timeout=max(0.1, deadline - time.time())))
                 if msg.get("id") == counter:
                     return msg.get("result", {})
 
-        last = None
         try:
-            await call("Page.navigate", url=page_url)
+            call("Page.navigate", url=page_url)
             while time.time() < deadline:
-                await asyncio.sleep(4)
-                shot = base64.b64decode((await call("Page.captureScreenshot", format="png"))["data"])
+                time.sleep(4)
+                shot = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
                 last = shot
                 left, right = drawn_pixels(shot)
                 if left > 400 and right > 400:  # both sides drawn
                     return shot, time.time() - t0
         except TimeoutError:  # the browser stopped answering before the deadline
             pass
-        return last, None
+    return last, None
 
 
 @pytest.mark.browser
@@ -114,10 +118,10 @@ def test_web_viewer_renders_the_recording(tmp_path):
              "--window-size=1280,800", f"--remote-debugging-port={cdp}", f"--user-data-dir={tmp_path / 'profile'}",
              "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         _wait_http(f"http://127.0.0.1:{cdp}/json/version", 60)
-        tabs = json.load(urllib.request.urlopen(f"http://127.0.0.1:{cdp}/json"))
+        tabs = json.load(urllib.request.urlopen(f"http://127.0.0.1:{cdp}/json", timeout=30))
         ws_url = next(t["webSocketDebuggerUrl"] for t in tabs if t["type"] == "page")
         page = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy&renderer=webgl"
-        shot, seconds = asyncio.run(_screenshots(ws_url, page, RENDER_TIMEOUT_S))
+        shot, seconds = _screenshots(ws_url, page, RENDER_TIMEOUT_S)
         (tmp_path / "viewer.png").write_bytes(shot or b"")
         assert seconds is not None, (f"the viewer did not draw the recording within {RENDER_TIMEOUT_S} s "
                                      f"(coloured pixels left, right: {drawn_pixels(shot) if shot else None}; "
