@@ -150,8 +150,8 @@ def _start(root, n, commit_every):
 
 
 def _wait_for_episodes(root, at_least, proc, timeout=240):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
         if (root / "meta" / "vitreo.json").exists() and len(read_sidecar(root)["episodes"]) >= at_least:
             return
         if proc.poll() is not None:

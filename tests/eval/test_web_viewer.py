@@ -34,8 +34,8 @@ def _free_port() -> int:
 
 
 def _wait_http(url: str, timeout: float) -> None:
-    t0 = time.time()
-    while time.time() - t0 < timeout:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
         try:
             urllib.request.urlopen(url, timeout=2).read(64)
             return
@@ -68,7 +68,7 @@ def _screenshots(ws_url: str, page_url: str, timeout: float):
     deadline (an asyncio version hung in CI once the deadline had passed)."""
     from websockets.sync.client import connect
 
-    t0 = time.time()
+    t0 = time.monotonic()
     deadline = t0 + timeout  # for everything: messages arriving while we wait for a reply do not extend it
     last = None
     # no proxy for localhost, no keep-alive pings (a busy software-rendering browser answers them late)
@@ -80,19 +80,19 @@ def _screenshots(ws_url: str, page_url: str, timeout: float):
             counter += 1
             ws.send(json.dumps({"id": counter, "method": method, "params": params}))
             while True:
-                msg = json.loads(ws.recv(timeout=max(0.1, deadline - time.time())))
+                msg = json.loads(ws.recv(timeout=max(0.1, deadline - time.monotonic())))
                 if msg.get("id") == counter:
                     return msg.get("result", {})
 
         try:
             call("Page.navigate", url=page_url)
-            while time.time() < deadline:
+            while time.monotonic() < deadline:
                 time.sleep(4)
                 shot = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
                 last = shot
                 left, right = drawn_pixels(shot)
                 if left > 400 and right > 400:  # both sides drawn
-                    return shot, time.time() - t0
+                    return shot, time.monotonic() - t0
         except TimeoutError:  # the browser stopped answering before the deadline
             pass
     return last, None
@@ -137,8 +137,8 @@ def test_web_viewer_renders_the_recording(tmp_path):
 
 def _group_gone(pgid: int, timeout: float) -> bool:
     """Whether every process of group ``pgid`` has exited (they may take a moment after the leader)."""
-    t0 = time.time()
-    while time.time() - t0 < timeout:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
         try:
             os.killpg(pgid, 0)
         except ProcessLookupError:

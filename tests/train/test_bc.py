@@ -92,9 +92,9 @@ def test_killed_bc_run_resumes_from_its_last_checkpoint(demos_small, tmp_path):
            "--steps", "100000"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env=dict(os.environ, HF_HUB_OFFLINE="1"))
-    t0 = time.time()
+    t0 = time.monotonic()
     while not (out / "checkpoints" / "last").exists():
-        assert time.time() - t0 < 300 and proc.poll() is None
+        assert time.monotonic() - t0 < 300 and proc.poll() is None
         time.sleep(0.2)
     time.sleep(1.0)
     proc.send_signal(signal.SIGKILL)
