@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-RENDER_TIMEOUT_S = 150  # SwiftShader compiles the viewer's shaders on the CPU: ~30-45 s on 2 cores (measured)
+RENDER_TIMEOUT_S = 300  # SwiftShader renders on the CPU: 11-45 s alone, up to 125 s late in a full-suite run (measured, 2 cores)
 
 
 def _free_port() -> int:
