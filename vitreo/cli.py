@@ -63,7 +63,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                         bench.format_result),
         "demos": lambda: (bench.run_demos(bench.BenchDemosConfig(env_id=args.env, speedup_episodes=args.episodes)),
                           bench.format_demos),
-        "train": lambda: (bench.run_train(bench.BenchTrainConfig(env_id=args.env)), bench.format_train),
+        "train": lambda: (bench.run_train(bench.BenchTrainConfig(env_id=args.env,
+                                                                 substeps_sweep=list(args.substeps_sweep or []))),
+                          bench.format_train),
     }
     if args.what not in benches:
         raise ValueError(f"unknown benchmark {args.what!r}")
@@ -236,6 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=4000, help="control steps to time")
     b.add_argument("--episodes", type=int, default=100, help="demos: episodes of the 1- vs 2-worker runs")
     b.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    b.add_argument("--substeps-sweep", type=int, nargs="+", default=None, metavar="N",
+                   help="train: also time PPO on our task with N physics substeps per control step (a "
+                        "diagnostic of the physics cost, not the shipped task)")
     b.set_defaults(func=_cmd_bench)
 
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")

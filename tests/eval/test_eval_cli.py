@@ -105,11 +105,29 @@ def test_bench_demos_and_train_report_their_figures():
     assert d["speedup_2_over_1"] == pytest.approx(d["workers_1_seconds"] / d["workers_2_seconds"])
     assert d["rollout_frames_per_s"] > d["written_state_frames_per_s"] > d["written_video_frames_per_s"]
     assert "speed-up" in format_demos(d)
-    t = run_train(BenchTrainConfig(demo_episodes=2, bc_steps=20, ppo_steps=512, ppo_warmup=256, ppo_rounds=2))
+    t = run_train(BenchTrainConfig(demo_episodes=2, bc_steps=20, ppo_steps=512, ppo_warmup=256, ppo_rounds=2,
+                                   substeps_sweep=[5]))
     assert t["bc_samples_per_s"] > 0 and 0 <= t["bc_data_wait_fraction"] <= 1
     assert t["ppo_ratio"] == pytest.approx(t["ppo_steps_per_s_ours"] / t["ppo_steps_per_s_reacher_v5"])
     assert len(t["ppo_round_ratios"]) == 2 and t["ppo_steps_per_s_ours"] == max(t["ppo_rounds_ours"])
     assert "Reacher-v5" in format_train(t)
+    assert t["substeps_shipped"] == 20 and set(t["substeps_sweep"]) == {"5"}
+    assert t["substeps_sweep"]["5"]["ppo_ratio"] == pytest.approx(
+        t["substeps_sweep"]["5"]["ppo_steps_per_s"] / t["ppo_steps_per_s_reacher_v5"])
+    assert "substeps per control step" in format_train(t)
+    with pytest.raises(ValueError, match="substeps_sweep"):
+        run_train(BenchTrainConfig(substeps_sweep=[0]))
+
+
+def test_bench_substeps_sweep_integrates_that_many_physics_steps():
+    from vitreo.eval.bench import _with_substeps
+    from vitreo.train.sb3 import SB3Config, make_env_fn
+
+    env = _with_substeps(make_env_fn(SB3Config(algo="ppo"), 0), 5)()
+    t0 = env.unwrapped.data.time
+    env.step(env.action_space.sample() * 0)
+    assert env.unwrapped.data.time - t0 == pytest.approx(5 * env.unwrapped.model.opt.timestep)
+    env.close()
 
 
 def test_rerun_dashboard_verifies_and_has_the_documented_entities(tmp_path):

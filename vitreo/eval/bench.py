@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -211,7 +211,20 @@ class BenchTrainConfig:
     # PPO is timed in alternating rounds (ours, Reacher-v5, ours, ...) so that both see the same machine
     # load; each side's figure is its best round (the least disturbed), and every round is reported.
     ppo_rounds: int = 3
+    # Diagnostic, not the shipped task: also time our task with fewer physics substeps per control step
+    # (e.g. [15, 12, 10]) in the same rounds, to show how the ratio depends on the 1 kHz physics that
+    # issue #2 requires (20 substeps at 50 Hz control). Empty: no sweep.
+    substeps_sweep: list[int] = field(default_factory=list)
     seed: int = 0
+
+
+def _with_substeps(env_fn, n_substeps: int):
+    """``env_fn`` whose environment integrates ``n_substeps`` physics steps per control step."""
+    def thunk():
+        env = env_fn()
+        env.unwrapped.n_substeps = n_substeps
+        return env
+    return thunk
 
 
 def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048) -> float:
@@ -254,6 +267,8 @@ def run_train(cfg: BenchTrainConfig) -> dict:
 
     if cfg.ppo_rounds < 1 or cfg.ppo_steps < 1:
         raise ValueError("ppo_rounds and ppo_steps must be at least 1")
+    if any(int(n) < 1 for n in cfg.substeps_sweep):
+        raise ValueError(f"substeps_sweep entries must be at least 1, got {list(cfg.substeps_sweep)}")
     tmp = Path(tempfile.mkdtemp(prefix="vitreo-bench-train-"))
     threads = torch.get_num_threads()
     try:
@@ -273,10 +288,15 @@ def run_train(cfg: BenchTrainConfig) -> dict:
         return thunk
 
     ours_rounds, theirs_rounds = [], []
+    sweep_rounds: dict[int, list[float]] = {int(n): [] for n in cfg.substeps_sweep}
     try:
         for _ in range(cfg.ppo_rounds):
             ours_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
                                                 cfg.ppo_steps, cfg.seed, cfg.ppo_warmup))
+            for n, rounds in sweep_rounds.items():
+                rounds.append(_ppo_steps_per_s([_with_substeps(make_env_fn(sb3cfg, i), n)
+                                                for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed,
+                                               cfg.ppo_warmup))
             theirs_rounds.append(_ppo_steps_per_s([reacher(i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps,
                                                   cfg.seed, cfg.ppo_warmup))
     finally:
@@ -300,6 +320,11 @@ def run_train(cfg: BenchTrainConfig) -> dict:
                         f"batch 256, 4 epochs, CPU, {SB3Config.torch_threads} torch thread(s); best of "
                         f"{cfg.ppo_rounds} alternating rounds of {cfg.ppo_steps} steps",
     }
+    if sweep_rounds:
+        n_ship = venvs.make(cfg.env_id).unwrapped.n_substeps
+        r["substeps_shipped"] = n_ship
+        r["substeps_sweep"] = {str(n): {"ppo_steps_per_s": max(v), "ppo_ratio": max(v) / theirs}
+                               for n, v in sweep_rounds.items()}
     r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO)
     return r
 
@@ -313,5 +338,8 @@ def format_train(r: dict) -> str:
         f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f}   (goal >= {r['ppo_ratio_goal']})",
         f"  per round: {', '.join(f'{x:.3f}' for x in r['ppo_round_ratios'])}",
         f"  ({r['ppo_settings']})",
+        *([f"  diagnostic, physics substeps per control step (shipped: {r['substeps_shipped']}) -> ratio: "
+           + ", ".join(f"{n}: {v['ppo_ratio']:.3f}" for n, v in r["substeps_sweep"].items())]
+          if r.get("substeps_sweep") else []),
         f"  goals met                       : {'yes' if r['goals_met'] else 'NO'}",
     ])
