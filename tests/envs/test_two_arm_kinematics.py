@@ -206,6 +206,12 @@ def test_trocar_offsets_produce_the_holding_torque_and_resolved_rates_prescribe_
     np.testing.assert_allclose(sum(np.cross(m, 130.0 * d) for m, d in zip(SETUP.incisions, offs)), tau, atol=1e-12)
     for d, rq in zip(offs, r_q):
         assert abs(d @ rq[:, 2]) < 1e-15  # perpendicular to the cannula
+    # the balanced split: the same torque, a smaller larger offset, the difference internal (no torque)
+    bal = kin.trocar_offsets_for_torque(r_q, SETUP.incisions, tau, 130.0, balanced=True)
+    np.testing.assert_allclose(sum(np.cross(m, 130.0 * d) for m, d in zip(SETUP.incisions, bal)), tau, atol=1e-12)
+    assert max(np.linalg.norm(bal, axis=1)) < max(np.linalg.norm(offs, axis=1)) - 1e-6
+    for d, rq in zip(bal, r_q):
+        assert abs(d @ rq[:, 2]) < 1e-15
     tw = np.zeros((2, 6))
     tw[0, :3] = [1e-3, 0, -1e-3]
     rw = np.array([1.0] * 3 + [1e-4] * 2 + [1.0] * 3 + [1e-4] * 2 + [10.0] * 4)  # orientations left free
@@ -215,3 +221,15 @@ def test_trocar_offsets_produce_the_holding_torque_and_resolved_rates_prescribe_
     np.testing.assert_allclose((j_h @ qd[:8])[:3], tw[0, :3], atol=1e-7)  # the tip moves as asked
     gf, _ = kin.incision_constraint(*arms[0][:3], SETUP.incisions[0])
     np.testing.assert_allclose(gf @ qd[:8], 0.0, atol=1e-8)  # ... with the cannula at its incision
+
+
+def test_minimax_internal_force_minimises_the_larger_force():
+    rng = np.random.default_rng(3)
+    ts = np.linspace(-5.0, 5.0, 20001)
+    for _ in range(20):
+        f, n = rng.normal(size=4), rng.normal(size=4)
+        n /= np.linalg.norm(n)
+        g = f + kin.minimax_internal_force(f, n)
+        scan = f[None] + ts[:, None] * n[None]
+        best = np.min(np.maximum(np.linalg.norm(scan[:, :2], axis=1), np.linalg.norm(scan[:, 2:], axis=1)))
+        assert max(np.linalg.norm(g[:2]), np.linalg.norm(g[2:])) <= best + 1e-9

@@ -73,7 +73,7 @@ def test_pushing_a_cannula_sideways_turns_the_eye_through_the_incision():
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
     d.ctrl[m.actuator("arm0_py").id] = 2e-3  # platform of arm 1 moves 2 mm/s along y_B
-    mujoco.mj_step(m, d, nstep=300)
+    mujoco.mj_step(m, d, nstep=round(0.3 / m.opt.timestep))  # 0.3 s
     quat = d.qpos[m.joint("eye_ball").qposadr[0]:][:4]
     angle = 2 * math.acos(min(1.0, abs(quat[0])))
     lq = m.joint("trocar0_lat_x").qposadr[0]

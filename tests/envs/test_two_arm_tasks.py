@@ -51,9 +51,9 @@ def test_eye_rotation_expert_turns_the_eye_to_bring_the_target_into_view():
         assert info["target_visible"] == 1.0
         assert 19.0 <= info["eye_rotation_deg"] <= 31.0  # the eye turned by 20-30 deg
         assert abs(info["view_angle_deg"] - tt.VIEW_AIM_DEG) < 1.5
-        # holding the eye against its orbit needs ~50 mN per incision = ~0.4 mm of scleral offset; the
-        # cannulas never leave their incisions (fault limit 1 mm)
-        assert rcm_max < 0.8 and max(i["scleral_force_mN"] for i in infos) < 120
+        # holding the eye against its orbit needs 50-100 mN per incision; through this robot's near-rigid
+        # incisions (3000 N/m) that is < 0.05 mm of RCM error, the reach tasks' target
+        assert rcm_max <= 0.05 and max(i["scleral_force_mN"] for i in infos) < 120
 
 
 def test_state_ends_with_the_protocol_entries_of_the_primary_tool():
@@ -147,8 +147,10 @@ def test_eye_goal_rotation_brings_the_target_to_the_aim():
 
 def test_eye_rotation_keeps_the_legs_off_their_stops():
     # seed 7: a leg used to run into its Table I minimum and stall the eye; seed 17: the platform's twist
-    # ran into a 0.6 rad stop of the model and the halted platform jerked the eye into an rcm_error fault
-    for seed in (7, 17):
+    # ran into a 0.6 rad stop of the model and the halted platform jerked the eye into an rcm_error fault;
+    # seeds 129 and 154: arm 1's platform slide ran into a 30 mm stop of the model (inside Table I's reach)
+    # and the halted platform jerked the eye (at 2000 N/m: 213 mN, a scleral_force fault for seed 129)
+    for seed in (7, 17, 129, 154):
         _, _, info, rcm_max, infos = run_expert(EYE, seed)
         assert info["is_success"] and "fault" not in info, (seed, info)
         assert min(i["leg_limit_margin_mm"] for i in infos) > 2.0  # held near the 3 mm avoidance margin

@@ -567,9 +567,14 @@ def two_arm_setup(incisions: np.ndarray, retina_radius: float) -> TwoArmSetup:
 
 
 def trocar_offsets_for_torque(r_q_axes: list[np.ndarray], incisions_w: np.ndarray, torque: np.ndarray,
-                              sclera_stiffness: float) -> np.ndarray:
+                              sclera_stiffness: float, balanced: bool = False) -> np.ndarray:
     """Offsets ``axis point - incision`` (2, 3) of the two cannulas that make the scleral springs exert
-    ``torque`` on the eye about its centre (the least-force split, forces perpendicular to each cannula).
+    ``torque`` on the eye about its centre, forces perpendicular to each cannula.
+
+    Four force components for three torque components leave one *internal* direction (the two incisions
+    pulled against each other through the eye, no torque). ``balanced=False``: the least-force split (the
+    least squares solution, no internal part); ``balanced=True``: the split with the smallest larger
+    force of the two, i.e. the smallest larger offset (the internal part chosen to balance them).
 
     The coupling of ``vitreo.envs.eye.add_trocar_coupling`` pulls each incision towards the cannula axis
     with ``sclera_stiffness`` times the offset: holding the eye turned against its orbit needs offsets."""
@@ -579,10 +584,30 @@ def trocar_offsets_for_torque(r_q_axes: list[np.ndarray], incisions_w: np.ndarra
             cols.append(np.cross(m, axes[:, k]))
     a = np.column_stack(cols)  # torque per unit force along x_Q1, y_Q1, x_Q2, y_Q2
     f = np.linalg.lstsq(a, np.asarray(torque, float), rcond=None)[0]
+    if balanced:
+        f = f + minimax_internal_force(f, np.linalg.svd(a)[2][-1])
     out = np.zeros((2, 3))
     for i, axes in enumerate(r_q_axes):
         out[i] = (axes[:, 0] * f[2 * i] + axes[:, 1] * f[2 * i + 1]) / sclera_stiffness
     return out
+
+
+def minimax_internal_force(f: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """The multiple ``t n`` of the internal direction ``n`` (4,) that minimises the larger of the two force
+    magnitudes ``|(f + t n)[0:2]|`` and ``|(f + t n)[2:4]|``. Both squared magnitudes are convex quadratics
+    in ``t``; the minimum of their maximum lies at one's own minimum or where they cross."""
+    f, n = np.asarray(f, float), np.asarray(n, float)
+    quads = [(float(n[s] @ n[s]), 2.0 * float(f[s] @ n[s]), float(f[s] @ f[s])) for s in (slice(0, 2), slice(2, 4))]
+    cands = [0.0] + [-b / (2 * a) for a, b, _ in quads if a > 1e-300]
+    da, db, dc = (x - y for x, y in zip(*quads))
+    if abs(da) > 1e-300:
+        disc = db * db - 4 * da * dc
+        if disc >= 0:
+            cands += [(-db + sgn * math.sqrt(disc)) / (2 * da) for sgn in (1.0, -1.0)]
+    elif abs(db) > 1e-300:
+        cands.append(-dc / db)
+    worst = [max(a * t * t + b * t + c for a, b, c in quads) for t in cands]
+    return cands[int(np.argmin(worst))] * n
 
 
 def resolved_rates(arms: list[tuple[ArmGeometry, np.ndarray, np.ndarray, np.ndarray]], incisions_w: np.ndarray,

@@ -40,8 +40,14 @@ from vitreo.envs import two_arm_kinematics as kin
 
 N_TUBE_LINKS = 8  # segments of the bent tube (chosen: chord sag at a 90 deg bend = r(1-cos(pi/32)) = 2.4 um)
 PLATFORM_JOINTS = ("px", "py", "pz", "rx", "ry", "rz")
-PHYSICS_TIMESTEP_S = 1e-3  # 1 kHz physics (as for the iORBIS)
-# Servo design (chosen): armature and a 200 rad/s critically damped servo; at 1 kHz that is 0.2 rad per
+# 2 kHz physics (chosen). The near-rigid incision of this robot's eye (``WEI_SCLERA_STIFFNESS_N_PER_M``) is
+# a stiff spring that MuJoCo integrates explicitly: the eye on its two couplings rings at
+# sqrt(2 k r^2 / I) ~ 1.3e3 rad/s and each 1 g trocar follower at sqrt(k / m) ~ 1.7e3 rad/s, i.e. 1.3-1.7
+# rad per 1 ms step, at the edge of the semi-implicit Euler's stability; measured at 1 ms, every eye-rotation
+# episode of seeds 0-19 blew up into a growing 100 deg/s eye vibration and a scleral_force fault within
+# 0.6 s. At 0.5 ms (0.65-0.87 rad per step) seeds 0-199 run clean.
+PHYSICS_TIMESTEP_S = 5e-4
+# Servo design (chosen): armature and a 200 rad/s critically damped servo; at 2 kHz that is 0.1 rad per
 # step, inside the implicit integrator's stable range; the lag, 2/omega = 10 ms, is the same on every joint.
 SERVO_OMEGA_RAD_S = 200.0
 ARMATURE = {"slide": 1.0, "hinge": 0.01, "roll": 1e-3, "bend": 1e-3, "tube": 1e-4}
@@ -51,7 +57,13 @@ MICROSCOPE_FOVY_DEG = 11.5  # about 18 mm across at the pupil plane: the cornea 
 # the IODR tip starts 6 mm from the retina, inside the vitreous.
 START_RETRACTION_M = 6e-3
 BEND_RANGE_RAD = (0.0, math.pi / 2)  # the tube bends up to 90 deg (chosen; r = 5 mm, arc 7.9 mm)
-PLATFORM_TRAVEL_M = 0.03  # range of the equivalent chain's slides (beyond Table I's reach anyway)
+# Range of the equivalent chain's slides: beyond Table I's reach, so that only Table I's legs (which the
+# resolution knows, ``two_arm_tasks.limit_violations``) limit the platform. Computed numerically (max of each
+# slide over poses with every leg within Table I and the tilts within their range): up to 78 / 75 mm along
+# x_B, 75 / 80 mm along y_B. A 30 mm stop used to lie inside that reach: the eye task drives arm 1's x slide
+# to 31 mm, and the suddenly halted platform jerked the eye (internal offset 0.1 mm, 213 mN; a
+# scleral_force fault at 2000 N/m, seed 129).
+PLATFORM_TRAVEL_M = 0.08
 PLATFORM_TILT_RAD = 0.6  # range of its x and y hinges (keeps R_P = Rx Ry Rz away from its gimbal lock at 90 deg)
 # Range of its z hinge (the platform's twist about its normal): no gimbal lock there, and Table I's legs are
 # the real limit; a 0.6 rad stop (joint range and servo target range) was reached inside Table I's range
@@ -59,10 +71,25 @@ PLATFORM_TILT_RAD = 0.6  # range of its x and y hinges (keeps R_P = Rx Ry Rz awa
 PLATFORM_TWIST_RAD = math.pi / 2
 
 
+# Scleral stiffness at this robot's incisions (chosen): near-rigid. Wei et al.'s incision constraint
+# (eqs. 23-31) is kinematic — the needle passes exactly through the incision point — and their arms rotate
+# the eye through the incisions, which the foundation eye's 130 N/m (DESIGN.md: 130-150 mN at ~1 mm) would
+# turn into ~0.4 mm between cannula axis and incision just to hold the eye 25 deg against its orbit. The
+# holding force is set by the orbit, not by the coupling: up to ~106 mN per incision at a 30 deg rotation
+# (2.7e-3 N m/rad x 0.52 rad over ~11 mm moment arms, split between two incisions). 3000 N/m makes that
+# 0.035 mm (0.028 mm with the balanced split of ``two_arm_tasks.compose_rates``), inside the 0.05 mm RCM
+# target of the reach tasks with room for the arms' tracking errors, while the forces stay the orbit's
+# (measured max 106 mN < the 200 mN limit); a stiffer incision buys less offset for a stiffer numerical
+# problem (see ``PHYSICS_TIMESTEP_S``).
+WEI_SCLERA_STIFFNESS_N_PER_M = 3000.0
+
+
 def wei_eye() -> eyemod.EyeParams:
-    """The eye of Wei et al.: radius 11.5 mm, incisions 4 mm behind the limbus at the two ports."""
+    """The eye of Wei et al.: radius 11.5 mm, incisions 4 mm behind the limbus at the two ports, and a
+    near-rigid incision (``WEI_SCLERA_STIFFNESS_N_PER_M``)."""
     return eyemod.EyeParams(radius_m=eyemod.EYE_RADIUS_WEI_M, trocar_behind_limbus_m=kin.INCISION_BEHIND_LIMBUS_M,
-                            trocar_azimuths_rad=kin.INCISION_AZIMUTHS_RAD)
+                            trocar_azimuths_rad=kin.INCISION_AZIMUTHS_RAD,
+                            sclera_stiffness_n_per_m=WEI_SCLERA_STIFFNESS_N_PER_M)
 
 
 @dataclass(frozen=True)

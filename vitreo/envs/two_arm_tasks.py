@@ -34,6 +34,10 @@ EYE_SPEED_MAX_RAD_S = math.radians(8.0)  # full-scale eye angular speed (chosen:
 DEPTH_SPEED_MAX_MM_S = 2.0  # full-scale common insertion speed of both tools in the eye task mode (chosen)
 # Feedback gains of the environment's resolved-rate layer (chosen: a 50-100 ms time constant at 50 Hz)
 RCM_GAIN = 20.0  # 1/s, cannula axis back onto (or to its force offset from) the incision
+# The holding torque's split between the two incisions (chosen): the one with the smaller larger force
+# (``two_arm_kinematics.trocar_offsets_for_torque``), so the larger of the two RCM errors it costs is
+# smallest; the least-force split loads arm 1's incision up to 2.3 times arm 2's.
+BALANCED_HOLDING_SPLIT = True
 HOLD_GAIN = 10.0  # 1/s, a held tool tip back to its hold point in the eye
 STEADY_GAIN = 10.0  # 1/s, eye rotation back to its rest orientation when the eye is steadied
 # Row weights of eq. (32) in the weighted least squares (chosen): tip velocities [m/s] weight 1, Euler
@@ -139,7 +143,8 @@ def compose_rates(setup: kin.TwoArmSetup, eye: eyemod.EyeParams, poses, eye_rot:
     arms = [(g, p, r, q) for g, (p, r, q) in zip(setup.arms, poses)]
     r_q = [kin.arm_frames(g, p, r, None).r_q for g, p, r, _ in arms]
     torque = eye.stiffness_nm_per_rad * kin.matrix_to_rotvec(eye_rot)
-    offs = kin.trocar_offsets_for_torque(r_q, incisions, torque, eye.sclera_stiffness_n_per_m)
+    offs = kin.trocar_offsets_for_torque(r_q, incisions, torque, eye.sclera_stiffness_n_per_m,
+                                         balanced=BALANCED_HOLDING_SPLIT)
     rcm_v = np.zeros((2, 3))
     for i, (g, p, r, _) in enumerate(arms):
         f = kin.arm_frames(g, p, r, None)
@@ -632,8 +637,10 @@ class EyeRotationTwoArmEnv(_TwoArmEnv):
     their incisions and their tips inside the vitreous (they are held towards their start points in the
     eye only weakly: the analytic expert ends 1.2 mm from them on average). The eye turns only physically: the
     cannulas push the incisions, against the orbit's stiffness (2.7e-3 N·m/rad), through the scleral
-    coupling (130 N/m). Holding a 25° rotation needs about 50 mN per incision, i.e. an offset of the
-    cannula axis from the incision of about 0.4 mm — the price of turning an eye through its incisions.
+    coupling, near-rigid for this robot's eye (3000 N/m, ``two_arm_model.WEI_SCLERA_STIFFNESS_N_PER_M``:
+    Wei et al.'s incision constraint is kinematic). Holding a 20-30° rotation takes 50-100 mN per
+    incision, i.e. an offset of the cannula axis from the incision of up to about 0.04 mm (with the
+    trocar pin's own give) — the price of turning an eye through its incisions.
 
     **Action space** (``action_mode``), ``Box(-1, 1)``:
 
