@@ -56,9 +56,9 @@ def test_bending_the_tube_in_the_simulation_follows_the_constant_curvature_arc()
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
     d.ctrl[m.actuator("arm0_bend").id] = math.radians(30.0) / (2 * tm.N_TUBE_LINKS)  # +30 deg/s of bend
-    mujoco.mj_step(m, d, nstep=500)
+    mujoco.mj_step(m, d, nstep=round(0.5 / m.opt.timestep))  # for 0.5 s
     d.ctrl[:] = 0.0
-    mujoco.mj_step(m, d, nstep=200)
+    mujoco.mj_step(m, d, nstep=round(0.2 / m.opt.timestep))
     beta = d.qpos[m.joint("arm0_bend").qposadr[0]]
     bend = beta * 2 * tm.N_TUBE_LINKS
     assert math.degrees(bend) == pytest.approx(45.0 + 15.0, abs=0.5)
