@@ -77,10 +77,12 @@ PLATFORM_TWIST_RAD = math.pi / 2
 # turn into ~0.4 mm between cannula axis and incision just to hold the eye 25 deg against its orbit. The
 # holding force is set by the orbit, not by the coupling: up to ~106 mN per incision at a 30 deg rotation
 # (2.7e-3 N m/rad x 0.52 rad over ~11 mm moment arms, split between two incisions). 3000 N/m makes that
-# 0.035 mm (0.028 mm with the balanced split of ``two_arm_tasks.compose_rates``), inside the 0.05 mm RCM
-# target of the reach tasks with room for the arms' tracking errors, while the forces stay the orbit's
-# (measured max 106 mN < the 200 mN limit); a stiffer incision buys less offset for a stiffer numerical
-# problem (see ``PHYSICS_TIMESTEP_S``).
+# 0.035 mm in the spring plus ~4 um of give in the trocar pin (measured over seeds 0-199 with the balanced
+# split of ``two_arm_tasks.compose_rates``: RCM error max 0.037 mm, force max 100 mN), inside the 0.05 mm
+# RCM target of the reach tasks with room for the arms' tracking errors, while the forces stay the orbit's
+# (< the 200 mN limit). 4000 / 5000 N/m measured 0.029 / 0.024 mm on the 20 worst seeds, but each step up
+# brings the coupling's oscillation closer to the explicit integration limit (see ``PHYSICS_TIMESTEP_S``)
+# and makes every micrometre of arm tracking error cost more force.
 WEI_SCLERA_STIFFNESS_N_PER_M = 3000.0
 
 
