@@ -22,7 +22,7 @@ from vitreo.envs import eye as eyemod
 from vitreo.envs import two_arm_kinematics as kin
 from vitreo.envs import two_arm_model as tm
 
-CONTROL_HZ = 50  # policy rate over the 1 kHz physics (20 substeps)
+CONTROL_HZ = 50  # policy rate over the 2 kHz physics (40 substeps; ``two_arm_model.PHYSICS_TIMESTEP_S``)
 MAX_EPISODE_STEPS = 400  # 8 s of simulated time
 # Full-scale speeds of the joint action mode (chosen; the paper gives no actuator speeds): legs 12 mm/s,
 # cannula roll 90 deg/s, tube bending 45 deg/s.
