@@ -230,3 +230,27 @@ def test_dataset_check_reports_problems(tmp_path, pixels_dataset):
     r = subprocess.run([sys.executable, "-m", "vitreo.cli", "dataset", "check", str(tmp_path / "none")],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "does not exist" in r.stderr
+
+
+ROOT_ONLY = pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0,
+                               reason="only root can take real-time priority (what SVT-AV1 does as root)")
+
+
+@ROOT_ONLY
+def test_kept_scheduling_gives_the_thread_its_policy_back():
+    from vitreo.datasets.store import kept_scheduling
+
+    before = (os.sched_getscheduler(0), os.sched_getparam(0))
+    with kept_scheduling():
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+    assert (os.sched_getscheduler(0), os.sched_getparam(0)) == before
+
+
+@ROOT_ONLY
+def test_writing_a_video_dataset_leaves_the_caller_at_its_priority(tmp_path):
+    # SVT-AV1 raises the encoding thread to SCHED_FIFO 99 as root; the processes a run starts afterwards
+    # (a rerun viewer, a browser) would inherit it and could starve the machine
+    before = (os.sched_getscheduler(0), os.sched_getparam(0))
+    run(DemosConfig(root=str(tmp_path / "px"), episodes=1, obs="pixels", image_size=32, progress=False))
+    assert (os.sched_getscheduler(0), os.sched_getparam(0)) == before

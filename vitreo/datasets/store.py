@@ -19,6 +19,7 @@ hash of the compiled model and, per episode, its seed, slot, success and fault.
 from __future__ import annotations
 
 import ctypes
+import contextlib
 import json
 import os
 import shutil
@@ -77,6 +78,30 @@ def _link_tree(src: Path, dst: Path) -> None:
                 shutil.copy2(s, d)
             else:
                 os.link(s, d)
+
+
+@contextlib.contextmanager
+def kept_scheduling():
+    """Run the block and give the calling thread back the scheduling policy and priority it had.
+
+    LeRobot encodes the microscope video with SVT-AV1 (PyAV's ``libsvtav1``), which, run as root, raises the
+    thread that calls the encoder to real-time ``SCHED_FIFO`` priority 99 and leaves it there (measured:
+    policy 0 -> 1 after one ``save_episode``). Every process started afterwards inherits it: in a test run
+    the rerun server and Chromium of the web-viewer test then held both cores at real-time priority and
+    starved the test itself for minutes. Writing a dataset must not change how the caller is scheduled."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    except (AttributeError, OSError):  # not on Linux / not permitted: nothing to keep
+        yield
+        return
+    try:
+        yield
+    finally:
+        try:
+            if os.sched_getscheduler(0) != policy or os.sched_getparam(0) != param:
+                os.sched_setscheduler(0, policy, param)
+        except OSError:
+            pass
 
 
 class DatasetStore:
@@ -156,7 +181,8 @@ class DatasetStore:
             frame = {k: ep.frames[k][i] for k in keys}
             frame["task"] = ep.task
             ds.add_frame(frame)
-        ds.save_episode()
+        with kept_scheduling():  # the video encoder may raise this thread to real-time priority
+            ds.save_episode()
         entry = {"episode_index": len(self.committed_episodes) + self._pending, "seed": ep.seed, "slot": ep.slot,
                  "task": ep.task, "length": n, "success": ep.success, "fault": ep.fault}
         if kept_failure:
@@ -175,7 +201,8 @@ class DatasetStore:
         ds, self._ds = self._ds, None
         if ds.has_pending_frames():
             ds.clear_episode_buffer()
-        ds.finalize()
+        with kept_scheduling():
+            ds.finalize()
         if self._pending == 0:
             shutil.rmtree(self.stage, ignore_errors=True)
             return
@@ -198,7 +225,8 @@ class DatasetStore:
         if ds is not None:
             try:
                 ds.writer.cancel_pending_videos()
-                ds.finalize()
+                with kept_scheduling():
+                    ds.finalize()
             except Exception:  # noqa: BLE001 - the staging folder is deleted anyway
                 pass
         shutil.rmtree(self.stage, ignore_errors=True)
