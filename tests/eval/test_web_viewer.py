@@ -24,7 +24,9 @@ import numpy as np
 import pytest
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-RENDER_TIMEOUT_S = 300  # SwiftShader renders on the CPU: 11-45 s alone, up to 125 s late in a full-suite run (measured, 2 cores)
+RENDER_TIMEOUT_S = 300  # SwiftShader renders on the CPU: 11-45 s (2 cores; 16 s in a full-suite run). The 125 s once
+# measured late in a full run came from the test process having been left at real-time priority by the video
+# encoder (see vitreo.datasets.store.kept_scheduling), which starved it
 
 
 def _free_port() -> int:
