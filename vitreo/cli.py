@@ -56,6 +56,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    from vitreo import fileio
     from vitreo.eval import bench
 
     benches = {
@@ -72,7 +73,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     result, fmt = benches[args.what]()
     print(fmt(result))
     if args.json:
-        bench.write_json(result, args.json)
+        fileio.write_json(args.json, result)
         print(f"wrote {args.json}")
     return 0
 

@@ -356,7 +356,6 @@ class RetinalReachIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
             "trocar_depth_mm": float(d.qpos[self._axial_qpos]) * 1e3,
         }
 
-
     def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
         mt = self._metrics
         if not math.isfinite(mt["tip_error_mm"]):  # after a numerical fault

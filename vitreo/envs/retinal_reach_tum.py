@@ -369,7 +369,6 @@ class RetinalReachTUMEnv(common.MicroscopeEnvMixin, gym.Env):
             "travel_margin_mm": float(kin.TRAVEL_M - np.max(np.abs(q))) * 1e3,
         }
 
-
     def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
         mt = self._metrics
         if not math.isfinite(mt["tip_error_mm"]):

@@ -458,7 +458,6 @@ class _TwoArmEnv(common.MicroscopeEnvMixin, gym.Env):
     def _task_metrics(self) -> None:
         pass
 
-
     def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
         mt = self._metrics
         if not math.isfinite(mt["tip_error_mm"]):

@@ -15,7 +15,6 @@ import mujoco
 import numpy as np
 
 import vitreo.envs as venvs
-from vitreo import fileio
 from vitreo.policies import make_expert
 
 GOAL_ENV_OVER_RAW = 0.5  # issue #2: env.step physics throughput >= half of raw mj_step
@@ -103,10 +102,6 @@ def format_result(r: dict) -> str:
         f"  expert act() p50 / p99   : {e['p50']:.4f} / {e['p99']:.4f} ms   (goal p99 <= {r['expert_p99_goal_ms']} ms)",
         f"  goals met                : {'yes' if r['goals_met'] else 'NO'}",
     ])
-
-
-def write_json(r: dict, path: str) -> None:
-    fileio.write_json(path, r)
 
 
 # ----------------------------------------------------------------------------------------------- demos
@@ -321,8 +316,9 @@ def run_train(cfg: BenchTrainConfig) -> dict:
                         f"{cfg.ppo_rounds} alternating rounds of {cfg.ppo_steps} steps",
     }
     if sweep_rounds:
-        n_ship = venvs.make(cfg.env_id).unwrapped.n_substeps
-        r["substeps_shipped"] = n_ship
+        env = venvs.make(cfg.env_id)
+        r["substeps_shipped"] = env.unwrapped.n_substeps
+        env.close()
         r["substeps_sweep"] = {str(n): {"ppo_steps_per_s": max(v), "ppo_ratio": max(v) / theirs}
                                for n, v in sweep_rounds.items()}
     r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO)

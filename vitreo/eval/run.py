@@ -79,10 +79,6 @@ def rollout(env, policy, seed: int, options: dict | None = None, trace: bool = F
     return rec
 
 
-def _atomic_write(path: Path, text: str | bytes) -> None:
-    fileio.atomic_write(path, text)
-
-
 def episode_plan(cfg: EvalConfig) -> list[tuple[int, dict | None]]:
     """(seed, reset options) of every episode: identical for the policy and the baseline."""
     if cfg.targets == "random":
@@ -181,16 +177,16 @@ def run(cfg: EvalConfig) -> dict:
         metrics["baseline_per_episode"] = [r.summary() for r in base]
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "config.json", fileio.json_text(asdict(cfg)))
-    _atomic_write(out / "metrics.json", fileio.json_text(metrics))  # NaN (e.g. no success: no time) -> null
-    _atomic_write(out / "report.md", render_report(metrics))
+    fileio.atomic_write(out / "config.json", fileio.json_text(asdict(cfg)))
+    fileio.atomic_write(out / "metrics.json", fileio.json_text(metrics))  # NaN (e.g. no success: no time) -> null
+    fileio.atomic_write(out / "report.md", render_report(metrics))
     env = venvs.make(cfg.env_id)
     eye = env.unwrapped.eye
     env.close()
     if grid:
         from vitreo.eval.coverage_map import coverage_map_png
 
-        _atomic_write(out / "coverage_map.png", coverage_map_png(eye, recs, base))
+        fileio.atomic_write(out / "coverage_map.png", coverage_map_png(eye, recs, base))
     if cfg.rerun:
         write_dashboard(cfg, eye, plan, recs, base)
     return metrics

@@ -50,10 +50,6 @@ def _json_default(o):
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    fileio.atomic_write(path, data)
-
-
 def write_outputs(out_dir, name: str, config, result: dict, markdown: str,
                   figures: dict[str, bytes] | None = None) -> Path:
     """Write ``config.json``, ``<name>.json`` (``result``), ``<name>.md`` (``markdown``) and each
@@ -61,12 +57,12 @@ def write_outputs(out_dir, name: str, config, result: dict, markdown: str,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = asdict(config) if is_dataclass(config) else dict(config)
-    atomic_write_bytes(out / "config.json", json.dumps({"kind": type(config).__name__, **cfg}, indent=2,
+    fileio.atomic_write(out / "config.json", json.dumps({"kind": type(config).__name__, **cfg}, indent=2,
                                                        default=_json_default).encode())
-    atomic_write_bytes(out / f"{name}.json", fileio.json_text(result, default=_json_default).encode())
-    atomic_write_bytes(out / f"{name}.md", markdown.encode())
+    fileio.atomic_write(out / f"{name}.json", fileio.json_text(result, default=_json_default).encode())
+    fileio.atomic_write(out / f"{name}.md", markdown.encode())
     for fname, data in (figures or {}).items():
-        atomic_write_bytes(out / fname, data)
+        fileio.atomic_write(out / fname, data)
     return out
 
 
