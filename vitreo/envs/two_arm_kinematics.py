@@ -583,11 +583,9 @@ def trocar_offsets_for_torque(r_q_axes: list[np.ndarray], incisions_w: np.ndarra
         for k in range(2):
             cols.append(np.cross(m, axes[:, k]))
     a = np.column_stack(cols)  # torque per unit force along x_Q1, y_Q1, x_Q2, y_Q2
-    u, s, vt = np.linalg.svd(a)  # a is 3 x 4; vt[3] spans its null space, the internal direction
-    s_inv = np.divide(1.0, s, out=np.zeros_like(s), where=s > 1e-12 * s[0])
-    f = vt[:3].T @ (s_inv * (u.T @ np.asarray(torque, float)))  # the minimum-norm least squares (least force)
+    f = np.linalg.lstsq(a, np.asarray(torque, float), rcond=None)[0]
     if balanced:
-        f = f + minimax_internal_force(f, vt[-1])
+        f = f + minimax_internal_force(f, np.linalg.svd(a)[2][-1])
     out = np.zeros((2, 3))
     for i, axes in enumerate(r_q_axes):
         out[i] = (axes[:, 0] * f[2 * i] + axes[:, 1] * f[2 * i + 1]) / sclera_stiffness
