@@ -16,7 +16,7 @@ import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from vitreo.datasets.features import ENV_STATE_SLICE, env_state
+from vitreo.keys import ENV_STATE_SLICE, env_state
 
 
 class LeRobotObservation(gym.ObservationWrapper):

@@ -157,7 +157,7 @@ def test_pixels_observation_shows_the_retina():
 def test_fixed_targets_through_options():
     env = gym.make("vitreo/RetinalReach-iORBIS-v0")
     env.reset(seed=0, options={"target_angles": (0.1, 1.0)})
-    from vitreo.envs.eye import retina_angles
+    from vitreo.eye import retina_angles
 
     th, ph = retina_angles(env.unwrapped.target_eye)
     assert th == pytest.approx(0.1) and ph == pytest.approx(1.0)

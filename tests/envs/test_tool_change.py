@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import vitreo  # noqa: F401  (registers the ids)
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.robots.iorbis import kinematics as kin
 from vitreo.envs import make
 from vitreo.envs import tool_change_iorbis as tc
 from vitreo.policies import make_expert
@@ -271,7 +271,7 @@ def test_model_seats_match_the_adapter_interface():
 
 
 def test_repeatability_script_writes_its_tables(tmp_path):
-    from vitreo.eval.tool_change_repeatability import RepeatabilityConfig, run
+    from vitreo.eval.analyses.tool_change_repeatability import RepeatabilityConfig, run
 
     r = run(RepeatabilityConfig(episodes=4, out=str(tmp_path), progress=False))
     assert r["success_rate"] == 1.0 and r["episodes"] == 4

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import vitreo  # noqa: F401  (registers the ids)
-from vitreo.envs import tum_kinematics as kin
-from vitreo.envs.retinal_reach_tum import STATE_LABELS, RetinalReachTUMEnv
+from vitreo.robots.tum import kinematics as kin
+from vitreo.envs.retinal_reach import STATE_LABELS, RetinalReachTUMEnv
 from vitreo.policies import make_expert
 from vitreo.policies.tum_expert import TUMReachExpert
 

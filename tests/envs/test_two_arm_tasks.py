@@ -73,7 +73,7 @@ def test_state_ends_with_the_protocol_entries_of_the_primary_tool():
 
 
 def test_raw_joint_motion_breaks_the_rcm_and_ends_in_a_fault():
-    from vitreo.envs import two_arm_kinematics as kin
+    from vitreo.robots.two_arm import kinematics as kin
 
     env = gym.make(REACH, action_mode="joint")
     env.reset(seed=0)
@@ -110,7 +110,7 @@ def test_driving_the_tip_into_the_retina_is_a_fault():
 def test_fixed_targets_and_bad_options():
     env = gym.make(REACH)
     env.reset(seed=0, options={"target_angles": (0.4, 5.3)})
-    from vitreo.envs.eye import retina_angles
+    from vitreo.eye import retina_angles
 
     th, ph = retina_angles(env.unwrapped.target_eye)
     assert th == pytest.approx(0.4) and ph == pytest.approx(5.3 - 2 * math.pi)
@@ -118,7 +118,7 @@ def test_fixed_targets_and_bad_options():
         env.reset(seed=0, options={"target": [np.nan, 0, 0]})
     with pytest.raises(ValueError, match="action_mode"):
         gym.make(REACH, action_mode="eye")
-    from vitreo.envs.eye import EyeParams
+    from vitreo.eye import EyeParams
 
     with pytest.raises(ValueError, match="two trocars"):
         gym.make(EYE, eye=EyeParams())
@@ -158,7 +158,7 @@ def test_eye_rotation_keeps_the_legs_off_their_stops():
 
 
 def test_leg_limit_rows_push_legs_back_into_their_range():
-    from vitreo.envs import two_arm_kinematics as kin
+    from vitreo.robots.two_arm import kinematics as kin
 
     mid = np.tile((kin.LEG_MIN_M + kin.LEG_MAX_M) / 2, 2)
     assert tt.leg_limit_rows(mid) is None

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vitreo.cli import main
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.robots.iorbis import kinematics as kin
 from vitreo.eval.analyses import assembly_errors as ae
 
 # Recovery tolerance for a known error set from a noise-free contour: 0.05 deg / 0.05 mm. What is left

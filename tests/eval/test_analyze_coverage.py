@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from vitreo.cli import main
-from vitreo.envs import eye as eyemod
-from vitreo.envs import tum_kinematics as kin
-from vitreo.envs import tum_model as tm
+from vitreo import eye as eyemod
+from vitreo.robots.tum import kinematics as kin
+from vitreo.robots.tum import model as tm
 from vitreo.eval.analyses import coverage as cov
 
 RNG = np.random.default_rng(11)

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from vitreo.cli import main
-from vitreo.envs import two_arm_kinematics as kin
+from vitreo.robots.two_arm import kinematics as kin
 from vitreo.eval.analyses import kci
+from vitreo.robots.two_arm.model import wei_eye
 
 
 def test_kci_cli_writes_table_maps_and_figures(tmp_path):
@@ -35,7 +36,7 @@ def test_kci_cli_writes_table_maps_and_figures(tmp_path):
 def test_centre_of_the_map_is_the_kci_of_the_setup_pose():
     cfg = kci.KCIConfig(grid=3, progress=False)
     res = kci.scan(cfg)
-    eye = kci.wei_eye()
+    eye = wei_eye()
     setup = kin.two_arm_setup(eye.trocar_positions(), eye.retina_radius_m)
     g = setup.arms[0]
     # the arm is set up so that the IODR touches the scan centre with every leg at its home length

@@ -8,7 +8,7 @@ import pytest
 from scipy.optimize import minimize
 
 from vitreo.cli import main
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.robots.iorbis import kinematics as kin
 from vitreo.eval.analyses import rcm_sensitivity as rs
 
 

@@ -9,7 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import vitreo  # noqa: F401
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.robots.iorbis import kinematics as kin
 from vitreo.eval.run import rollout
 from vitreo.policies.iorbis_expert import IORBISReachExpert
 

@@ -10,7 +10,8 @@ from vitreo.eval.run import rollout
 from vitreo.policies import make_expert
 from vitreo.policies.wrappers import ResidualWrapper, SafetyFilterWrapper
 from vitreo.train.common import latest_checkpoint
-from vitreo.train.sb3 import SB3Config, SB3Policy, train
+from vitreo.policies.sb3 import SB3Policy
+from vitreo.train.sb3 import SB3Config, train
 
 ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
 PPO_MARGIN = 15.0  # return improvement over the initial policy required after 30k steps (stated margin)

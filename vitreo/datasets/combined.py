@@ -37,7 +37,7 @@ from vitreo.datasets.rollout import MAX_ATTEMPTS, Episode, is_clean, record_epis
 from vitreo.datasets.store import DatasetStore, is_dataset, read_sidecar
 from vitreo.policies import make_expert
 
-N_PROTOCOL = 12  # the env protocol's last 12 state entries (vitreo.envs.common)
+N_PROTOCOL = 12  # the env protocol's last 12 state entries (vitreo.envs.base)
 
 
 @dataclass

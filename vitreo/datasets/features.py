@@ -4,23 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-IMAGE_KEY = "observation.images.microscope"
-STATE_KEY = "observation.state"
-ENV_STATE_KEY = "observation.environment_state"
-# Per-frame diagnostics written next to the observations (the state of the frame's observation).
-METRIC_KEYS = ("rcm_error_mm", "tip_error_mm", "scleral_force_mN")
-# Per-frame outcome of the frame's action, in LeRobot's naming.
-NEXT_KEYS = ("next.reward", "next.done", "next.success")
-
-# The environment state ACT and Diffusion Policy need when there is no image: the goal in the eye frame
-# and the eye's rotation. Every vitreo env ends its state vector with these 12 entries (goal, goal - tip,
-# RCM error vector, eye rotation vector; see the env protocol in vitreo.envs.common).
-ENV_STATE_SLICE = slice(-12, None)
-
-
-def env_state(state: np.ndarray) -> np.ndarray:
-    """``observation.environment_state`` from the state vector: goal, goal − tip, RCM error, eye rotation."""
-    return np.asarray(state, dtype=np.float32)[..., ENV_STATE_SLICE]
+from vitreo.keys import ENV_STATE_KEY, ENV_STATE_SLICE, IMAGE_KEY, METRIC_KEYS, NEXT_KEYS, STATE_KEY, env_state  # noqa: F401
 
 
 def features_for(env, obs_mode: str) -> dict:

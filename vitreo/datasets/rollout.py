@@ -7,9 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vitreo.datasets.features import ENV_STATE_KEY, IMAGE_KEY, METRIC_KEYS, STATE_KEY, env_state
+from vitreo.keys import ENV_STATE_KEY, IMAGE_KEY, METRIC_KEYS, REACH_TASK, STATE_KEY, env_state
 
-REACH_TASK = "reach the retinal target"
 MAX_ATTEMPTS = 50  # seeds tried per episode slot before giving up on finding a successful expert episode
 
 

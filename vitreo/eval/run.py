@@ -85,7 +85,7 @@ def episode_plan(cfg: EvalConfig) -> list[tuple[int, dict | None]]:
         return [(cfg.seed + i, None) for i in range(cfg.episodes)]
     if cfg.targets == "grid":
         env = venvs.make(cfg.env_id)
-        from vitreo.envs.eye import visible_target_grid
+        from vitreo.eye import visible_target_grid
 
         if not getattr(env.unwrapped, "GRID_TARGETS", True):
             env.close()
@@ -200,7 +200,7 @@ def write_dashboard(cfg: EvalConfig, eye, plan, recs, base) -> Path:
     if cfg.targets == "grid":
         grid = np.array([o["target"] for _, o in plan]) * 1e3
     else:
-        from vitreo.envs.eye import visible_target_grid
+        from vitreo.eye import visible_target_grid
 
         grid = visible_target_grid(eye) * 1e3
     roles = {"policy": recs, **({"baseline": base} if base is not None else {})}

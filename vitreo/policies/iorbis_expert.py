@@ -37,18 +37,16 @@ import math
 
 import numpy as np
 
-from vitreo.envs import iorbis_kinematics as kin
-from vitreo.envs.common import rotate_by_rotvec
-from vitreo.envs.retinal_reach_iorbis import TIP_SPEED_MAX_MM_S
+from vitreo.envs.retinal_reach import IORBIS_S_EYE_ROT, IORBIS_S_JOINTS, IORBIS_S_TIP_TO_GOAL
+from vitreo.robots.iorbis import kinematics as kin
+from vitreo.robots.iorbis.control import ControllerModel
+from vitreo.spatial import rotate_by_rotvec
 
 # Fraction of the remaining distance covered per control step near the goal (chosen: a 100 ms time
 # constant at 50 Hz, fast yet far from the servo's 10 ms lag).
 APPROACH_FRACTION = 0.2
 # Largest Cartesian step per control step (10 mm/s at 50 Hz; d3's 8.62 mm/s usually binds first).
 MAX_STEP_M = 0.2e-3
-# Fixed-point passes of the model's inverse kinematics (chosen: with errors of a few mm against an insertion
-# of >= 5 mm each pass gains more than a decade; three give sub-micrometre steps).
-MODEL_IK_PASSES = 3
 
 
 class IORBISReachExpert:
@@ -58,24 +56,19 @@ class IORBISReachExpert:
 
     def __init__(self, env, model_errors: kin.AssemblyErrors | None = None) -> None:
         base = env.unwrapped
-        if model_errors is not None and not isinstance(model_errors, kin.AssemblyErrors):
-            raise ValueError(f"model_errors must be an AssemblyErrors or None, got {type(model_errors).__name__}")
-        if model_errors is not None and not all(math.isfinite(x) for x in
-                                                (model_errors.phi, model_errors.delta, model_errors.epsilon)):
-            raise ValueError(f"model_errors must be finite, got {model_errors}")
+        self.model = ControllerModel(model_errors)  # raises on a bad model
+        self.model_errors = self.model.errors  # None: the nominal mechanism (the behaviour without this option)
         self.action_mode = base.action_mode
         self.control_dt = base.control_dt
         self.vmax = base.vmax.copy()
         self.rcm_world = base.rcm_world.copy()
         self.eye_center = base.eye_center.copy()
-        self.tip_speed_max = TIP_SPEED_MAX_MM_S * 1e-3
-        # None: the nominal mechanism (the behaviour without this option)
-        self.model_errors = None if model_errors is None or model_errors.is_zero else model_errors
+        self.tip_speed_max = base.tip_speed_max
         self._with_stage = self.action_mode == "joint_stage"
         if self._with_stage:
             self.stage_vmax = np.array(base.stage_vmax, dtype=float)
             home = np.asarray(base.home_joints, dtype=float)
-            self._setup_offset = -self._error_part(home[0], home[1])
+            self._setup_offset = -self.model.error_part(home[0], home[1])
         else:
             self._setup_offset = np.zeros(3)
         self._stage_cmd = self._setup_offset.copy()  # stage displacement from home, as commanded
@@ -92,38 +85,13 @@ class IORBISReachExpert:
             return {}
         return {"stage_offset_m": tuple(self._setup_offset.tolist())}
 
-    # ------------------------------------------------------------------ the model
-    def _model_tip(self, t1: float, t2: float, d3: float) -> np.ndarray:
-        """Tip relative to the mechanism's origin (the nominal RCM), by the controller's model."""
-        if self.model_errors is None:
-            return np.array(kin.tip_position_nominal(t1, t2, d3))
-        return kin.tip_position(np.array([t1, t2, d3]), self.model_errors)
-
-    def _error_part(self, t1: float, t2: float) -> np.ndarray:
-        """The model's errors' share of the tip position, ``p_model - p_nominal`` (independent of d3)."""
-        if self.model_errors is None:
-            return np.zeros(3)
-        return self._model_tip(t1, t2, kin.L_P_M) - np.array(kin.tip_position_nominal(t1, t2, kin.L_P_M))
-
-    def _model_ik(self, p: np.ndarray) -> tuple[float, float, float]:
-        """Joints that put the model's tip at ``p`` (mechanism frame). The errors' share of eqs. (2)-(4)
-        depends on theta1, theta2 only, and slowly: a few fixed-point passes over the closed-form IK of
-        eqs. (5)-(7) converge (each pass shrinks the residual by about |error| / insertion depth)."""
-        if self.model_errors is None:
-            return kin.inverse_kinematics_scalar(float(p[0]), float(p[1]), float(p[2]))
-        q = kin.inverse_kinematics_scalar(float(p[0]), float(p[1]), float(p[2]))
-        for _ in range(MODEL_IK_PASSES):
-            e = self._model_tip(*q) - np.array(kin.tip_position_nominal(*q))
-            r = p - e
-            q = kin.inverse_kinematics_scalar(float(r[0]), float(r[1]), float(r[2]))
-        return q
-
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
         s = s.tolist() if isinstance(s, np.ndarray) else list(s)
-        rv = s[20:23]
+        rv = s[IORBIS_S_EYE_ROT]
+        g = s[IORBIS_S_TIP_TO_GOAL]
         # goal - tip, from the eye frame to the world (= RCM frame) axes [m]
-        dx, dy, dz = rotate_by_rotvec(rv, (s[14] * 1e-3, s[15] * 1e-3, s[16] * 1e-3))
+        dx, dy, dz = rotate_by_rotvec(rv, (g[0] * 1e-3, g[1] * 1e-3, g[2] * 1e-3))
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
         f = min(APPROACH_FRACTION, MAX_STEP_M / dist) if dist > 0 else 0.0
         mx, my, mz = dx * f, dy * f, dz * f  # this control step's move of the tip
@@ -134,13 +102,14 @@ class IORBISReachExpert:
             n = float(np.max(np.abs(a)))
             return (a / n if n > 1.0 else a).astype(np.float32)
 
-        t1, t2, d3 = s[0], s[1], s[2] * 1e-3
+        t1, t2, d3, _ = s[IORBIS_S_JOINTS]
+        d3 *= 1e-3
         inv_dt = 1.0 / self.control_dt
         if self.model_errors is None and not self._with_stage:  # the nominal expert, unchanged
             px, py, pz = kin.tip_position_nominal(t1, t2, d3)  # nominal mechanism, RCM frame
             n1, n2, n3 = kin.inverse_kinematics_scalar(px + mx, py + my, pz + mz)
         elif not self._with_stage:
-            n1, n2, n3 = self._model_ik(self._model_tip(t1, t2, d3) + np.array([mx, my, mz]))
+            n1, n2, n3 = self.model.inverse(self.model.tip(t1, t2, d3) + np.array([mx, my, mz]))
         else:
             return self._act_with_stage(t1, t2, d3, (mx, my, mz))
         qd = np.array([(n1 - t1) * inv_dt, (n2 - t2) * inv_dt, (n3 - d3) * inv_dt, 0.0])
@@ -153,9 +122,9 @@ class IORBISReachExpert:
         displacement, plus this step's move); with the stage at ``-e`` the tip is at the nominal position,
         so the closed-form IK of ``r`` gives the joints and ``-e`` of them the stage's goal."""
         inv_dt = 1.0 / self.control_dt
-        r = self._stage_cmd + self._model_tip(t1, t2, d3) + np.asarray(move)
+        r = self._stage_cmd + self.model.tip(t1, t2, d3) + np.asarray(move)
         n1, n2, n3 = kin.inverse_kinematics_scalar(float(r[0]), float(r[1]), float(r[2]))
-        stage_goal = -self._error_part(n1, n2)
+        stage_goal = -self.model.error_part(n1, n2)
         qd = np.array([(n1 - t1) * inv_dt, (n2 - t2) * inv_dt, (n3 - d3) * inv_dt, 0.0])
         sv = (stage_goal - self._stage_cmd) * inv_dt
         a = np.concatenate([qd / self.vmax, sv / self.stage_vmax])

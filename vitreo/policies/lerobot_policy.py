@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vitreo.datasets.features import ENV_STATE_KEY, IMAGE_KEY, STATE_KEY, env_state
-from vitreo.datasets.rollout import REACH_TASK
+from vitreo.keys import ENV_STATE_KEY, IMAGE_KEY, REACH_TASK, STATE_KEY, env_state
 
 
 def resolve_pretrained(path: str | Path) -> Path:

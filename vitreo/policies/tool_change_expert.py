@@ -37,8 +37,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitreo.envs import iorbis_kinematics as kin
-from vitreo.envs import tool_change_iorbis as tc
+from vitreo.robots.iorbis import kinematics as kin
+from vitreo.envs import tool_change as tc
+from vitreo.spatial import rotate_by_rotvec
 
 # Settling tolerances before a connection, a transfer or the insertion (chosen): 2 um on the stage (10
 # times below its own 20 um repeatability, section 4.4) and 2e-5 rad on the joints (0.1 um at the tip 6 mm
@@ -69,7 +70,7 @@ class ToolChangeExpert:
         self.dock_joints = base.dock_joints.copy()
         self.rcm_world = base.rcm_world.copy()
         self.eye_center = base.eye_center.copy()
-        self.tip_speed_max = tc.TIP_SPEED_MAX_MM_S * 1e-3
+        self.tip_speed_max = base.tip_speed_max
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -84,15 +85,17 @@ class ToolChangeExpert:
     # -------------------------------------------------------------- helpers
     @staticmethod
     def _parse(s):
-        pos = np.array([s[8] * 1e-3, s[9] * 1e-3, s[10] * 1e-3, s[0], s[1], s[2] * 1e-3, s[3]])
-        vel = np.array([s[11], s[12], s[13], s[4], s[5], s[6], s[7]])  # mm/s and rad/s (d3 mm/s)
-        held = int(np.argmax(s[14:17])) if max(s[14:17]) > 0.5 else -1
-        req = int(np.argmax(s[17:20]))
-        inserted = s[23] > 0.5
+        j, jv = s[tc.S_JOINTS], s[tc.S_JOINT_VEL]
+        pos = np.concatenate([s[tc.S_STAGE] * 1e-3, [j[0], j[1], j[2] * 1e-3, j[3]]])
+        vel = np.concatenate([s[tc.S_STAGE_VEL], jv])  # mm/s and rad/s (d3 mm/s)
+        holds = s[tc.S_EE_HOLDS]
+        held = int(np.argmax(holds)) if max(holds) > 0.5 else -1
+        req = int(np.argmax(s[tc.S_REQUESTED]))
+        inserted = s[tc.I_INSERTED] > 0.5
         return pos, vel, held, req, inserted
 
     def _goal_joints(self, s) -> np.ndarray:
-        goal_w = np.array(s[27:30], dtype=float) * 1e-3 + self.eye_center - self.rcm_world
+        goal_w = np.array(s[tc.S_GOAL], dtype=float) * 1e-3 + self.eye_center - self.rcm_world
         return np.array(kin.inverse_kinematics(goal_w))
 
     def _settled(self, pos, vel, target) -> bool:
@@ -187,11 +190,9 @@ class ToolChangeExpert:
         if self.action_mode == "joint":
             a[3:7] = v[3:7] / self.vmax[3:7]
         else:
-            jac = kin.jacobian(np.array([s[0], s[1], s[2] * 1e-3]))
-            v_world = jac @ v[3:6]
-            rv = s[36:39]
-            from vitreo.envs.common import rotate_by_rotvec
-
+            j = s[tc.S_JOINTS]
+            v_world = kin.jacobian(np.array([j[0], j[1], j[2] * 1e-3])) @ v[3:6]
+            rv = s[tc.S_EYE_ROT]
             a[3:6] = np.array(rotate_by_rotvec(rv, v_world, inverse=True)) / self.tip_speed_max
             a[6] = v[6] / self.vmax[6]
         a[7] = clamp

@@ -26,20 +26,20 @@ the robot stops rather than breaking the RCM.
 Algorithmic singularities (section III): ``J_ext`` loses rank where the task rows become dependent on
 the RCM rows — for this task when the axis is perpendicular to ``x_B`` (never inside the travel, as the
 paper states for its choice of ``phi, psi``); task-priority's ``J_tip N`` where the tip reaches the RCM.
-The smallest singular value of the unit-scaled matrix is watched: below ``SINGULAR_TOL`` the controller
-raises :class:`~vitreo.envs.tum_kinematics.AlgorithmicSingularityError` (``on_singularity="raise"``) or
+The smallest singular value of the unit-scaled matrix is watched: below ``control.SINGULAR_TOL`` the controller
+raises :class:`~vitreo.robots.tum.kinematics.AlgorithmicSingularityError` (``on_singularity="raise"``) or
 stops the robot, a zero command, and records it in ``last_singular`` (``"stop"``, the default).
 """
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
-from vitreo.envs import tum_kinematics as kin
-from vitreo.envs.common import rotvec_to_mat
-from vitreo.envs.retinal_reach_tum import TIP_SPEED_MAX_MM_S
+from vitreo.envs.retinal_reach import TUM_S_ACTUATORS, TUM_S_EYE_ROT, TUM_S_TIP_TO_GOAL
+from vitreo.robots.tum import control as ctl
+from vitreo.robots.tum import kinematics as kin
+from vitreo.spatial import rotvec_to_matrix
 
 APPROACH_FRACTION = 0.2  # fraction of the remaining distance per control step (as for iORBIS, chosen)
 MAX_STEP_M = 0.1e-3  # largest tip waypoint step per control step (5 mm/s at 50 Hz, chosen)
@@ -48,10 +48,6 @@ MAX_STEP_M = 0.1e-3  # largest tip waypoint step per control step (5 mm/s at 50 
 K_T_PER_S = 50.0
 K_RCM_PER_S = 25.0
 TRAVEL_MARGIN_M = 0.2e-3  # stop 0.2 mm before a travel end (chosen: 2 control steps at full speed)
-# Smallest/largest singular value of the unit-scaled J_ext (or J_tip N) below which we call it singular
-# (chosen): J_ext's ratio is 0.083 with the axis along -x_B, 0.027 at the travel's largest tilt (57°) and
-# falls to 0.005 about 7° before the axis is perpendicular to x_B, where it reaches 0.
-SINGULAR_TOL = 5e-3
 METHODS = ("extended", "task_priority")
 
 
@@ -77,7 +73,7 @@ class TUMReachExpert:
         pl = base.placement
         self.r_wb, self.base_pos, self.r_rest = pl.r_wb.copy(), pl.base_pos_w.copy(), pl.r_eye_w.copy()
         self.trocar_eye = base.eye.trocar_positions()[0].copy()
-        self.tip_speed_max = TIP_SPEED_MAX_MM_S * 1e-3
+        self.tip_speed_max = base.tip_speed_max
         self.last_singular = False
 
     def reset(self, seed: int | None = None) -> None:
@@ -87,68 +83,36 @@ class TUMReachExpert:
     # ------------------------------------------------------------------ the two control laws
     def command(self, q: np.ndarray, trocar_b: np.ndarray, waypoint_b: np.ndarray) -> np.ndarray:
         """Actuator velocities [m/s] that move the tip towards ``waypoint_b`` with the RCM at ``trocar_b``
-        (base frame), before speed and travel scaling. Raises ``AlgorithmicSingularityError``."""
+        (base frame), before speed and travel scaling (``vitreo.robots.tum.control``). Raises
+        ``AlgorithmicSingularityError``."""
         g = self.geom
-        lam = float(kin.lambda_of_point(q, trocar_b, g))
-        e_rcm = trocar_b - kin.rcm_point(q, lam, g)
-        lever = float(np.linalg.norm(kin.tip(q, g) - kin.p5(q, g)))
-        col_scale = np.array([1, 1, 1, 1, 1, lever])  # lambda_dot * |p_tool - p5| is a velocity
+        lam, p_rcm = ctl.rcm_state(q, trocar_b, g)
+        rcm_rates = self.k_rcm * (trocar_b - p_rcm)
         if self.method == "extended":
-            u_d = waypoint_b - trocar_b
-            phi_d, psi_d = kin.angles_from_axis(u_d)
-            e_t = np.array([waypoint_b[0], phi_d, psi_d]) - kin.task(q, g)
-            jext = kin.extended_jacobian(q, lam, g)
-            rho = float(np.linalg.norm(waypoint_b - trocar_b))
-            row_scale = np.array([1.0, rho, rho, 1.0, 1.0, 1.0])  # angles times the lever to the tip: metres
-            js = row_scale[:, None] * jext / col_scale[None, :]
-            self._check(js, "the extended Jacobian J_ext (eq. 9)")
-            rhs = np.concatenate([self.k_t * e_t, self.k_rcm * e_rcm])
-            return np.linalg.solve(jext, rhs)[:5]
-        jr = kin.rcm_jacobian(q, lam, g)
-        jtip = np.concatenate([kin.jacobian_tip(q, g), np.zeros((3, 1))], axis=1)
-        jr_pinv = np.linalg.pinv(jr)
-        z1 = jr_pinv @ (self.k_rcm * e_rcm)
-        n = np.eye(6) - jr_pinv @ jr
-        jn = jtip @ n
-        self._check(jn / col_scale[None, :], "the task-priority matrix J_tip N")
-        z = z1 + np.linalg.pinv(jn, rcond=1e-10) @ (self.k_t * (waypoint_b - kin.tip(q, g)) - jtip @ z1)
-        return z[:5]
-
-    def _check(self, m: np.ndarray, what: str) -> None:
-        s = np.linalg.svd(m, compute_uv=False)
-        if s[-1] < SINGULAR_TOL * max(s[0], 1e-12):
-            raise kin.AlgorithmicSingularityError(
-                f"algorithmic singularity: {what} is nearly rank deficient (singular values "
-                f"{np.array2string(s, precision=3)}; smallest/largest {s[-1] / s[0]:.2e} < {SINGULAR_TOL:g})")
+            task_rates, rho = ctl.waypoint_task_rates(q, trocar_b, waypoint_b, self.k_t, g)
+            return ctl.extended_rates(q, lam, task_rates, rcm_rates, rho, g)
+        return ctl.task_priority_rates(q, lam, rcm_rates, waypoint_b, self.k_t, g)
 
     def limit(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Scale ``qd`` uniformly to the piezo speed and so that no actuator passes its travel (less margin)."""
-        scale = 1.0
-        for i in range(5):
-            v = float(qd[i])
-            if abs(v) > self.vmax[i]:
-                scale = min(scale, self.vmax[i] / abs(v))
-            room = (kin.TRAVEL_M - TRAVEL_MARGIN_M) - math.copysign(float(q[i]), v)  # travel left ahead
-            if v != 0.0 and abs(v) * self.control_dt > room:
-                scale = min(scale, max(room, 0.0) / (abs(v) * self.control_dt))
-        return qd * scale
+        return ctl.travel_limited(q, qd, self.vmax, self.control_dt, TRAVEL_MARGIN_M)
 
     # ------------------------------------------------------------------ policy interface
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
         s = np.asarray(s, dtype=float)
-        q = s[0:5] * 1e-3
-        r_eye = self.r_rest @ rotvec_to_mat(s[22:25])  # world orientation of the eye now
+        q = s[TUM_S_ACTUATORS] * 1e-3
+        r_eye = self.r_rest @ rotvec_to_matrix(s[TUM_S_EYE_ROT])  # world orientation of the eye now
         to_b = self.r_wb.T @ r_eye  # eye frame -> base axes
         trocar_b = self.r_wb.T @ (r_eye @ self.trocar_eye - self.base_pos)
-        d_b = to_b @ (s[16:19] * 1e-3)  # goal - tip
+        d_b = to_b @ (s[TUM_S_TIP_TO_GOAL] * 1e-3)  # goal - tip
         tip_b = kin.tip(q, self.geom)
         dist = float(np.linalg.norm(d_b))
         f = min(APPROACH_FRACTION, MAX_STEP_M / dist) if dist > 0 else 0.0
         waypoint = tip_b + f * d_b
         self.last_singular = False
         if self.action_mode == "tip":
-            v_eye = (f * (s[16:19] * 1e-3)) / self.control_dt
+            v_eye = (f * (s[TUM_S_TIP_TO_GOAL] * 1e-3)) / self.control_dt
             a = v_eye / self.tip_speed_max
             n = float(np.max(np.abs(a)))
             return (a / n if n > 1.0 else a).astype(np.float32)

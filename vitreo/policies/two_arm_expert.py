@@ -9,12 +9,12 @@ joints), the eye's rotation and the task's goals, and decides
 - the desired eye angular velocity: towards the goal orientation at 3/s of the remaining rotation,
   capped at 8 deg/s (eye task), or back to rest (reach task: the arms steady the eye);
 
-and turns them into joint speeds of both arms with eq. (32) (``two_arm_tasks.compose_rates``): the
+and turns them into joint speeds of both arms with eq. (32) (``control.compose_rates``): the
 relative tip twists and the eye's angular velocity on the right-hand side, the incision constraints
 (eqs. 30-31) keeping each cannula at its incision — plus the offset whose scleral force holds the eye's
-rotation against the orbit. In the ``joint`` action mode it outputs those joint speeds; in the ``task``
-and ``tip`` modes it outputs the desired tip / eye velocities and the environment resolves the same
-equations. A policy with ``reset(seed)`` and ``act(observation)``, like any learned one.
+rotation against the orbit (``vitreo.robots.two_arm.control``, the same law the environment's ``task``
+and ``tip`` modes resolve). In the ``joint`` action mode it outputs those joint speeds; in the ``task``
+and ``tip`` modes it outputs the desired tip / eye velocities and the environment resolves them. A policy with ``reset(seed)`` and ``act(observation)``, like any learned one.
 """
 
 from __future__ import annotations
@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitreo.envs import two_arm_kinematics as kin
-from vitreo.envs import two_arm_tasks as tt
+from vitreo.envs import two_arm as ta
+from vitreo.envs.eye_rotation import EyeRotationTwoArmEnv
+from vitreo.robots.two_arm import control as ctl
+from vitreo.robots.two_arm import kinematics as kin
 
 APPROACH_GAIN = 10.0  # 1/s: tip speed per metre of remaining distance (chosen: 100 ms time constant)
 EYE_GAIN = 3.0  # 1/s: eye angular speed per radian of remaining rotation (chosen: settles in ~1.5 s)
@@ -36,9 +38,11 @@ class TwoArmExpert:
 
     def __init__(self, env) -> None:
         base = env.unwrapped
-        if not isinstance(base, tt._TwoArmEnv):
+        if not isinstance(base, ta.TwoArmEnv):
             raise ValueError(f"the two-arm expert drives the two-arm environments, not {type(base).__name__}")
-        self.task = "eye" if isinstance(base, tt.EyeRotationTwoArmEnv) else "reach"
+        self.task = "eye" if isinstance(base, EyeRotationTwoArmEnv) else "reach"
+        self.tip_speed_max = base.tip_speed_max
+        self.eye_speed_max = getattr(base, "eye_speed_max", None)
         self.action_mode = base.action_mode
         self.setup = base.setup
         self.eye = base.eye
@@ -50,39 +54,39 @@ class TwoArmExpert:
     def _poses(self, s: np.ndarray):
         poses = []
         for i in range(2):
-            p = s[16 + 6 * i:19 + 6 * i] * 1e-3
-            r = kin.rotvec_to_matrix(s[19 + 6 * i:22 + 6 * i]) @ self.home_rot[i]
-            poses.append((p, r, s[12 + 2 * i:14 + 2 * i].copy()))
+            plat = s[ta.I_PLAT][6 * i:6 * i + 6]
+            r = kin.rotvec_to_matrix(plat[3:]) @ self.home_rot[i]
+            poses.append((plat[:3] * 1e-3, r, s[ta.I_QS][2 * i:2 * i + 2].copy()))
         return poses
 
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
         s = np.asarray(s, dtype=float)
-        eye_rot = kin.rotvec_to_matrix(s[tt.I_EYEROT])
-        hold2 = eye_rot @ (tt.HOLD_GAIN * s[tt.I_TIP2_GOAL] * 1e-3)
+        eye_rot = kin.rotvec_to_matrix(s[ta.I_EYEROT])
+        hold2 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP2_GOAL] * 1e-3)
         if self.task == "reach":
-            err = s[tt.I_TIP_GOAL] * 1e-3  # goal - tip, eye frame
+            err = s[ta.I_TIP_GOAL] * 1e-3  # goal - tip, eye frame
             dist = float(np.linalg.norm(err))
-            vmax = tt.TIP_SPEED_MAX_MM_S * 1e-3
+            vmax = self.tip_speed_max
             v_eye = err * min(APPROACH_GAIN, vmax / dist) if dist > 0 else np.zeros(3)
             if self.action_mode == "task":
                 return np.append(v_eye / vmax, 0.0).astype(np.float32)
             if self.action_mode == "tip":
                 return (v_eye / vmax).astype(np.float32)
-            v1, w_e = eye_rot @ v_eye, -tt.STEADY_GAIN * s[tt.I_EYEROT]
+            v1, w_e = eye_rot @ v_eye, -ctl.STEADY_GAIN * s[ta.I_EYEROT]
         else:
-            err_rot = kin.matrix_to_rotvec(kin.rotvec_to_matrix(s[tt.I_EYEGOAL]) @ eye_rot.T)  # world frame
+            err_rot = kin.matrix_to_rotvec(kin.rotvec_to_matrix(s[ta.I_EYEGOAL]) @ eye_rot.T)  # world frame
             ang = float(np.linalg.norm(err_rot))
-            wmax = tt.EYE_SPEED_MAX_RAD_S
+            wmax = self.eye_speed_max
             w_e = err_rot * min(EYE_GAIN, wmax / ang) if ang > 0 else np.zeros(3)
             if self.action_mode == "task":
                 return np.append(w_e / wmax, 0.0).astype(np.float32)
-            hold1 = eye_rot @ (tt.HOLD_GAIN * s[tt.I_TIP_GOAL] * 1e-3)
+            hold1 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP_GOAL] * 1e-3)
             if self.action_mode == "tip":  # the tip mode cannot turn the eye: hold the tool
-                return np.clip(eye_rot.T @ hold1 / (tt.TIP_SPEED_MAX_MM_S * 1e-3), -1, 1).astype(np.float32)
+                return np.clip(eye_rot.T @ hold1 / (self.tip_speed_max), -1, 1).astype(np.float32)
             v1 = hold1
         poses = self._poses(s)
-        qd = tt.compose_rates(self.setup, self.eye, poses, eye_rot, (v1, hold2), w_e, self.task == "reach",
-                              tip_row_weight=tt.W_ROW_TIP if self.task == "reach" else tt.W_ROW_TIP_EYE_TASK)
-        a = tt.rates_to_joint_action(qd) / tt.JOINT_SPEED_MAX
+        qd = ctl.compose_rates(self.setup, self.eye, poses, eye_rot, (v1, hold2), w_e, self.task == "reach",
+                              tip_row_weight=ctl.W_ROW_TIP if self.task == "reach" else ctl.W_ROW_TIP_EYE_TASK)
+        a = ctl.rates_to_joint_action(qd) / ctl.JOINT_SPEED_MAX
         return np.clip(a, -1.0, 1.0).astype(np.float32)

@@ -3,12 +3,13 @@ filter that projects commands before they reach the robot."""
 
 from __future__ import annotations
 
-import math
-
 import gymnasium as gym
 import numpy as np
 
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.envs import DEFAULT_ENV_ID
+from vitreo.envs.base import check_action
+from vitreo.policies.experts import make_expert
+from vitreo.robots.iorbis import control as iorbis_control
 
 RESIDUAL_SCALE = 0.3  # the learned residual spans ±30 % of full speed around the expert (chosen)
 # Safety margins (chosen): keep the predicted tip 0.3 mm inside the retina (the goal is 0.5 mm above it)
@@ -18,15 +19,25 @@ MIN_DEPTH_M = 1.0e-3
 MAX_RCM_ERROR_M = 0.1e-3
 
 
+def _iorbis_one_step_safe(b, q: np.ndarray, a: np.ndarray) -> bool:
+    """The iORBIS reach env ``b`` after the joint command ``a`` from servo set-points ``q``."""
+    qn = q.copy()
+    qn[:4] += a * b.vmax * b.control_dt
+    return iorbis_control.one_step_safe(qn, b.rcm_world, b.eye_center, b._eye_rot,
+                                        b.data.site_xpos[b._trocar_site] - b.eye_center, b.eye.retina_radius_m,
+                                        RETINA_MARGIN_M, MIN_DEPTH_M, MAX_RCM_ERROR_M)
+
+
+# robot -> one-step safety prediction of a joint command (the robots that have one)
+SAFETY_PREDICTORS = {"iorbis": _iorbis_one_step_safe}
+
+
 class ResidualWrapper(gym.Wrapper):
     """The agent's action is added to the analytic expert's: ``a_robot = clip(a_expert + 0.3 * a)``."""
 
     def __init__(self, env: gym.Env, scale: float = RESIDUAL_SCALE) -> None:
         super().__init__(env)
-        from vitreo.policies import make_expert
-
-        self.expert = make_expert(env.unwrapped.spec.id if env.unwrapped.spec else "vitreo/RetinalReach-iORBIS-v0",
-                                  env)
+        self.expert = make_expert(env.unwrapped.spec.id if env.unwrapped.spec else DEFAULT_ENV_ID, env)
         self.scale = scale
         self._obs = None
 
@@ -37,8 +48,6 @@ class ResidualWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        from vitreo.envs.common import check_action
-
         a = check_action(action, self.action_space.shape)
         total = np.clip(self.expert.act(self._obs) + self.scale * a, -1.0, 1.0).astype(np.float32)
         obs, r, term, trunc, info = self.env.step(total)
@@ -51,8 +60,9 @@ class SafetyFilterWrapper(gym.Wrapper):
     """Project each command so that, one control step ahead, the tool keeps the RCM at the trocar, stays
     inside the eye and clear of the retina.
 
-    The prediction uses the robot's nominal kinematics: the servo set-points move by ``a * vmax * dt``; the tip and
-    the tool axis follow from eqs. (2)-(4) of Chen et al. 2021. If the command would violate a limit, it
+    The prediction is the robot's (``vitreo.robots.<robot>.control``; the iORBIS's is
+    :func:`~vitreo.robots.iorbis.control.one_step_safe`): the servo set-points move by ``a * vmax * dt``,
+    the tip and the tool axis follow from the nominal kinematics. If the command would violate a limit, it
     is scaled down to the largest safe fraction (bisection on ``[0, 1]``; zero velocity is safe from a safe
     state). ``info`` reports ``safety_intervened`` and ``safety_correction`` (|a - a_safe|) every step;
     :meth:`stats` sums them up.
@@ -61,6 +71,9 @@ class SafetyFilterWrapper(gym.Wrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         base = env.unwrapped
+        if base.robot not in SAFETY_PREDICTORS:
+            raise ValueError(f"no safety filter for the {base.robot!r} robot yet (it has one for: "
+                             f"{', '.join(SAFETY_PREDICTORS)})")
         if base.action_mode != "joint":
             raise ValueError("the safety filter works on joint-velocity actions (action_mode='joint')")
         self.base = base
@@ -69,21 +82,7 @@ class SafetyFilterWrapper(gym.Wrapper):
         self.correction_sum = 0.0
 
     def _safe(self, q: np.ndarray, a: np.ndarray) -> bool:
-        b = self.base
-        qn = q.copy()
-        qn[:4] += a * b.vmax * b.control_dt
-        tip = kin.tip_position(qn, kin.NO_ERRORS) + b.rcm_world - b.eye_center
-        tip_eye = tip @ b._eye_rot  # into the eye frame (eye rotation held over one step)
-        if math.sqrt(float(tip_eye @ tip_eye)) > b.eye.retina_radius_m - RETINA_MARGIN_M:
-            return False
-        trocar = b.data.site_xpos[b._trocar_site] - b.eye_center
-        u = kin.tool_axis(qn)
-        w = trocar - tip
-        depth = -float(w @ u)  # distance from the trocar down the shaft to the tip
-        if depth < MIN_DEPTH_M:
-            return False
-        perp = w + depth * u
-        return math.sqrt(float(perp @ perp)) <= MAX_RCM_ERROR_M
+        return SAFETY_PREDICTORS[self.base.robot](self.base, q, a)
 
     def filter(self, a: np.ndarray) -> np.ndarray:
         # predict from the servo set-points (the integrated commands), which the joints follow with a lag:
@@ -101,8 +100,6 @@ class SafetyFilterWrapper(gym.Wrapper):
         return lo * a
 
     def step(self, action):
-        from vitreo.envs.common import check_action
-
         a = check_action(action, self.action_space.shape)
         safe = self.filter(a)
         delta = float(np.linalg.norm(a - safe))
@@ -119,3 +116,13 @@ class SafetyFilterWrapper(gym.Wrapper):
         return {"steps": self.steps, "interventions": self.interventions,
                 "intervention_rate": self.interventions / max(self.steps, 1),
                 "mean_correction": self.correction_sum / max(self.interventions, 1)}
+
+
+def wrap_for_training(env: gym.Env, residual: bool = False, safety_filter: bool = False) -> gym.Env:
+    """The wrappers of ``vitreo train ppo|sac --residual / --safety-filter``, in the order training and
+    evaluation both use: the filter next to the robot, the residual on top."""
+    if safety_filter:
+        env = SafetyFilterWrapper(env)
+    if residual:
+        env = ResidualWrapper(env)
+    return env

@@ -14,13 +14,7 @@ import numpy as np
 import torch
 
 from vitreo import fileio
-
-LAST = "last"  # text file in checkpoints/ naming the newest complete checkpoint folder
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, incomplete or unreadable."""
-
+from vitreo.runs import LAST, CheckpointError, latest_checkpoint  # noqa: F401  (the run-folder layout)
 
 def prepare_run_dir(out: str | Path, resume: bool, config) -> Path:
     """Create ``out`` for a new run (refusing to overwrite one) or check it for ``--resume``."""
@@ -72,24 +66,6 @@ def save_checkpoint(run_dir: Path, step: int, write) -> Path:
     os.rename(tmp, final)
     fileio.atomic_write(ck / LAST, name)
     return final
-
-
-def latest_checkpoint(run_dir: str | Path, required: tuple[str, ...] = ()) -> Path:
-    """The newest complete checkpoint folder of a run, or a clear :class:`CheckpointError`."""
-    run_dir = Path(run_dir)
-    ck = run_dir / "checkpoints"
-    last = ck / LAST
-    if not run_dir.exists():
-        raise CheckpointError(f"{run_dir} does not exist")
-    if not last.is_file():
-        raise CheckpointError(f"{run_dir} has no checkpoint (checkpoints/{LAST} is missing)")
-    folder = ck / last.read_text().strip()
-    if not folder.is_dir():
-        raise CheckpointError(f"checkpoints/{LAST} names {folder.name}, which does not exist")
-    for f in required:
-        if not (folder / f).is_file():
-            raise CheckpointError(f"checkpoint {folder} is incomplete: {f} is missing")
-    return folder
 
 
 class CsvLog:

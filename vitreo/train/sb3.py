@@ -8,17 +8,17 @@ the run reports how often and how much it intervened.
 
 from __future__ import annotations
 
-import pickle
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from tqdm import tqdm
 
 import vitreo.envs as venvs
+from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
+from vitreo.policies.wrappers import wrap_for_training
 from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, prepare_run_dir, rng_state,
                                  save_checkpoint, seed_everything, set_rng_state, write_json)
 
@@ -48,13 +48,8 @@ def make_env_fn(cfg: SB3Config, rank: int):
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        from vitreo.policies.wrappers import ResidualWrapper, SafetyFilterWrapper
-
-        env = venvs.make(cfg.env_id, max_episode_steps=cfg.max_episode_steps)
-        if cfg.safety_filter:
-            env = SafetyFilterWrapper(env)
-        if cfg.residual:
-            env = ResidualWrapper(env)
+        env = wrap_for_training(venvs.make(cfg.env_id, max_episode_steps=cfg.max_episode_steps),
+                                residual=cfg.residual, safety_filter=cfg.safety_filter)
         env = Monitor(env, info_keywords=("is_success",))
         env.reset(seed=cfg.seed + rank)
         return env
@@ -185,51 +180,3 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
             "mean_correction": counters["correction_sum"] / max(counters["interventions"], 1)}
         write_json(out / "safety_filter.json", result["safety_filter"])
     return result
-
-
-class SB3Policy:
-    """A trained SB3 run as a vitreo policy: observation normalization as in training, deterministic."""
-
-    def __init__(self, model, obs_rms, clip_obs: float, epsilon: float, cfg: SB3Config) -> None:
-        self.model, self.obs_rms, self.clip_obs, self.epsilon, self.cfg = model, obs_rms, clip_obs, epsilon, cfg
-        self.name = cfg.algo
-        self._expert = None
-        self._filter = None
-
-    @classmethod
-    def load(cls, run_dir: str | Path, checkpoint: str | Path | None = None) -> "SB3Policy":
-        import json
-
-        from stable_baselines3 import PPO, SAC
-
-        run_dir = Path(run_dir)
-        cfgd = json.loads((run_dir / "config.json").read_text())
-        cfgd.pop("kind", None)
-        cfg = SB3Config(**cfgd)
-        ck = Path(checkpoint) if checkpoint else latest_checkpoint(run_dir, ("model.zip", "vecnormalize.pkl"))
-        try:
-            model = (PPO if cfg.algo == "ppo" else SAC).load(ck / "model.zip", device="cpu")
-            with open(ck / "vecnormalize.pkl", "rb") as f:
-                vn = pickle.load(f)
-        except Exception as exc:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
-        return cls(model, vn.obs_rms, vn.clip_obs, vn.epsilon, cfg)
-
-    def wrap_env(self, env: gym.Env) -> gym.Env:
-        """The wrappers the policy was trained with (residual / safety filter), around an evaluation env."""
-        from vitreo.policies.wrappers import ResidualWrapper, SafetyFilterWrapper
-
-        if self.cfg.safety_filter:
-            env = SafetyFilterWrapper(env)
-        if self.cfg.residual:
-            env = ResidualWrapper(env)
-        return env
-
-    def reset(self, seed: int | None = None) -> None:
-        pass
-
-    def act(self, observation) -> np.ndarray:
-        obs = np.clip((np.asarray(observation) - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
-                      -self.clip_obs, self.clip_obs)
-        a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
-        return np.asarray(a, dtype=np.float32)

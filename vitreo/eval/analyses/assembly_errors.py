@@ -68,7 +68,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.robots.iorbis import kinematics as kin
 from vitreo.eval.analyses import rcm_sensitivity as rs
 
 NAME = "assembly-errors"
@@ -453,7 +453,7 @@ def measure_contour_mujoco(errors: kin.AssemblyErrors, q: np.ndarray, noise_m: f
     noise of ±``noise_m`` (the motion-capture error)."""
     import mujoco
 
-    from vitreo.envs import iorbis_model as im
+    from vitreo.robots.iorbis import model as im
 
     model = im.build_model(im.IorbisConfig(errors=errors, stage_locked=True))
     model.eq_active0[:] = 0  # the tool is out of the eye for the calibration: the trocar pin is released

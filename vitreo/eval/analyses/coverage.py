@@ -1,5 +1,5 @@
 """``vitreo analyze coverage --robot tum``: reachability / visibility / coverage of the TUM robot at the
-eye (Nasseri et al., sections IV-VI), reproduced on our inferred geometry (``vitreo.envs.tum_kinematics``).
+eye (Nasseri et al., sections IV-VI), reproduced on our inferred geometry (``vitreo.robots.tum.kinematics``).
 
 Method (our reading of the paper, every step computed here):
 
@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from vitreo.envs import eye as eyemod
-from vitreo.envs import tum_kinematics as kin
+from vitreo import eye as eyemod
+from vitreo.robots.tum import kinematics as kin
 
 NAME = "coverage"
 STEP_MM = 3.0  # Nasseri et al., section IV: actuators sampled in 3 mm steps (11^5 points)
@@ -347,7 +347,7 @@ def sphere_fit_study(cfg: CoverageConfig, eye: eyemod.EyeParams, centre_b: np.nd
 
 def model_vs_sim(cfg: CoverageConfig, eye: eyemod.EyeParams, centre_b: np.ndarray) -> dict:
     """Step 5: the indicators of eqs. (12)-(15) at the untilted best location (Table III)."""
-    from vitreo.envs.retinal_reach_tum import RetinalReachTUMEnv
+    from vitreo.envs.retinal_reach import RetinalReachTUMEnv
     from vitreo.policies.tum_expert import TUMReachExpert
 
     pts = _retina_grid(eye, cfg.sim_spacing_deg, cfg.sim_max_polar_deg)

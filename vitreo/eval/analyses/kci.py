@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from vitreo.envs import eye as eyemod
-from vitreo.envs import two_arm_kinematics as kin
+from vitreo.robots.two_arm import kinematics as kin
+from vitreo.robots.two_arm.model import wei_eye
 from vitreo.eval.analyses import figure_png, write_outputs
 
 NAME = "kci"
@@ -73,12 +73,6 @@ def config_from_args(args) -> KCIConfig:
                      progress=not args.no_progress)
 
 
-def wei_eye() -> eyemod.EyeParams:
-    """The eye of Wei et al. (radius 11.5 mm) with the two incisions of the standard set-up."""
-    return eyemod.EyeParams(radius_m=eyemod.EYE_RADIUS_WEI_M, trocar_behind_limbus_m=kin.INCISION_BEHIND_LIMBUS_M,
-                            trocar_azimuths_rad=kin.INCISION_AZIMUTHS_RAD)
-
-
 def scan(cfg: KCIConfig) -> dict:
     """KCI maps over the grid: arrays of shape (grid, grid) indexed [i_theta, i_phi]."""
     if cfg.grid < 2:
@@ -89,7 +83,7 @@ def scan(cfg: KCIConfig) -> dict:
         raise ValueError("bend_deg must lie in (0, 180)")
     if cfg.l_p_mm <= 0 or cfg.l_s_mm <= 0:
         raise ValueError("the characteristic lengths must be positive")
-    eye = wei_eye()
+    eye = wei_eye()  # the geometry only: the KCI does not depend on the incision stiffness
     setup = kin.two_arm_setup(eye.trocar_positions(), eye.retina_radius_m)
     geom, m = setup.arms[cfg.arm], setup.incisions[cfg.arm]
     th0, ph0 = kin.SCAN_CENTER_RAD

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.robots.iorbis import kinematics as kin
 
 NAME = "rcm-sensitivity"
 

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from vitreo.envs import eye as eyemod
-from vitreo.envs import two_arm_kinematics as kin
+from vitreo import eye as eyemod
+from vitreo.robots.two_arm import kinematics as kin
 
 RNG = np.random.default_rng(7)
 EYE = eyemod.EyeParams(radius_m=eyemod.EYE_RADIUS_WEI_M, trocar_behind_limbus_m=kin.INCISION_BEHIND_LIMBUS_M,

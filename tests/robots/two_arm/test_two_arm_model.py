@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from vitreo.envs import two_arm_kinematics as kin
-from vitreo.envs import two_arm_model as tm
+from vitreo.robots.two_arm import kinematics as kin
+from vitreo.robots.two_arm import model as tm
 
 CFG = tm.TwoArmConfig()
 MODEL = tm.build_model(CFG)

@@ -1,6 +1,6 @@
 """MuJoCo model of the iORBIS with its automatic instrument changer (Chen et al. 2021, sections 3.2-3.3).
 
-Built on :func:`vitreo.envs.iorbis_model.build_spec` (the eye, the 3-axis stage, the RCM mechanism and the
+Built on :func:`vitreo.robots.iorbis.model.build_spec` (the eye, the 3-axis stage, the RCM mechanism and the
 trocar coupling), to which this module adds:
 
 - three **instruments**, each a free body carrying its adapter: shaft, handle, the V-edged coupler and
@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from vitreo.envs import iorbis_kinematics as kin
-from vitreo.envs import iorbis_model as im
+from vitreo.robots.iorbis import kinematics as kin
+from vitreo.robots.iorbis import model as im
 
 N_INSTRUMENTS = 3  # three holders on the shelf (Chen et al. 2021, section 4.4 / Fig. 18)
 ADAPTER_TIP_TO_COUPLER_M = 0.100  # tip-to-coupler distance of the adapter (Chen et al., section 3.2)

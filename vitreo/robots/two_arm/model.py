@@ -18,7 +18,7 @@ What is modelled how (our calls, see ``two_arm_kinematics`` for the paper's numb
   ``2 r sin(beta)``, with ``beta = q_s2 / (2 N)``; a last hinge of ``beta`` turns the tip frame to the arc's
   tangent. ``arm{i}_bend`` (= ``beta`` of the first segment) is the actuated joint; every other tube joint
   follows it through a joint equality (polynomial; the chord's cubic Taylor series, error < 1 nm).
-- **Eye.** ``vitreo.envs.eye.add_eye`` with the Wei eye (radius 11.5 mm) and two trocars 4 mm behind the
+- **Eye.** ``vitreo.eye.add_eye`` with the Wei eye (radius 11.5 mm) and two trocars 4 mm behind the
   limbus at the superotemporal / superonasal ports; each cannula is coupled to its trocar by
   ``eye.add_trocar_coupling`` on the body ``arm{i}_tool`` (origin at the cannula end ``N``, ``z`` along the
   cannula), so the eye turns physically when the cannulas push it through the incisions.
@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from vitreo.envs import eye as eyemod
-from vitreo.envs import two_arm_kinematics as kin
+from vitreo import eye as eyemod
+from vitreo.robots.two_arm import kinematics as kin
 
 N_TUBE_LINKS = 8  # segments of the bent tube (chosen: chord sag at a 90 deg bend = r(1-cos(pi/32)) = 2.4 um)
 PLATFORM_JOINTS = ("px", "py", "pz", "rx", "ry", "rz")

@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from vitreo.envs import tum_kinematics as kin
-from vitreo.envs import tum_model as tm
+from vitreo.robots.tum import kinematics as kin
+from vitreo.robots.tum import model as tm
 
 RNG = np.random.default_rng(2024)
 

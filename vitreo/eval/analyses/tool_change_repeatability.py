@@ -12,7 +12,7 @@ standard deviations of the tool-tip position over the repeated changes — σ(p_
 
 Also: success rate, time per change and the largest RCM error while the tool is inside the eye.
 
-    uv run python -m vitreo.eval.tool_change_repeatability --episodes 100 --out outputs/tc_repeatability
+    uv run python -m vitreo.eval.analyses.tool_change_repeatability --episodes 100 --out outputs/tc_repeatability
 
 writes ``repeatability.json`` (every number), ``repeatability.md`` (the tables) and ``repeatability.png``
 (the seat offsets per holder), and ``config.json``.

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from vitreo.envs import iorbis_kinematics as kin
-from vitreo.envs import iorbis_model as im
+from vitreo.robots.iorbis import kinematics as kin
+from vitreo.robots.iorbis import model as im
 
 ERRORS = [kin.NO_ERRORS, kin.AssemblyErrors(phi=math.radians(1.5), delta=2e-3, epsilon=-1e-3)]
 

@@ -15,7 +15,7 @@ The joint armatures are chosen so that the coupled actuators see a diagonal iner
 the hinge armature is the slide's times ``(b/2)^2``; the robot's bodies are light and gravity-
 compensated (piezo stages hold their load).
 
-The eye is the TUM eye of ``vitreo.envs.eye`` (Ø 24.2 mm, trocar 3.5 mm behind the limbus, pupil of the
+The eye is the TUM eye of ``vitreo.eye`` (Ø 24.2 mm, trocar 3.5 mm behind the limbus, pupil of the
 cornea's radius; Nasseri et al., section II-B) at the world origin, optionally rotated at rest by the
 paper's eye rotations; the tool is coupled to the trocar by ``eye.add_trocar_coupling``, so a tool that
 leaves the RCM drags the sclera (real scleral force) and rotates the eye.
@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from vitreo.envs import eye as eyemod
-from vitreo.envs import tum_kinematics as kin
+from vitreo import eye as eyemod
+from vitreo.robots.tum import kinematics as kin
 
 TUM_EYE = eyemod.EyeParams()  # the eye.py defaults are the TUM eye (Ø 24.2 mm, 3.5 mm, cornea radius)
 
@@ -131,6 +131,13 @@ def joints_from_actuators(q: np.ndarray, g: kin.TumGeometry = kin.GEOM) -> np.nd
     q = np.asarray(q, dtype=float)
     a, b = kin.angles(q, g)
     return np.stack([0.5 * (q[..., 0] + q[..., 1]), a, 0.5 * (q[..., 2] + q[..., 3]), b, q[..., 4]], axis=-1)
+
+
+def actuators_from_joints_matrix(g: kin.TumGeometry = kin.GEOM) -> np.ndarray:
+    """The linear map from the equivalent joints ``(y_A, alpha, z_B, beta, q5)`` to the actuators
+    ``q1..q5`` (the tendons of the model; exact: each actuator is a slide plus a tilt times its lever)."""
+    return np.array([[1, g.b_a / 2, 0, 0, 0], [1, -g.b_a / 2, 0, 0, 0], [0, 0, 1, g.b_b / 2, 0],
+                     [0, 0, 1, -g.b_b / 2, 0], [0, 0, 0, 0, 1.0]])
 
 
 def _mat_quat(r: np.ndarray) -> list[float]:

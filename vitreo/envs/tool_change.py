@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
+from dataclasses import dataclass
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 
-from vitreo.envs import common
-from vitreo.envs import eye as eyemod
-from vitreo.envs import iorbis_kinematics as kin
-from vitreo.envs import iorbis_model as im
-from vitreo.envs import iorbis_toolchange_model as tcm
+from vitreo import eye as eyemod
+from vitreo.envs import base as common
+from vitreo.robots.iorbis import control as ctl
+from vitreo.robots.iorbis import kinematics as kin
+from vitreo.robots.iorbis import model as im
+from vitreo.robots.iorbis import toolchange_model as tcm
+from vitreo.robots.limits import scale_to_limits
 
-CONTROL_HZ = 50  # policy rate over the 1 kHz physics (20 substeps), as the reaching task
 MAX_EPISODE_STEPS = 750  # 15 s of simulated time: 1.5 x the < 10 s the paper's changer needs (section 4.4)
 # Success: the requested instrument back at the start tip position, at rest. Same bounds as the reaching
 # task (0.05 mm, 0.2 mm/s): the surgical task resumes where it was interrupted.
@@ -43,23 +43,21 @@ STAGE_MOVE_TOLERANCE_M = 0.05e-3
 # The tip enters the eye through the incision when it crosses the scleral surface within this distance
 # of the trocar centre (chosen: the bore of a 23G cannula for a 0.6 mm shaft); elsewhere it punctures.
 TROCAR_ENTRY_RADIUS_M = 0.3e-3
-# the depth within which the retina check does not apply (see common.INCISION_CHANNEL_MM)
-INCISION_CHANNEL_M = common.INCISION_CHANNEL_MM * 1e-3
 
-# Reward weights (chosen). Progress is potential-based: +5 when the current instrument is back on the
-# shelf, +5 when the requested one is on the end effector, and up to +5 more as its tip nears the goal
-# (5 exp(-d / 20 mm)); no sequence of transfers can farm it. The time term makes a faster change pay;
-# RCM error and scleral force cost as in the reaching task; faults cost more than any progress.
-W_STAGE = 5.0
-GOAL_SCALE_MM = 20.0
-W_TIME = 0.01
-W_RCM = 1.0
-W_FORCE = 0.005
-W_ACTION = 0.01
-SUCCESS_BONUS = 10.0
-FAULT_PENALTY = 20.0
 
-# Faults of this task besides the others of ``vitreo.envs.common``.
+@dataclass(frozen=True)
+class ToolChangeRewardWeights(common.RewardWeights):
+    """Reward weights of the tool change (chosen). Progress is potential-based: +``stage`` when the current
+    instrument is back on the shelf, +``stage`` when the requested one is on the end effector, and up to
+    +``stage`` more as its tip nears the goal (``stage`` exp(-d / ``goal_scale_mm``)); no sequence of
+    transfers can farm it. The time term makes a faster change pay; RCM error and scleral force cost as
+    in the reaching task; faults cost more than any progress. (``progress`` and ``tip`` are unused.)"""
+
+    stage: float = 5.0
+    goal_scale_mm: float = 20.0
+    time: float = 0.01  # per step
+
+# Faults of this task besides the others of ``vitreo.envs.base``.
 FAULT_STAGE_MOVED = common.FAULT_STAGE_MOVED
 FAULT_DROPPED = common.FAULT_DROPPED
 FAULT_PUNCTURE = common.FAULT_PUNCTURE
@@ -80,6 +78,10 @@ STATE_LABELS = (
     "rcm_err_x_mm", "rcm_err_y_mm", "rcm_err_z_mm",
     "eye_rotvec_x_rad", "eye_rotvec_y_rad", "eye_rotvec_z_rad",
 )
+# named slices of the state (the last 12 are the protocol's)
+S_JOINTS, S_JOINT_VEL, S_STAGE, S_STAGE_VEL = slice(0, 4), slice(4, 8), slice(8, 11), slice(11, 14)
+S_EE_HOLDS, S_REQUESTED, S_HOLDER_OCCUPIED, I_INSERTED = slice(14, 17), slice(17, 20), slice(20, 23), 23
+S_TIP, S_GOAL, S_TIP_TO_GOAL, S_RCM, S_EYE_ROT = slice(24, 27), slice(27, 30), slice(30, 33), slice(33, 36), slice(36, 39)
 _STAGE_ACTIONS = ("stage_x_vel_norm", "stage_y_vel_norm", "stage_z_vel_norm")
 ACTION_NAMES = {
     "joint": (*_STAGE_ACTIONS, *(f"{j}_vel_norm" for j in kin.JOINT_NAMES), "clamp_cmd"),
@@ -93,7 +95,7 @@ def task_string(instrument: int) -> str:
     return f"change to instrument {instrument}"
 
 
-class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
+class ToolChangeIORBISEnv(common.VitreoEnv):
     """Change the instrument of the iORBIS on its automatic instrument changer, then re-insert it.
 
     **Task** (Chen et al. 2021, sections 3.2-3.3). The iORBIS works through a scleral trocar with one of
@@ -143,7 +145,7 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
     =======  ====================================================  =========
 
     With ``obs_mode="pixels"`` the observation is ``{"state": <the vector>, "pixels": uint8 (H, W, 3)}``,
-    the microscope image. The last 12 entries follow the vitreo env protocol (``vitreo.envs.common``).
+    the microscope image. The last 12 entries follow the vitreo env protocol (``vitreo.envs.base``).
 
     **Rewards** (all in ``info``): ``reward_progress`` (potential-based: +5 for the current instrument
     back on the shelf, +5 for the requested one on the robot, up to +5 as its tip nears the goal),
@@ -179,39 +181,28 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
 
     **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip"), ``render_mode``
     (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (750), ``eye``
-    (:class:`~vitreo.envs.eye.EyeParams`), ``randomize_start`` (True).
+    (:class:`~vitreo.eye.EyeParams`), ``randomize_start`` (True), ``reward_weights``
+    (:class:`ToolChangeRewardWeights` or a dict of the weights to change).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
     STATE_LABELS = STATE_LABELS
     GRID_TARGETS = False  # no retinal target: the goal is the start tip position after the change
     ACTION_NAMES = ACTION_NAMES
+    MAX_EPISODE_STEPS = MAX_EPISODE_STEPS
+    REWARD_WEIGHTS = ToolChangeRewardWeights()
     robot = "iorbis"
+    tip_speed_max = TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 
     def __init__(self, obs_mode: str = "state", action_mode: str = "joint", render_mode: str | None = None,
-                 image_size: int = 128, max_episode_steps: int = MAX_EPISODE_STEPS,
-                 eye: eyemod.EyeParams | None = None, randomize_start: bool = True) -> None:
-        if obs_mode not in ("state", "pixels"):
-            raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
-        if action_mode not in ("joint", "tip"):
-            raise ValueError(f"action_mode must be 'joint' or 'tip', got {action_mode!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if max_episode_steps < 1:
-            raise ValueError("max_episode_steps must be at least 1")
-        self.obs_mode, self.action_mode, self.render_mode = obs_mode, action_mode, render_mode
-        self.image_size, self.max_episode_steps = int(image_size), int(max_episode_steps)
-        self.randomize_start = randomize_start
-        icfg = im.IorbisConfig(offscreen_size=max(256, self.image_size), **({"eye": eye} if eye is not None else {}))
+                 image_size: int = 128, max_episode_steps: int | None = None,
+                 eye: eyemod.EyeParams | None = None, randomize_start: bool = True,
+                 reward_weights: ToolChangeRewardWeights | dict | None = None) -> None:
+        self._init_common(obs_mode, action_mode, render_mode, image_size, max_episode_steps, randomize_start,
+                          reward_weights)
+        icfg = im.IorbisConfig(offscreen_size=self.offscreen_size, **({"eye": eye} if eye is not None else {}))
         self.config = tcm.ToolChangeConfig(iorbis=icfg)
         self.eye = icfg.eye
-        self.model = tcm.build_model(self.config)
-        self.data = mujoco.MjData(self.model)
-        buf = np.empty(mujoco.mj_sizeModel(self.model), dtype=np.uint8)
-        mujoco.mj_saveModel(self.model, None, buf)
-        self._model_hash = hashlib.sha256(buf.tobytes()).hexdigest()[:16]
-        self.control_dt = 1.0 / CONTROL_HZ
-        self.n_substeps = int(round(self.control_dt / self.model.opt.timestep))
+        self._init_model(tcm.build_model(self.config))
 
         m = self.model
         self._jq = [m.joint(n).qposadr[0] for n in kin.JOINT_NAMES]
@@ -220,18 +211,15 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
         self._sv = [m.joint(n).dofadr[0] for n in kin.STAGE_NAMES]
         self._ja = [m.actuator(n).id for n in kin.JOINT_NAMES]
         self._sa = [m.actuator(n).id for n in kin.STAGE_NAMES]
-        self._eye_qpos = m.joint("eye_ball").qposadr[0]
-        self._axial_qpos = m.joint("trocar0_axial").qposadr[0]
-        self._axial_dof = m.joint("trocar0_axial").dofadr[0]
-        lq, lv = m.joint("trocar0_lat_x").qposadr[0], m.joint("trocar0_lat_x").dofadr[0]
-        self._lat_qpos, self._lat_dof = slice(lq, lq + 2), slice(lv, lv + 2)
         self._pin = m.equality("trocar0_pin").id
         self._ee_tip_site = m.site("tool_tip").id
-        self._trocar_site = m.site("trocar0").id
-        self._target_site = m.site("target").id
         self._tool_body = m.body("tool").id
-        self._eye_body = m.body("eye").id
-        self._key_home = m.key("home").id
+        self._probe = common.TrocarProbe(m, self.eye, 0, self._tool_body, self._ee_tip_site, self._eye_body)
+        self._trocar_site = self._probe.trocar_site
+        self._axial_qpos = self._probe.axial_qpos
+        self._axial_dof = m.joint("trocar0_axial").dofadr[0]
+        lq, lv = self._probe.lat_qpos, self._probe.lat_dof
+        self._lat_qpos, self._lat_dof = slice(lq, lq + 2), slice(lv, lv + 2)
         self._ee_seat = m.site("ee_seat").id
         self._holder_seat = [m.site(f"holder{h}_seat").id for h in range(N)]
         self._inst_body = [m.body(f"instrument{k}").id for k in range(N)]
@@ -254,40 +242,19 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
         self.stage_vmax = np.array([kin.STAGE_MAX_SPEED[n] for n in kin.STAGE_NAMES])
         self._gravity = np.asarray(m.opt.gravity, dtype=float)
 
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(8,), dtype=np.float32)
-        state_space = gym.spaces.Box(-np.inf, np.inf, shape=(len(STATE_LABELS),), dtype=np.float32)
-        if obs_mode == "state":
-            self.observation_space = state_space
-        else:
-            self.observation_space = gym.spaces.Dict({
-                "state": state_space,
-                "pixels": gym.spaces.Box(0, 255, shape=(self.image_size, self.image_size, 3), dtype=np.uint8),
-            })
-        self._renderer: common.MicroscopeRenderer | None = None
-        self.goal_eye = np.zeros(3)
-        self.target_eye = np.zeros(3)
         self.start_instrument = 0
         self.requested_instrument = 1
         self.task_string = task_string(1)
         self.holder_of = [EE, 1, 2]  # where each instrument is: EE or a shelf holder
         self.inserted = True
         self._stage_at_insertion = self.stage_home.copy()
-        self._steps = 0
-        self._warn0 = 0
-        self._metrics: dict[str, float] = {}
-        self._eye_rot_flat = np.zeros(9)
-        self._eye_rot = self._eye_rot_flat.reshape(3, 3)
-        self._eye_rotvec = np.zeros(3)
         self._tip_vel = np.zeros(6)
-        self._tip_eye = np.zeros(3)
         self._rcm_vec_eye = np.zeros(3)
         self._pending_fault: str | None = None
         self._phi = 0.0
 
-    # ------------------------------------------------------------------ gymnasium API
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        options = options or {}
+    # ------------------------------------------------------------------ VitreoEnv hooks
+    def _reset_episode(self, options: dict) -> None:
         if "target" in options or "target_angles" in options:
             raise ValueError("ToolChange-iORBIS-v0 has no retinal target to choose: its goal is the start tip "
                              "position (use options 'start_instrument' and 'request'; --targets random)")
@@ -306,7 +273,6 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
         self.task_string = task_string(req)
 
         m, d = self.model, self.data
-        mujoco.mj_resetDataKeyframe(m, d, self._key_home)
         q = np.array([d.qpos[i] for i in self._jq])
         if self.randomize_start:
             q[0] += rng.uniform(-START_ANGLE_NOISE_RAD, START_ANGLE_NOISE_RAD)
@@ -336,55 +302,30 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
         self.goal_eye = tip_w - self.eye_center  # the eye is at rest: eye frame = world axes
         self.target_eye = self.goal_eye.copy()
         m.site_pos[self._target_site] = self.goal_eye / np.linalg.norm(self.goal_eye) * self.eye.retina_radius_m
-        self._steps = 0
         self._pending_fault = None
-        self._warn0 = common.warning_count(d)
-        self._update_metrics()
-        self._phi = self._potential()
-        return self._observation(), self._info({}, None)
+        self._phi = 0.0
 
-    def step(self, action):
-        a = common.check_action(action, self.action_space.shape)
-        d, m = self.data, self.model
+    def _apply_action(self, a: np.ndarray) -> None:
+        d = self.data
         d.ctrl[self._sa] = a[0:3] * self.stage_vmax
         d.ctrl[self._ja] = self._joint_velocity(a)
         self._apply_clamp_command(float(a[7]))
         self._apply_payload()
+
+    def _simulate(self) -> None:
+        """Substep by substep: the trocar pin switches as the tip leaves or enters the incision."""
+        m, d = self.model, self.data
         self._pending_fault = None
         for _ in range(self.n_substeps):
             mujoco.mj_step(m, d)
             self._update_trocar()
             if self._pending_fault is not None:
                 break
-        self._steps += 1
 
-        fault = None
-        warn = common.warning_count(d)
-        if warn != self._warn0:
-            self._warn0 = warn
-            fault = common.FAULT_INSTABILITY if common.state_is_finite(d) else common.FAULT_NON_FINITE
-        elif not common.state_is_finite(d):
-            fault = common.FAULT_NON_FINITE
-        else:
-            mujoco.mj_kinematics(m, d)  # positions of this step's end state for the checks and metrics
-            mujoco.mj_comPos(m, d)
-            self._update_metrics()
-            if not math.isfinite(self._metrics["tip_error_mm"] + self._metrics["scleral_force_mN"]):
-                fault = common.FAULT_NON_FINITE
-            else:
-                fault = self._pending_fault or self._safety_fault()
-        if fault in (common.FAULT_INSTABILITY, common.FAULT_NON_FINITE):
-            self._metrics = dict.fromkeys(self._metrics, float("nan"))
-
+    def _task_success(self) -> bool:
         mt = self._metrics
-        success = (fault is None and self.inserted and self.holder_of[self.requested_instrument] == EE
-                   and mt["tip_error_mm"] <= SUCCESS_TIP_ERROR_MM and mt["tip_speed_mm_s"] <= SUCCESS_SPEED_MM_S)
-        terms = self._reward_terms(a, success, fault)
-        reward = float(sum(terms.values()))
-        terminated = success or fault is not None
-        truncated = (not terminated) and self._steps >= self.max_episode_steps
-        obs = self._observation() if fault is None else self._safe_observation()
-        return obs, reward, terminated, truncated, self._info(terms, fault, success)
+        return (self.inserted and self.holder_of[self.requested_instrument] == EE
+                and mt["tip_error_mm"] <= SUCCESS_TIP_ERROR_MM and mt["tip_speed_mm_s"] <= SUCCESS_SPEED_MM_S)
 
     # ------------------------------------------------------------------ the changer
     def ee_instrument(self) -> int:
@@ -474,48 +415,31 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
     def _joint_velocity(self, a: np.ndarray) -> np.ndarray:
         if self.action_mode == "joint":
             return a[3:7] * self.vmax
-        v_eye = a[3:6] * (TIP_SPEED_MAX_MM_S * 1e-3)
-        v_world = self._eye_rot @ v_eye
-        q = np.array([self.data.qpos[i] for i in self._jq])
-        jac = kin.jacobian(q)
-        qd3 = np.linalg.lstsq(jac, v_world, rcond=1e-6)[0]
-        qd = np.array([qd3[0], qd3[1], qd3[2], a[6] * self.vmax[3]])
-        scale = float(np.max(np.abs(qd) / self.vmax))
-        return qd / scale if scale > 1.0 else qd
+        v_world = self._eye_rot @ (a[3:6] * self.tip_speed_max)
+        qd3 = ctl.tip_joint_rates(np.array([self.data.qpos[i] for i in self._jq]), v_world)
+        return scale_to_limits(np.array([qd3[0], qd3[1], qd3[2], a[6] * self.vmax[3]]), self.vmax)
 
     def _update_metrics(self) -> None:
         d = self.data
-        eye_quat = d.qpos[self._eye_qpos:self._eye_qpos + 4]
-        rot = self._eye_rot
-        mujoco.mju_quat2Mat(self._eye_rot_flat, eye_quat)
-        mujoco.mju_quat2Vel(self._eye_rotvec, eye_quat, 1.0)
+        rot = self._read_eye()
         k = self.ee_instrument()
         tip_site = self._inst_tip[k] if k >= 0 else self._ee_tip_site
-        tip_w = d.site_xpos[tip_site]
-        axis = d.xmat[self._inst_body[k] if k >= 0 else self._tool_body][2::3]  # the shaft's own axis
-        tro = d.site_xpos[self._trocar_site]
-        w = tro - tip_w
-        rcm_vec_w = w - (w @ axis) * axis
-        self._tip_eye = (tip_w - d.xpos[self._eye_body]) @ rot
-        self._rcm_vec_eye = rcm_vec_w @ rot
-        mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, tip_site, self._tip_vel, 0)
+        # the held instrument's own tip and shaft (it hangs in the clamp weld, not rigidly on the tool)
+        te, re, rcm_mm = self._probe.tip_and_rcm(d, rot, tip_site, self._inst_body[k] if k >= 0 else self._tool_body)
+        self._tip_eye, self._rcm_vec_eye = np.array(te), np.array(re)
         if self.inserted:
-            lx, ly = d.qpos[self._lat_qpos].tolist()
-            vx, vy = d.qvel[self._lat_dof].tolist()
-            kk, c = self.eye.sclera_stiffness_n_per_m, self.eye.sclera_damping_ns_per_m
-            force = math.hypot(kk * lx + c * vx, kk * ly + c * vy) * 1e3
-            depth = float(d.qpos[self._axial_qpos]) * 1e3
+            force, depth = self._probe.force_mN(d), self._probe.depth_mm(d)
             stage = np.array([d.qpos[i] for i in self._sq])
             offset = float(np.linalg.norm(stage - self._stage_at_insertion)) * 1e3
         else:
             force, offset = 0.0, 0.0
-            depth = -max(float(np.linalg.norm(w)) * 1e3, 1e-9)
-        e = self.goal_eye - self._tip_eye
+            tro = d.site_xpos[self._trocar_site]
+            depth = -max(float(np.linalg.norm(tro - d.site_xpos[tip_site])) * 1e3, 1e-9)
         self._metrics = {
-            "tip_error_mm": float(np.linalg.norm(e)) * 1e3,
-            "rcm_error_mm": float(np.linalg.norm(rcm_vec_w)) * 1e3,
+            "tip_error_mm": float(np.linalg.norm(self.goal_eye - self._tip_eye)) * 1e3,
+            "rcm_error_mm": rcm_mm,
             "scleral_force_mN": force,
-            "tip_speed_mm_s": float(np.linalg.norm(self._tip_vel[3:])) * 1e3,
+            "tip_speed_mm_s": common.site_speed_mm_s(self.model, d, tip_site, self._tip_vel),
             "eye_rotation_deg": math.degrees(float(np.linalg.norm(self._eye_rotvec))),
             "tip_radius_mm": float(np.linalg.norm(self._tip_eye)) * 1e3,
             "trocar_depth_mm": depth,
@@ -536,14 +460,14 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
 
     def _safety_fault(self) -> str | None:
         mt = self._metrics
-        f = self._holding_fault()
+        f = self._pending_fault or self._holding_fault()
         if f is not None:
             return f
         if self.inserted:
             if mt["stage_offset_mm"] > STAGE_MOVE_TOLERANCE_M * 1e3:
                 return FAULT_STAGE_MOVED
             if mt["tip_radius_mm"] >= self.eye.retina_radius_m * 1e3 and \
-                    mt["trocar_depth_mm"] > INCISION_CHANNEL_M * 1e3:
+                    mt["trocar_depth_mm"] > common.INCISION_CHANNEL_MM:
                 return common.FAULT_RETINA_CONTACT
             if mt["rcm_error_mm"] > common.RCM_ERROR_LIMIT_MM:
                 return common.FAULT_RCM_ERROR
@@ -554,26 +478,32 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
     def _potential(self) -> float:
         if not math.isfinite(self._metrics.get("tip_error_mm", float("nan"))):
             return self._phi
+        w = self.reward_weights
         returned = self.holder_of[self.start_instrument] != EE
         holds = self.holder_of[self.requested_instrument] == EE
-        near = math.exp(-self._metrics["tip_error_mm"] / GOAL_SCALE_MM) if holds else 0.0
-        return W_STAGE * (float(returned) + float(holds) + near)
+        near = math.exp(-self._metrics["tip_error_mm"] / w.goal_scale_mm) if holds else 0.0
+        return w.stage * (float(returned) + float(holds) + near)
+
+    def _progress_value(self) -> float:
+        """Progress here is the potential (it grows); the base calls this at reset to start from it."""
+        self._phi = self._potential()
+        return self._phi
 
     def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
-        mt = self._metrics
+        w, mt = self.reward_weights, self._metrics
         phi = self._potential()
         if not math.isfinite(mt["tip_error_mm"]):
-            base = {"reward_progress": 0.0, "reward_rcm": 0.0, "reward_force": 0.0}
+            terms = {"reward_progress": 0.0, "reward_rcm": 0.0, "reward_force": 0.0}
         else:
-            base = {"reward_progress": phi - self._phi,
-                    "reward_rcm": -W_RCM * mt["rcm_error_mm"] if self.inserted else 0.0,
-                    "reward_force": -W_FORCE * mt["scleral_force_mN"]}
+            terms = {"reward_progress": phi - self._phi,
+                     "reward_rcm": -w.rcm * mt["rcm_error_mm"] if self.inserted else 0.0,
+                     "reward_force": -w.force * mt["scleral_force_mN"]}
         self._phi = phi
-        base["reward_time"] = -W_TIME
-        base["reward_action"] = -W_ACTION * float(np.dot(a, a))
-        base["reward_success"] = SUCCESS_BONUS if success else 0.0
-        base["reward_fault"] = -FAULT_PENALTY if fault is not None else 0.0
-        return base
+        terms["reward_time"] = -w.time
+        terms["reward_action"] = -w.action * float(np.dot(a, a))
+        terms["reward_success"] = w.success if success else 0.0
+        terms["reward_fault"] = -w.fault if fault is not None else 0.0
+        return terms
 
     def _info_extra(self, info: dict) -> None:
         info["inserted"] = bool(self.inserted)
@@ -603,7 +533,3 @@ class ToolChangeIORBISEnv(common.MicroscopeEnvMixin, gym.Env):
         s[33:36] = self._rcm_vec_eye * 1e3
         s[36:39] = self._eye_rotvec
         return s.astype(np.float32)
-
-    def model_hash(self) -> str:
-        """A hash of the compiled model as built (before any reset moved the target site)."""
-        return self._model_hash

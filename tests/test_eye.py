@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from vitreo.envs import eye as eyemod
-from vitreo.envs import iorbis_model as im
+from vitreo import eye as eyemod
+from vitreo.robots.iorbis import model as im
 
 EYE = eyemod.EyeParams()
 

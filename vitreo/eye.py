@@ -235,6 +235,26 @@ def point_line_distance(point: np.ndarray, line_point: np.ndarray, direction: np
     return w - np.dot(w, d) * d
 
 
+def view_angle(target_eye: np.ndarray, eye_rot: np.ndarray) -> float:
+    """Angle [rad] between the retinal point's direction (from the eye centre, world) and the microscope's
+    line of sight (-z_W): 0 is the centre of the view."""
+    d = eye_rot @ np.asarray(target_eye, float)
+    return math.acos(max(-1.0, min(1.0, -float(d[2]) / float(np.linalg.norm(d)))))
+
+
+def is_visible_rotated(eye: EyeParams, target_eye: np.ndarray, eye_rot: np.ndarray) -> bool:
+    """Whether the microscope (telecentric, looking down -z_W) sees the retinal point through the pupil of
+    the *rotated* eye: the line of sight through the point, in the eye frame, crosses the limbus plane
+    inside the corneal hole (Nasseri et al.'s visibility, with the eye turned)."""
+    u = eye_rot.T @ np.array([0.0, 0.0, 1.0])  # towards the microscope, eye frame
+    p = np.asarray(target_eye, float)
+    if u[2] <= 1e-9:
+        return False
+    t = (eye.limbus_height_m - p[2]) / u[2]
+    x = p + t * u
+    return bool(t > 0 and math.hypot(x[0], x[1]) <= eye.cornea_radius_m)
+
+
 # --- MuJoCo model -----------------------------------------------------------------------------------
 
 _SCLERA_RGBA = (0.95, 0.93, 0.88, 1.0)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo.robots.iorbis import kinematics as kin
 
 RNG = np.random.default_rng(1234)
 ERROR_SETS = [kin.NO_ERRORS, kin.AssemblyErrors(phi=math.radians(2.0), delta=1.5e-3, epsilon=-2e-3),

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from vitreo.envs import eye as eyemod
-from vitreo.envs import iorbis_kinematics as kin
+from vitreo import eye as eyemod
+from vitreo.robots.iorbis import kinematics as kin
 
 # Default eye for iORBIS: Chen et al. 2021 do not model the eye; we use the Ø 24.2 mm eyeball of
 # Nasseri et al. (section II-B) with the trocar on the +y side (azimuth 90 deg), so the approach to the

@@ -9,7 +9,7 @@ Conventions of the paper, kept here:
 - *twist* ``[v; w]``: the linear velocity comes first (footnote of section III-A);
 - every vector is expressed in the world frame ``{W}`` (``z_W`` vertical, up towards the microscope;
   ``y_W`` superior). The eye centre is the world origin and the eye frame ``{E}`` is parallel to ``{W}``
-  when the eye is not rotated — the same eye frame as ``vitreo.envs.eye`` (``+z`` towards the cornea);
+  when the eye is not rotated — the same eye frame as ``vitreo.eye`` (``+z`` towards the cornea);
 - lengths in metres, angles in radians (SI); ``twist_transform(a)`` is the paper's ``W(a)``.
 
 Each arm ``i`` is the chain base ``{B_i}`` -> Stewart moving platform ``{P_i}`` (6 legs, eq. 1) ->
@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vitreo.spatial import matrix_to_rotvec, rotvec_to_matrix, skew  # noqa: F401  (part of this API)
+
 # --- section II-C and Table I (Wei et al. 2007) ------------------------------------------------------
 PLATFORM_RADIUS_M = 30e-3  # section II-C 1): radius of the moving platform 30 mm
 BASE_RADIUS_M = 42e-3  # section II-C 1): radius of the base 42 mm
@@ -66,12 +68,6 @@ SCAN_CENTER_RAD = (5 * math.pi / 6, 7 * math.pi / 4)
 # --- small helpers -----------------------------------------------------------------------------------
 
 
-def skew(a: np.ndarray) -> np.ndarray:
-    """``[a x]``, the cross-product matrix: ``skew(a) @ b == cross(a, b)``."""
-    ax, ay, az = (float(x) for x in a)
-    return np.array([[0.0, -az, ay], [az, 0.0, -ax], [-ay, ax, 0.0]])
-
-
 def rot(axis: str, angle: float) -> np.ndarray:
     """``Rot(x|y|z, angle)``."""
     c, s = math.cos(angle), math.sin(angle)
@@ -82,31 +78,6 @@ def rot(axis: str, angle: float) -> np.ndarray:
     if axis == "z":
         return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
     raise ValueError(f"axis must be 'x', 'y' or 'z', got {axis!r}")
-
-
-def rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation matrix of the rotation vector ``v`` (axis * angle)."""
-    v = np.asarray(v, dtype=float)
-    th = float(np.linalg.norm(v))
-    if th < 1e-15:
-        return np.eye(3) + skew(v)
-    k = skew(v / th)
-    return np.eye(3) + math.sin(th) * k + (1.0 - math.cos(th)) * (k @ k)
-
-
-def matrix_to_rotvec(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (angle in [0, pi])."""
-    c = (np.trace(r) - 1.0) / 2.0
-    th = math.acos(min(1.0, max(-1.0, c)))
-    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    if th < 1e-9:
-        return 0.5 * w
-    if th > math.pi - 1e-6:  # near pi: take the axis from the symmetric part
-        m = (r + np.eye(3)) / 2.0
-        k = int(np.argmax(np.diag(m)))
-        ax = m[:, k] / math.sqrt(max(m[k, k], 1e-300))
-        return ax * th
-    return w * (th / (2.0 * math.sin(th)))
 
 
 def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -576,7 +547,7 @@ def trocar_offsets_for_torque(r_q_axes: list[np.ndarray], incisions_w: np.ndarra
     least squares solution, no internal part); ``balanced=True``: the split with the smallest larger
     force of the two, i.e. the smallest larger offset (the internal part chosen to balance them).
 
-    The coupling of ``vitreo.envs.eye.add_trocar_coupling`` pulls each incision towards the cannula axis
+    The coupling of ``vitreo.eye.add_trocar_coupling`` pulls each incision towards the cannula axis
     with ``sclera_stiffness`` times the offset: holding the eye turned against its orbit needs offsets."""
     cols = []
     for axes, m in zip(r_q_axes, incisions_w):

@@ -1,0 +1,523 @@
+"""The task base every vitreo environment is built on: one ``reset`` and one ``step`` template, action
+checking, faults, the tool-in-incision measurements, observations, rendering and the ``info`` dict.
+
+The vitreo environment protocol
+-------------------------------
+Datasets (``vitreo.datasets``), evaluation, dashboards and the LeRobot adapter work with any vitreo env
+through these members of the unwrapped environment:
+
+- ``STATE_LABELS`` (names of the state vector; its **last 12 entries** are, in the eye frame, the goal
+  [mm], goal − tip [mm], the RCM error vector [mm] and the eye's rotation vector [rad] — the
+  ``observation.environment_state`` of the datasets) and ``ACTION_NAMES`` (``{action_mode: names}``);
+- ``obs_mode`` (``"state"`` | ``"pixels"``: ``{"state", "pixels"}`` dict), ``action_mode``, ``image_size``,
+  ``control_dt`` [s], ``n_substeps``, ``model``, ``data``, ``model_hash()``, ``eye`` (:class:`EyeParams`),
+  ``robot`` (``"iorbis"`` | ``"tum"`` | ``"two_arm"``);
+- ``target_eye`` (the episode's retinal target, eye frame, m), ``_tip_eye`` (tool tip, eye frame, m),
+  ``_tool_body`` (body id of the tool whose z axis is the shaft), ``_eye_rot`` (eye rotation matrix);
+- ``reset(options={"target": xyz_eye_m})`` reaches that target (``--targets grid`` of ``vitreo eval``);
+  a task whose goal is not a visible retinal target sets the class attribute ``GRID_TARGETS = False``, and
+  ``vitreo eval --targets grid`` refuses it;
+- ``info`` holds every reward term, ``is_success``, ``rcm_error_mm``, ``tip_error_mm``,
+  ``scleral_force_mN`` and ``fault`` (one of :data:`FAULTS` or ``None``); an env whose tool leaves the eye
+  during an episode also reports ``trocar_depth_mm`` (≤ 0 while outside: those steps carry no RCM error);
+- optionally ``task_string``: the episode's task in words, set by ``reset`` (e.g. "change to instrument 2");
+  the datasets write it as the LeRobot ``task`` of the episode's frames ("reach the retinal target" if absent).
+
+The templates
+-------------
+:meth:`VitreoEnv.step` is the same for every task: check the action → ``_apply_action`` (the robot's
+commands, through its ``vitreo.robots.<robot>.control``) → ``_simulate`` (the physics substeps) → the
+numerical checks → **one** state update (:func:`sync_derived`: MuJoCo's positions and velocities of the
+state after the last substep) → ``_update_metrics`` → faults (``_safety_fault``) → ``_task_success`` →
+reward terms (``_reward_terms``, weights from :class:`RewardWeights`) → observation and ``info``.
+:meth:`VitreoEnv.reset` resets to the model's ``home`` keyframe, lets ``_reset_episode`` place the robot
+and the task, and measures. A task supplies those hooks; nothing else is written twice.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+from dataclasses import dataclass, fields, replace
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from vitreo import eye as eyemod
+
+# Fault kinds reported in ``info["fault"]`` when a safety limit ends an episode.
+FAULT_RETINA_CONTACT = "retina_contact"
+FAULT_RCM_ERROR = "rcm_error"
+FAULT_SCLERAL_FORCE = "scleral_force"
+FAULT_INSTABILITY = "instability"
+FAULT_NON_FINITE = "non_finite_state"
+FAULT_TOOL_OUT = "tool_left_eye"
+# Faults of the automatic tool change (vitreo/ToolChange-iORBIS-v0)
+FAULT_STAGE_MOVED = "stage_moved_with_tool_inserted"
+FAULT_DROPPED = "instrument_dropped"
+FAULT_PUNCTURE = "sclera_puncture"
+FAULTS = (FAULT_RETINA_CONTACT, FAULT_RCM_ERROR, FAULT_SCLERAL_FORCE, FAULT_INSTABILITY, FAULT_NON_FINITE,
+          FAULT_TOOL_OUT, FAULT_STAGE_MOVED, FAULT_DROPPED, FAULT_PUNCTURE)
+NUMERICAL_FAULTS = (FAULT_INSTABILITY, FAULT_NON_FINITE)
+
+# Safety limits (chosen, with their reasons).
+# An RCM error above 1 mm is several times the TUM robot's ex-vivo maximum of 0.16 mm (Nasseri et al.,
+# section V) and the iORBIS precision bound of 0.5 mm (Chen et al. 2021): the incision is being torn.
+RCM_ERROR_LIMIT_MM = 1.0
+# 200 mN is the maximum tool-tissue interaction force in eye surgery quoted by Chen et al. 2021
+# (section 3.2, their ref. [45]); above it the sclera is at risk.
+SCLERAL_FORCE_LIMIT_MN = 200.0
+# While the tip passes through the scleral wall at the incision (in or out) it is beyond the retina's
+# radius without touching the retina: within this depth along the shaft from the trocar the retina check
+# does not apply (chosen: 3x the 0.45 mm wall, for the steepest approach of the tasks).
+INCISION_CHANNEL_MM = 1.5
+
+CONTROL_HZ = 50  # policy rate of every task (20 substeps of 1 kHz physics; 40 of the two-arm's 2 kHz)
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms of the reach-like tasks (chosen), passed to an env as
+    ``reward_weights=RewardWeights(...)`` or a dict of the fields to change (``{"rcm": 2.0}``).
+
+    The progress term is potential-based: over an episode it sums to the distance covered (about 15 mm
+    from the start to a goal), whatever the path. The fault penalty (20) is larger than the progress plus
+    bonus a reckless policy could collect before hitting the retina, so crashing never pays; the small
+    per-step distance term rewards getting there sooner; RCM error and scleral force cost what they cost
+    (1 per mm, 1 per 200 mN), per step."""
+
+    progress: float = 1.0  # per unit of progress (mm of goal distance, deg of eye rotation) in the step
+    tip: float = 0.01  # per unit of remaining distance, per step
+    rcm: float = 1.0  # per mm of RCM error, per step
+    force: float = 0.005  # per mN of scleral force, per step
+    action: float = 0.01  # per unit of squared action norm, per step
+    success: float = 10.0  # once, on success
+    fault: float = 20.0  # once, on a fault (subtracted)
+
+
+def reward_weights(default: RewardWeights, given) -> RewardWeights:
+    """``given`` (None, a weights dataclass or a dict of field names) applied over ``default``."""
+    if given is None:
+        return default
+    if isinstance(given, type(default)):
+        return given
+    if isinstance(given, dict):
+        names = {f.name for f in fields(default)}
+        unknown = sorted(set(given) - names)
+        if unknown:
+            raise ValueError(f"unknown reward weight(s) {unknown}; known: {sorted(names)}")
+        bad = [k for k, v in given.items() if not (isinstance(v, (int, float)) and math.isfinite(v))]
+        if bad:
+            raise ValueError(f"reward weights must be finite numbers, got {({k: given[k] for k in bad})}")
+        return replace(default, **{k: float(v) for k, v in given.items()})
+    raise ValueError(f"reward_weights must be a {type(default).__name__} or a dict, got {type(given).__name__}")
+
+
+_IMMUTABLE = (float, int, bool, str, type(None))
+
+
+class StepInfo(dict):
+    """The ``info`` dict of vitreo envs: a plain dict whose deep copy skips immutable values.
+
+    Vectorized runners deep-copy every step's ``info`` (stable-baselines3's ``DummyVecEnv`` does, for each
+    env and step); ``copy.deepcopy`` of a dict of ~20 floats costs ~100 us in pure Python, as much as a
+    third of a control step's physics. Floats, ints, bools and strings cannot change, so a deep copy only
+    needs to recurse into the other values (e.g. a wrapper's ``terminal_observation`` array)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo):
+        out = StepInfo()
+        for k, v in self.items():
+            out[k] = v if type(v) in _IMMUTABLE else copy.deepcopy(v, memo)
+        return out
+
+
+def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
+    """Validate an action: right shape, finite; return it as float64 clipped to [-1, 1].
+
+    Raises ``ValueError`` naming the problem (wrong shape, NaN or inf entries) — never lets a bad command
+    reach the simulator.
+    """
+    if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape == shape:
+        a = action.astype(np.float64)  # the fast path: a float array of the right shape (a copy)
+        if math.isfinite(a.sum()):
+            return a.clip(-1.0, 1.0, out=a)
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"action must be a numeric array of shape {shape}, got {type(action).__name__}") from exc
+    if a.shape != shape:
+        raise ValueError(f"action must have shape {shape}, got shape {a.shape}")
+    # a sum is NaN or inf whenever an entry is (and, harmlessly, for entries near 1e308): one cheap test
+    # on the fast path, the full check only to name the bad entries
+    if not math.isfinite(a.sum()):
+        finite = np.isfinite(a)
+        if not finite.all():
+            bad = np.flatnonzero(~finite).tolist()
+            raise ValueError(f"action contains NaN or inf at index {bad}: {a.tolist()}")
+    return np.clip(a, -1.0, 1.0)
+
+
+def warning_count(data: mujoco.MjData) -> int:
+    """Total of MuJoCo's warning counters (bad qacc/qvel/qpos/ctrl, full buffers, bad inertia).
+
+    MuJoCo checks positions and velocities for NaN, inf and runaway values at every physics step and
+    accelerations after it; a change of this total between two control steps means one of those checks
+    fired during the substeps."""
+    return int(data.warning.number.sum())
+
+
+def state_is_finite(data: mujoco.MjData) -> bool:
+    """True when no position, velocity or actuator state is NaN or inf (NaN and inf propagate into sums)."""
+    return math.isfinite(float(data.qpos.sum()) + float(data.qvel.sum()) + float(data.act.sum()))
+
+
+def sync_derived(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Bring MuJoCo's derived quantities up to the state after the last substep.
+
+    ``mj_step`` integrates at its end: afterwards ``qpos``/``qvel`` are at *t*, but body and site poses,
+    the camera and the com-based velocities still belong to the start of the last substep. This computes
+    just what observations, metrics and rendering read (poses, camera, velocities), cheaper than a full
+    ``mj_forward``; the next ``mj_step`` recomputes everything from ``qpos``/``qvel``, so the trajectory is
+    unchanged."""
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    mujoco.mj_camlight(model, data)
+    mujoco.mj_comVel(model, data)
+
+
+def model_hash(model: mujoco.MjModel) -> str:
+    """A short hash of a compiled model (its binary serialization)."""
+    buf = np.empty(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, buf)
+    return hashlib.sha256(buf.tobytes()).hexdigest()[:16]
+
+
+class MicroscopeRenderer:
+    """Off-screen renderer of the microscope camera (CPU, ``MUJOCO_GL=egl``)."""
+
+    def __init__(self, model: mujoco.MjModel, size: int, camera: str = "microscope") -> None:
+        if size > model.vis.global_.offwidth or size > model.vis.global_.offheight:
+            raise ValueError(f"image size {size} exceeds the model's off-screen buffer "
+                             f"({model.vis.global_.offwidth}x{model.vis.global_.offheight})")
+        self._renderer = mujoco.Renderer(model, size, size)
+        self._camera = camera
+        self._opt = mujoco.MjvOption()
+        self._opt.geomgroup[:] = [1, 1, 0, 0, 0, 0]  # eye, trocars and instrument; not the robot frame
+        self._opt.sitegroup[:] = [0, 1, 0, 0, 0, 0]  # the target marker only
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        self._renderer.update_scene(data, camera=self._camera, scene_option=self._opt)
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+class TrocarProbe:
+    """One tool in one incision: what every task measures of it, from one place.
+
+    The incision model (``eye.add_trocar_coupling``) is a follower on the tool whose lateral slides are the
+    tool axis's offset from the incision (the sclera's spring acts on them) and whose axial slide is the
+    tip's depth below the trocar. :meth:`measure` returns, after :func:`sync_derived`, the tip and the RCM
+    error vector (tool axis → trocar) in the eye frame [m], the RCM error [mm], the scleral force [mN] and
+    the trocar depth [mm]. It runs every control step, so it works in plain floats (3-vector numpy
+    operations cost ~1 us each)."""
+
+    def __init__(self, model: mujoco.MjModel, eye: eyemod.EyeParams, index: int, tool_body: int, tip_site: int,
+                 eye_body: int) -> None:
+        self.trocar_site = model.site(f"trocar{index}").id
+        self.axial_qpos = model.joint(f"trocar{index}_axial").qposadr[0]
+        lat = model.joint(f"trocar{index}_lat_x")
+        self.lat_qpos, self.lat_dof = int(lat.qposadr[0]), int(lat.dofadr[0])
+        self.tool_body, self.tip_site, self.eye_body = tool_body, tip_site, eye_body
+        self.k, self.c = eye.sclera_stiffness_n_per_m, eye.sclera_damping_ns_per_m
+
+    def tip_and_rcm(self, d: mujoco.MjData, rot: list[float], tip_site: int | None = None,
+                    axis_body: int | None = None):
+        """(tip, RCM error vector) in the eye frame [m] as tuples, and the RCM error [mm]; ``rot`` is the
+        eye's rotation matrix as 9 floats (row-major). The shaft is the ``z`` axis of the tool body through
+        its origin (the tip of a straight tool; the cannula of the two-arm robot, whose bent tube's tip is
+        off that axis). ``tip_site`` / ``axis_body`` override the tool's (the tool change's held
+        instrument)."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        body = self.tool_body if axis_body is None else axis_body
+        ax, ay, az = d.xmat[body][2::3].tolist()
+        lx, ly, lz = d.xpos[body].tolist()
+        ox, oy, oz = d.site_xpos[self.trocar_site].tolist()
+        wx, wy, wz = ox - lx, oy - ly, oz - lz
+        p = wx * ax + wy * ay + wz * az
+        rx, ry, rz = wx - p * ax, wy - p * ay, wz - p * az  # tool axis -> trocar, world frame
+        tx, ty, tz = d.site_xpos[self.tip_site if tip_site is None else tip_site].tolist()
+        cx, cy, cz = d.xpos[self.eye_body].tolist()
+        px, py, pz = tx - cx, ty - cy, tz - cz
+        # R^T v: world -> eye frame
+        tip = (px * r00 + py * r10 + pz * r20, px * r01 + py * r11 + pz * r21, px * r02 + py * r12 + pz * r22)
+        rcm = (rx * r00 + ry * r10 + rz * r20, rx * r01 + ry * r11 + rz * r21, rx * r02 + ry * r12 + rz * r22)
+        return tip, rcm, math.sqrt(rx * rx + ry * ry + rz * rz) * 1e3
+
+    def force_mN(self, d: mujoco.MjData) -> float:
+        """The sclera's reaction on the tool [mN]: spring and damper on the lateral offset."""
+        lq, lv = self.lat_qpos, self.lat_dof
+        lx, ly = d.qpos[lq], d.qpos[lq + 1]
+        vx, vy = d.qvel[lv], d.qvel[lv + 1]
+        return math.hypot(self.k * lx + self.c * vx, self.k * ly + self.c * vy) * 1e3
+
+    def depth_mm(self, d: mujoco.MjData) -> float:
+        return float(d.qpos[self.axial_qpos]) * 1e3
+
+
+def site_speed_mm_s(model: mujoco.MjModel, data: mujoco.MjData, site: int, buf: np.ndarray) -> float:
+    """Linear speed of a site [mm/s] (after :func:`sync_derived`); ``buf`` is a scratch (6,) array."""
+    mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, site, buf, 0)
+    return math.hypot(float(buf[3]), float(buf[4]), float(buf[5])) * 1e3
+
+
+def choose_target(eye: eyemod.EyeParams, rng: np.random.Generator, options: dict, patch_half_angle_rad: float,
+                  center: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """The episode's retinal target (eye frame, m): ``options["target"]`` (any non-zero point, projected
+    onto the retina), ``options["target_angles"]`` (θ, φ) or, by default, drawn uniformly by area among
+    the visible points of the patch around ``center``."""
+    if "target" in options:
+        t = np.asarray(options["target"], dtype=float)
+        if t.shape != (3,) or not np.isfinite(t).all() or np.linalg.norm(t) == 0:
+            raise ValueError(f"options['target'] must be a finite, non-zero eye-frame point (3,), got {t!r}")
+        return t / np.linalg.norm(t) * eye.retina_radius_m
+    if "target_angles" in options:
+        th, ph = options["target_angles"]
+        return eyemod.retina_point(eye, th, ph)
+    return eyemod.sample_retinal_targets(eye, rng, 1, patch_half_angle_rad, center=center)[0]
+
+
+class VitreoEnv(gym.Env):
+    """The task base (see the module docstring): validation, spaces, the model hash, the reset and step
+    templates, observations, rendering, info and the in-eye safety faults.
+
+    A task subclass sets the class attributes ``STATE_LABELS``, ``ACTION_NAMES`` (``{mode: names}``),
+    ``robot`` and optionally ``DEFAULT_ACTION_MODE``, ``MAX_EPISODE_STEPS``, ``GRID_TARGETS``,
+    ``REWARD_WEIGHTS``; in ``__init__`` it calls :meth:`_init_common` first, builds its model and calls
+    :meth:`_init_model`; and it implements the hooks ``_reset_episode``, ``_apply_action``,
+    ``_update_metrics`` (fills ``self._metrics``), ``_task_success`` and ``_state_vector``. Optional hooks:
+    ``_simulate`` (per-substep work), ``_progress_value``, ``_reward_terms``, ``_safety_fault``,
+    ``_info_extra``."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+    STATE_LABELS: tuple[str, ...] = ()
+    ACTION_NAMES: dict[str, tuple[str, ...]] = {}
+    DEFAULT_ACTION_MODE = "joint"
+    MAX_EPISODE_STEPS = 400  # 8 s of simulated time at 50 Hz
+    GRID_TARGETS = True
+    REWARD_WEIGHTS = RewardWeights()
+    robot = ""
+
+    # ------------------------------------------------------------------ construction
+    def _init_common(self, obs_mode: str, action_mode: str | None, render_mode: str | None, image_size: int,
+                     max_episode_steps: int | None, randomize_start: bool, reward_weights_arg) -> None:
+        action_mode = action_mode or self.DEFAULT_ACTION_MODE
+        if obs_mode not in ("state", "pixels"):
+            raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
+        if action_mode not in self.ACTION_NAMES:
+            modes = " | ".join(repr(m) for m in self.ACTION_NAMES)
+            raise ValueError(f"action_mode must be one of {modes}, got {action_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        max_episode_steps = self.MAX_EPISODE_STEPS if max_episode_steps is None else max_episode_steps
+        if max_episode_steps < 1:
+            raise ValueError("max_episode_steps must be at least 1")
+        if int(image_size) < 1:
+            raise ValueError(f"image_size must be a positive number of pixels, got {image_size}")
+        self.obs_mode, self.action_mode, self.render_mode = obs_mode, action_mode, render_mode
+        self.image_size, self.max_episode_steps = int(image_size), int(max_episode_steps)
+        self.randomize_start = bool(randomize_start)
+        self.reward_weights = reward_weights(self.REWARD_WEIGHTS, reward_weights_arg)
+        self.offscreen_size = max(256, self.image_size)  # the model's off-screen buffer
+
+    def _init_model(self, model: mujoco.MjModel) -> None:
+        """Adopt the compiled model: data, hash, timing, the spaces and the per-episode fields."""
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self._model_hash = model_hash(model)
+        self.control_dt = 1.0 / CONTROL_HZ
+        self.n_substeps = int(round(self.control_dt / model.opt.timestep))
+        self._key_home = model.key("home").id
+        self._eye_body = model.body("eye").id
+        self._eye_qpos = model.joint("eye_ball").qposadr[0]
+        self._eye_dof = model.joint("eye_ball").dofadr[0]
+        self._target_site = model.site("target").id
+        n_act = len(self.ACTION_NAMES[self.action_mode])
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(n_act,), dtype=np.float32)
+        state_space = gym.spaces.Box(-np.inf, np.inf, shape=(len(self.STATE_LABELS),), dtype=np.float32)
+        if self.obs_mode == "state":
+            self.observation_space = state_space
+        else:
+            self.observation_space = gym.spaces.Dict({
+                "state": state_space,
+                "pixels": gym.spaces.Box(0, 255, shape=(self.image_size, self.image_size, 3), dtype=np.uint8),
+            })
+        self._renderer: MicroscopeRenderer | None = None
+        self.target_eye = np.zeros(3)
+        self.goal_eye = np.zeros(3)
+        self._steps = 0
+        self._warn0 = 0
+        self._metrics: dict[str, float] = {}
+        self._eye_rot_flat = np.zeros(9)
+        self._eye_rot = self._eye_rot_flat.reshape(3, 3)  # a view, filled in place by _read_eye
+        self._eye_rotvec = np.zeros(3)
+        self._tip_eye = np.zeros(3)
+        self._prev_progress = 0.0
+
+    def model_hash(self) -> str:
+        """A hash of the compiled model as built (before any reset moved the target site)."""
+        return self._model_hash
+
+    # ------------------------------------------------------------------ the templates
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self._key_home)
+        self._reset_episode(dict(options or {}))  # leaves MjData consistent (mj_forward)
+        self._steps = 0
+        self._warn0 = warning_count(self.data)
+        self._update_metrics()
+        self._prev_progress = self._progress_value()
+        return self._observation(), self._info({}, None)
+
+    def step(self, action):
+        a = check_action(action, self.action_space.shape)
+        self._apply_action(a)
+        self._simulate()
+        self._steps += 1
+        d = self.data
+        fault = None
+        warn = warning_count(d)
+        if warn != self._warn0:
+            self._warn0 = warn
+            fault = FAULT_INSTABILITY if state_is_finite(d) else FAULT_NON_FINITE
+        elif not state_is_finite(d):
+            fault = FAULT_NON_FINITE
+        else:
+            sync_derived(self.model, d)
+            self._update_metrics()
+            fault = self._safety_fault() if math.isfinite(sum(self._metrics.values())) else FAULT_NON_FINITE
+        if fault in NUMERICAL_FAULTS:
+            # the state can no longer be trusted: report the metrics as unknown
+            self._metrics = dict.fromkeys(self._metrics, float("nan"))
+        success = fault is None and self._task_success()
+        terms = self._reward_terms(a, success, fault)
+        reward = float(sum(terms.values()))
+        terminated = success or fault is not None
+        truncated = (not terminated) and self._steps >= self.max_episode_steps
+        obs = self._observation() if fault is None else self._safe_observation()
+        return obs, reward, terminated, truncated, self._info(terms, fault, success)
+
+    def _simulate(self) -> None:
+        """The physics of one control step (a task with per-substep events overrides it)."""
+        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+
+    # ------------------------------------------------------------------ hooks
+    def _reset_episode(self, options: dict) -> None:
+        raise NotImplementedError
+
+    def _apply_action(self, a: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _update_metrics(self) -> None:
+        raise NotImplementedError
+
+    def _task_success(self) -> bool:
+        raise NotImplementedError
+
+    def _state_vector(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _progress_value(self) -> float:
+        """The quantity whose decrease the progress reward pays (default: tip error [mm])."""
+        return self._metrics.get("tip_error_mm", 0.0)
+
+    def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
+        """Potential-based progress, remaining distance, RCM error, scleral force, action size, success
+        bonus, fault penalty (weights ``self.reward_weights``)."""
+        w, mt = self.reward_weights, self._metrics
+        prog = self._progress_value()
+        if not math.isfinite(prog):  # after a numerical fault
+            terms = {"reward_progress": 0.0, "reward_tip": 0.0, "reward_rcm": 0.0, "reward_force": 0.0}
+        else:
+            terms = {"reward_progress": w.progress * (self._prev_progress - prog), "reward_tip": -w.tip * prog,
+                     "reward_rcm": -w.rcm * mt["rcm_error_mm"], "reward_force": -w.force * mt["scleral_force_mN"]}
+            self._prev_progress = prog
+        terms["reward_action"] = -w.action * float(np.dot(a, a))
+        terms["reward_success"] = w.success if success else 0.0
+        terms["reward_fault"] = -w.fault if fault is not None else 0.0
+        return terms
+
+    def _safety_fault(self) -> str | None:
+        """The faults of a tool inside the eye (tool out of the incision, retina contact, RCM error,
+        scleral force) from ``_metrics``, in that order; a task with more (tool change) overrides it."""
+        mt = self._metrics
+        if mt["trocar_depth_mm"] <= 0.0:
+            return FAULT_TOOL_OUT
+        # within the incision channel the tip is in the scleral wall, beyond the retina's radius without
+        # touching the retina (a tool pulled out would otherwise be reported as retina contact)
+        if mt["tip_radius_mm"] >= self.eye.retina_radius_m * 1e3 and mt["trocar_depth_mm"] > INCISION_CHANNEL_MM:
+            return FAULT_RETINA_CONTACT
+        if mt["rcm_error_mm"] > RCM_ERROR_LIMIT_MM:
+            return FAULT_RCM_ERROR
+        if mt["scleral_force_mN"] > SCLERAL_FORCE_LIMIT_MN:
+            return FAULT_SCLERAL_FORCE
+        return None
+
+    def _info_extra(self, info: dict) -> None:
+        """Task-specific info entries (none by default)."""
+
+    # ------------------------------------------------------------------ shared machinery
+    def _read_eye(self) -> list[float]:
+        """The eye's orientation now: ``_eye_rot`` (world orientation of the eye frame, from its body),
+        ``_eye_rotvec`` (rotation in the orbit from rest, from its ball joint); returns the matrix as 9
+        floats for :class:`TrocarProbe`."""
+        d = self.data
+        self._eye_rot_flat[:] = d.xmat[self._eye_body]
+        mujoco.mju_quat2Vel(self._eye_rotvec, d.qpos[self._eye_qpos:self._eye_qpos + 4], 1.0)
+        return self._eye_rot_flat.tolist()
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self._render_microscope()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _observation(self):
+        state = self._state_vector()
+        if self.obs_mode == "state":
+            return state
+        return {"state": state, "pixels": self._render_microscope()}
+
+    def _safe_observation(self):
+        """Observation after a numerical fault: zeros where the state is not finite (all zeros where it
+        cannot even be computed)."""
+        try:
+            state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
+        except (np.linalg.LinAlgError, ValueError):
+            state = np.zeros(len(self.STATE_LABELS), np.float32)
+        if self.obs_mode == "state":
+            return state
+        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
+
+    def _render_microscope(self) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = MicroscopeRenderer(self.model, self.image_size)
+        return self._renderer.render(self.data)
+
+    def _info(self, terms: dict, fault: str | None, success: bool = False) -> StepInfo:
+        info = StepInfo(terms)
+        info.update(self._metrics)
+        info["is_success"] = bool(success)
+        self._info_extra(info)
+        if fault is not None:
+            info["fault"] = fault
+        return info

@@ -1,0 +1,114 @@
+"""The TUM micromanipulator's control laws (Nasseri et al.), once: the software RCM of the environment's
+tip action mode and of the analytic experts.
+
+- :func:`extended_rates` — the paper's *alternative kinematics* (section III, eqs. 9-11): task rates
+  ``x_t_dot = (x_dot, phi_dot, psi_dot)`` stacked with the RCM rows into the square extended Jacobian
+  ``J_ext`` and solved, with the algorithmic-singularity test of :func:`check_conditioning`;
+- :func:`tip_task_rates` / :func:`waypoint_task_rates` — what the task rows ask for: a tool-tip velocity
+  (the environment's tip mode) or ``K_t`` times the error to a waypoint (the expert, eq. 11);
+- :func:`task_priority_rates` — the alternative the paper names (Nakamura et al.): the RCM first, the tip
+  in its null space;
+- :func:`travel_limited` — uniform scaling into the piezo speed and so that no actuator passes its travel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vitreo.robots.tum import kinematics as kin
+
+# Smallest/largest singular value of the unit-scaled J_ext (or J_tip N) below which we call it singular
+# (chosen): J_ext's ratio is 0.083 with the axis along -x_B, 0.027 at the travel's largest tilt (57°) and
+# falls to 0.005 about 7° before the axis is perpendicular to x_B, where it reaches 0.
+SINGULAR_TOL = 5e-3
+
+
+def rcm_state(q: np.ndarray, trocar_b: np.ndarray, g: kin.TumGeometry = kin.GEOM) -> tuple[float, np.ndarray]:
+    """``lambda`` of the RCM point (eq. 1: the axis point closest to the trocar, re-measured every step:
+    an integrated ``lambda_dot`` would drift from it by the servo lag) and that point, base frame."""
+    lam = float(kin.lambda_of_point(q, trocar_b, g))
+    return lam, kin.rcm_point(q, lam, g)
+
+
+def check_conditioning(m: np.ndarray, what: str) -> None:
+    """Raise :class:`~vitreo.robots.tum.kinematics.AlgorithmicSingularityError` where the unit-scaled
+    matrix ``m`` is nearly rank deficient (smallest / largest singular value < :data:`SINGULAR_TOL`)."""
+    s = np.linalg.svd(m, compute_uv=False)
+    if s[-1] < SINGULAR_TOL * max(s[0], 1e-12):
+        raise kin.AlgorithmicSingularityError(
+            f"algorithmic singularity: {what} is nearly rank deficient (singular values "
+            f"{np.array2string(s, precision=3)}; smallest/largest {s[-1] / s[0]:.2e} < {SINGULAR_TOL:g})")
+
+
+def _column_scale(q: np.ndarray, g: kin.TumGeometry) -> np.ndarray:
+    lever = float(np.linalg.norm(kin.tip(q, g) - kin.p5(q, g)))
+    return np.array([1, 1, 1, 1, 1, lever])  # lambda_dot * |p_tool - p5| is a velocity
+
+
+def extended_rates(q: np.ndarray, lam: float, task_rates: np.ndarray, rcm_rates: np.ndarray, rho: float,
+                   g: kin.TumGeometry = kin.GEOM) -> np.ndarray:
+    """Actuator velocities (5) solving eq. (9) ``J_ext (q_dot, lambda_dot) = (x_t_dot, p_rcm_dot)``.
+
+    ``rho`` is the lever from the RCM to the tip (the angle rows times it are velocities, for the
+    conditioning test). Raises ``AlgorithmicSingularityError`` (``J_ext`` is square, 6 x 6, so
+    ``J_ext^+ = J_ext^-1``)."""
+    jext = kin.extended_jacobian(q, lam, g)
+    row_scale = np.array([1.0, rho, rho, 1.0, 1.0, 1.0])
+    check_conditioning(row_scale[:, None] * jext / _column_scale(q, g)[None, :],
+                       "the extended Jacobian J_ext (eq. 9)")
+    return np.linalg.solve(jext, np.concatenate([task_rates, rcm_rates]))[:5]
+
+
+def tip_task_rates(q: np.ndarray, p_rcm: np.ndarray, v_tip_b: np.ndarray,
+                   g: kin.TumGeometry = kin.GEOM) -> tuple[np.ndarray, float]:
+    """Task rates (eq. 7) for a tip velocity ``v_tip_b`` (base frame): ``x_dot = v_x``; the axis, pivoting
+    about the RCM point, turns at ``u_dot = (v - (v.u) u) / |tip - p_rcm|``, whence ``phi_dot, psi_dot``.
+    Returns them and the lever ``|tip - p_rcm|``."""
+    tip = kin.tip(q, g)
+    u = kin.tool_axis(q, g)
+    rho = max(float(np.linalg.norm(tip - p_rcm)), 1e-4)
+    u_dot = (v_tip_b - (v_tip_b @ u) * u) / rho
+    phi, psi = kin.angles(q, g)
+    cs = math.cos(float(psi))
+    du_dphi = np.array([math.sin(phi) * cs, -math.cos(phi) * cs, 0.0])
+    return np.array([v_tip_b[0], (u_dot @ du_dphi) / (cs * cs), u_dot[2] / cs]), rho
+
+
+def waypoint_task_rates(q: np.ndarray, trocar_b: np.ndarray, waypoint_b: np.ndarray, k_t: float,
+                        g: kin.TumGeometry = kin.GEOM) -> tuple[np.ndarray, float]:
+    """``K_t (x_d - x_t)`` of eq. (11) for a tip waypoint on an axis through the trocar (base frame), and
+    the lever ``|waypoint - trocar|``."""
+    phi_d, psi_d = kin.angles_from_axis(waypoint_b - trocar_b)
+    e_t = np.array([waypoint_b[0], phi_d, psi_d]) - kin.task(q, g)
+    return k_t * e_t, float(np.linalg.norm(waypoint_b - trocar_b))
+
+
+def task_priority_rates(q: np.ndarray, lam: float, rcm_rates: np.ndarray, waypoint_b: np.ndarray, k_t: float,
+                        g: kin.TumGeometry = kin.GEOM) -> np.ndarray:
+    """The task-priority alternative: ``z1 = J_rcm^+ K_rcm e_rcm``, ``z = z1 + (J_tip N)^+ (K_t e_tip -
+    J_tip z1)``, ``N = I - J_rcm^+ J_rcm``; actuator velocities (5). Raises
+    ``AlgorithmicSingularityError`` where ``J_tip N`` loses rank (the tip at the RCM)."""
+    jr = kin.rcm_jacobian(q, lam, g)
+    jtip = np.concatenate([kin.jacobian_tip(q, g), np.zeros((3, 1))], axis=1)
+    jr_pinv = np.linalg.pinv(jr)
+    z1 = jr_pinv @ rcm_rates
+    jn = jtip @ (np.eye(6) - jr_pinv @ jr)
+    check_conditioning(jn / _column_scale(q, g)[None, :], "the task-priority matrix J_tip N")
+    z = z1 + np.linalg.pinv(jn, rcond=1e-10) @ (k_t * (waypoint_b - kin.tip(q, g)) - jtip @ z1)
+    return z[:5]
+
+
+def travel_limited(q: np.ndarray, qd: np.ndarray, vmax: np.ndarray, dt: float, margin_m: float) -> np.ndarray:
+    """Scale ``qd`` uniformly to the piezo speed and so that no actuator passes its travel less
+    ``margin_m`` within ``dt``: at a travel end the robot stops rather than breaking the RCM."""
+    scale = 1.0
+    for i in range(5):
+        v = float(qd[i])
+        if abs(v) > vmax[i]:
+            scale = min(scale, vmax[i] / abs(v))
+        room = (kin.TRAVEL_M - margin_m) - math.copysign(float(q[i]), v)  # travel left ahead
+        if v != 0.0 and abs(v) * dt > room:
+            scale = min(scale, max(room, 0.0) / (abs(v) * dt))
+    return qd * scale
