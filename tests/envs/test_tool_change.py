@@ -9,7 +9,7 @@ import pytest
 import vitreo  # noqa: F401  (registers the ids)
 from vitreo.robots.iorbis import kinematics as kin
 from vitreo.envs import make
-from vitreo.envs import tool_change_iorbis as tc
+from vitreo.envs import tool_change as tc
 from vitreo.policies import make_expert
 
 ENV_ID = "vitreo/ToolChange-iORBIS-v0"

@@ -8,7 +8,8 @@ import pytest
 
 import vitreo  # noqa: F401  (registers the ids)
 from vitreo.robots.tum import kinematics as kin
-from vitreo.envs.retinal_reach import STATE_LABELS, RetinalReachTUMEnv
+from vitreo.envs.retinal_reach import TUM_STATE_LABELS as STATE_LABELS
+from vitreo.envs.retinal_reach import RetinalReachTUMEnv
 from vitreo.policies import make_expert
 from vitreo.policies.tum_expert import TUMReachExpert
 

@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 import vitreo  # noqa: F401
-from vitreo.envs import two_arm_tasks as tt
+from vitreo import eye as eyemod
+from vitreo.envs import eye_rotation as er
+from vitreo.envs import retinal_reach as rr
+from vitreo.envs import two_arm as ta
+from vitreo.robots.two_arm import control as ctl
 from vitreo.policies import make_expert
 
 REACH, EYE = "vitreo/RetinalReach-TwoArm-v0", "vitreo/EyeRotation-TwoArm-v0"
@@ -31,7 +35,7 @@ def test_reach_expert_succeeds_with_the_rcm_held_over_10_seeds():
     for seed in range(10):
         base, _, info, rcm_max, infos = run_expert(REACH, seed)
         assert info["is_success"] and "fault" not in info, (seed, info)
-        assert info["tip_error_mm"] <= tt.SUCCESS_TIP_ERROR_MM
+        assert info["tip_error_mm"] <= rr.SUCCESS_TIP_ERROR_MM
         assert rcm_max <= 0.05, (seed, rcm_max)  # both cannulas stay at their incisions
         assert max(i["eye_rotation_deg"] for i in infos) < 0.5  # the eye is steadied
         assert max(i["tip2_error_mm"] for i in infos) < 0.05  # arm 2 holds its tool
@@ -50,7 +54,7 @@ def test_eye_rotation_expert_turns_the_eye_to_bring_the_target_into_view():
         assert info["is_success"] and "fault" not in info, (seed, info)
         assert info["target_visible"] == 1.0
         assert 19.0 <= info["eye_rotation_deg"] <= 31.0  # the eye turned by 20-30 deg
-        assert abs(info["view_angle_deg"] - tt.VIEW_AIM_DEG) < 1.5
+        assert abs(info["view_angle_deg"] - er.VIEW_AIM_DEG) < 1.5
         # holding the eye against its orbit needs 50-100 mN per incision; through this robot's near-rigid
         # incisions (3000 N/m) that is < 0.05 mm of RCM error, the reach tasks' target
         assert rcm_max <= 0.05 and max(i["scleral_force_mN"] for i in infos) < 120
@@ -68,7 +72,7 @@ def test_state_ends_with_the_protocol_entries_of_the_primary_tool():
     np.testing.assert_allclose(obs[-12:-9], base.goal_eye * 1e3, rtol=1e-6)
     np.testing.assert_allclose(obs[-9:-6], (base.goal_eye - base._tip_eye) * 1e3, rtol=1e-5, atol=1e-5)
     tip = (base.data.site("arm0_tip").xpos - base.data.xpos[base.model.body("eye").id]) @ base._eye_rot
-    np.testing.assert_allclose(obs[tt.I_TIP], tip * 1e3, rtol=1e-6)
+    np.testing.assert_allclose(obs[ta.I_TIP], tip * 1e3, rtol=1e-6)
     assert set(base.ACTION_NAMES) == {"task", "tip", "joint"} and len(base.ACTION_NAMES["joint"]) == 16
 
 
@@ -87,7 +91,7 @@ def test_raw_joint_motion_breaks_the_rcm_and_ends_in_a_fault():
         v = np.cross(z, [0.0, 0.0, 1.0])
         v *= 1e-3 / np.linalg.norm(v)
         a = np.zeros(16)
-        a[:6] = kin.stewart_jacobian(g, p, r) @ np.concatenate([v, np.zeros(3)]) / tt.LEG_SPEED_MAX_M_S
+        a[:6] = kin.stewart_jacobian(g, p, r) @ np.concatenate([v, np.zeros(3)]) / ctl.LEG_SPEED_MAX_M_S
         _, _, term, trunc, info = env.step(a)
         forces.append(info["scleral_force_mN"])
         if term or trunc:
@@ -140,8 +144,8 @@ def test_eye_goal_rotation_brings_the_target_to_the_aim():
     for _ in range(20):
         th, ph = math.radians(rng.uniform(45, 55)), rng.uniform(math.pi, 2 * math.pi)
         p = np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th)])
-        r = tt.eye_goal_rotation(p, math.radians(25))
-        assert math.degrees(tt.view_angle(p, r)) == pytest.approx(25.0)
+        r = er.eye_goal_rotation(p, math.radians(25))
+        assert math.degrees(eyemod.view_angle(p, r)) == pytest.approx(25.0)
         assert abs(r[2] @ [0, 0, 1]) > 0.8  # about a horizontal axis: the rotation's axis has no z part
 
 
@@ -161,11 +165,11 @@ def test_leg_limit_rows_push_legs_back_into_their_range():
     from vitreo.robots.two_arm import kinematics as kin
 
     mid = np.tile((kin.LEG_MIN_M + kin.LEG_MAX_M) / 2, 2)
-    assert tt.leg_limit_rows(mid) is None
+    assert ctl.leg_limit_rows(mid) is None
     legs = mid.copy()
     legs[2] = kin.LEG_MAX_M[2] - 1e-3  # arm 1, leg 3: 1 mm from its maximum
     legs[7] = kin.LEG_MIN_M[1] + 0.5e-3  # arm 2, leg 2: 0.5 mm from its minimum
-    a, b, w = tt.leg_limit_rows(legs)
+    a, b, w = ctl.leg_limit_rows(legs)
     assert a.shape == (2, 16) and a[0, 2] == 1.0 and a[1, 9] == 1.0  # eq. (32) order: arm 2's legs at 8..13
-    assert b[0] == pytest.approx(-tt.LEG_LIMIT_GAIN * 2e-3) and b[1] == pytest.approx(tt.LEG_LIMIT_GAIN * 2.5e-3)
-    assert np.all(w == tt.W_ROW_LEG_LIMIT)
+    assert b[0] == pytest.approx(-ctl.LEG_LIMIT_GAIN * 2e-3) and b[1] == pytest.approx(ctl.LEG_LIMIT_GAIN * 2.5e-3)
+    assert np.all(w == ctl.W_ROW_LEG_LIMIT)
