@@ -5,53 +5,35 @@ from __future__ import annotations
 import argparse
 import sys
 
-DEFAULT_ENV = "vitreo/RetinalReach-iORBIS-v0"
+from vitreo.datasets.config import DemosConfig
+from vitreo.envs import DEFAULT_ENV_ID as DEFAULT_ENV
+from vitreo.eval.config import BenchDemosConfig, BenchEnvConfig, BenchTrainConfig, EvalConfig
+from vitreo.options import add_options, from_args
+from vitreo.quickstart import QuickstartConfig
+from vitreo.train.config import BCConfig, LeRobotTrainConfig, SB3Config
+
+# The subcommands import their (heavy: torch, LeRobot) modules when they run, so that `vitreo --help` and
+# `vitreo envs` start in a moment; the options come from the light configuration modules above.
 
 
 def _cmd_quickstart(args: argparse.Namespace) -> int:
-    """The whole loop on built-in defaults: expert demos -> BC -> evaluation against the analytic baseline."""
-    from pathlib import Path
+    from vitreo.quickstart import run
 
-    from vitreo.datasets.demos import DemosConfig
-    from vitreo.datasets.demos import run as run_demos
-    from vitreo.eval.run import EvalConfig
-    from vitreo.eval.run import run as run_eval
-    from vitreo.train.bc import BCConfig
-    from vitreo.train.bc import train as train_bc
-
-    out = Path(args.out)
-    print(f"vitreo quickstart -> {out}/  ({DEFAULT_ENV})")
-    print(f"[1/3] {args.episodes} analytic-expert demonstrations -> {out}/demos (LeRobotDataset)")
-    run_demos(DemosConfig(env_id=DEFAULT_ENV, episodes=args.episodes, root=str(out / "demos"), workers=2,
-                          seed=args.seed))
-    bc_dir = out / "bc"
-    print(f"[2/3] behaviour cloning, {args.bc_steps} steps -> {bc_dir}")
-    if (bc_dir / "checkpoints" / "last").exists():
-        print("      (already trained; delete the folder to train again)")
-    else:
-        train_bc(BCConfig(dataset=str(out / "demos"), out=str(bc_dir), steps=args.bc_steps, seed=args.seed,
-                          save_every=args.bc_steps))
-    print(f"[3/3] BC vs the analytic baseline on the grid of visible retinal targets -> {out}/eval")
-    m = run_eval(EvalConfig(env_id=DEFAULT_ENV, policy=str(bc_dir), baseline="analytic", targets="grid",
-                            seed=args.seed, out=str(out / "eval"), workers=2))
-    print(open(out / "eval" / "report.md").read())
-    print(f"outputs: dataset {out}/demos, BC run {bc_dir}, metrics {out}/eval/metrics.json, "
-          f"report {out}/eval/report.md, coverage map {out}/eval/coverage_map.png")
-    return 0 if m["baseline_summary"]["success_rate"] > 0 else 1
+    return run(from_args(QuickstartConfig, args))
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from vitreo.eval.run import EvalConfig, run
+    from vitreo.eval.run import run
 
     kwargs = {"action_mode": args.action_mode} if args.action_mode else {}
-    baseline = args.baseline if args.baseline != "none" else None
-    run(EvalConfig(env_id=args.env, policy=args.policy, baseline=baseline, episodes=args.episodes, seed=args.seed,
-                   targets=args.targets, out=args.out, env_kwargs=kwargs, workers=args.workers, rerun=args.rerun,
-                   rerun_episodes=args.rerun_episodes))
-    if args.rerun:
-        print(f"wrote the rerun dashboard {args.rerun} (open it with `vitreo view {args.rerun}`)")
-    print(open(f"{args.out}/report.md").read())
-    print(f"wrote {args.out}/metrics.json and {args.out}/report.md")
+    cfg = from_args(EvalConfig, args, env_kwargs=kwargs)
+    if cfg.baseline == "none":
+        cfg.baseline = None
+    run(cfg)
+    if cfg.rerun:
+        print(f"wrote the rerun dashboard {cfg.rerun} (open it with `vitreo view {cfg.rerun}`)")
+    print(open(f"{cfg.out}/report.md").read())
+    print(f"wrote {cfg.out}/metrics.json and {cfg.out}/report.md")
     return 0
 
 
@@ -60,12 +42,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from vitreo.eval import bench
 
     benches = {
-        "env": lambda: (bench.run(bench.BenchEnvConfig(env_id=args.env, control_steps=args.steps)),
-                        bench.format_result),
-        "demos": lambda: (bench.run_demos(bench.BenchDemosConfig(env_id=args.env, speedup_episodes=args.episodes)),
-                          bench.format_demos),
-        "train": lambda: (bench.run_train(bench.BenchTrainConfig(env_id=args.env,
-                                                                 substeps_sweep=list(args.substeps_sweep or []))),
+        "env": lambda: (bench.run(from_args(BenchEnvConfig, args)), bench.format_result),
+        "demos": lambda: (bench.run_demos(from_args(BenchDemosConfig, args)), bench.format_demos),
+        "train": lambda: (bench.run_train(from_args(BenchTrainConfig, args,
+                                                    substeps_sweep=list(args.substeps_sweep or []))),
                           bench.format_train),
     }
     if args.what not in benches:
@@ -79,24 +59,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_demos(args: argparse.Namespace) -> int:
-    from vitreo.datasets.demos import DemosConfig, Interrupted, run
+    from vitreo.datasets.demos import Interrupted, run
 
-    envs = args.env or [DEFAULT_ENV]
+    envs = args.env_id or [DEFAULT_ENV]
     if len(envs) > 1:  # a combined dataset: --episodes of each environment, one common feature layout
-        from vitreo.datasets.combined import CombinedDemosConfig
         from vitreo.datasets.combined import run as run_combined
+        from vitreo.datasets.config import CombinedDemosConfig
 
         if args.workers != 1 or args.backend != "local":
             raise ValueError("a combined dataset (several --env) is written by one local worker")
-        s = run_combined(CombinedDemosConfig(env_ids=envs, episodes=args.episodes, root=args.root, obs=args.obs,
-                                             seed=args.seed, keep_failures=args.keep_failures,
-                                             commit_every=args.commit_every))
+        s = run_combined(from_args(CombinedDemosConfig, args, env_ids=envs))
         print(f"{s['root']}: {s['episodes']} episodes, {s['frames']} frames, tasks: {', '.join(s['tasks'])} "
               f"({s['written_now']} written now in {s['seconds']:.1f} s)")
         return 0
-    cfg = DemosConfig(env_id=envs[0], episodes=args.episodes, root=args.root, obs=args.obs, workers=args.workers,
-                      seed=args.seed, keep_failures=args.keep_failures, backend=args.backend,
-                      ray_address=args.ray_address, commit_every=args.commit_every)
+    cfg = from_args(DemosConfig, args, env_id=envs[0])
     try:
         s = run(cfg)
     except Interrupted as exc:
@@ -124,30 +100,24 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     algo = args.algo
-    common = {"out": args.out, "seed": args.seed, "progress": True}
     if algo == "bc":
-        from vitreo.train.bc import BCConfig, train
+        from vitreo.train.bc import train
 
         if not args.dataset:
             raise ValueError("bc trains from demonstrations: pass --dataset DIR")
-        cfg = BCConfig(dataset=args.dataset, **common, **({"steps": args.steps} if args.steps else {}))
-        r = train(cfg, resume=args.resume)
+        r = train(from_args(BCConfig, args), resume=args.resume)
     elif algo in ("act", "diffusion"):
-        from vitreo.train.lerobot_train import LeRobotTrainConfig, train
+        from vitreo.train.lerobot_train import train
 
         if not args.dataset:
             raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR")
-        cfg = LeRobotTrainConfig(policy=algo, dataset=args.dataset, **common,
-                                 **({"steps": args.steps} if args.steps else {}))
-        r = train(cfg, resume=args.resume)
+        r = train(from_args(LeRobotTrainConfig, args, policy=algo), resume=args.resume)
     else:
-        from vitreo.train.sb3 import SB3Config, train
+        from vitreo.train.sb3 import train
 
         if args.dataset:
             raise ValueError(f"{algo} learns from the environment: pass --env ID, not --dataset")
-        cfg = SB3Config(algo=algo, env_id=args.env or DEFAULT_ENV, residual=args.residual,
-                        safety_filter=args.safety_filter, **common, **({"steps": args.steps} if args.steps else {}))
-        r = train(cfg, resume=args.resume)
+        r = train(from_args(SB3Config, args, algo=algo), resume=args.resume)
     for k, v in r.items():
         print(f"{k}: {v}")
     return 0
@@ -196,38 +166,17 @@ def _cmd_envs(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    n = int(text)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-    return n
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vitreo", description="Robot learning for vitreoretinal micro-surgery.")
     sub = p.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quickstart", help="run the built-in demo on its defaults")
-    q.add_argument("--episodes", type=int, default=30, help="expert demonstrations to record")
-    q.add_argument("--bc-steps", type=int, default=2000, help="behaviour-cloning training steps")
-    q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--out", default="outputs/quickstart")
+    add_options(q, QuickstartConfig, ["episodes", "bc_steps", "seed", "out"])
     q.set_defaults(func=_cmd_quickstart)
 
     e = sub.add_parser("eval", help="evaluate a policy on seeded episodes")
-    e.add_argument("--env", default=DEFAULT_ENV, help="environment id (see `vitreo envs`)")
-    e.add_argument("--policy", default="analytic",
-                   help="'analytic' (the environment's expert), a `vitreo train` run folder or a LeRobot checkpoint")
-    e.add_argument("--baseline", default="none", choices=["analytic", "none"],
-                   help="also evaluate the analytic expert on the same seeds and targets")
-    e.add_argument("--targets", choices=["random", "grid"], default="random",
-                   help="random: seeded targets; grid: the fixed grid of visible retinal points (coverage)")
-    e.add_argument("--workers", type=_positive_int, default=1, help="worker processes")
-    e.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a rerun dashboard of the episodes")
-    e.add_argument("--rerun-episodes", type=int, default=20, help="episodes per policy in the dashboard")
-    e.add_argument("--episodes", type=int, default=50, help="episodes (random targets)")
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--out", default="outputs/eval")
+    add_options(e, EvalConfig, ["env_id", "policy", "baseline", "targets", "workers", "rerun", "rerun_episodes",
+                                "episodes", "seed", "out"], rerun={"metavar": "FILE.rrd"})
     e.add_argument("--action-mode", choices=["joint", "tip", "task", "joint_stage"], default=None,
                    help="the environment's action mode (default: the environment's own; which modes an "
                         "environment has: its class docstring)")
@@ -235,9 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
     b.add_argument("what", choices=["env", "demos", "train"])
-    b.add_argument("--env", default=DEFAULT_ENV)
-    b.add_argument("--steps", type=int, default=4000, help="control steps to time")
-    b.add_argument("--episodes", type=int, default=100, help="demos: episodes of the 1- vs 2-worker runs")
+    add_options(b, BenchEnvConfig, ["env_id", "control_steps"])
+    add_options(b, BenchDemosConfig, ["speedup_episodes"])
     b.add_argument("--json", default=None, help="also write the figures to this JSON file")
     b.add_argument("--substeps-sweep", type=int, nargs="+", default=None, metavar="N",
                    help="train: also time PPO on our task with N physics substeps per control step (a "
@@ -245,19 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=_cmd_bench)
 
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
-    d.add_argument("--env", action="append", default=None,
-                   help=f"environment id (default {DEFAULT_ENV}); repeat it for one combined dataset of several "
-                        "environments (--episodes of each, a common state/action layout; see README)")
-    d.add_argument("--episodes", type=int, default=50)
-    d.add_argument("--root", required=True, help="dataset folder (created, or resumed when it exists)")
-    d.add_argument("--obs", choices=["state", "pixels"], default="state")
-    d.add_argument("--workers", type=_positive_int, default=1)
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--keep-failures", action="store_true", help="also keep failed expert episodes (flagged)")
-    d.add_argument("--backend", choices=["local", "ray"], default="local")
-    d.add_argument("--ray-address", default=None, help="address of a running Ray cluster (default: local)")
-    d.add_argument("--commit-every", type=int, default=10,
-                   help="episodes per atomic commit (Ctrl-C/SIGTERM always commit what is complete)")
+    add_options(d, DemosConfig, ["env_id", "episodes", "root", "obs", "workers", "seed", "keep_failures", "backend",
+                                 "ray_address", "commit_every"],
+                env_id={"action": "append", "default": None, "type": str,
+                        "help": f"environment id (default {DEFAULT_ENV}); repeat it for one combined dataset of "
+                                "several environments (--episodes of each, a common state/action layout; see "
+                                "README)"},
+                root={"required": True})
     d.set_defaults(func=_cmd_demos)
 
     ds = sub.add_parser("dataset", help="dataset tools")
@@ -269,15 +211,16 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env)")
     t.add_argument("algo", choices=["bc", "act", "diffusion", "ppo", "sac"])
     src = t.add_mutually_exclusive_group()
+    # the defaults of these options depend on the algorithm: each is its run configuration's
     src.add_argument("--dataset", default=None, help="LeRobotDataset folder (bc, act, diffusion)")
-    src.add_argument("--env", default=None, help="environment id (ppo, sac)")
+    src.add_argument("--env", dest="env_id", default=None, help=f"environment id (ppo, sac; default {DEFAULT_ENV})")
     t.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
-    t.add_argument("--steps", type=int, default=None, help="training steps (env steps for ppo/sac)")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--steps", type=int, default=None,
+                   help=f"training steps (bc {BCConfig.steps}, act/diffusion {LeRobotTrainConfig.steps}; "
+                        f"environment steps for ppo/sac, {SB3Config.steps})")
+    t.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    t.add_argument("--residual", action="store_true", help="ppo/sac: learn a residual on the analytic expert")
-    t.add_argument("--safety-filter", action="store_true",
-                   help="ppo/sac: project commands so the tool keeps the RCM and clears the retina")
+    add_options(t, SB3Config, ["residual", "safety_filter"])
     t.set_defaults(func=_cmd_train)
 
     vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")

@@ -180,6 +180,7 @@ def test_grid_targets_are_refused_where_the_task_has_none(tmp_path, capsys):
     for env_id in ("vitreo/EyeRotation-TwoArm-v0", "vitreo/ToolChange-iORBIS-v0"):
         assert main(["eval", "--env", env_id, "--targets", "grid", "--out", str(tmp_path / "g")]) == 2
         assert "--targets grid" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:
-        main(["eval", "--workers", "0", "--out", str(tmp_path / "w")])
-    assert exc.value.code == 2 and "--workers: must be at least 1" in capsys.readouterr().err
+    # the bound comes from EvalConfig (vitreo.options): exit status 2 and one line naming the option
+    assert main(["eval", "--workers", "0", "--out", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err
+    assert "workers must be at least 1, got 0" in err and len(err.strip().splitlines()) == 1

@@ -25,12 +25,13 @@ One worker writes a combined dataset.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from vitreo.datasets.config import CombinedDemosConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.datasets.features import ENV_STATE_KEY, ENV_STATE_SLICE, STATE_KEY, features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, Episode, is_clean, record_episode, slot_seed
@@ -40,24 +41,6 @@ from vitreo.policies import make_expert
 N_PROTOCOL = 12  # the env protocol's last 12 state entries (vitreo.envs.base)
 
 
-@dataclass
-class CombinedDemosConfig:
-    """Configuration of ``vitreo demos`` with several ``--env`` (saved in the dataset's ``meta/vitreo.json``)."""
-
-    env_ids: list[str] = field(default_factory=lambda: ["vitreo/RetinalReach-iORBIS-v0",
-                                                          "vitreo/ToolChange-iORBIS-v0"])
-    episodes: int = 10  # per environment
-    root: str = "outputs/demos_combined"
-    obs: str = "state"
-    seed: int = 0
-    keep_failures: bool = False
-    commit_every: int = 10
-    image_size: int = 128
-    repo_id: str | None = None
-    progress: bool = True
-
-    def resolved_repo_id(self) -> str:
-        return self.repo_id or f"vitreo/{Path(self.root).resolve().name}"
 
 
 @dataclass

@@ -21,11 +21,12 @@ import os
 import shutil
 import signal
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 from tqdm import tqdm
 
+from vitreo.datasets.config import DemosConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, is_clean, record_episode, slot_seed
@@ -39,27 +40,6 @@ class Interrupted(Exception):
     """Raised when a demo run was stopped by Ctrl-C or SIGTERM after committing its complete episodes."""
 
 
-@dataclass
-class DemosConfig:
-    """Configuration of ``vitreo demos`` (saved as ``meta/vitreo_demos_config.json`` in the dataset)."""
-
-    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
-    episodes: int = 50
-    root: str = "outputs/demos"
-    obs: str = "state"
-    workers: int = 1
-    seed: int = 0
-    keep_failures: bool = False
-    backend: str = "local"
-    ray_address: str | None = None
-    commit_every: int = 10
-    image_size: int = 128
-    repo_id: str | None = None
-    progress: bool = True
-    env_kwargs: dict = field(default_factory=dict)  # extra environment arguments (e.g. max_episode_steps)
-
-    def resolved_repo_id(self) -> str:
-        return self.repo_id or f"vitreo/{Path(self.root).resolve().name}"
 
 
 class _StopFlag:

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from vitreo.eval.config import BenchEnvConfig, BenchDemosConfig, BenchTrainConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.policies import make_expert
 
@@ -21,12 +22,6 @@ GOAL_ENV_OVER_RAW = 0.5  # issue #2: env.step physics throughput >= half of raw 
 GOAL_EXPERT_P99_MS = 0.1  # issue #2: analytic controller p99 <= 0.1 ms per control step
 
 
-@dataclass
-class BenchEnvConfig:
-    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
-    control_steps: int = 4000
-    expert_episodes: int = 20
-    seed: int = 0
 
 
 def _raw_steps_per_s(model: mujoco.MjModel, n_steps: int) -> float:
@@ -108,14 +103,6 @@ def format_result(r: dict) -> str:
 GOAL_DEMOS_SPEEDUP = 1.6  # issue #3: 2 workers vs 1 on 2 cores
 
 
-@dataclass
-class BenchDemosConfig:
-    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
-    rollout_episodes: int = 20
-    state_episodes: int = 20
-    pixel_episodes: int = 4
-    speedup_episodes: int = 100
-    seed: int = 0
 
 
 def run_demos(cfg: BenchDemosConfig) -> dict:
@@ -196,21 +183,6 @@ GOAL_BC_DATA_WAIT = 0.1  # issue #4: fraction of BC step time spent waiting for 
 GOAL_PPO_RATIO = 0.8  # issue #4: SB3 PPO steps/s on our reach task / on gymnasium's Reacher-v5
 
 
-@dataclass
-class BenchTrainConfig:
-    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
-    demo_episodes: int = 20
-    bc_steps: int = 1000
-    ppo_steps: int = 8192
-    ppo_warmup: int = 2048
-    # PPO is timed in alternating rounds (ours, Reacher-v5, ours, ...) so that both see the same machine
-    # load; each side's figure is its best round (the least disturbed), and every round is reported.
-    ppo_rounds: int = 3
-    # Diagnostic, not the shipped task: also time our task with fewer physics substeps per control step
-    # (e.g. [15, 12, 10]) in the same rounds, to show how the ratio depends on the 1 kHz physics that
-    # issue #2 requires (20 substeps at 50 Hz control). Empty: no sweep.
-    substeps_sweep: list[int] = field(default_factory=list)
-    seed: int = 0
 
 
 def _with_substeps(env_fn, n_substeps: int):

@@ -13,34 +13,19 @@ target are fixed by its index, so results do not depend on the number of workers
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from vitreo.eval.config import EvalConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo import fileio
 from vitreo.eval.metrics import EpisodeRecord, summarize
 from vitreo.policies import load_policy, make_policy
 
 
-@dataclass
-class EvalConfig:
-    """Configuration of one evaluation run (saved as ``config.json`` next to its outputs)."""
-
-    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
-    policy: str = "analytic"
-    baseline: str | None = None  # e.g. "analytic": evaluated on the same seeds and targets
-    episodes: int = 50
-    seed: int = 0
-    targets: str = "random"  # "random" | "grid"
-    out: str = "outputs/eval"
-    env_kwargs: dict = field(default_factory=dict)
-    workers: int = 1
-    progress: bool = True
-    rerun: str | None = None  # write a rerun recording (.rrd) of the first `rerun_episodes` episodes
-    rerun_episodes: int = 20
 
 
 def _trace_step(trace: dict, base, obs, action, info, reward) -> None:

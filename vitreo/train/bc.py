@@ -10,35 +10,19 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from vitreo.train.config import BCConfig  # noqa: F401  (the configuration of this entry point)
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY
 from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
 from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, prepare_run_dir, rng_state,
                                  save_checkpoint, seed_everything, set_rng_state)
 
 
-@dataclass
-class BCConfig:
-    dataset: str = ""
-    out: str = "runs/bc"
-    steps: int = 3000
-    seed: int = 0
-    batch_size: int = 256
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    chunk: int = 8
-    hidden: int = 256
-    layers: int = 3
-    n_action_steps: int = 1
-    save_every: int = 1000
-    log_every: int = 100
-    progress: bool = True
 
 
 class InMemoryDemos:

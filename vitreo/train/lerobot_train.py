@@ -11,26 +11,16 @@ import os
 import re
 import subprocess
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
+from vitreo.train.config import LeRobotTrainConfig  # noqa: F401  (the configuration of this entry point)
 from vitreo.train.common import CheckpointError, CsvLog, write_json
 
 POLICIES = ("act", "diffusion")
 _STEP_LINE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
 
 
-@dataclass
-class LeRobotTrainConfig:
-    policy: str = "act"
-    dataset: str = ""
-    out: str = "runs/act"
-    steps: int = 1000
-    seed: int = 0
-    batch_size: int = 8
-    save_every: int = 500
-    progress: bool = True
-    extra_args: list[str] = field(default_factory=list)  # passed to lerobot-train as they are
 
 
 def _parse_step(tok: str) -> int:

@@ -9,13 +9,13 @@ the run reports how often and how much it intervened.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from vitreo.train.config import SB3Config  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
 from vitreo.policies.wrappers import wrap_for_training
@@ -25,23 +25,6 @@ from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, pre
 ALGOS = ("ppo", "sac")
 
 
-@dataclass
-class SB3Config:
-    algo: str = "ppo"
-    env_id: str = "vitreo/RetinalReach-iORBIS-v0"
-    out: str = "runs/ppo"
-    steps: int = 50_000
-    seed: int = 0
-    n_envs: int = 4
-    residual: bool = False
-    safety_filter: bool = False
-    save_every: int = 10_000
-    max_episode_steps: int = 400
-    progress: bool = True
-    # torch threads for the policy and its updates (chosen: 1). SB3's MLPs are small, and on a CPU a second
-    # torch thread mostly contends with the simulation running in the same process: measured here, SB3 PPO
-    # on gymnasium's Reacher-v5 ran at 3,466 steps/s with 1 thread and 1,878 with 2 on a 2-core machine.
-    torch_threads: int = 1
 
 
 def make_env_fn(cfg: SB3Config, rank: int):

@@ -1,0 +1,52 @@
+"""The configurations of ``vitreo demos`` (light: the command line reads its options from them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from vitreo.envs import DEFAULT_ENV_ID
+from vitreo.options import option
+
+
+@dataclass
+class DemosConfig:
+    """Configuration of ``vitreo demos`` (saved as ``meta/vitreo_demos_config.json`` in the dataset)."""
+
+    env_id: str = option(DEFAULT_ENV_ID, "environment id (see `vitreo envs`)", flag="env")
+    episodes: int = option(50, "episodes to record (successful expert episodes unless --keep-failures)", minimum=1)
+    root: str = option("outputs/demos", "dataset folder (created, or resumed when it exists)")
+    obs: str = option("state", "observations to record", choices=("state", "pixels"))
+    workers: int = option(1, "worker processes (each writes a shard; merged at the end)", minimum=1)
+    seed: int = option(0, "seed of episode slot 0 (slot i records seed + i)", minimum=0)
+    keep_failures: bool = option(False, "also keep failed expert episodes (flagged)")
+    backend: str = option("local", "where the shard jobs run", choices=("local", "ray"))
+    ray_address: str | None = option(None, "address of a running Ray cluster (default: a local one)")
+    commit_every: int = option(10, "episodes per atomic commit (Ctrl-C/SIGTERM always commit what is complete)",
+                               minimum=1)
+    image_size: int = 128
+    repo_id: str | None = None
+    progress: bool = True
+    env_kwargs: dict = field(default_factory=dict)  # extra environment arguments (e.g. max_episode_steps)
+
+    def resolved_repo_id(self) -> str:
+        return self.repo_id or f"vitreo/{Path(self.root).resolve().name}"
+
+
+@dataclass
+class CombinedDemosConfig:
+    """Configuration of ``vitreo demos`` with several ``--env`` (saved in the dataset's ``meta/vitreo.json``)."""
+
+    env_ids: list[str] = field(default_factory=lambda: [DEFAULT_ENV_ID, "vitreo/ToolChange-iORBIS-v0"])
+    episodes: int = 10  # per environment
+    root: str = "outputs/demos_combined"
+    obs: str = "state"
+    seed: int = 0
+    keep_failures: bool = False
+    commit_every: int = 10
+    image_size: int = 128
+    repo_id: str | None = None
+    progress: bool = True
+
+    def resolved_repo_id(self) -> str:
+        return self.repo_id or f"vitreo/{Path(self.root).resolve().name}"

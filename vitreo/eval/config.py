@@ -1,0 +1,69 @@
+"""The configurations of ``vitreo eval`` and ``vitreo bench`` (light: the command line reads its options
+from them; an evaluation saves its own as ``config.json`` next to its outputs)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from vitreo.envs import DEFAULT_ENV_ID
+from vitreo.options import option
+
+_ENV = "environment id (see `vitreo envs`)"
+
+
+@dataclass
+class EvalConfig:
+    """Configuration of one evaluation run (saved as ``config.json`` next to its outputs)."""
+
+    env_id: str = option(DEFAULT_ENV_ID, _ENV, flag="env")
+    policy: str = option("analytic", "'analytic' (the environment's expert), a `vitreo train` run folder or a "
+                                     "LeRobot checkpoint")
+    # e.g. "analytic": evaluated on the same seeds and targets
+    baseline: str | None = option(None, "also evaluate the analytic expert on the same seeds and targets",
+                                  choices=("analytic", "none"))
+    episodes: int = option(50, "episodes (random targets)", minimum=1)
+    seed: int = option(0, "seed of episode 0 (episode i uses seed + i)", minimum=0)
+    targets: str = option("random", "random: seeded targets; grid: the fixed grid of visible retinal points "
+                                    "(coverage)", choices=("random", "grid"))
+    out: str = option("outputs/eval", "output folder")
+    env_kwargs: dict = field(default_factory=dict)
+    workers: int = option(1, "worker processes", minimum=1)
+    progress: bool = True
+    # write a rerun recording (.rrd) of the first `rerun_episodes` episodes
+    rerun: str | None = option(None, "record a rerun dashboard of the episodes to FILE.rrd")
+    rerun_episodes: int = option(20, "episodes per policy in the dashboard", minimum=1)
+
+
+@dataclass
+class BenchEnvConfig:
+    env_id: str = option(DEFAULT_ENV_ID, _ENV, flag="env")
+    control_steps: int = option(4000, "control steps to time", minimum=1, flag="steps")
+    expert_episodes: int = 20
+    seed: int = 0
+
+
+@dataclass
+class BenchDemosConfig:
+    env_id: str = option(DEFAULT_ENV_ID, _ENV, flag="env")
+    rollout_episodes: int = 20
+    state_episodes: int = 20
+    pixel_episodes: int = 4
+    speedup_episodes: int = option(100, "episodes of the 1- vs 2-worker runs", minimum=1, flag="episodes")
+    seed: int = 0
+
+
+@dataclass
+class BenchTrainConfig:
+    env_id: str = option(DEFAULT_ENV_ID, _ENV, flag="env")
+    demo_episodes: int = 20
+    bc_steps: int = 1000
+    ppo_steps: int = 8192
+    ppo_warmup: int = 2048
+    # PPO is timed in alternating rounds (ours, Reacher-v5, ours, ...) so that both see the same machine
+    # load; each side's figure is its best round (the least disturbed), and every round is reported.
+    ppo_rounds: int = 3
+    # Diagnostic, not the shipped task: also time our task with fewer physics substeps per control step
+    # (e.g. [15, 12, 10]) in the same rounds, to show how the ratio depends on the 1 kHz physics that
+    # issue #2 requires (20 substeps at 50 Hz control). Empty: no sweep.
+    substeps_sweep: list[int] = field(default_factory=list)
+    seed: int = 0

@@ -1,0 +1,98 @@
+"""Run configurations as the single source of their command-line options (a leaf: imports nothing of vitreo).
+
+A configuration dataclass declares each field that the command line sets with :func:`option` (its
+default, help text and, where needed, choices or a lower bound); :func:`add_options` turns those fields
+into ``argparse`` flags (``episodes`` -> ``--episodes``, with the field's default and type) and
+:func:`from_args` builds the dataclass from the parsed arguments. A default is therefore written once,
+in the dataclass, whether the run is started from Python or from ``vitreo``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from typing import Any
+
+
+def option(default: Any = dataclasses.MISSING, help: str = "", *, default_factory=dataclasses.MISSING,  # noqa: A002
+           choices: tuple | None = None, minimum: float | None = None, flag: str | None = None,
+           repeat: bool = False):
+    """A dataclass field that is also a command-line option (see the module docstring). ``minimum``: the
+    smallest allowed value (checked by :func:`check`); ``flag``: the option's name when it is not the
+    field's; ``repeat``: a list field given by repeating the flag."""
+    meta = {"help": help, "choices": choices, "minimum": minimum, "flag": flag, "repeat": repeat}
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _default(f: dataclasses.Field):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def check(cfg) -> None:
+    """``ValueError`` naming the first field below its ``minimum`` or outside its ``choices``."""
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        lo, choices = f.metadata.get("minimum"), f.metadata.get("choices")
+        if lo is not None and v is not None and v < lo:
+            raise ValueError(f"{f.name.replace('_', '-')} must be at least {lo}, got {v}")
+        if choices and v is not None and v not in choices:
+            raise ValueError(f"{f.name.replace('_', '-')} must be one of {', '.join(map(str, choices))}, got {v!r}")
+
+
+def _number(kind):
+    def parse(text: str):
+        try:
+            return kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                             f"got {text!r}") from None
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def add_options(parser: argparse.ArgumentParser, cls, names: list[str] | tuple[str, ...], **override) -> None:
+    """Add the flags of ``cls``'s fields ``names`` to ``parser``; ``override[name]`` replaces argparse
+    keywords of one flag (e.g. ``required=True``, another ``default`` for this command)."""
+    by_name = {f.name: f for f in dataclasses.fields(cls)}
+    for name in names:
+        f = by_name[name]
+        meta, default = f.metadata, _default(f)
+        kw: dict[str, Any] = {"dest": name, "default": default}
+        help_text = meta.get("help", "")
+        if isinstance(default, bool):
+            kw["action"] = "store_false" if default else "store_true"
+        elif meta.get("repeat"):
+            kw["action"] = "append"
+            kw["default"] = None
+        else:
+            kind = type(default) if default is not None and not isinstance(default, (list, dict)) else str
+            kw["type"] = _number(kind) if kind in (int, float) else kind
+            if meta.get("choices"):
+                kw["choices"] = list(meta["choices"])
+        extra = override.get(name, {})
+        if default not in (None, "", [], {}) and not isinstance(default, bool) and not extra.get("required"):
+            help_text = f"{help_text} (default: {default})".strip()
+        kw["help"] = help_text or None
+        flag = "--" + (meta.get("flag") or name).replace("_", "-")
+        if ("action" not in kw or kw["action"] == "append") and "choices" not in kw:
+            kw["metavar"] = (meta.get("flag") or name).upper()
+        kw.update(extra)
+        if kw.get("required"):
+            kw.pop("default", None)
+        parser.add_argument(flag, **kw)
+
+
+def from_args(cls, args: argparse.Namespace, **fixed):
+    """``cls`` from the parsed arguments that name its fields (``None`` leaves a field at its default),
+    with ``fixed`` on top; checked with :func:`check`."""
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
+             if getattr(args, f.name, None) is not None}
+    given.update(fixed)
+    cfg = cls(**given)
+    check(cfg)
+    return cfg

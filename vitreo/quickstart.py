@@ -1,0 +1,50 @@
+"""``vitreo quickstart``: the whole loop on built-in defaults — analytic-expert demonstrations, behaviour
+cloning on them, and an evaluation of the BC policy against the analytic baseline on the grid of visible
+retinal targets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from vitreo.datasets.config import DemosConfig
+from vitreo.envs import DEFAULT_ENV_ID
+from vitreo.eval.config import EvalConfig
+from vitreo.options import option
+from vitreo.train.config import BCConfig
+
+
+@dataclass
+class QuickstartConfig:
+    episodes: int = option(30, "expert demonstrations to record", minimum=1)
+    bc_steps: int = option(2000, "behaviour-cloning training steps", minimum=1)
+    seed: int = option(0, "seed of the demonstrations, the training and the evaluation", minimum=0)
+    out: str = option("outputs/quickstart", "output folder")
+    workers: int = 2  # demonstrations and evaluation in two processes (the development machine's cores)
+
+
+def run(cfg: QuickstartConfig) -> int:
+    """Run the loop into ``cfg.out`` and print the side-by-side table; 0 when the baseline succeeds."""
+    from vitreo.datasets.demos import run as run_demos
+    from vitreo.eval.run import run as run_eval
+    from vitreo.train.bc import train as train_bc
+
+    out = Path(cfg.out)
+    print(f"vitreo quickstart -> {out}/  ({DEFAULT_ENV_ID})")
+    print(f"[1/3] {cfg.episodes} analytic-expert demonstrations -> {out}/demos (LeRobotDataset)")
+    run_demos(DemosConfig(env_id=DEFAULT_ENV_ID, episodes=cfg.episodes, root=str(out / "demos"),
+                          workers=cfg.workers, seed=cfg.seed))
+    bc_dir = out / "bc"
+    print(f"[2/3] behaviour cloning, {cfg.bc_steps} steps -> {bc_dir}")
+    if (bc_dir / "checkpoints" / "last").exists():
+        print("      (already trained; delete the folder to train again)")
+    else:
+        train_bc(BCConfig(dataset=str(out / "demos"), out=str(bc_dir), steps=cfg.bc_steps, seed=cfg.seed,
+                          save_every=cfg.bc_steps))
+    print(f"[3/3] BC vs the analytic baseline on the grid of visible retinal targets -> {out}/eval")
+    m = run_eval(EvalConfig(env_id=DEFAULT_ENV_ID, policy=str(bc_dir), baseline="analytic", targets="grid",
+                            seed=cfg.seed, out=str(out / "eval"), workers=cfg.workers))
+    print(open(out / "eval" / "report.md").read())
+    print(f"outputs: dataset {out}/demos, BC run {bc_dir}, metrics {out}/eval/metrics.json, "
+          f"report {out}/eval/report.md, coverage map {out}/eval/coverage_map.png")
+    return 0 if m["baseline_summary"]["success_rate"] > 0 else 1
