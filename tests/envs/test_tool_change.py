@@ -270,13 +270,16 @@ def test_model_seats_match_the_adapter_interface():
     assert math.isclose(m.opt.timestep, 1e-3)
 
 
-def test_repeatability_script_writes_its_tables(tmp_path):
-    from vitreo.eval.analyses.tool_change_repeatability import RepeatabilityConfig, run
+def test_repeatability_analysis_writes_its_tables(tmp_path):
+    import json
 
-    r = run(RepeatabilityConfig(episodes=4, out=str(tmp_path), progress=False))
+    from vitreo.cli import main
+
+    assert main(["analyze", "tool-change-repeatability", "--episodes", "4", "--out", str(tmp_path)]) == 0
+    r = json.loads((tmp_path / "tool-change-repeatability.json").read_text())
     assert r["success_rate"] == 1.0 and r["episodes"] == 4
     assert 0.0 <= r["max_sigma_mm"] < 0.1  # Table 5's bound (Chen et al. 2021): below 0.1 mm
-    for name in ("repeatability.json", "repeatability.md", "repeatability.png", "config.json"):
+    for name in ("tool-change-repeatability.md", "repeatability.png", "config.json"):
         assert (tmp_path / name).stat().st_size > 0
     assert all(len(e["seat_offset_mm"]) == 3 for e in r["per_episode"])
 

@@ -10,6 +10,7 @@ import pytest
 from vitreo.cli import main
 from vitreo.robots.iorbis import kinematics as kin
 from vitreo.eval.analyses import assembly_errors as ae
+from vitreo.robots.iorbis import calibration as cal
 
 # Recovery tolerance for a known error set from a noise-free contour: 0.05 deg / 0.05 mm. What is left
 # without noise is the estimating functions' fitting error (Table 2 models: up to ~0.03 deg for the cubic
@@ -21,8 +22,8 @@ KNOWN = kin.AssemblyErrors(phi=math.radians(-1.2), delta=0.8e-3, epsilon=-1.7e-3
 
 @pytest.fixture(scope="module")
 def fitted():
-    q = ae.reference_joints()
-    return q, ae.fit_estimators(ae.fitting_data(ae.AssemblyErrorsConfig(), q), ae.PRIMARY_VARIANT)
+    q = cal.reference_joints()
+    return q, cal.fit_estimators(cal.fitting_data(q), cal.PRIMARY_VARIANT)
 
 
 @pytest.fixture(scope="module")
@@ -65,23 +66,23 @@ def test_estimates_are_accurate_and_correction_meets_the_papers_bound(small_run)
 
 def test_zero_errors_estimate_zero(fitted):
     q, est = fitted
-    e = ae.estimate_errors(ae.contours(0.0, 0.0, 0.0, q), est)[0]
+    e = cal.estimate_errors(cal.contours(0.0, 0.0, 0.0, q), est)[0]
     assert max(_err(e, kin.NO_ERRORS)) < 1e-9
     rng = np.random.default_rng(4)
-    noisy = ae.estimate_errors(ae.contours(np.zeros(50), 0.0, 0.0, q, 0.1e-3, rng), est)
+    noisy = cal.estimate_errors(cal.contours(np.zeros(50), 0.0, 0.0, q, 0.1e-3, rng), est)
     assert np.sqrt(np.mean([math.degrees(x.phi) ** 2 for x in noisy])) < 0.05
     assert np.sqrt(np.mean([(x.delta * 1e3) ** 2 + (x.epsilon * 1e3) ** 2 for x in noisy])) < 0.1
 
 
 def test_a_known_error_set_is_recovered(fitted):
     q, est = fitted
-    p = ae.contours(KNOWN.phi, KNOWN.delta, KNOWN.epsilon, q)
-    dphi, ddelta, deps = _err(ae.estimate_errors(p, est)[0], KNOWN)
+    p = cal.contours(KNOWN.phi, KNOWN.delta, KNOWN.epsilon, q)
+    dphi, ddelta, deps = _err(cal.estimate_errors(p, est)[0], KNOWN)
     assert dphi < TOL_DEG and ddelta < TOL_MM and deps < TOL_MM
     # with the ±0.1 mm noise: each estimate stays within a few test RMS, their mean within the tolerance
     rng = np.random.default_rng(7)
     n = 20
-    ests = ae.estimate_errors(ae.contours(np.full(n, KNOWN.phi), KNOWN.delta, KNOWN.epsilon, q, 0.1e-3, rng), est)
+    ests = cal.estimate_errors(cal.contours(np.full(n, KNOWN.phi), KNOWN.delta, KNOWN.epsilon, q, 0.1e-3, rng), est)
     errs = np.array([_err(e, KNOWN) for e in ests])
     assert errs[:, 0].max() < 0.1 and errs[:, 1:].max() < 0.35
     mean = kin.AssemblyErrors(phi=np.mean([e.phi for e in ests]), delta=np.mean([e.delta for e in ests]),
@@ -92,10 +93,10 @@ def test_a_known_error_set_is_recovered(fitted):
 def test_contour_measured_on_the_mujoco_robot_gives_the_same_estimate(fitted):
     q, est = fitted
     p_mj = ae.measure_contour_mujoco(KNOWN, q)
-    p_fk = ae.contours(KNOWN.phi, KNOWN.delta, KNOWN.epsilon, q)[0]
+    p_fk = cal.contours(KNOWN.phi, KNOWN.delta, KNOWN.epsilon, q)[0]
     lag = np.linalg.norm(p_mj - p_fk, axis=1)
     assert 1e-6 < lag.max() < 0.2e-3  # the servos lag a little behind the set-points, along the contour
-    dphi, ddelta, deps = _err(ae.estimate_errors(p_mj[None], est)[0], KNOWN)
+    dphi, ddelta, deps = _err(cal.estimate_errors(p_mj[None], est)[0], KNOWN)
     assert dphi < TOL_DEG and ddelta < TOL_MM and deps < TOL_MM
 
 

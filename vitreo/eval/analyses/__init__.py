@@ -28,6 +28,9 @@ ANALYSES = {
                         "iORBIS RCM precision / accuracy under assembly errors (Chen et al. 2021, eq. 11)"),
     "assembly-errors": ("vitreo.eval.analyses.assembly_errors",
                         "iORBIS assembly-error estimation from contour distortion and correction (Chen et al. 2021)"),
+    "tool-change-repeatability": ("vitreo.eval.analyses.tool_change_repeatability",
+                                  "iORBIS automatic instrument changer: repeatability and time per change "
+                                  "(Chen et al. 2021, section 4.4, Table 5)"),
 }
 
 

@@ -30,13 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from vitreo.robots.iorbis import kinematics as kin
+# error ranges: we sweep Table 2's, the range of assembly errors the paper's estimation covers
+from vitreo.robots.iorbis.calibration import OFFSET_MAX_MM, PHI_MAX_DEG, to_si
 
 NAME = "rcm-sensitivity"
 
-# Error ranges: Table 2 of Chen et al. 2021 designates |phi| <= 3 deg and |delta|, |epsilon| <= 3 mm as
-# the range of assembly errors its estimation covers; we sweep the same ranges.
-PHI_MAX_DEG = 3.0
-OFFSET_MAX_MM = 3.0
 ANGLE_RANGE_DEG = 45.0  # theta1, theta2 commanded over ±45° (section 2.3)
 N_LEVELS = 25  # error amounts per type (chosen: 0.25 deg / 0.25 mm steps over ±3)
 GRID_N = 31  # theta1 x theta2 grid per axis (chosen: 3° steps, 961 centrelines per error amount)
@@ -137,12 +135,6 @@ def error_levels(cfg: RcmSensitivityConfig) -> dict[str, np.ndarray]:
     return {"phi": np.linspace(-cfg.phi_max_deg, cfg.phi_max_deg, cfg.n_levels),
             "delta": np.linspace(-cfg.offset_max_mm, cfg.offset_max_mm, cfg.n_levels),
             "epsilon": np.linspace(-cfg.offset_max_mm, cfg.offset_max_mm, cfg.n_levels)}
-
-
-def to_si(kind: str, values) -> np.ndarray:
-    """Display unit (deg / mm) to SI (rad / m)."""
-    v = np.asarray(values, dtype=float)
-    return np.radians(v) if kind == "phi" else v * 1e-3
 
 
 def sweep(kind: str, levels: np.ndarray, q: np.ndarray) -> dict[str, np.ndarray]:

@@ -1,4 +1,5 @@
-"""Repeatability of the iORBIS automatic instrument changer in simulation (Chen et al. 2021, section 4.4, Table 5).
+"""``vitreo analyze tool-change-repeatability``: repeatability of the iORBIS automatic instrument changer in
+simulation (Chen et al. 2021, section 4.4, Table 5).
 
 Runs the analytic expert of ``vitreo/ToolChange-iORBIS-v0`` over seeded changes (random start pose, start
 instrument and request) and, for each holder the requested instrument is picked up from, reports the
@@ -12,24 +13,26 @@ standard deviations of the tool-tip position over the repeated changes — σ(p_
 
 Also: success rate, time per change and the largest RCM error while the tool is inside the eye.
 
-    uv run python -m vitreo.eval.analyses.tool_change_repeatability --episodes 100 --out outputs/tc_repeatability
+    uv run vitreo analyze tool-change-repeatability --episodes 100 --out outputs/tc_repeatability
 
-writes ``repeatability.json`` (every number), ``repeatability.md`` (the tables) and ``repeatability.png``
-(the seat offsets per holder), and ``config.json``.
+writes ``tool-change-repeatability.json`` (every number), ``tool-change-repeatability.md`` (the tables),
+``repeatability.png`` (the seat offsets per holder) and ``config.json``.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
 
-from vitreo import fileio
+import vitreo.envs as venvs
+from vitreo.eval.analyses import figure_png, write_outputs
+from vitreo.options import add_options, from_args, option
+from vitreo.policies import make_expert
 
+NAME = "tool-change-repeatability"
 ENV_ID = "vitreo/ToolChange-iORBIS-v0"
 
 
@@ -37,10 +40,18 @@ ENV_ID = "vitreo/ToolChange-iORBIS-v0"
 class RepeatabilityConfig:
     """Configuration of one repeatability run (saved as ``config.json``)."""
 
-    episodes: int = 100
-    seed: int = 0
+    episodes: int = option(100, "seeded changes by the analytic expert (at least 2)", minimum=2)
+    seed: int = option(0, "seed of the first change (change i uses seed + i)", minimum=0)
     out: str = "outputs/tc_repeatability"
     progress: bool = True
+
+
+def add_arguments(parser) -> None:
+    add_options(parser, RepeatabilityConfig, ["episodes", "seed"])
+
+
+def config_from_args(args) -> RepeatabilityConfig:
+    return from_args(RepeatabilityConfig, args)
 
 
 def _sigma(rows: np.ndarray) -> dict[str, float]:
@@ -55,9 +66,6 @@ def _sigma(rows: np.ndarray) -> dict[str, float]:
 
 def run(cfg: RepeatabilityConfig) -> dict:
     """Run the changes, write the outputs, return the results."""
-    import vitreo.envs as venvs
-    from vitreo.policies import make_expert
-
     if cfg.episodes < 2:
         raise ValueError("episodes must be at least 2 (a standard deviation needs two changes)")
     env = venvs.make(ENV_ID)
@@ -109,12 +117,7 @@ def run(cfg: RepeatabilityConfig) -> dict:
                                          for s in ("sigma_x_mm", "sigma_y_mm", "sigma_z_mm", "sigma_norm_mm")])),
         "per_episode": per_ep,
     }
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    fileio.write_json(out / "config.json", asdict(cfg))
-    fileio.write_json(out / "repeatability.json", result)
-    fileio.atomic_write(out / "repeatability.md", render(result))
-    _plot(per_ep, out / "repeatability.png")
+    write_outputs(cfg.out, NAME, cfg, result, render(result), {"repeatability.png": _plot(per_ep)})
     return result
 
 
@@ -136,7 +139,7 @@ def render(r: dict) -> str:
     return "\n".join(lines)
 
 
-def _plot(per_ep: list[dict], path: Path) -> None:
+def _plot(per_ep: list[dict]) -> bytes:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -157,21 +160,4 @@ def _plot(per_ep: list[dict], path: Path) -> None:
     axes[1].set_ylabel("z offset [µm]")
     axes[1].set_title("along the shaft")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="outputs/tc_repeatability")
-    a = p.parse_args(argv)
-    r = run(RepeatabilityConfig(episodes=a.episodes, seed=a.seed, out=a.out))
-    print(render(r))
-    print(f"wrote {a.out}/repeatability.json, repeatability.md, repeatability.png")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return figure_png(fig)
