@@ -97,7 +97,7 @@ class RewardWeights:
     fault: float = 20.0  # once, on a fault (subtracted)
 
 
-def reward_weights(default: RewardWeights, given) -> RewardWeights:
+def resolve_reward_weights(default: RewardWeights, given) -> RewardWeights:
     """``given`` (None, a weights dataclass or a dict of field names) applied over ``default``."""
     if given is None:
         return default
@@ -314,8 +314,12 @@ class VitreoEnv(gym.Env):
     robot = ""
 
     # ------------------------------------------------------------------ construction
-    def _init_common(self, obs_mode: str, action_mode: str | None, render_mode: str | None, image_size: int,
-                     max_episode_steps: int | None, randomize_start: bool, reward_weights_arg) -> None:
+    def _init_common(self, obs_mode: str = "state", action_mode: str | None = None, render_mode: str | None = None,
+                     image_size: int = 128, max_episode_steps: int | None = None, randomize_start: bool = True,
+                     reward_weights: RewardWeights | dict | None = None) -> None:
+        """The arguments every task takes (see each task's docstring): ``obs_mode`` ("state" | "pixels"),
+        ``action_mode`` (None: the task's default), ``render_mode`` (None | "rgb_array"), ``image_size``
+        (128 px), ``max_episode_steps`` (None: the task's), ``randomize_start``, ``reward_weights``."""
         action_mode = action_mode or self.DEFAULT_ACTION_MODE
         if obs_mode not in ("state", "pixels"):
             raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
@@ -332,7 +336,7 @@ class VitreoEnv(gym.Env):
         self.obs_mode, self.action_mode, self.render_mode = obs_mode, action_mode, render_mode
         self.image_size, self.max_episode_steps = int(image_size), int(max_episode_steps)
         self.randomize_start = bool(randomize_start)
-        self.reward_weights = reward_weights(self.REWARD_WEIGHTS, reward_weights_arg)
+        self.reward_weights = resolve_reward_weights(self.REWARD_WEIGHTS, reward_weights)
         self.offscreen_size = max(256, self.image_size)  # the model's off-screen buffer
 
     def _init_model(self, model: mujoco.MjModel) -> None:
@@ -368,6 +372,20 @@ class VitreoEnv(gym.Env):
         self._eye_rotvec = np.zeros(3)
         self._tip_eye = np.zeros(3)
         self._prev_progress = 0.0
+
+    def _common_kwargs(self) -> dict:
+        """The common arguments this env was made with (to make another like it)."""
+        return {"obs_mode": self.obs_mode, "action_mode": self.action_mode, "render_mode": self.render_mode,
+                "image_size": self.image_size, "max_episode_steps": self.max_episode_steps,
+                "randomize_start": self.randomize_start, "reward_weights": self.reward_weights}
+
+    def _protocol_entries(self, tip_eye, rcm_eye) -> list[float]:
+        """The last 15 state entries of every task, from the primary tool's tip and RCM error vector (eye
+        frame, m): tip [mm], then the protocol's 12 — goal [mm], goal − tip [mm], RCM error vector [mm],
+        eye rotation vector [rad]."""
+        t = [x * 1e3 for x in tip_eye]
+        g = (self.goal_eye * 1e3).tolist()
+        return [*t, *g, g[0] - t[0], g[1] - t[1], g[2] - t[2], *[x * 1e3 for x in rcm_eye], *self._eye_rotvec.tolist()]
 
     def model_hash(self) -> str:
         """A hash of the compiled model as built (before any reset moved the target site)."""

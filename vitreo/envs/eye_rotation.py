@@ -47,7 +47,7 @@ class EyeRotationTwoArmEnv(ta.TwoArmEnv):
     their incisions and their tips inside the vitreous (they are held towards their start points in the
     eye only weakly: the analytic expert ends 1.2 mm from them on average). The eye turns only physically: the
     cannulas push the incisions, against the orbit's stiffness (2.7e-3 N·m/rad), through the scleral
-    coupling, near-rigid for this robot's eye (3000 N/m, ``two_arm_model.WEI_SCLERA_STIFFNESS_N_PER_M``:
+    coupling, near-rigid for this robot's eye (3000 N/m, ``vitreo.robots.two_arm.model.WEI_SCLERA_STIFFNESS_N_PER_M``:
     Wei et al.'s incision constraint is kinematic). Holding a 20-30° rotation takes 50-100 mN per
     incision, i.e. an offset of the cannula axis from the incision of up to about 0.04 mm (with the
     trocar pin's own give) — the price of turning an eye through its incisions.

@@ -81,7 +81,8 @@ IORBIS_ACTION_NAMES = {
 
 # named slices of the state (the last 12 are the protocol's)
 IORBIS_S_JOINTS, IORBIS_S_JOINT_VEL, IORBIS_S_TIP = slice(0, 4), slice(4, 8), slice(8, 11)
-IORBIS_S_GOAL, IORBIS_S_TIP_TO_GOAL, IORBIS_S_RCM, IORBIS_S_EYE_ROT = slice(11, 14), slice(14, 17), slice(17, 20), slice(20, 23)
+IORBIS_S_GOAL, IORBIS_S_TIP_TO_GOAL = slice(11, 14), slice(14, 17)
+IORBIS_S_RCM, IORBIS_S_EYE_ROT = slice(17, 20), slice(20, 23)
 
 
 class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
@@ -128,7 +129,7 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     (H, W, 3)}`` holding the microscope image (``image_size`` square, 128 by default, rendered
     off-screen on the CPU).
 
-    Eye frame: origin at the eye centre, ``+z`` towards the cornea / microscope (see ``vitreo.envs.eye``).
+    Eye frame: origin at the eye centre, ``+z`` towards the cornea / microscope (see ``vitreo.eye``).
 
     **Reward**: the sum of the terms in ``info``: ``reward_progress`` = +1 per mm of goal distance removed
     in the step (potential-based: it sums to the distance covered), ``reward_tip`` = −0.01/mm of remaining
@@ -154,9 +155,9 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
 
     **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip" | "joint_stage"), ``render_mode``
     (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``assembly_errors``
-    (:class:`~vitreo.envs.iorbis_kinematics.AssemblyErrors`, none by default), ``eye``
-    (:class:`~vitreo.envs.eye.EyeParams`), ``randomize_start`` (True), ``reward_weights`` (:class:`~vitreo.envs.base.RewardWeights` or a dict
-    of the weights to change).
+    (:class:`~vitreo.robots.iorbis.kinematics.AssemblyErrors`, none by default), ``eye``
+    (:class:`~vitreo.eye.EyeParams`), ``randomize_start`` (True), ``reward_weights``
+    (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change).
     """
 
     STATE_LABELS = IORBIS_STATE_LABELS
@@ -164,12 +165,9 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     robot = "iorbis"
     tip_speed_max = IORBIS_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 
-    def __init__(self, obs_mode: str = "state", action_mode: str = "joint", render_mode: str | None = None,
-                 image_size: int = 128, max_episode_steps: int | None = None,
-                 assembly_errors: ikin.AssemblyErrors = ikin.NO_ERRORS, eye: eyemod.EyeParams | None = None,
-                 randomize_start: bool = True, reward_weights: base.RewardWeights | dict | None = None) -> None:
-        self._init_common(obs_mode, action_mode, render_mode, image_size, max_episode_steps, randomize_start,
-                          reward_weights)
+    def __init__(self, assembly_errors: ikin.AssemblyErrors = ikin.NO_ERRORS, eye: eyemod.EyeParams | None = None,
+                 **common) -> None:
+        self._init_common(**common)
         # reaching keeps the tool in the eye: the stage is locked (Chen et al., section 3.3) and gravity,
         # which changes nothing in this scene, is left out (see IorbisConfig)
         self.config = im.IorbisConfig(errors=assembly_errors, offscreen_size=self.offscreen_size,
@@ -263,17 +261,12 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
         d = self.data
         q = d.qpos[self._jnt_qpos].tolist()
         qd = d.qvel[self._jnt_dof].tolist()
-        t = [x * 1e3 for x in self._tip_eye_t]
-        g = (self.goal_eye * 1e3).tolist()
-        return np.array([q[0], q[1], q[2] * 1e3, q[3], qd[0], qd[1], qd[2] * 1e3, qd[3], *t, *g,
-                         g[0] - t[0], g[1] - t[1], g[2] - t[2], *[x * 1e3 for x in self._rcm_eye_t],
-                         *self._eye_rotvec.tolist()], dtype=np.float32)
+        return np.array([q[0], q[1], q[2] * 1e3, q[3], qd[0], qd[1], qd[2] * 1e3, qd[3],
+                         *self._protocol_entries(self._tip_eye_t, self._rcm_eye_t)], dtype=np.float32)
 
     def with_errors(self, errors: ikin.AssemblyErrors) -> "RetinalReachIORBISEnv":
         """A new environment identical to this one but with other assembly errors."""
-        return RetinalReachIORBISEnv(self.obs_mode, self.action_mode, self.render_mode, self.image_size,
-                                     self.max_episode_steps, errors, self.eye, self.randomize_start,
-                                     self.reward_weights)
+        return RetinalReachIORBISEnv(assembly_errors=errors, eye=self.eye, **self._common_kwargs())
 
 
 # ==================================================================================================== TUM
@@ -307,7 +300,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     """Reach a retinal target with the TUM micromanipulator, keeping the RCM at the trocar in software.
 
     **Task.** The TUM hybrid parallel-serial micromanipulator (Nasseri et al.; five ±15 mm piezo linear
-    actuators, inferred geometry in ``vitreo.envs.tum_kinematics``) holds a 23G instrument inserted
+    actuators, inferred geometry in ``vitreo.robots.tum.kinematics``) holds a 23G instrument inserted
     through a trocar on the sclera, 3.5 mm behind the limbus of the TUM eye (Ø 24.2 mm). A target is
     drawn on the retina, in the ±20° patch around the posterior pole that the microscope sees through the
     pupil; the tip must reach the stand-off point 0.5 mm above it (along the retina's normal) and come to
@@ -345,7 +338,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     With ``obs_mode="pixels"`` the observation is ``{"state": <the vector>, "pixels": uint8 (H, W, 3)}``,
     the microscope image (``image_size`` square, 128 by default, rendered off-screen on the CPU).
 
-    Eye frame: origin at the eye centre, ``+z`` towards the cornea (see ``vitreo.envs.eye``); the world
+    Eye frame: origin at the eye centre, ``+z`` towards the cornea (see ``vitreo.eye``); the world
     is the eye frame at rest (``eye_rotation_deg`` rotates the eye at rest about the paper's axes).
 
     **Reward**: the sum of the terms in ``info`` (weights of the iORBIS task): ``reward_progress`` = +1
@@ -371,12 +364,12 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
 
     **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip"), ``render_mode``
     (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``eye``
-    (:class:`~vitreo.envs.eye.EyeParams`), ``tilt_deg`` (base tilt about the paper's z, 20),
+    (:class:`~vitreo.eye.EyeParams`), ``tilt_deg`` (base tilt about the paper's z, 20),
     ``eye_rotation_deg`` ((z, y) rest rotation of the eye, (0, 0)), ``eye_center_base_m`` (eye centre
     in the base frame; None: the default placement), ``home_target_angles`` (retinal (θ, φ) the home
     axis aims at; None: the posterior pole), ``home_depth_m`` (tip depth past the trocar at home, 6 mm),
-    ``randomize_start`` (True), ``reward_weights`` (:class:`~vitreo.envs.base.RewardWeights` or a dict
-    of the weights to change). A placement whose home pose is
+    ``randomize_start`` (True), ``reward_weights``
+    (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change). A placement whose home pose is
     beyond the actuators' travel is a ``ValueError``.
     """
 
@@ -385,16 +378,12 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     robot = "tum"
     tip_speed_max = TUM_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 
-    def __init__(self, obs_mode: str = "state", action_mode: str = "joint", render_mode: str | None = None,
-                 image_size: int = 128, max_episode_steps: int | None = None,
-                 eye: eyemod.EyeParams | None = None, tilt_deg: float = tm.DEFAULT_TILT_DEG,
+    def __init__(self, eye: eyemod.EyeParams | None = None, tilt_deg: float = tm.DEFAULT_TILT_DEG,
                  eye_rotation_deg: tuple[float, float] = (0.0, 0.0),
                  eye_center_base_m: tuple[float, float, float] | None = None,
                  home_target_angles: tuple[float, float] | None = None,
-                 home_depth_m: float = tm.HOME_DEPTH_M, randomize_start: bool = True,
-                 reward_weights: base.RewardWeights | dict | None = None) -> None:
-        self._init_common(obs_mode, action_mode, render_mode, image_size, max_episode_steps, randomize_start,
-                          reward_weights)
+                 home_depth_m: float = tm.HOME_DEPTH_M, **common) -> None:
+        self._init_common(**common)
         self.config = tm.TumConfig(tilt_deg=float(tilt_deg), eye_rotation_deg=tuple(eye_rotation_deg),
                                    eye_center_base_m=None if eye_center_base_m is None else tuple(eye_center_base_m),
                                    home_target_angles=None if home_target_angles is None else tuple(home_target_angles),
@@ -493,11 +482,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
         s = np.empty(len(TUM_STATE_LABELS))
         s[0:5] = self._j2q @ d.qpos[self._jnt_qpos] * 1e3
         s[5:10] = self._j2q @ d.qvel[self._jnt_dof] * 1e3
-        s[10:13] = self._tip_eye * 1e3
-        s[13:16] = self.goal_eye * 1e3
-        s[16:19] = s[13:16] - s[10:13]
-        s[19:22] = self._rcm_vec_eye * 1e3
-        s[22:25] = self._eye_rotvec
+        s[10:25] = self._protocol_entries(self._tip_eye.tolist(), self._rcm_vec_eye.tolist())
         return s.astype(np.float32)
 
 
@@ -561,8 +546,8 @@ class RetinalReachTwoArmEnv(RetinalReachTask, ta.TwoArmEnv):
 
     **Arguments**: ``obs_mode``, ``action_mode`` ("task" | "tip" | "joint"), ``render_mode``, ``image_size``
     (128), ``max_episode_steps`` (400), ``eye`` (:class:`~vitreo.eye.EyeParams` with two trocars; the
-    Wei eye by default), ``randomize_start`` (True), ``reward_weights`` (:class:`~vitreo.envs.base.RewardWeights` or a dict
-    of the weights to change).
+    Wei eye by default), ``randomize_start`` (True), ``reward_weights``
+    (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change).
     """
 
     TASK_ACTION_NAMES = ("tip_vx_norm", "tip_vy_norm", "tip_vz_norm", "bend_vel_norm")

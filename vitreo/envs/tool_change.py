@@ -81,7 +81,8 @@ STATE_LABELS = (
 # named slices of the state (the last 12 are the protocol's)
 S_JOINTS, S_JOINT_VEL, S_STAGE, S_STAGE_VEL = slice(0, 4), slice(4, 8), slice(8, 11), slice(11, 14)
 S_EE_HOLDS, S_REQUESTED, S_HOLDER_OCCUPIED, I_INSERTED = slice(14, 17), slice(17, 20), slice(20, 23), 23
-S_TIP, S_GOAL, S_TIP_TO_GOAL, S_RCM, S_EYE_ROT = slice(24, 27), slice(27, 30), slice(30, 33), slice(33, 36), slice(36, 39)
+S_TIP, S_GOAL, S_TIP_TO_GOAL = slice(24, 27), slice(27, 30), slice(30, 33)
+S_RCM, S_EYE_ROT = slice(33, 36), slice(36, 39)
 _STAGE_ACTIONS = ("stage_x_vel_norm", "stage_y_vel_norm", "stage_z_vel_norm")
 ACTION_NAMES = {
     "joint": (*_STAGE_ACTIONS, *(f"{j}_vel_norm" for j in kin.JOINT_NAMES), "clamp_cmd"),
@@ -174,7 +175,7 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
     displacement since insertion, while inserted), ``tip_speed_mm_s``, ``eye_rotation_deg``,
     ``tip_radius_mm`` (tip from the eye centre); ``fault``.
 
-    **Model** (``iorbis_toolchange_model``): the clamps are weld equalities switched in
+    **Model** (``vitreo.robots.iorbis.toolchange_model``): the clamps are weld equalities switched in
     ``MjData.eq_active``; the trocar pin of ``eye.add_trocar_coupling`` is switched off when the tip
     leaves the incision and on, at the geometry where it enters, when it comes back. The scleral
     reaction acts on the end effector's instrument frame (the held instrument is welded to it).
@@ -193,12 +194,8 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
     robot = "iorbis"
     tip_speed_max = TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 
-    def __init__(self, obs_mode: str = "state", action_mode: str = "joint", render_mode: str | None = None,
-                 image_size: int = 128, max_episode_steps: int | None = None,
-                 eye: eyemod.EyeParams | None = None, randomize_start: bool = True,
-                 reward_weights: ToolChangeRewardWeights | dict | None = None) -> None:
-        self._init_common(obs_mode, action_mode, render_mode, image_size, max_episode_steps, randomize_start,
-                          reward_weights)
+    def __init__(self, eye: eyemod.EyeParams | None = None, **common) -> None:
+        self._init_common(**common)
         icfg = im.IorbisConfig(offscreen_size=self.offscreen_size, **({"eye": eye} if eye is not None else {}))
         self.config = tcm.ToolChangeConfig(iorbis=icfg)
         self.eye = icfg.eye
@@ -527,9 +524,5 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
             if h != EE:
                 s[20 + h] = 1.0
         s[23] = float(self.inserted)
-        s[24:27] = self._tip_eye * 1e3
-        s[27:30] = self.goal_eye * 1e3
-        s[30:33] = s[27:30] - s[24:27]
-        s[33:36] = self._rcm_vec_eye * 1e3
-        s[36:39] = self._eye_rotvec
+        s[24:39] = self._protocol_entries(self._tip_eye.tolist(), self._rcm_vec_eye.tolist())
         return s.astype(np.float32)

@@ -67,12 +67,8 @@ class TwoArmEnv(base.VitreoEnv):
     TIP_ROW_WEIGHT = ctl.W_ROW_TIP
     tip_speed_max = TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip modes
 
-    def __init__(self, obs_mode: str = "state", action_mode: str | None = None, render_mode: str | None = None,
-                 image_size: int = 128, max_episode_steps: int | None = None,
-                 eye: eyemod.EyeParams | None = None, randomize_start: bool = True,
-                 reward_weights: base.RewardWeights | dict | None = None) -> None:
-        self._init_common(obs_mode, action_mode, render_mode, image_size, max_episode_steps, randomize_start,
-                          reward_weights)
+    def __init__(self, eye: eyemod.EyeParams | None = None, **common) -> None:
+        self._init_common(**common)
         if eye is not None and len(eye.trocar_azimuths_rad) != 2:
             raise ValueError("the two-arm robot needs an eye with exactly two trocars")
         self.config = tm.TwoArmConfig(offscreen_size=self.offscreen_size, **({"eye": eye} if eye else {}))
@@ -87,7 +83,8 @@ class TwoArmEnv(base.VitreoEnv):
         self._probes = [base.TrocarProbe(m, self.eye, i, self._tool_bodies[i], self._tip_sites[i], self._eye_body)
                         for i in range(2)]
         self._chain_qpos = [[m.joint(f"arm{i}_{n}").qposadr[0] for n in tm.PLATFORM_JOINTS] for i in range(2)]
-        self._act_ids = [[m.actuator(f"arm{i}_{n}").id for n in (*tm.PLATFORM_JOINTS, "roll", "bend")] for i in range(2)]
+        self._act_ids = [[m.actuator(f"arm{i}_{n}").id for n in (*tm.PLATFORM_JOINTS, "roll", "bend")]
+                         for i in range(2)]
         self._roll_qpos = [m.joint(f"arm{i}_roll").qposadr[0] for i in range(2)]
         self._bend_qpos = [m.joint(f"arm{i}_bend").qposadr[0] for i in range(2)]
         self._home_rot = [g.home_platform()[1] for g in self.setup.arms]
@@ -216,9 +213,5 @@ class TwoArmEnv(base.VitreoEnv):
         s[I_RCM2] = self._rcm_vecs_eye[1] * 1e3
         s[I_VIEW] = self.target_eye * 1e3
         s[I_EYEGOAL] = kin.matrix_to_rotvec(self.eye_goal_rot)
-        s[I_TIP] = self._tips_eye[0] * 1e3
-        s[I_GOAL] = self.goal_eye * 1e3
-        s[I_TIP_GOAL] = (self.goal_eye - self._tips_eye[0]) * 1e3
-        s[I_RCM] = self._rcm_vecs_eye[0] * 1e3
-        s[I_EYEROT] = self._eye_rotvec
+        s[I_TIP.start:] = self._protocol_entries(self._tips_eye[0].tolist(), self._rcm_vecs_eye[0].tolist())
         return s.astype(np.float32)

@@ -14,7 +14,8 @@ relative tip twists and the eye's angular velocity on the right-hand side, the i
 (eqs. 30-31) keeping each cannula at its incision — plus the offset whose scleral force holds the eye's
 rotation against the orbit (``vitreo.robots.two_arm.control``, the same law the environment's ``task``
 and ``tip`` modes resolve). In the ``joint`` action mode it outputs those joint speeds; in the ``task``
-and ``tip`` modes it outputs the desired tip / eye velocities and the environment resolves them. A policy with ``reset(seed)`` and ``act(observation)``, like any learned one.
+and ``tip`` modes it outputs the desired tip / eye velocities and the environment resolves them. A policy
+with ``reset(seed)`` and ``act(observation)``, like any learned one.
 """
 
 from __future__ import annotations

@@ -47,7 +47,7 @@ the RCM precision/accuracy of eq. (11) before and after, for every test set.
 
 **In MuJoCo.** For ``env_error_sets`` error sets drawn from the same distribution the contours are also
 *measured on the simulated robot*: the compiled iORBIS model with those errors (eqs. 2-4 as body offsets,
-``iorbis_model``), tool out of the eye, its servos commanded along the circle's joint trajectory, the tip
+``vitreo.robots.iorbis.model``), tool out of the eye, its servos commanded along the circle's joint trajectory, the tip
 site recorded relative to the RCM frame plus the ±0.1 mm noise (:func:`measure_contour_mujoco`). These
 estimates drive the correction in the environment (``vitreo/RetinalReach-iORBIS-v0``), ``env_seeds``
 episodes per error set, run with the analytic expert (a) on the robot

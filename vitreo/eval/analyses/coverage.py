@@ -424,7 +424,7 @@ def render_markdown(res: dict) -> str:
              f"{len(res['search']['rotations_deg'])} eye rotations (z, y) = "
              f"{', '.join(f'({z:g}, {y:g})' for z, y in res['search']['rotations_deg'])}°. "
              f"Coverage = visible-and-reachable share of the visible retina under the RCM constraint; "
-             f"performance = its mean over the eye rotations. Geometry inferred (see tum_kinematics).", "",
+             f"performance = its mean over the eye rotations. Geometry inferred (see vitreo/robots/tum/kinematics.py).", "",
              "## Table I — best location of the eye centre in each tilt configuration (base frame, mm)", "",
              head, sep]
     for i, ax in enumerate("xyz"):

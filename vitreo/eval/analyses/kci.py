@@ -19,7 +19,7 @@ How the arm is posed (the paper does not say; our choices): the straight cannula
 from the incision to the point; the IODR tube bends in the plane of that line and the retinal normal,
 towards the normal, and the cannula leans so that the tube end lands on the point; the platform turns
 from its home orientation by the smallest rotation that aligns the cannula (the locked set-up joint
-fixes the rest, section II-C). The arm is set up (``two_arm_kinematics.two_arm_setup``) with every leg
+fixes the rest, section II-C). The arm is set up (``vitreo.robots.two_arm.kinematics.two_arm_setup``) with every leg
 at its home length when the IODR touches the scan centre. Poses needing a leg outside Table I's range
 are counted (``legs_within_limits_fraction``) but still enter the averages, as in a pure dexterity map.
 Where the scanned point is (nearly) diametrically opposite the incision, the incision-target line passes

@@ -15,7 +15,7 @@ All lengths in metres, angles in radians. The functions broadcast over leading d
 fields of :class:`AssemblyErrors` may also be arrays that broadcast with ``q[..., 0]`` (many error sets at
 once, as in the assembly-error analyses).
 
-Structure of eqs. (2)-(4), used to build the MuJoCo model (``iorbis_model.py``)::
+Structure of eqs. (2)-(4), used to build the MuJoCo model (``vitreo/robots/iorbis/model.py``)::
 
     p = Rx(theta1) [ l_x (Ry(phi) - I) e_x - epsilon e_y + Ry(theta2) (delta e_x + (d3 - l_p) e_z) ]
 

@@ -4,7 +4,7 @@ The parallelogram RCM mechanism is modelled by its equivalent joint chain (Chen 
 2.2 and eqs. 1-4): roll ``theta1`` about ``X_o`` at the RCM, pitch ``theta2`` about the rolled ``Y``
 axis, the prismatic joint ``d3`` along the instrument axis, and the instrument roll ``theta4``. The
 assembly errors ``phi, delta, epsilon`` enter as the body offsets that reproduce eqs. (2)-(4) exactly
-(see the structure note in ``iorbis_kinematics``), so the compiled model's forward kinematics *is* the
+(see the structure note in ``vitreo.robots.iorbis.kinematics``), so the compiled model's forward kinematics *is* the
 paper's, with or without errors. The robot sits on the 3-axis stage of Table 4 (X_o, Y_o, Z_o), which
 places the RCM at the trocar.
 

@@ -10,7 +10,7 @@ trocar coupling), to which this module adds:
 - the **instrument shelf**: three world-fixed holders ``holder{k}`` whose seat sites ``holder{k}_seat``
   are where a clamped coupler sits, at the stated stage positions :data:`SHELF_STAGE_POSITIONS_M`;
 - the **end-effector holder**: the robot's ``tool`` body (the θ4 rotor, origin where a seated
-  instrument's tip is) loses the instrument geometry ``iorbis_model`` gives it and gets an empty holder
+  instrument's tip is) loses the instrument geometry ``vitreo.robots.iorbis.model`` gives it and gets an empty holder
   with its seat site ``ee_seat`` 100 mm up its ``-z`` axis;
 - the **clamps**: one weld equality per (holder, instrument) pair — ``clamp_ee_i{k}`` and
   ``clamp_h{h}_i{k}`` — between the holder's seat site and the instrument's coupler site. A weld

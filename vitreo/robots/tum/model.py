@@ -1,4 +1,4 @@
-"""MuJoCo model of the TUM micromanipulator (inferred geometry, see ``tum_kinematics``) at the eye.
+"""MuJoCo model of the TUM micromanipulator (inferred geometry, see ``vitreo.robots.tum.kinematics``) at the eye.
 
 The two parallel coupled-joint stages are modelled by their equivalent joints — per stage a slide (the
 common mode) and a hinge (the differential) — and the five piezo actuators act on *fixed tendons* that
@@ -8,7 +8,7 @@ are exactly the actuator coordinates of the kinematics module::
     q4 = z_B - (b_B/2) beta,    q5 = insertion
 
 so MuJoCo's ``actuator_length`` *is* ``q``, and the compiled model's forward kinematics is checked against
-``tum_kinematics`` (tests). Actuators are integrated-velocity servos (``intvelocity``): the control is a
+``vitreo.robots.tum.kinematics`` (tests). Actuators are integrated-velocity servos (``intvelocity``): the control is a
 piezo velocity (limited by ``ctrlrange`` to ``VMAX_M_S``), integrated into a set-point limited to the
 ±15 mm travel by ``actrange`` (Nasseri et al., section IV), tracked by a stiff critically damped servo.
 The joint armatures are chosen so that the coupled actuators see a diagonal inertia (each 0.5 kg):

@@ -28,7 +28,7 @@ BEND_SPEED_MAX_RAD_S = math.radians(45.0)
 # Feedback gains of the environment's resolved-rate layer (chosen: a 50-100 ms time constant at 50 Hz)
 RCM_GAIN = 20.0  # 1/s, cannula axis back onto (or to its force offset from) the incision
 # The holding torque's split between the two incisions (chosen): the one with the smaller larger force
-# (``two_arm_kinematics.trocar_offsets_for_torque``), so the larger of the two RCM errors it costs is
+# (``kinematics.trocar_offsets_for_torque``), so the larger of the two RCM errors it costs is
 # smallest; the least-force split loads arm 1's incision up to 2.3 times arm 2's.
 BALANCED_HOLDING_SPLIT = True
 HOLD_GAIN = 10.0  # 1/s, a held tool tip back to its hold point in the eye

@@ -58,7 +58,7 @@ MICROSCOPE_FOVY_DEG = 11.5  # about 18 mm across at the pupil plane: the cornea 
 START_RETRACTION_M = 6e-3
 BEND_RANGE_RAD = (0.0, math.pi / 2)  # the tube bends up to 90 deg (chosen; r = 5 mm, arc 7.9 mm)
 # Range of the equivalent chain's slides: beyond Table I's reach, so that only Table I's legs (which the
-# resolution knows, ``two_arm_tasks.limit_violations``) limit the platform. Computed numerically (max of each
+# resolution knows, ``control.limit_violations``) limit the platform. Computed numerically (max of each
 # slide over poses with every leg within Table I and the tilts within their range): up to 78 / 75 mm along
 # x_B, 75 / 80 mm along y_B. A 30 mm stop used to lie inside that reach: the eye task drives arm 1's x slide
 # to 31 mm, and the suddenly halted platform jerked the eye (internal offset 0.1 mm, 213 mN; a
@@ -78,7 +78,7 @@ PLATFORM_TWIST_RAD = math.pi / 2
 # holding force is set by the orbit, not by the coupling: up to ~106 mN per incision at a 30 deg rotation
 # (2.7e-3 N m/rad x 0.52 rad over ~11 mm moment arms, split between two incisions). 3000 N/m makes that
 # 0.035 mm in the spring plus ~4 um of give in the trocar pin (measured over seeds 0-199 with the balanced
-# split of ``two_arm_tasks.compose_rates``: RCM error max 0.037 mm, force max 100 mN), inside the 0.05 mm
+# split of ``control.compose_rates``: RCM error max 0.037 mm, force max 100 mN), inside the 0.05 mm
 # RCM target of the reach tasks with room for the arms' tracking errors, while the forces stay the orbit's
 # (< the 200 mN limit). 4000 / 5000 N/m measured 0.029 / 0.024 mm on the 20 worst seeds, but each step up
 # brings the coupling's oscillation closer to the explicit integration limit (see ``PHYSICS_TIMESTEP_S``)
