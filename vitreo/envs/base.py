@@ -371,6 +371,7 @@ class VitreoEnv(gym.Env):
         self._eye_rot = self._eye_rot_flat.reshape(3, 3)  # a view, filled in place by _read_eye
         self._eye_rotvec = np.zeros(3)
         self._tip_eye = np.zeros(3)
+        self._tip_vel = np.zeros(6)  # scratch of site_speed_mm_s
         self._prev_progress = 0.0
 
     def _common_kwargs(self) -> dict:
@@ -378,6 +379,21 @@ class VitreoEnv(gym.Env):
         return {"obs_mode": self.obs_mode, "action_mode": self.action_mode, "render_mode": self.render_mode,
                 "image_size": self.image_size, "max_episode_steps": self.max_episode_steps,
                 "randomize_start": self.randomize_start, "reward_weights": self.reward_weights}
+
+    def _tool_metrics(self, probe: TrocarProbe, tip_eye, rcm_mm: float) -> dict[str, float]:
+        """The metrics of one tool inside the eye: tip error, RCM error, scleral force, tip speed, eye
+        rotation, tip radius and trocar depth (``tip_eye`` in m, eye frame)."""
+        d = self.data
+        gx, gy, gz = self.goal_eye.tolist()
+        return {
+            "tip_error_mm": math.hypot(gx - tip_eye[0], gy - tip_eye[1], gz - tip_eye[2]) * 1e3,
+            "rcm_error_mm": rcm_mm,
+            "scleral_force_mN": probe.force_mN(d),
+            "tip_speed_mm_s": site_speed_mm_s(self.model, d, probe.tip_site, self._tip_vel),
+            "eye_rotation_deg": math.degrees(math.hypot(*self._eye_rotvec.tolist())),
+            "tip_radius_mm": math.hypot(*tip_eye) * 1e3,
+            "trocar_depth_mm": probe.depth_mm(d),
+        }
 
     def _protocol_entries(self, tip_eye, rcm_eye) -> list[float]:
         """The last 15 state entries of every task, from the primary tool's tip and RCM error vector (eye

@@ -192,7 +192,6 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
         if self.action_mode == "joint_stage":
             self._stage_ctrl = [m.actuator(n).id for n in ikin.STAGE_NAMES]
             self._stage_qpos = [m.joint(n).qposadr[0] for n in ikin.STAGE_NAMES]
-        self._tip_vel = np.zeros(6)
         self._tip_eye_t = self._rcm_eye_t = (0.0, 0.0, 0.0)
 
     def _reset_episode(self, options: dict) -> None:
@@ -246,16 +245,7 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
         te, re, rcm_mm = self._probe.tip_and_rcm(d, rot)
         self._tip_eye = np.array(te)
         self._tip_eye_t, self._rcm_eye_t = te, re
-        gx, gy, gz = self.goal_eye.tolist()
-        self._metrics = {
-            "tip_error_mm": math.hypot(gx - te[0], gy - te[1], gz - te[2]) * 1e3,
-            "rcm_error_mm": rcm_mm,
-            "scleral_force_mN": self._probe.force_mN(d),
-            "tip_speed_mm_s": base.site_speed_mm_s(self.model, d, self._tip_site, self._tip_vel),
-            "eye_rotation_deg": math.degrees(math.hypot(*self._eye_rotvec.tolist())),
-            "tip_radius_mm": math.hypot(*te) * 1e3,
-            "trocar_depth_mm": self._probe.depth_mm(d),
-        }
+        self._metrics = self._tool_metrics(self._probe, te, rcm_mm)
 
     def _state_vector(self) -> np.ndarray:
         d = self.data
@@ -407,7 +397,6 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
         self.rcm_world = self.placement.r_eye_w @ self.eye.trocar_positions()[0]
         self.vmax = np.full(5, tkin.VMAX_M_S)
         self._j2q = tm.actuators_from_joints_matrix(self.geom)  # joints (y_A, alpha, z_B, beta, q5) -> q1..q5
-        self._tip_vel = np.zeros(6)
         self._rcm_vec_eye = np.zeros(3)
         self._singular = False
 
@@ -461,17 +450,8 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
         te, re, rcm_mm = self._probe.tip_and_rcm(d, rot)
         self._tip_eye = np.array(te)
         self._rcm_vec_eye = np.array(re)
-        q = self.actuator_positions()
-        self._metrics = {
-            "tip_error_mm": float(np.linalg.norm(self.goal_eye - self._tip_eye)) * 1e3,
-            "rcm_error_mm": rcm_mm,
-            "scleral_force_mN": self._probe.force_mN(d),
-            "tip_speed_mm_s": base.site_speed_mm_s(self.model, d, self._tip_site, self._tip_vel),
-            "eye_rotation_deg": math.degrees(math.hypot(*self._eye_rotvec.tolist())),
-            "tip_radius_mm": math.hypot(*te) * 1e3,
-            "trocar_depth_mm": self._probe.depth_mm(d),
-            "travel_margin_mm": float(tkin.TRAVEL_M - np.max(np.abs(q))) * 1e3,
-        }
+        self._metrics = self._tool_metrics(self._probe, te, rcm_mm)
+        self._metrics["travel_margin_mm"] = float(tkin.TRAVEL_M - np.max(np.abs(self.actuator_positions()))) * 1e3
 
     def _info_extra(self, info: dict) -> None:
         if self._singular:

@@ -194,8 +194,8 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
     robot = "iorbis"
     tip_speed_max = TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 
-    def __init__(self, eye: eyemod.EyeParams | None = None, **common) -> None:
-        self._init_common(**common)
+    def __init__(self, eye: eyemod.EyeParams | None = None, **kwargs) -> None:
+        self._init_common(**kwargs)
         icfg = im.IorbisConfig(offscreen_size=self.offscreen_size, **({"eye": eye} if eye is not None else {}))
         self.config = tcm.ToolChangeConfig(iorbis=icfg)
         self.eye = icfg.eye
