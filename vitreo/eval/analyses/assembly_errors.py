@@ -70,6 +70,7 @@ import numpy as np
 
 from vitreo.robots.iorbis import kinematics as kin
 from vitreo.eval.analyses import rcm_sensitivity as rs
+from vitreo.options import add_options, from_args, option
 from vitreo.robots.iorbis.calibration import (  # the method; this module tests and reports it
     CIRCLE_CENTER_M, CIRCLE_RADIUS_M, FEATURE_VARIANTS, NOISE_MM, N_CONTOUR_POINTS, OFFSET_MAX_MM, PHI_MAX_DEG,
     PLANES, PRIMARY_VARIANT, contour_features, contours, estimate, estimate_errors, fit_estimators,
@@ -88,32 +89,26 @@ ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
 @dataclass
 class AssemblyErrorsConfig:
     out: str = "runs/assembly-errors"
-    n_test: int = N_TEST
-    noise_mm: float = NOISE_MM
-    n_contour_points: int = N_CONTOUR_POINTS
+    n_test: int = option(N_TEST, "random error sets in the test (paper: 20000)")
+    noise_mm: float = option(NOISE_MM, "uniform measurement noise, ±mm")
+    n_contour_points: int = option(N_CONTOUR_POINTS, "samples per contour")
     phi_max_deg: float = PHI_MAX_DEG
     offset_max_mm: float = OFFSET_MAX_MM
-    env_error_sets: int = ENV_ERROR_SETS
-    env_seeds: int = ENV_SEEDS
-    seed: int = 0
-    rcm_grid_n: int = 13  # theta1 x theta2 grid (±45°, 7.5° steps) for eq. (11) on every test set (chosen)
+    env_error_sets: int = option(ENV_ERROR_SETS, "error sets run in the MuJoCo environment (0: skip the "
+                                                 "environment part)")
+    env_seeds: int = option(ENV_SEEDS, "episodes per error set and condition")
+    seed: int = option(0, "random seed of the test and environment error sets")
+    # theta1 x theta2 grid (±45°, 7.5° steps) for eq. (11) on every test set (chosen)
+    rcm_grid_n: int = option(13, "theta1 x theta2 grid for eq. (11) per test set")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--n-test", type=int, default=N_TEST, help="random error sets in the test (paper: 20000)")
-    parser.add_argument("--noise-mm", type=float, default=NOISE_MM, help="uniform measurement noise, ±mm")
-    parser.add_argument("--n-contour-points", type=int, default=N_CONTOUR_POINTS, help="samples per contour")
-    parser.add_argument("--env-error-sets", type=int, default=ENV_ERROR_SETS,
-                        help="error sets run in the MuJoCo environment (0: skip the environment part)")
-    parser.add_argument("--env-seeds", type=int, default=ENV_SEEDS, help="episodes per error set and condition")
-    parser.add_argument("--seed", type=int, default=0, help="random seed of the test and environment error sets")
-    parser.add_argument("--rcm-grid-n", type=int, default=13, help="theta1 x theta2 grid for eq. (11) per test set")
+    add_options(parser, AssemblyErrorsConfig, ["n_test", "noise_mm", "n_contour_points", "env_error_sets", "env_seeds",
+                                               "seed", "rcm_grid_n"])
 
 
 def config_from_args(args) -> AssemblyErrorsConfig:
-    return AssemblyErrorsConfig(out=args.out, n_test=args.n_test, noise_mm=args.noise_mm,
-                                n_contour_points=args.n_contour_points, env_error_sets=args.env_error_sets,
-                                env_seeds=args.env_seeds, seed=args.seed, rcm_grid_n=args.rcm_grid_n)
+    return from_args(AssemblyErrorsConfig, args)
 
 
 def _validate(cfg: AssemblyErrorsConfig) -> None:

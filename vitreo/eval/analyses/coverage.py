@@ -44,6 +44,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vitreo import eye as eyemod
+from vitreo.options import add_options, option
 from vitreo.robots.tum import kinematics as kin
 
 NAME = "coverage"
@@ -93,7 +94,7 @@ class CoverageConfig:
     sim_max_polar_deg: float = SIM_MAX_POLAR_DEG
     sphere_noise_mm: tuple[float, ...] = SPHERE_NOISE_MM
     sphere_trials: int = SPHERE_TRIALS
-    seed: int = 0
+    seed: int = option(0, "seed of the sphere-fit trials and the simulated episodes")
     progress: bool = True
     extra: dict = field(default_factory=dict)
 
@@ -113,7 +114,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quick", action="store_true", help="coarser search (6 mm steps, fewer rotations/points)")
     parser.add_argument("--step-mm", type=float, default=None, help="actuator sampling step (default 3 mm)")
     parser.add_argument("--no-sim", action="store_true", help="skip the simulated evaluation runs (Table III)")
-    parser.add_argument("--seed", type=int, default=0)
+    add_options(parser, CoverageConfig, ["seed"])
 
 
 def config_from_args(args) -> CoverageConfig:

@@ -42,6 +42,7 @@ from tqdm import tqdm
 from vitreo.robots.two_arm import kinematics as kin
 from vitreo.robots.two_arm.model import wei_eye
 from vitreo.eval.analyses import figure_png, write_outputs
+from vitreo.options import add_options, from_args, option
 
 NAME = "kci"
 
@@ -51,9 +52,10 @@ class KCIConfig:
     """Configuration of ``vitreo analyze kci``."""
 
     out: str = "outputs/analyze/kci"
-    half_range_deg: float = 20.0  # section IV: ±20 deg around the scan centre
-    grid: int = 41  # points per axis (1 deg spacing over ±20 deg)
-    bend_deg: float = math.degrees(kin.SETUP_BEND_RAD)  # IODR bending angle during the scan (chosen)
+    half_range_deg: float = option(20.0, "half width of the scan around its centre in both Euler angles "
+                                         "(section IV: ±20 deg around the scan centre)")
+    grid: int = option(41, "grid points per axis (41: 1 deg spacing over ±20 deg)")
+    bend_deg: float = option(math.degrees(kin.SETUP_BEND_RAD), "IODR bend during the scan (chosen)")
     l_p_mm: float = kin.LINK_LENGTH_M * 1e3  # section IV: L_p, the adjustable link
     l_s_mm: float = kin.BEND_RADIUS_M * 1e3  # section IV: L_s, the bending radius r
     arm: int = 0  # which arm scans (0: the arm set up on the scan centre)
@@ -61,16 +63,12 @@ class KCIConfig:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--grid", type=int, default=KCIConfig.grid, help="grid points per axis")
-    parser.add_argument("--half-range-deg", type=float, default=KCIConfig.half_range_deg,
-                        help="half width of the scan around its centre in both Euler angles (paper: 20)")
-    parser.add_argument("--bend-deg", type=float, default=KCIConfig.bend_deg, help="IODR bend during the scan")
-    parser.add_argument("--no-progress", action="store_true")
+    add_options(parser, KCIConfig, ["grid", "half_range_deg", "bend_deg"])
+    parser.add_argument("--no-progress", dest="progress", action="store_false")
 
 
 def config_from_args(args) -> KCIConfig:
-    return KCIConfig(out=args.out, grid=args.grid, half_range_deg=args.half_range_deg, bend_deg=args.bend_deg,
-                     progress=not args.no_progress)
+    return from_args(KCIConfig, args)
 
 
 def scan(cfg: KCIConfig) -> dict:

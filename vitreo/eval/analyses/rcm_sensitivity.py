@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vitreo.options import add_options, from_args, option
 from vitreo.robots.iorbis import kinematics as kin
 # error ranges: we sweep Table 2's, the range of assembly errors the paper's estimation covers
 from vitreo.robots.iorbis.calibration import OFFSET_MAX_MM, PHI_MAX_DEG, to_si
@@ -48,26 +49,19 @@ ERROR_UNITS = {"phi": "deg", "delta": "mm", "epsilon": "mm"}
 @dataclass
 class RcmSensitivityConfig:
     out: str = "runs/rcm-sensitivity"
-    phi_max_deg: float = PHI_MAX_DEG
-    offset_max_mm: float = OFFSET_MAX_MM
-    n_levels: int = N_LEVELS
-    angle_range_deg: float = ANGLE_RANGE_DEG
-    grid_n: int = GRID_N
+    phi_max_deg: float = option(PHI_MAX_DEG, "sweep phi over ±this (deg)")
+    offset_max_mm: float = option(OFFSET_MAX_MM, "sweep delta and epsilon over ±this (mm)")
+    n_levels: int = option(N_LEVELS, "error amounts per type (odd: includes 0)")
+    angle_range_deg: float = option(ANGLE_RANGE_DEG, "theta1, theta2 commanded over ±this (deg)")
+    grid_n: int = option(GRID_N, "theta1 x theta2 grid points per axis")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--phi-max-deg", type=float, default=PHI_MAX_DEG, help="sweep phi over ±this (deg)")
-    parser.add_argument("--offset-max-mm", type=float, default=OFFSET_MAX_MM,
-                        help="sweep delta and epsilon over ±this (mm)")
-    parser.add_argument("--n-levels", type=int, default=N_LEVELS, help="error amounts per type (odd: includes 0)")
-    parser.add_argument("--angle-range-deg", type=float, default=ANGLE_RANGE_DEG,
-                        help="theta1, theta2 commanded over ±this (deg)")
-    parser.add_argument("--grid-n", type=int, default=GRID_N, help="theta1 x theta2 grid points per axis")
+    add_options(parser, RcmSensitivityConfig, ["phi_max_deg", "offset_max_mm", "n_levels", "angle_range_deg", "grid_n"])
 
 
 def config_from_args(args) -> RcmSensitivityConfig:
-    return RcmSensitivityConfig(out=args.out, phi_max_deg=args.phi_max_deg, offset_max_mm=args.offset_max_mm,
-                                n_levels=args.n_levels, angle_range_deg=args.angle_range_deg, grid_n=args.grid_n)
+    return from_args(RcmSensitivityConfig, args)
 
 
 def _validate(cfg: RcmSensitivityConfig) -> None:
