@@ -41,18 +41,7 @@ class EvalConfig:
     progress: bool = True
     rerun: str | None = None  # write a rerun recording (.rrd) of the first `rerun_episodes` episodes
     rerun_episodes: int = 20
-
-
-def _trace_step(trace: dict, base, obs, action, info, reward) -> None:
-    trace["tip_mm"].append((base._tip_eye * 1e3).tolist())
-    axis = base.data.xmat[base._tool_body][2::3] @ base._eye_rot  # shaft direction in the eye frame
-    trace["axis"].append(axis.tolist())
-    trace["action"].append(np.asarray(action, dtype=float).tolist())
-    for k in ("rcm_error_mm", "tip_error_mm", "scleral_force_mN"):
-        trace[k].append(float(info[k]))
-    trace["reward"].append(float(reward))
-    if isinstance(obs, dict):
-        trace.setdefault("image", []).append(obs["pixels"])
+    rerun_tab: str | None = None  # the dashboard tab shown first: "summary" or "episode K" (default: episode 0)
 
 
 def rollout(env, policy, seed: int, options: dict | None = None, trace: bool = False) -> EpisodeRecord:
@@ -61,21 +50,26 @@ def rollout(env, policy, seed: int, options: dict | None = None, trace: bool = F
     policy.reset(seed)
     base = env.unwrapped
     rec = EpisodeRecord(seed=seed, target_eye_mm=[round(x * 1e3, 4) for x in base.target_eye])
-    tr = {k: [] for k in ("tip_mm", "axis", "action", "rcm_error_mm", "tip_error_mm", "scleral_force_mN",
-                          "reward")} if trace else None
+    tracer = None
+    if trace:
+        from vitreo.eval.dashboard import Tracer
+
+        tracer = Tracer(env)
+        tracer.start()
     control_dt = base.control_dt
-    while True:
-        action = policy.act(obs)
-        obs, reward, terminated, truncated, info = env.step(action)
-        rec.add_step(info, reward)
-        if tr is not None:
-            _trace_step(tr, base, obs, action, info, reward)
-        if terminated or truncated:
-            break
+    try:
+        while True:
+            action = policy.act(obs)
+            obs, reward, terminated, truncated, info = env.step(action)
+            rec.add_step(info, reward)
+            if tracer is not None:
+                tracer.step(obs, action, info, reward)
+            if terminated or truncated:
+                break
+    finally:
+        if tracer is not None:
+            rec.trace = tracer.finish()
     rec.finish(info, control_dt)
-    if tr is not None:
-        tr["target_mm"] = rec.target_eye_mm
-        rec.trace = tr
     return rec
 
 
@@ -193,26 +187,33 @@ def run(cfg: EvalConfig) -> dict:
 
 
 def write_dashboard(cfg: EvalConfig, eye, plan, recs, base) -> Path:
-    """The rerun recording of the traced episodes, policy and baseline side by side."""
-    from vitreo.eval.dashboard import Recorder
+    """The rerun recording: the traced episodes of the policy and the baseline side by side, and the
+    summary over every evaluated episode (see :mod:`vitreo.eval.dashboard`)."""
+    from vitreo.eval import dashboard
 
-    grid = None
+    env = venvs.make(cfg.env_id, **{k: v for k, v in cfg.env_kwargs.items() if k != "obs_mode"})
+    try:
+        meta = dashboard.env_meta(env, cfg.env_id)
+    finally:
+        env.close()
     if cfg.targets == "grid":
-        grid = np.array([o["target"] for _, o in plan]) * 1e3
-    else:
-        from vitreo.envs.eye import visible_target_grid
+        meta.grid_mm = (np.array([o["target"] for _, o in plan]) * 1e3).tolist()
+    roles = [("policy", cfg.policy, recs)] + ([("baseline", cfg.baseline, base)] if base is not None else [])
+    runs = []
+    for role, spec, rs in roles:
+        traced = [(i, r.trace, r.summary()) for i, r in enumerate(rs) if getattr(r, "trace", None) is not None]
+        runs.append(dashboard.RoleRun(role=role, label=dashboard.policy_label(spec), traced=traced,
+                                      summaries=[r.summary() for r in rs],
+                                      rcm_steps_mm=[x for r in rs for x in r.rcm_error_mm],
+                                      reached=[r.reached for r in rs] if cfg.targets == "grid" else None))
+    if len(runs) == 2 and runs[0].label == runs[1].label:
+        runs[1].label += " (baseline)"
+    coverage = None
+    if meta.grid_mm is not None:  # a task on retinal targets: its targets coloured by outcome
+        from vitreo.eval.coverage_map import coverage_map_png
 
-        grid = visible_target_grid(eye) * 1e3
-    roles = {"policy": recs, **({"baseline": base} if base is not None else {})}
-    rec = Recorder(cfg.rerun, eye, grid, list(roles))
-    for role, rs in roles.items():
-        for i, r in enumerate(rs):
-            if getattr(r, "trace", None) is not None:
-                rec.episode(role, i, r.trace, r.summary())
-        if cfg.targets == "grid":
-            rec.colour_grid(role, [r.reached for r in rs])
-    rec.close()
-    return Path(cfg.rerun)
+        coverage = coverage_map_png(eye, recs, base, titles=tuple(r.label for r in runs) + ("",))
+    return dashboard.write_recording(cfg.rerun, meta, runs, coverage, active_tab=cfg.rerun_tab)
 
 
 def _fmt(x, digits: int = 4) -> str:
