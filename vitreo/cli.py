@@ -122,6 +122,16 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dataset_view(args: argparse.Namespace) -> int:
+    from vitreo.eval.dataset_view import DatasetViewConfig, run
+
+    rrd = run(DatasetViewConfig(dir=args.dir, episode=args.episode, max_episodes=args.max_episodes, out=args.out))
+    print(f"wrote the dataset dashboard {rrd}", flush=True)
+    if args.no_open:
+        return 0
+    return _cmd_view(argparse.Namespace(file=str(rrd), web=args.web, port=args.port, grpc_port=args.grpc_port))
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     algo = args.algo
     common = {"out": args.out, "seed": args.seed, "progress": True}
@@ -265,6 +275,16 @@ def build_parser() -> argparse.ArgumentParser:
     chk = ds_sub.add_parser("check", help="verify a LeRobotDataset folder")
     chk.add_argument("dir")
     chk.set_defaults(func=_cmd_dataset)
+    dv = ds_sub.add_parser("view", help="open a dataset's episodes in the evaluation dashboard's layout (rerun)")
+    dv.add_argument("dir")
+    dv.add_argument("--episode", type=int, default=None, help="only this episode (default: the first --max-episodes)")
+    dv.add_argument("--max-episodes", type=_positive_int, default=20)
+    dv.add_argument("--out", default=None, metavar="FILE.rrd", help="recording to write (default: DIR.rrd)")
+    dv.add_argument("--no-open", action="store_true", help="only write the recording")
+    dv.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
+    dv.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
+    dv.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")
+    dv.set_defaults(func=_cmd_dataset_view)
 
     t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env)")
     t.add_argument("algo", choices=["bc", "act", "diffusion", "ppo", "sac"])

@@ -487,7 +487,8 @@ def histogram(values, bins: np.ndarray) -> np.ndarray:
     return np.histogram(np.clip(v, bins[0], bins[-1]), bins=bins)[0]
 
 
-def blueprint(meta: EnvMeta, runs: list[RoleRun], panels: dict[int, list[dict]], active_tab: str | None = None):
+def blueprint(meta: EnvMeta, runs: list[RoleRun], panels: dict[int, list[dict]], active_tab: str | None = None,
+              coverage: bool = True):
     """The default blueprint (see the module docstring). ``panels``: episode index -> its panels;
     ``active_tab``: "summary" or "episode K" (default: the first episode's tab)."""
     import rerun.blueprint as rrb
@@ -497,8 +498,8 @@ def blueprint(meta: EnvMeta, runs: list[RoleRun], panels: dict[int, list[dict]],
             rrb.TextDocumentView(origin="/summary/outcomes", name="outcome per episode: " +
                                  " vs ".join(r.label for r in runs)),
             *([rrb.Spatial2DView(origin="/summary/coverage_map", name="coverage map: " +
-                                 " | ".join(r.label for r in runs))] if meta.grid_mm is not None else []),
-            column_shares=[1, 1] if meta.grid_mm is not None else None),
+                                 " | ".join(r.label for r in runs))] if coverage else []),
+            column_shares=[1, 1] if coverage else None),
         rrb.Spatial2DView(origin="/summary/figure", name="RCM-error distribution, time to target, outcome: " +
                           " vs ".join(r.label for r in runs)),
         row_shares=[1, 1], name="summary")
@@ -566,7 +567,7 @@ def write_recording(path: str | Path, meta: EnvMeta, runs: list[RoleRun], covera
             panels.setdefault(index, []).append(trace)
     panels = {i: _panels(meta, trs) for i, trs in panels.items()}
     rec = rr.RecordingStream(application_id)
-    rec.save(str(path), default_blueprint=blueprint(meta, runs, panels, active_tab))
+    rec.save(str(path), default_blueprint=blueprint(meta, runs, panels, active_tab, coverage_png is not None))
     try:
         _log_summary(rec, meta, runs, coverage_png)
         for r in runs:
