@@ -146,8 +146,9 @@ def test_rerun_dashboard_verifies_and_has_the_documented_entities(tmp_path):
     assert "verified without error" in v.stdout + v.stderr
     p = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120, env=env)
     for role in ("policy", "baseline"):
-        for path in entity_paths(role) + [f"/{role}/microscope", f"/{role}/actions/a0"]:
-            assert path in p.stdout, path
+        for ep in (0, 1):
+            for path in entity_paths(role, ep):
+                assert path in p.stdout, path
 
 
 def test_view_needs_an_existing_recording(tmp_path, capsys):

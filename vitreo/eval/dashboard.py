@@ -704,7 +704,7 @@ def _log_episode(rec, meta: EnvMeta, r: RoleRun, index: int, tr: dict, s: dict, 
         rec.log(f"{o}/microscope/image", rr.EncodedImage(contents=im["jpeg"], media_type="image/jpeg"))
         size = im["size"]
         for name, uv, colour, radius in (("target", im["target_px"], (255, 220, 0), 0.035 * size),
-                                         ("tip", im["tip_px"], (255, 0, 200), 0.015 * size)):
+                                         ("tip", im["tip_px"], (255, 255, 255), 0.015 * size)):
             if all(math.isfinite(x) for x in uv):
                 rec.log(f"{o}/microscope/{name}", rr.Ellipses2D(centers=[uv], half_sizes=[[radius, radius]],
                                                                  colors=[colour], line_radii=[1.0], labels=[name]))
