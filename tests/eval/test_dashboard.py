@@ -15,20 +15,18 @@ import pytest
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 ENV = dict(os.environ, RERUN_ANALYTICS="false")
-# a blueprint view in `rerun rrd print -vvv`: class, display name, space origin
-VIEW_ROW = re.compile(r"\[(\w+)\]\s+┆ \[([^\]]*(?:\][^\]┆]*)*)\]\s+┆ \[(/[^\]]*)\]")
 
 
 def rrd_text(rrd: Path) -> str:
-    p = subprocess.run([RERUN, "rrd", "print", "-vvv", str(rrd)], capture_output=True, text=True, timeout=120,
-                       env=ENV)
-    assert p.returncode == 0, p.stderr[-2000:]
-    return p.stdout
+    from vitreo.eval.dashboard import rrd_print
+
+    return rrd_print(rrd)
 
 
 def views(text: str) -> dict[str, tuple[str, str]]:
-    """origin -> (view class, title) of every view in the recording's blueprint."""
-    return {m.group(3): (m.group(1), m.group(2)) for m in VIEW_ROW.finditer(text)}
+    from vitreo.eval.dashboard import blueprint_views
+
+    return blueprint_views(text)
 
 
 def verify(rrd: Path) -> None:

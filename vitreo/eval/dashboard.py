@@ -776,3 +776,28 @@ def entity_paths(role: str, index: int = 0, tool_change: bool = False, two_tools
                  f"{o}/plots/instrument/ee_instrument", f"{o}/plots/instrument/clamp_events"]
     base += [f"{o}/plots/tip_error/tip_error_mm"]
     return base
+
+
+# ----------------------------------------------------------------------------- reading a recording back
+# a blueprint view in `rerun rrd print -vvv`: class, display name, space origin
+_VIEW_ROW = r"\[(\w+)\]\s+┆ \[([^┆]*?)\]\s+┆ \[(/[^\]]*)\]"
+
+
+def rrd_print(rrd: str | Path, verbose: int = 3) -> str:
+    """``rerun rrd print -vvv FILE``: every chunk of the recording and of its blueprint, as text."""
+    import os
+    import subprocess
+
+    exe = str(Path(sys.executable).with_name("rerun"))
+    p = subprocess.run([exe, "rrd", "print", "-" + "v" * verbose, str(rrd)], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, RERUN_ANALYTICS="false"))
+    if p.returncode != 0:
+        raise RuntimeError(f"rerun rrd print {rrd} failed: {p.stderr[-2000:]}")
+    return p.stdout
+
+
+def blueprint_views(text: str) -> dict[str, tuple[str, str]]:
+    """origin -> (view class, title) of every view of the blueprint in ``rrd_print`` output."""
+    import re
+
+    return {m.group(3): (m.group(1), m.group(2)) for m in re.finditer(_VIEW_ROW, text)}
