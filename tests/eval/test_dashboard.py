@@ -149,3 +149,17 @@ def test_rcm_panel_range_shows_the_target_or_the_fault(limit):
         assert hi == pytest.approx(1.1)
     names = [n for n, _, _ in panels["rcm_error"]["limits"]]
     assert names == ["target 0.05 mm", "fault 1 mm"]
+
+
+def test_policy_names_in_titles(tmp_path):
+    import json
+
+    from vitreo.eval.dashboard import policy_label
+
+    run = tmp_path / "runs" / "bc_seed0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"kind": "BCConfig", "steps": 10}))
+    assert policy_label(str(run)) == "bc (runs/bc_seed0)"
+    (run / "config.json").write_text(json.dumps({"kind": "SB3Config", "algo": "ppo"}))
+    assert policy_label(str(run)) == "ppo (runs/bc_seed0)"
+    assert policy_label("analytic") == "analytic expert"

@@ -144,7 +144,9 @@ def policy_label(spec: str | None) -> str:
     for cfg in (p / "config.json", p.parent / "config.json"):
         try:
             c = json.loads(cfg.read_text())
-            algo = c.get("algo") or c.get("policy") or c.get("type")
+            kind = c.get("kind")
+            algo = c.get("algo") or c.get("policy") or (kind.removesuffix("Config").lower()
+                                                         if isinstance(kind, str) else None)
             break
         except (OSError, ValueError, AttributeError):
             continue
