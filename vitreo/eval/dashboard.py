@@ -63,7 +63,7 @@ TRAJECTORY_EVERY = 5  # steps between updates of the drawn tip path
 # Colours used only for the RCM-error series and its target line (the browser test looks for them).
 RCM_COLOURS = ((255, 0, 200), (0, 200, 255))  # tool 1 (magenta), tool 2 (cyan)
 TARGET_COLOUR, FAULT_COLOUR = (60, 220, 60), (255, 60, 40)
-TOOL_COLOURS = ((230, 230, 235), (120, 200, 255))
+TOOL_COLOURS = ((80, 80, 90), (30, 120, 255))  # tool 1 dark grey, tool 2 blue (readable on light and dark)
 ROLE_COLOURS = {"policy": (255, 150, 0), "baseline": (90, 160, 255), "demonstration": (180, 120, 255)}
 
 
@@ -520,8 +520,8 @@ def blueprint(meta: EnvMeta, runs: list[RoleRun], panels: dict[int, list[dict]],
                                   name=f"{lab}: eye and tool(s) — {outcome_text(s)}",
                                   eye_controls=rrb.EyeControls3D(
                                       position=[0.0, -3.2 * meta.eye_radius_mm, 2.2 * meta.eye_radius_mm]
-                                      if not meta.tool_change else [-190.0, -50.0, 120.0],
-                                      look_target=[0.0, 0.0, 0.0] if not meta.tool_change else [0.0, 30.0, 45.0],
+                                      if not meta.tool_change else [-120.0, -30.0, 95.0],
+                                      look_target=[0.0, 0.0, 0.0] if not meta.tool_change else [0.0, 30.0, 50.0],
                                       eye_up=[0.0, 0.0, 1.0])),
                 rrb.Spatial2DView(origin=f"{o}/microscope", name=f"{lab}: microscope (yellow ring: target)"),
                 column_shares=[3, 2])]
