@@ -13,7 +13,8 @@ in headless Chromium (Debian package ``chromium``) at 1600 x 1000 and screenshot
 3. ``dashboard_tool_change.png``: the analytic expert on ``vitreo/ToolChange-iORBIS-v0`` (shelf, instruments,
    clamp events).
 
-About 6-8 minutes on 2 cores (SwiftShader renders on the CPU).
+300 s measured on 2 cores with the BC run already trained (it is kept in --work and reused); the first run
+also writes the demonstrations and trains BC.
 """
 
 from __future__ import annotations
