@@ -47,7 +47,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     baseline = args.baseline if args.baseline != "none" else None
     run(EvalConfig(env_id=args.env, policy=args.policy, baseline=baseline, episodes=args.episodes, seed=args.seed,
                    targets=args.targets, out=args.out, env_kwargs=kwargs, workers=args.workers, rerun=args.rerun,
-                   rerun_episodes=args.rerun_episodes))
+                   rerun_episodes=args.rerun_episodes, rerun_tab=args.rerun_tab))
     if args.rerun:
         print(f"wrote the rerun dashboard {args.rerun} (open it with `vitreo view {args.rerun}`)")
     print(open(f"{args.out}/report.md").read())
@@ -235,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--workers", type=_positive_int, default=1, help="worker processes")
     e.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record a rerun dashboard of the episodes")
     e.add_argument("--rerun-episodes", type=int, default=20, help="episodes per policy in the dashboard")
+    e.add_argument("--rerun-tab", default=None, metavar="TAB",
+                   help="dashboard tab shown first: 'summary' or 'episode K' (default: episode 0)")
     e.add_argument("--episodes", type=int, default=50, help="episodes (random targets)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", default="outputs/eval")
