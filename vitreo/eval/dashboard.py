@@ -572,9 +572,12 @@ def write_recording(path: str | Path, meta: EnvMeta, runs: list[RoleRun], covera
     rec.save(str(path), default_blueprint=blueprint(meta, runs, panels, active_tab, coverage_png is not None))
     try:
         _log_summary(rec, meta, runs, coverage_png)
-        for r in runs:
-            for index, trace, s in r.traced:
-                _log_episode(rec, meta, r, index, trace, s, panels[index])
+        # episode by episode, every role's episode K before episode K + 1: a viewer streaming the file
+        # has the first tab complete first
+        order = sorted(((index, j, trace, s) for j, r in enumerate(runs) for index, trace, s in r.traced),
+                       key=lambda x: (x[0], x[1]))
+        for index, j, trace, s in order:
+            _log_episode(rec, meta, runs[j], index, trace, s, panels[index])
     finally:
         rec.flush()
         rec.disconnect()
