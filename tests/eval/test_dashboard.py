@@ -121,7 +121,7 @@ def test_microscope_target_marker_sits_on_the_rendered_target():
         im = t["images"][0]
         img = np.asarray(Image.open(io.BytesIO(im["jpeg"]))).astype(int)
         assert img.shape == (256, 256, 3)
-        u, v = (int(round(x)) for x in im["target_px"])
+        u, v = (round(x) for x in im["target_px"])
         assert 0 <= u < 256 and 0 <= v < 256
         px = img[v, u]
         assert px[1] > 200 and px[0] < 130 and px[2] < 150, (env_id, px)  # the green target site
@@ -143,6 +143,7 @@ def test_rcm_panel_range_shows_the_target_or_the_fault(limit):
     big = {"info": {**small["info"], "rcm_error_mm": [0.0, limit]}}
     panels = {p["id"]: p for p in dashboard._panels(meta, [small, big])}
     lo, hi = panels["rcm_error"]["range"]
+    assert lo == 0.0
     if limit < 0.05:
         assert hi == pytest.approx(0.06)
     else:

@@ -61,7 +61,7 @@ def rcm_pixels(png: bytes) -> dict:
     lo, hi = rcm_panel_band(h)
     rcm = browser.colour_mask(img, dashboard.RCM_COLOURS[0], 40)
     target = browser.colour_mask(img, dashboard.TARGET_COLOUR, 30)
-    ys, xs = np.nonzero(rcm)
+    ys = np.nonzero(rcm)[0]
     band = slice(int(lo), int(hi))
     return {"rcm_left": int(rcm[:, : w // 2].sum()), "rcm_right": int(rcm[:, w // 2:].sum()),
             "rcm_rows": (int(ys.min()), int(ys.max())) if len(ys) else None, "band": (lo, hi),
