@@ -7,7 +7,7 @@ import sys
 
 from vitreo.datasets.config import DemosConfig
 from vitreo.envs import DEFAULT_ENV_ID as DEFAULT_ENV
-from vitreo.eval.config import BenchDemosConfig, BenchEnvConfig, BenchTrainConfig, EvalConfig
+from vitreo.eval.config import BenchDemosConfig, BenchEnvConfig, BenchTrainConfig, DatasetViewConfig, EvalConfig
 from vitreo.options import add_options, from_args
 from vitreo.quickstart import QuickstartConfig
 from vitreo.train.config import BCConfig, LeRobotTrainConfig, SB3Config
@@ -98,6 +98,16 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dataset_view(args: argparse.Namespace) -> int:
+    from vitreo.eval.dataset_view import run
+
+    rrd = run(from_args(DatasetViewConfig, args))
+    print(f"wrote the dataset dashboard {rrd}", flush=True)
+    if args.no_open:
+        return 0
+    return _cmd_view(argparse.Namespace(file=str(rrd), web=args.web, port=args.port, grpc_port=args.grpc_port))
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     algo = args.algo
     if algo == "bc":
@@ -176,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="evaluate a policy on seeded episodes")
     add_options(e, EvalConfig, ["env_id", "policy", "baseline", "targets", "workers", "rerun", "rerun_episodes",
-                                "episodes", "seed", "out"], rerun={"metavar": "FILE.rrd"})
+                                "rerun_tab", "episodes", "seed", "out"], rerun={"metavar": "FILE.rrd"})
     e.add_argument("--action-mode", choices=["joint", "tip", "task", "joint_stage"], default=None,
                    help="the environment's action mode (default: the environment's own; which modes an "
                         "environment has: its class docstring)")
@@ -207,6 +217,14 @@ def build_parser() -> argparse.ArgumentParser:
     chk = ds_sub.add_parser("check", help="verify a LeRobotDataset folder")
     chk.add_argument("dir")
     chk.set_defaults(func=_cmd_dataset)
+    dv = ds_sub.add_parser("view", help="open a dataset's episodes in the evaluation dashboard's layout (rerun)")
+    dv.add_argument("dir")
+    add_options(dv, DatasetViewConfig, ["episode", "max_episodes", "out"], out={"metavar": "FILE.rrd"})
+    dv.add_argument("--no-open", action="store_true", help="only write the recording")
+    dv.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
+    dv.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
+    dv.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")
+    dv.set_defaults(func=_cmd_dataset_view)
 
     t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env)")
     t.add_argument("algo", choices=["bc", "act", "diffusion", "ppo", "sac"])

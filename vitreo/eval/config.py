@@ -32,6 +32,8 @@ class EvalConfig:
     # write a rerun recording (.rrd) of the first `rerun_episodes` episodes
     rerun: str | None = option(None, "record a rerun dashboard of the episodes to FILE.rrd")
     rerun_episodes: int = option(20, "episodes per policy in the dashboard", minimum=1)
+    # the dashboard tab shown first: "summary" or "episode K" (default: episode 0)
+    rerun_tab: str | None = option(None, "dashboard tab shown first: 'summary' or 'episode K' (default: episode 0)")
 
 
 @dataclass
@@ -67,3 +69,13 @@ class BenchTrainConfig:
     # issue #2 requires (20 substeps at 50 Hz control). Empty: no sweep.
     substeps_sweep: list[int] = field(default_factory=list)
     seed: int = 0
+
+
+@dataclass
+class DatasetViewConfig:
+    """Configuration of ``vitreo dataset view``."""
+
+    dir: str
+    episode: int | None = option(None, "only this episode (default: the first --max-episodes)", minimum=0)
+    max_episodes: int = option(20, "episodes shown", minimum=1)
+    out: str | None = option(None, "recording to write (default: DIR.rrd beside the dataset folder)")
