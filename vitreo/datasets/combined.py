@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from vitreo.datasets.config import CombinedDemosConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
+from vitreo.datasets.demos import dataset_card
 from vitreo.datasets.features import ENV_STATE_KEY, ENV_STATE_SLICE, STATE_KEY, features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, Episode, is_clean, record_episode, slot_seed
 from vitreo.datasets.store import DatasetStore, is_dataset, read_sidecar
@@ -144,8 +145,6 @@ def run(cfg: CombinedDemosConfig) -> dict:
                              env_id="+".join(cfg.env_ids), model_hash=hashes, robot_type="+".join(robots),
                              commit_every=cfg.commit_every)
         store.sidecar["layout"] = layout.as_json()
-        from vitreo.datasets.demos import dataset_card
-
         store.card = dataset_card
         experts = {env_id: make_expert(env_id, env) for env_id, env in envs.items()}
         t0 = time.perf_counter()

@@ -54,6 +54,10 @@ from pathlib import Path
 
 import numpy as np
 
+from vitreo.envs import base as common
+from vitreo.envs.base import MicroscopeRenderer
+from vitreo.eye import EYE_ROTATION_LIMIT_RAD, visible_target_grid
+
 GREEN, RED, GREY = (40, 200, 90), (230, 60, 50), (110, 110, 120)
 SHAFT_SHOWN_MM = 15.0  # length of the shaft drawn from the tool body back towards the trocar (chosen)
 RCM_TARGET_MM = 0.05  # the project's RCM-error target (README, issues #5 and #8)
@@ -94,9 +98,6 @@ def _env_module_constant(base, name: str, default=None):
 
 def env_meta(env, env_id: str) -> EnvMeta:
     """The :class:`EnvMeta` of a made (and reset or not) environment."""
-    from vitreo.envs import base as common
-    from vitreo.eye import EYE_ROTATION_LIMIT_RAD
-
     base = env.unwrapped
     m, d = base.model, base.data
     rot_success = _env_module_constant(base, "SUCCESS_ROTATION_ERROR_DEG") if hasattr(base, "eye_goal_rot") else None
@@ -117,8 +118,6 @@ def env_meta(env, env_id: str) -> EnvMeta:
             k += 1
     grid = None
     if getattr(base, "GRID_TARGETS", True):
-        from vitreo.eye import visible_target_grid
-
         grid = (visible_target_grid(base.eye) * 1e3).tolist()
     names = list(base.ACTION_NAMES[base.action_mode])
     return EnvMeta(env_id=env_id, state_labels=list(base.STATE_LABELS), action_names=names,
@@ -259,8 +258,6 @@ class Tracer:
             self._image(n)
 
     def _image(self, n: int) -> None:
-        from vitreo.envs.base import MicroscopeRenderer
-
         b, d = self.base, self.base.data
         if self._renderer is None:
             self._renderer = MicroscopeRenderer(b.model, self.size)

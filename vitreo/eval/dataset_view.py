@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+import vitreo.envs as venvs
+from vitreo.keys import IMAGE_KEY
 from vitreo.eval import dashboard
 from vitreo.eval.config import DatasetViewConfig  # noqa: F401  (the configuration of this entry point)
 from vitreo.spatial import rotvec_to_matrix
@@ -33,8 +35,6 @@ def _camera(env_id: str):
     """Microscope camera pose, fovy and the eye centre of the environment's home scene (the camera is
     fixed in the world)."""
     import mujoco
-
-    import vitreo.envs as venvs
 
     env = venvs.make(env_id)
     try:
@@ -98,7 +98,6 @@ def run(cfg: DatasetViewConfig) -> Path:
     """Write the dashboard of the dataset's episodes; return the path of the ``.rrd``."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from vitreo.datasets.features import IMAGE_KEY
     from vitreo.datasets.store import read_sidecar
 
     root = Path(cfg.dir)

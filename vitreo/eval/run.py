@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from vitreo.eval.coverage_map import coverage_map_png
+from vitreo.eye import visible_target_grid
 from vitreo.eval.config import EvalConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo import fileio
@@ -37,7 +39,7 @@ def rollout(env, policy, seed: int, options: dict | None = None, trace: bool = F
     rec = EpisodeRecord(seed=seed, target_eye_mm=[round(x * 1e3, 4) for x in base.target_eye])
     tracer = None
     if trace:
-        from vitreo.eval.dashboard import Tracer
+        from vitreo.eval.dashboard import Tracer  # rerun is imported only for a recorded run
 
         tracer = Tracer(env)
         tracer.start()
@@ -64,8 +66,6 @@ def episode_plan(cfg: EvalConfig) -> list[tuple[int, dict | None]]:
         return [(cfg.seed + i, None) for i in range(cfg.episodes)]
     if cfg.targets == "grid":
         env = venvs.make(cfg.env_id)
-        from vitreo.eye import visible_target_grid
-
         if not getattr(env.unwrapped, "GRID_TARGETS", True):
             env.close()
             raise ValueError(f"--targets grid: {cfg.env_id} has no task on the grid of visible retinal "
@@ -163,8 +163,6 @@ def run(cfg: EvalConfig) -> dict:
     eye = env.unwrapped.eye
     env.close()
     if grid:
-        from vitreo.eval.coverage_map import coverage_map_png
-
         fileio.atomic_write(out / "coverage_map.png", coverage_map_png(eye, recs, base))
     if cfg.rerun:
         write_dashboard(cfg, eye, plan, recs, base)
@@ -174,7 +172,7 @@ def run(cfg: EvalConfig) -> dict:
 def write_dashboard(cfg: EvalConfig, eye, plan, recs, base) -> Path:
     """The rerun recording: the traced episodes of the policy and the baseline side by side, and the
     summary over every evaluated episode (see :mod:`vitreo.eval.dashboard`)."""
-    from vitreo.eval import dashboard
+    from vitreo.eval import dashboard  # rerun is imported only for a recorded run
 
     env = venvs.make(cfg.env_id, **{k: v for k, v in cfg.env_kwargs.items() if k != "obs_mode"})
     try:
@@ -195,8 +193,6 @@ def write_dashboard(cfg: EvalConfig, eye, plan, recs, base) -> Path:
         runs[1].label += " (baseline)"
     coverage = None
     if meta.grid_mm is not None:  # a task on retinal targets: its targets coloured by outcome
-        from vitreo.eval.coverage_map import coverage_map_png
-
         coverage = coverage_map_png(eye, recs, base, titles=tuple(r.label for r in runs) + ("",))
     return dashboard.write_recording(cfg.rerun, meta, runs, coverage, active_tab=cfg.rerun_tab)
 

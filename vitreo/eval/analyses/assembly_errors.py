@@ -68,6 +68,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vitreo.eval.analyses import figure_png, write_outputs
+from vitreo.robots.iorbis import model as im
 from vitreo.robots.iorbis import kinematics as kin
 from vitreo.eval.analyses import rcm_sensitivity as rs
 from vitreo.options import add_options, from_args, option
@@ -255,8 +257,6 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
         "environment": env_res,
         "timings_s": timings,
     }
-    from vitreo.eval.analyses import write_outputs
-
     write_outputs(cfg.out, NAME, cfg, result, markdown(result), _figures(result, data, ests, q, truth, est_all))
     return result
 
@@ -269,8 +269,6 @@ def measure_contour_mujoco(errors: kin.AssemblyErrors, q: np.ndarray, noise_m: f
     recorded; returns the tip site relative to the RCM frame at each sample, ``(n, 3)`` [m], plus uniform
     noise of ±``noise_m`` (the motion-capture error)."""
     import mujoco
-
-    from vitreo.robots.iorbis import model as im
 
     model = im.build_model(im.IorbisConfig(errors=errors, stage_locked=True))
     model.eq_active0[:] = 0  # the tool is out of the eye for the calibration: the trocar pin is released
@@ -498,8 +496,6 @@ def _figures(res, data, ests, q, truth, est_all) -> dict[str, bytes]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from vitreo.eval.analyses import figure_png
 
     figs = {}
     # Fig. 5: contours for each error type

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from vitreo.eval.analyses import figure_png, write_outputs
 from vitreo import eye as eyemod
 from vitreo.options import add_options, option
 from vitreo.robots.tum import kinematics as kin
@@ -479,8 +480,6 @@ def _figures(res: dict, eye: eyemod.EyeParams, sim_sets) -> dict[str, bytes]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vitreo.eval.analyses import figure_png
-
     cols = res["search"]["columns"]
     names = list(cols)
     figs = {}
@@ -553,8 +552,6 @@ def _figures(res: dict, eye: eyemod.EyeParams, sim_sets) -> dict[str, bytes]:
 
 def run(cfg: CoverageConfig) -> dict:
     """Run the analysis and write ``coverage.json``, ``coverage.md`` and the PNGs into ``cfg.out``."""
-    from vitreo.eval.analyses import write_outputs
-
     _validate(cfg)
     eye = eyemod.EyeParams()  # the TUM eye: Ø 24.2 mm, trocar 3.5 mm behind the limbus, pupil = cornea
     t0 = time.perf_counter()

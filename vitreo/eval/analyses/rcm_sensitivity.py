@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vitreo.eval.analyses import figure_png, write_outputs
 from vitreo.options import add_options, from_args, option
 from vitreo.robots.iorbis import kinematics as kin
 # error ranges: we sweep Table 2's, the range of assembly errors the paper's estimation covers
@@ -203,8 +204,6 @@ def run(cfg: RcmSensitivityConfig) -> dict:
         "errors": per_type,
         "runtime_s": time.perf_counter() - t0,
     }
-    from vitreo.eval.analyses import write_outputs
-
     write_outputs(cfg.out, NAME, cfg, result, markdown(result), _figures(result))
     return result
 
@@ -281,8 +280,6 @@ def _figures(res: dict) -> dict[str, bytes]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from vitreo.eval.analyses import figure_png
 
     figs = {}
     labels = {"phi": "φ [deg]", "delta": "δ [mm]", "epsilon": "ε [mm]"}
