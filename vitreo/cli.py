@@ -12,6 +12,16 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
     """The whole loop on built-in defaults: expert demos -> BC -> evaluation against the analytic baseline."""
     from pathlib import Path
 
+    from vitreo.locks import folder_lock
+
+    out = Path(args.out)
+    if args.episodes < 1 or args.bc_steps < 1:
+        raise ValueError("--episodes and --bc-steps must be at least 1")
+    with folder_lock(out, "vitreo quickstart"):
+        return _quickstart(args, out)
+
+
+def _quickstart(args: argparse.Namespace, out) -> int:
     from vitreo.datasets.demos import DemosConfig
     from vitreo.datasets.demos import run as run_demos
     from vitreo.eval.run import EvalConfig
@@ -19,7 +29,6 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
     from vitreo.train.bc import BCConfig
     from vitreo.train.bc import train as train_bc
 
-    out = Path(args.out)
     print(f"vitreo quickstart -> {out}/  ({DEFAULT_ENV})")
     print(f"[1/3] {args.episodes} analytic-expert demonstrations -> {out}/demos (LeRobotDataset)")
     run_demos(DemosConfig(env_id=DEFAULT_ENV, episodes=args.episodes, root=str(out / "demos"), workers=2,
@@ -70,6 +79,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     }
     if args.what not in benches:
         raise ValueError(f"unknown benchmark {args.what!r}")
+    if args.steps < 1 or args.episodes < 1:
+        raise ValueError("--steps and --episodes must be at least 1")
+    if args.json:
+        from vitreo.locks import folder_lock
+
+        with folder_lock(args.json, f"vitreo bench {args.what}"):  # one writer of the --json file
+            return _bench(args, benches, fileio)
+    return _bench(args, benches, fileio)
+
+
+def _bench(args: argparse.Namespace, benches: dict, fileio) -> int:
     result, fmt = benches[args.what]()
     print(fmt(result))
     if args.json:
@@ -108,8 +128,12 @@ def _cmd_demos(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from vitreo.datasets.check import check_dataset
 
+    if not Path(args.dir).is_dir():
+        raise FileNotFoundError(f"no such dataset folder: {args.dir}")
     problems, summary = check_dataset(args.dir)
     for line in summary:
         print(line)
@@ -124,7 +148,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     algo = args.algo
-    common = {"out": args.out, "seed": args.seed, "progress": True}
+    common = {"out": args.out, "seed": args.seed, "progress": True,
+              **({"save_every": args.save_every} if args.save_every is not None else {})}
     if algo == "bc":
         from vitreo.train.bc import BCConfig, train
 
@@ -181,9 +206,12 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from vitreo.eval import analyses
 
+    from vitreo.locks import folder_lock
+
     mod = analyses.load(args.analysis)
     cfg = mod.config_from_args(args)
-    mod.run(cfg)
+    with folder_lock(args.out, f"vitreo analyze {args.analysis}"):  # one writer per --out
+        mod.run(cfg)
     print(f"wrote {args.out}/{args.analysis}.json, {args.analysis}.md and plots")
     return 0
 
@@ -203,8 +231,15 @@ def _positive_int(text: str) -> int:
     return n
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (exit status 2), naming where ``--help`` is."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vitreo", description="Robot learning for vitreoretinal micro-surgery.")
+    p = _Parser(prog="vitreo", description="Robot learning for vitreoretinal micro-surgery.")
     sub = p.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quickstart", help="run the built-in demo on its defaults")
@@ -275,6 +310,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--steps", type=int, default=None, help="training steps (env steps for ppo/sac)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    t.add_argument("--save-every", type=_positive_int, default=None, metavar="N",
+                   help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
     t.add_argument("--residual", action="store_true", help="ppo/sac: learn a residual on the analytic expert")
     t.add_argument("--safety-filter", action="store_true",
                    help="ppo/sac: project commands so the tool keeps the RCM and clears the retina")
@@ -307,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from vitreo.logs import quieten_torchcodec
+
+    quieten_torchcodec()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

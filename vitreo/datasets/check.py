@@ -26,8 +26,40 @@ def _count_video_frames(path: Path) -> int:
         return sum(1 for _ in c.decode(video=0))
 
 
-def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[str], list[str]]:
-    """Check the dataset at ``root``. Returns ``(problems, summary_lines)``; no problems means OK."""
+def duplicate_episodes(side: dict) -> list[str]:
+    """Problems for episodes that ``meta/vitreo.json`` lists more than once: the same slot (of the same
+    environment, in a combined dataset) recorded twice, or the same seed recorded in two slots."""
+    problems = []
+    by_slot: dict[tuple, list[int]] = defaultdict(list)
+    by_seed: dict[tuple, list[int]] = defaultdict(list)
+    for i, e in enumerate(side.get("episodes", [])):
+        env = e.get("env_id", side.get("env_id"))
+        by_slot[(env, e.get("slot"))].append(e.get("episode_index", i))
+        by_seed[(env, e.get("seed"))].append(e.get("episode_index", i))
+    for (env, slot), idx in by_slot.items():
+        if len(idx) > 1:
+            problems.append(f"slot {slot} ({env}) is recorded {len(idx)} times: episodes {idx} (two writers at once?)")
+    for (env, seed), idx in by_seed.items():
+        if len(idx) > 1:
+            problems.append(f"seed {seed} ({env}) is recorded {len(idx)} times: episodes {idx}")
+    return problems
+
+
+def require_intact(root: str | Path, what: str = "--dataset") -> None:
+    """Raise ``ValueError`` (one line naming the damage) unless the dataset at ``root`` passes
+    :func:`check_dataset` (without decoding its videos: their files must exist). For commands that read a
+    dataset, so that damage is named before anything is written."""
+    problems, _ = check_dataset(root, decode_videos=False)
+    if problems:
+        first = " ".join(problems[0].split())
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise ValueError(f"{what} {root} is damaged: {first}{more}; `vitreo dataset check {root}` lists it all")
+
+
+def check_dataset(root: str | Path, repo_id: str | None = None,
+                  decode_videos: bool = True) -> tuple[list[str], list[str]]:
+    """Check the dataset at ``root``. Returns ``(problems, summary_lines)``; no problems means OK.
+    ``decode_videos=False`` only checks that the video files exist (fast)."""
     root = Path(root)
     problems: list[str] = []
     summary: list[str] = []
@@ -105,6 +137,8 @@ def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[st
             if not path.is_file():
                 problems.append(f"video file {path.relative_to(root)} is missing")
                 continue
+            if not decode_videos:
+                continue
             try:
                 got = _count_video_frames(path)
             except Exception as exc:  # noqa: BLE001
@@ -112,7 +146,7 @@ def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[st
                 continue
             if got != expected:
                 problems.append(f"video file {path.relative_to(root)} has {got} frames, its episodes have {expected}")
-        summary.append(f"video {vkey}: {len(per_file)} file(s) decoded")
+        summary.append(f"video {vkey}: {len(per_file)} file(s) {'decoded' if decode_videos else 'present'}")
 
     # statistics
     stats = ds.meta.stats or {}
@@ -126,5 +160,6 @@ def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[st
     if side:
         if len(side.get("episodes", [])) != n_eps:
             problems.append(f"meta/vitreo.json lists {len(side['episodes'])} episodes, the dataset has {n_eps}")
+        problems += duplicate_episodes(side)
         summary.append(f"env {side.get('env_id')}, model hash {side.get('model_hash')}")
     return problems, summary

@@ -141,6 +141,13 @@ def run(cfg: CombinedDemosConfig) -> dict:
         raise ValueError("--episodes must be at least 1")
     if cfg.obs not in ("state", "pixels"):
         raise ValueError(f"--obs must be 'state' or 'pixels', got {cfg.obs!r}")
+    from vitreo.locks import folder_lock
+
+    with folder_lock(cfg.root, "vitreo demos"):
+        return _run(cfg)
+
+
+def _run(cfg: CombinedDemosConfig) -> dict:
     kw = {"obs_mode": cfg.obs, **({"image_size": cfg.image_size} if cfg.obs == "pixels" else {})}
     envs = {env_id: venvs.make(env_id, **kw) for env_id in cfg.env_ids}
     try:

@@ -30,6 +30,7 @@ import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, is_clean, record_episode, slot_seed
 from vitreo.datasets.store import SIDECAR, DatasetStore, _exchange, is_dataset, read_sidecar, staging_path
+from vitreo.locks import folder_lock
 from vitreo.policies import make_expert
 
 INTERRUPTED_EXIT = 130
@@ -182,10 +183,22 @@ def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=No
 def _shard_job(cfg_dict: dict, shard_root: str, slots: list[int], queue=None) -> int:
     """A worker's job: write ``slots`` into its own shard dataset. Runs in a separate process."""
     cfg = DemosConfig(**cfg_dict)
+    _stop_with_parent()
     try:
         return _run_range(cfg, Path(shard_root), slots, progress_queue=queue)
     except Interrupted:
         return -1
+
+
+def _stop_with_parent() -> None:
+    """Linux: SIGTERM this worker when the process that started it dies (a killed ``vitreo demos``), so
+    that no worker keeps writing once the root's write lock is free; SIGTERM commits its shard."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _shard_dirs(root: Path) -> list[Path]:
@@ -229,7 +242,14 @@ def merge_shards(root: Path, repo_id: str) -> int:
 
 
 def run(cfg: DemosConfig) -> dict:
-    """Generate demonstrations until ``root`` holds ``cfg.episodes`` episodes; return a summary."""
+    """Generate demonstrations until ``root`` holds ``cfg.episodes`` episodes; return a summary. Holds the
+    write lock of ``root`` (:func:`vitreo.locks.folder_lock`): a second writer is refused at once."""
+    _check_config(cfg)
+    with folder_lock(cfg.root, "vitreo demos"):
+        return _run(cfg)
+
+
+def _check_config(cfg: DemosConfig) -> None:
     if cfg.episodes < 1:
         raise ValueError("--episodes must be at least 1")
     if cfg.obs not in ("state", "pixels"):
@@ -240,6 +260,11 @@ def run(cfg: DemosConfig) -> dict:
         raise ValueError(f"--backend must be 'local' or 'ray', got {cfg.backend!r}")
     if cfg.env_id not in venvs.ENV_IDS:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
+    if cfg.commit_every < 1:
+        raise ValueError("--commit-every must be at least 1")
+
+
+def _run(cfg: DemosConfig) -> dict:
     root = Path(cfg.root).resolve()
     root.parent.mkdir(parents=True, exist_ok=True)
     recovered = merge_shards(root, cfg.resolved_repo_id())  # shards a killed multi-worker run left behind

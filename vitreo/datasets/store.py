@@ -159,7 +159,9 @@ class DatasetStore:
             return self._ds
         if self.stage.exists():
             shutil.rmtree(self.stage)  # left over from a killed run: never committed
-        kw = {"image_writer_threads": self.image_writer_threads}
+        # video_backend: LeRobot's default probes torchcodec, which without system FFmpeg logs a long
+        # library-loading traceback; vitreo decodes with PyAV anyway
+        kw = {"image_writer_threads": self.image_writer_threads, "video_backend": "pyav"}
         if is_dataset(self.root):
             _link_tree(self.root, self.stage)
             self._ds = self._LeRobotDataset.resume(self.repo_id, root=self.stage, **kw)

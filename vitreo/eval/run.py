@@ -156,6 +156,13 @@ def run(cfg: EvalConfig) -> dict:
         raise ValueError(f"--baseline must be 'analytic' (or omitted), got {cfg.baseline!r}")
     if cfg.policy != "analytic":
         load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
+    from vitreo.locks import folder_lock
+
+    with folder_lock(cfg.out, "vitreo eval"):  # a second evaluation into the same --out is refused at once
+        return _run(cfg)
+
+
+def _run(cfg: EvalConfig) -> dict:
     plan = episode_plan(cfg)
     recs = evaluate(cfg, cfg.policy, plan, f"eval {cfg.policy}")
     base = evaluate(cfg, cfg.baseline, plan, f"eval {cfg.baseline}") if cfg.baseline else None

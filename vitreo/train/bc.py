@@ -19,8 +19,9 @@ from tqdm import tqdm
 
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY
 from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
-from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, prepare_run_dir, rng_state,
-                                 save_checkpoint, seed_everything, set_rng_state)
+from vitreo.locks import folder_lock
+from vitreo.train.common import (CheckpointError, CsvLog, has_checkpoint, latest_checkpoint, prepare_run_dir,
+                                 rng_state, save_checkpoint, seed_everything, set_rng_state)
 
 
 @dataclass
@@ -109,14 +110,27 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
 
 
 def train(cfg: BCConfig, resume: bool = False) -> dict:
-    """Train (or resume) a BC run; returns the final figures."""
+    """Train (or resume) a BC run, holding the write lock of its run folder; returns the final figures."""
     if not cfg.dataset:
         raise ValueError("bc needs --dataset DIR (a LeRobotDataset from `vitreo demos`)")
     if cfg.steps < 1:
         raise ValueError("--steps must be at least 1")
+    if cfg.save_every < 1 or cfg.log_every < 1:
+        raise ValueError("--save-every and log_every must be at least 1")
+    from vitreo.datasets.check import require_intact
+
+    if not (Path(cfg.dataset) / "meta" / "info.json").is_file():
+        raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
+    require_intact(cfg.dataset)  # name any damage before the run folder is touched
+    with folder_lock(cfg.out, "vitreo train bc"):
+        return _train(cfg, resume)
+
+
+def _train(cfg: BCConfig, resume: bool) -> dict:
     torch.set_num_threads(max(1, torch.get_num_threads()))
-    out = prepare_run_dir(cfg.out, resume, cfg)
     data = InMemoryDemos(cfg.dataset, cfg.chunk)
+    out = prepare_run_dir(cfg.out, resume, cfg)
+    resume = resume and has_checkpoint(out)
     seed_everything(cfg.seed)
     net = BCNet(_net_config(cfg, data))
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -138,7 +152,7 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         gen.set_state(state["generator"])
         set_rng_state(state["rng"])
         step = int(state["step"])
-    log = CsvLog(out / "log.csv", ["step", "loss", "lr", "samples_per_s", "data_wait_fraction"])
+    log = CsvLog(out / "log.csv", ["step", "loss", "lr", "samples_per_s", "data_wait_fraction"], keep_until=step)
 
     def write_ck(folder: Path) -> None:
         save_bc(net, folder)

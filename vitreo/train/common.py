@@ -6,6 +6,7 @@ import csv
 import os
 import random
 import shutil
+import sys
 import tempfile
 from dataclasses import asdict
 from pathlib import Path
@@ -26,14 +27,23 @@ def prepare_run_dir(out: str | Path, resume: bool, config) -> Path:
     """Create ``out`` for a new run (refusing to overwrite one) or check it for ``--resume``."""
     out = Path(out)
     if resume:
-        if not (out / "checkpoints" / LAST).is_file():
-            raise CheckpointError(f"--resume: {out} has no checkpoint to resume from (checkpoints/{LAST} missing)")
+        if not has_checkpoint(out):
+            if not (out / "config.json").is_file():
+                raise CheckpointError(f"--resume: {out} has no checkpoint to resume from (checkpoints/{LAST} missing)")
+            # stopped before its first checkpoint: nothing to continue from, so it starts again from step 0
+            print(f"--resume: {out} has no checkpoint yet; starting it from step 0", file=sys.stderr)
+            write_json(out / "config.json", {"kind": type(config).__name__, **asdict(config)})
         return out
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", {"kind": type(config).__name__, **asdict(config)})
     return out
+
+
+def has_checkpoint(run_dir: str | Path) -> bool:
+    """Whether the run has a latest checkpoint to resume from."""
+    return (Path(run_dir) / "checkpoints" / LAST).is_file()
 
 
 def write_json(path: Path, obj) -> None:
@@ -64,7 +74,11 @@ def save_checkpoint(run_dir: Path, step: int, write) -> Path:
     ck.mkdir(parents=True, exist_ok=True)
     name = f"step-{step:09d}"
     tmp = Path(tempfile.mkdtemp(dir=ck, prefix=f".{name}."))
-    write(tmp)
+    try:
+        write(tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # a half-written checkpoint (a full disk, say) is not kept
+        raise
     fileio.public_mode(tmp, directory=True)  # mkdtemp makes it owner-only
     final = ck / name
     if final.exists():
@@ -93,19 +107,46 @@ def latest_checkpoint(run_dir: str | Path, required: tuple[str, ...] = ()) -> Pa
 
 
 class CsvLog:
-    """Append-only CSV log (``log.csv``) that survives resumes."""
+    """Append-only CSV log (``log.csv``) that survives resumes.
 
-    def __init__(self, path: Path, fields: list[str]) -> None:
+    ``keep_until``: the step the run continues from (its checkpoint's). Rows logged after it, by a run that
+    was stopped before its next checkpoint, are dropped (the file is rewritten atomically), so a resumed run
+    logs every step once."""
+
+    def __init__(self, path: Path, fields: list[str], keep_until: int | None = None) -> None:
         self.path, self.fields = Path(path), fields
+        if keep_until is not None and self.path.exists():
+            self._truncate(keep_until)
         new = not self.path.exists()
+        self.last_step = None if new else self._last_step()
         self._f = open(self.path, "a", newline="")
         self._w = csv.DictWriter(self._f, fieldnames=fields)
         if new:
             self._w.writeheader()
 
+    def _last_step(self):
+        with open(self.path, newline="") as f:
+            steps = [r.get("step") for r in csv.DictReader(f)]
+        return steps[-1] if steps else None
+
+    def _truncate(self, step: int) -> None:
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        keep = [r for r in rows if r.get("step") not in (None, "") and float(r["step"]) <= step]
+        if len(keep) == len(rows):
+            return
+        import io
+
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self.fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(keep)
+        fileio.atomic_write(self.path, buf.getvalue())
+
     def write(self, **row) -> None:
         self._w.writerow({k: row.get(k, "") for k in self.fields})
         self._f.flush()
+        self.last_step = str(row.get("step", ""))
 
     def close(self) -> None:
         self._f.close()

@@ -61,8 +61,22 @@ def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
 
 
 def train(cfg: LeRobotTrainConfig, resume: bool = False) -> dict:
+    """Run ``lerobot-train``, holding the write lock of the run folder."""
     if cfg.policy not in POLICIES:
         raise ValueError(f"unknown LeRobot policy {cfg.policy!r}; use one of {POLICIES}")
+    if cfg.steps < 1:
+        raise ValueError("--steps must be at least 1")
+    if cfg.dataset and (Path(cfg.dataset) / "meta" / "info.json").is_file():
+        from vitreo.datasets.check import require_intact
+
+        require_intact(cfg.dataset)  # name any damage before lerobot-train starts
+    from vitreo.locks import folder_lock
+
+    with folder_lock(cfg.out, f"vitreo train {cfg.policy}"):
+        return _train(cfg, resume)
+
+
+def _train(cfg: LeRobotTrainConfig, resume: bool) -> dict:
     out = Path(cfg.out)
     if resume:
         if not (out / "checkpoints" / "last" / "pretrained_model" / "train_config.json").is_file():

@@ -19,8 +19,9 @@ import torch
 from tqdm import tqdm
 
 import vitreo.envs as venvs
-from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, prepare_run_dir, rng_state,
-                                 save_checkpoint, seed_everything, set_rng_state, write_json)
+from vitreo.locks import folder_lock
+from vitreo.train.common import (CheckpointError, CsvLog, has_checkpoint, latest_checkpoint, prepare_run_dir,
+                                 rng_state, save_checkpoint, seed_everything, set_rng_state, write_json)
 
 ALGOS = ("ppo", "sac")
 
@@ -100,12 +101,20 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
     if cfg.steps < 1:
         raise ValueError("--steps must be at least 1")
+    if cfg.torch_threads < 1:
+        raise ValueError("torch_threads must be at least 1")
+    if cfg.save_every < 1:
+        raise ValueError("--save-every must be at least 1")
+    with folder_lock(cfg.out, f"vitreo train {cfg.algo}"):
+        return _train(cfg, resume)
+
+
+def _train(cfg: SB3Config, resume: bool) -> dict:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
-    if cfg.torch_threads < 1:
-        raise ValueError("torch_threads must be at least 1")
     out = prepare_run_dir(cfg.out, resume, cfg)
+    resume = resume and has_checkpoint(out)
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     venv = make_vec_env(cfg)
@@ -124,7 +133,7 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
         model = _new_model(cfg, venv)
         counters = {"interventions": 0, "filtered_steps": 0, "correction_sum": 0.0}
     log = CsvLog(out / "log.csv", ["step", "episodes", "mean_return", "success_rate", "intervention_rate",
-                                   "steps_per_s"])
+                                   "steps_per_s"], keep_until=model.num_timesteps)
 
     def write_ck(folder: Path) -> None:
         model.save(folder / "model.zip")
@@ -156,6 +165,8 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
             return True
 
     def _log_row() -> None:
+        if log.last_step == str(model.num_timesteps):
+            return  # this step is logged already (a save point at the very end, or a resumed finished run)
         buf = list(model.ep_info_buffer)
         rets = [e["r"] for e in buf]
         succ = [float(e.get("is_success", 0.0)) for e in buf]
