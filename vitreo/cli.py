@@ -155,7 +155,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         if not args.dataset:
             raise ValueError("bc trains from demonstrations: pass --dataset DIR")
-        cfg = BCConfig(dataset=args.dataset, **common, **({"steps": args.steps} if args.steps else {}))
+        cfg = BCConfig(dataset=args.dataset, **common, **({"steps": args.steps} if args.steps is not None else {}))
         r = train(cfg, resume=args.resume)
     elif algo in ("act", "diffusion"):
         from vitreo.train.lerobot_train import LeRobotTrainConfig, train
@@ -163,7 +163,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if not args.dataset:
             raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR")
         cfg = LeRobotTrainConfig(policy=algo, dataset=args.dataset, **common,
-                                 **({"steps": args.steps} if args.steps else {}))
+                                 **({"steps": args.steps} if args.steps is not None else {}))
         r = train(cfg, resume=args.resume)
     else:
         from vitreo.train.sb3 import SB3Config, train
@@ -171,7 +171,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.dataset:
             raise ValueError(f"{algo} learns from the environment: pass --env ID, not --dataset")
         cfg = SB3Config(algo=algo, env_id=args.env or DEFAULT_ENV, residual=args.residual,
-                        safety_filter=args.safety_filter, **common, **({"steps": args.steps} if args.steps else {}))
+                        safety_filter=args.safety_filter, **common, **({"steps": args.steps} if args.steps is not None else {}))
         r = train(cfg, resume=args.resume)
     for k, v in r.items():
         print(f"{k}: {v}")

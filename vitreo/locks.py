@@ -14,7 +14,7 @@ the folder and the holder (pid, host, start time, command). Readers take no lock
 How it works:
 
 - The lock is an OS file lock (``flock``) from the ``filelock`` library on ``.<name>.lock`` *beside* the
-  folder — not inside it: a dataset commit swaps the whole folder atomically, and LeRobot wants to create
+  folder (removed again, with the side file, when the writer ends normally) — not inside it: a dataset commit swaps the whole folder atomically, and LeRobot wants to create
   a run folder itself. The kernel drops the lock when its process ends, however it ends (SIGKILL, a
   crash), so a lock can never be held by a process that is gone.
 - Who holds it is recorded in a side file, ``.<name>.lock.json`` (pid, host, boot id, the process's start
@@ -153,7 +153,15 @@ def folder_lock(folder: str | Path, command: str = "vitreo"):
                 _HELD[folder] -= 1
         return
     lock_file, info = lock_paths(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        os.close(os.open(lock_file, os.O_RDWR | os.O_CREAT, 0o644))  # filelock would report this as "held"
+    except FileExistsError:
+        raise NotADirectoryError(f"cannot write {folder}: a file is in the way of its folder {folder.parent}") \
+            from None
+    except OSError as exc:
+        raise OSError(f"cannot write {folder}: {exc.strerror or exc} (creating {exc.filename or lock_file})") \
+            from None
     lock = FileLock(lock_file, timeout=0, thread_local=False)
     try:
         lock.acquire(blocking=False)
@@ -187,5 +195,8 @@ def folder_lock(folder: str | Path, command: str = "vitreo"):
             rec = read_holder(folder)
             if rec is not None and rec.get("pid") == os.getpid():
                 info.unlink(missing_ok=True)
+            # unlinked while still held, so no other process can hold the old file's lock at the same time
+            # as one on a new file (filelock re-checks that its file is still linked after locking)
+            lock_file.unlink(missing_ok=True)
     finally:
         lock.release()

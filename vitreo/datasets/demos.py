@@ -262,6 +262,10 @@ def _check_config(cfg: DemosConfig) -> None:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
     if cfg.commit_every < 1:
         raise ValueError("--commit-every must be at least 1")
+    root = Path(cfg.root)
+    if root.is_file() or (root.is_dir() and not is_dataset(root) and any(root.iterdir())):
+        raise ValueError(f"{root} exists and is not a LeRobotDataset (no meta/info.json); choose another --root "
+                         "or remove it")
 
 
 def _run(cfg: DemosConfig) -> dict:

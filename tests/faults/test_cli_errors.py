@@ -1,0 +1,81 @@
+"""Every command with bad arguments: exit status 2, one line on stderr, no traceback, nothing written.
+
+The cases run as real processes (forked from one that has imported vitreo's dependencies, see
+``fork_cli.py``); the test prints them as a table and asserts on all of them together."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from faultkit import lines
+
+
+def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
+    afile = tmp / "a_file.txt"
+    afile.write_text("not a folder\n")
+    new = str(tmp / "new")  # must stay absent: a refused command writes nothing
+    unwritable = "/proc/vitreo-cannot-write-here"
+    return [
+        # (expected text in the error line, argv)
+        ("unknown environment id", ["demos", "--env", "vitreo/Nope-v0", "--root", new]),
+        ("at least 1", ["demos", "--episodes", "-3", "--root", new]),
+        ("required", ["demos"]),
+        ("must be at least 1", ["demos", "--workers", "0", "--root", new]),
+        ("at least 1", ["demos", "--commit-every", "0", "--root", new]),
+        ("not a LeRobotDataset", ["demos", "--root", str(bc), "--episodes", "1"]),
+        ("in the way", ["demos", "--root", str(afile / "ds"), "--episodes", "1"]),
+        ("/proc", ["demos", "--root", unwritable, "--episodes", "1"]),
+        ("no such dataset folder", ["dataset", "check", str(tmp / "missing")]),
+        ("required", ["dataset", "check"]),
+        ("pass --dataset", ["train", "bc", "--out", new]),
+        ("not a LeRobotDataset", ["train", "bc", "--dataset", str(tmp / "missing"), "--out", new]),
+        ("not a LeRobotDataset", ["train", "bc", "--dataset", str(bc), "--out", new]),  # a run, not a dataset
+        ("at least 1", ["train", "bc", "--dataset", str(ds), "--out", new, "--steps", "-5"]),
+        ("already holds a run", ["train", "bc", "--dataset", str(ds), "--out", str(bc)]),
+        ("no checkpoint", ["train", "bc", "--dataset", str(ds), "--out", new, "--resume"]),
+        ("/proc", ["train", "bc", "--dataset", str(ds), "--out", unwritable, "--steps", "5"]),
+        ("unknown environment id", ["train", "ppo", "--env", "vitreo/Nope-v0", "--out", new]),
+        ("learns from the environment", ["train", "ppo", "--dataset", str(ds), "--out", new]),
+        ("at least 1", ["train", "sac", "--out", new, "--steps", "0"]),
+        ("must be at least 1", ["train", "ppo", "--out", new, "--save-every", "0"]),
+        ("incomplete", ["train", "ppo", "--out", str(bc), "--resume", "--steps", "10"]),  # a BC run as PPO's
+        ("needs --dataset", ["train", "act", "--dataset", str(tmp / "missing"), "--out", new]),
+        ("invalid choice", ["train", "dagger", "--out", new]),
+        ("unknown environment id", ["eval", "--env", "vitreo/Nope-v0", "--out", new]),
+        ("neither 'analytic' nor", ["eval", "--policy", str(tmp / "missing"), "--out", new]),
+        ("not a LeRobot checkpoint", ["eval", "--policy", str(ds), "--out", new]),  # a dataset given as a policy
+        ("at least 1", ["eval", "--episodes", "-1", "--out", new]),
+        ("must be at least 1", ["eval", "--workers", "0", "--out", new]),
+        ("/proc", ["eval", "--episodes", "1", "--out", unwritable]),
+        ("in the way", ["eval", "--episodes", "1", "--out", str(afile / "eval")]),
+        ("no such recording", ["view", str(tmp / "missing.rrd")]),
+        ("required", ["analyze"]),
+        ("invalid choice", ["analyze", "coverage", "--robot", "nope", "--out", new]),
+        ("/proc", ["analyze", "rcm-sensitivity", "--out", unwritable]),
+        ("unknown environment id", ["bench", "env", "--env", "vitreo/Nope-v0"]),
+        ("at least 1", ["bench", "env", "--steps", "-1"]),
+        ("at least 1", ["bench", "demos", "--episodes", "0"]),
+        ("at least 1", ["quickstart", "--episodes", "0", "--out", new]),
+        ("invalid choice", ["frobnicate"]),
+    ]
+
+
+def test_bad_arguments_exit_2_with_one_line(fault_ds, bc_run, launcher, tmp_path):
+    table = _cases(fault_ds, bc_run, tmp_path)
+    rows, bad = [], []
+    for expect, argv in table:
+        t0 = time.perf_counter()
+        child = launcher.run(argv, cwd=tmp_path)
+        rc = child.wait(timeout=60)
+        err = lines(child.stderr)
+        ok = rc == 2 and len(err) == 1 and "Traceback" not in child.stderr + child.stdout and expect in err[0]
+        rows.append(f"{'ok ' if ok else 'BAD'} rc={rc!s:>3} {time.perf_counter() - t0:5.1f}s  vitreo {' '.join(argv)}\n"
+                    f"      stderr: {' | '.join(err)[:300]}")
+        if not ok:
+            bad.append(rows[-1])
+    print("\n".join(rows))
+    assert not bad, "commands that did not exit 2 with one line naming the problem:\n" + "\n".join(bad)
+    assert not (tmp_path / "new").exists(), "a refused command wrote its output folder"
+    leftovers = sorted(p.name for p in tmp_path.iterdir())
+    assert leftovers == ["a_file.txt"], leftovers
