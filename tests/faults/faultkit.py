@@ -12,7 +12,10 @@ import time
 from pathlib import Path
 
 VITREO = str(Path(sys.executable).with_name("vitreo"))
-ENV = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONUNBUFFERED="1")
+# one torch thread: on a machine whose cores are shared, two threads meeting at OpenMP barriers ran BC
+# ~15x slower here than one (measured: 600 steps in 80 s instead of ~3 s while other jobs ran)
+ENV = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONUNBUFFERED="1",
+           OMP_NUM_THREADS="1")
 
 
 def start(args: list[str], **kw) -> subprocess.Popen:
@@ -61,11 +64,11 @@ class Child:
 
     @property
     def stdout(self) -> str:
-        return self._out.read_text()
+        return self._out.read_text() if self._out.is_file() else ""
 
     @property
     def stderr(self) -> str:
-        return self._err.read_text()
+        return self._err.read_text() if self._err.is_file() else ""
 
 
 class Launcher:
@@ -78,6 +81,7 @@ class Launcher:
         hello = json.loads(self.proc.stdout.readline())
         assert "ready" in hello, hello
         self._n = itertools.count()
+        self.children: list[Child] = []
 
     def run(self, argv: list[str], cwd: str | Path | None = None) -> Child:
         i = next(self._n)
@@ -87,8 +91,12 @@ class Launcher:
         self.proc.stdin.write(json.dumps(req) + "\n")
         self.proc.stdin.flush()
         pid = json.loads(self.proc.stdout.readline())["pid"]
-        return Child(pid, req["argv"], out, err, rc)
+        self.children.append(Child(pid, req["argv"], out, err, rc))
+        return self.children[-1]
 
     def close(self) -> None:
+        for c in self.children:  # a test that failed half-way may leave one running
+            if c.alive():
+                c.signal(9)
         self.proc.stdin.close()
         self.proc.wait(timeout=120)

@@ -1,0 +1,110 @@
+"""SIGTERM and SIGKILL at seeded random moments of ``vitreo train bc`` and ``vitreo train ppo``; each time
+``--resume`` continues, and in the end the log holds every row of an uninterrupted run exactly once.
+
+(DAgger is not written yet; its rounds will hold the dataset root's lock through ``vitreo.locks`` and get
+the same test.)"""
+
+from __future__ import annotations
+
+import csv
+import math
+import random
+import re
+import signal
+import time
+
+import pytest
+
+from vitreo.locks import lock_paths
+from vitreo.train.common import latest_checkpoint
+
+SIGNALS = [signal.SIGTERM, signal.SIGKILL, signal.SIGTERM, signal.SIGKILL]
+
+
+def _rows(path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _progress(child) -> int:
+    """The step the child's progress bar last showed (0 before training starts)."""
+    found = re.findall(r"(\d+)/\d+ \[", child.stderr)
+    return int(found[-1]) if found else 0
+
+
+def _reference(algo: str, ds, out) -> list[dict]:
+    """The uninterrupted run, in this process, with one torch thread as the launched runs have."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _reference_run(algo, ds, out)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _reference_run(algo: str, ds, out) -> list[dict]:
+    if algo == "bc":
+        from vitreo.train.bc import BCConfig, train
+
+        train(BCConfig(dataset=str(ds), out=str(out), steps=600, save_every=150, progress=False))
+    else:
+        from vitreo.train.sb3 import SB3Config, train
+
+        train(SB3Config(algo="ppo", out=str(out), steps=4096, save_every=1024, progress=False))
+    return _rows(out / "log.csv")
+
+
+@pytest.mark.parametrize("algo", ["bc", "ppo"])
+def test_killed_runs_resume_without_duplicated_or_missing_rows(algo, fault_ds, launcher, tmp_path):
+    t0 = time.monotonic()
+    ref = _reference(algo, fault_ds, tmp_path / "reference")
+    print(f"{algo} reference run {time.monotonic() - t0:.1f} s")
+    out = tmp_path / "run"
+    if algo == "bc":
+        argv = ["train", "bc", "--dataset", fault_ds, "--out", out, "--steps", "600", "--save-every", "150"]
+        total = 600
+    else:
+        argv = ["train", "ppo", "--out", out, "--steps", "4096", "--save-every", "1024"]
+        total = 4096
+    rng = random.Random(f"faults-{algo}")  # seeded kill points
+    story = []
+    t_start = time.monotonic()
+    for sig in SIGNALS:
+        resume = ["--resume"] if (out / "config.json").is_file() else []
+        stale = lock_paths(out)[1].is_file()
+        # a kill point: during start-up (a seeded delay after the start), or once training has passed a
+        # seeded step (its progress bar says where it is; wall-clock times mean little on a loaded machine)
+        target = int(rng.uniform(-0.25, 0.95) * total)
+        delay = rng.uniform(0.05, 0.6)
+        child = launcher.run(argv + resume)
+        t0 = time.monotonic()
+        story.append(f"[{time.monotonic() - t_start:.1f} s]")
+        while child.alive() and (time.monotonic() - t0 < delay if target < 0 else _progress(child) < target):
+            time.sleep(0.01)
+        if not child.alive():
+            story.append(f"finished before its {sig.name}")
+        else:
+            child.signal(sig)
+            rc = child.wait(timeout=60)
+            assert rc == -sig, (rc, child.stderr[-2000:])
+            at = latest_checkpoint(out).name if (out / "checkpoints" / "last").is_file() else "no checkpoint"
+            where = f"{delay:.2f} s after start" if target < 0 else f"step {_progress(child)}"
+            story.append(f"{sig.name} at {where} (latest: {at})")
+        if stale and resume and (_progress(child) > 0 or child.poll() == 0):
+            # it got past the lock, and the killed run's lock record was there: the takeover is said
+            assert "taking over the write lock" in child.stderr, child.stderr[-2000:]
+    child = launcher.run(argv + ["--resume"])
+    rc = child.wait(timeout=120)
+    print(f"{algo}: " + "; ".join(story))
+    assert rc == 0, child.stderr[-3000:]
+    rows = _rows(out / "log.csv")
+    steps = [r["step"] for r in rows]
+    assert steps == [r["step"] for r in ref], (steps, [r["step"] for r in ref])
+    if algo == "bc":  # a resumed BC run is bit-identical to an uninterrupted one
+        for got, want in zip(rows, ref):
+            assert math.isclose(float(got["loss"]), float(want["loss"]), rel_tol=1e-6), (got, want)
+            assert math.isclose(float(got["lr"]), float(want["lr"]), rel_tol=1e-9, abs_tol=1e-15), (got, want)
+    assert latest_checkpoint(out).name == latest_checkpoint(tmp_path / "reference").name
+    assert not lock_paths(out)[1].exists(), "the finished run left its lock record"
