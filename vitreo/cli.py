@@ -343,6 +343,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _close_progress_bars() -> None:
+    if "tqdm" in sys.modules:
+        from tqdm import tqdm
+
+        for bar in list(getattr(tqdm, "_instances", ())):
+            bar.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     from vitreo.logs import quieten_torchcodec
 
@@ -351,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as exc:  # OSError: unreadable input, unwritable --out, ...
+        _close_progress_bars()  # so that the error is the last line, not a progress bar redrawn at exit
         print(f"vitreo {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

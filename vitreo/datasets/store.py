@@ -183,8 +183,14 @@ class DatasetStore:
             frame = {k: ep.frames[k][i] for k in keys}
             frame["task"] = ep.task
             ds.add_frame(frame)
-        with kept_scheduling():  # the video encoder may raise this thread to real-time priority
-            ds.save_episode()
+        try:
+            with kept_scheduling():  # the video encoder may raise this thread to real-time priority
+                ds.save_episode()
+        except BaseException:
+            # a failed write (a full disk, say) leaves LeRobot's writer half-way (its episode buffer, open
+            # files), so nothing staged can be committed safely: drop it; the root keeps its last commit
+            self.discard()
+            raise
         entry = {"episode_index": len(self.committed_episodes) + self._pending, "seed": ep.seed, "slot": ep.slot,
                  "task": ep.task, "length": n, "success": ep.success, "fault": ep.fault}
         if kept_failure:

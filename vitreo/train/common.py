@@ -76,9 +76,14 @@ def save_checkpoint(run_dir: Path, step: int, write) -> Path:
     tmp = Path(tempfile.mkdtemp(dir=ck, prefix=f".{name}."))
     try:
         write(tmp)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)  # a half-written checkpoint (a full disk, say) is not kept
-        raise
+        if not isinstance(exc, Exception):
+            raise
+        last = (ck / LAST).read_text().strip() if (ck / LAST).is_file() else "none"
+        # one error type whatever the writer (torch, safetensors, SB3) raised, naming what is kept
+        raise OSError(f"could not write checkpoint {name} of {run_dir}: {' '.join(str(exc).split())}; the latest "
+                      f"complete checkpoint is still {last}") from exc
     fileio.public_mode(tmp, directory=True)  # mkdtemp makes it owner-only
     final = ck / name
     if final.exists():
