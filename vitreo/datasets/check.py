@@ -56,6 +56,44 @@ def require_intact(root: str | Path, what: str = "--dataset") -> None:
         raise ValueError(f"{what} {root} is damaged: {first}{more}; `vitreo dataset check {root}` lists it all")
 
 
+def file_problems(root: Path, info: dict) -> list[str]:
+    """What can be checked without loading the dataset through LeRobot (which, when files are missing or
+    counts disagree, goes looking for them on the Hub and fails, offline, without saying what is wrong):
+    every parquet file is readable, ``meta/info.json`` agrees with ``meta/episodes``, video files exist."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    problems = []
+    files = sorted((root / "data").rglob("*.parquet")) + sorted((root / "meta" / "episodes").rglob("*.parquet"))
+    if not files:
+        return ["no parquet files under data/ and meta/episodes/"]
+    for p in files:
+        try:
+            pq.read_metadata(p)
+        except Exception as exc:  # noqa: BLE001 - any failure to read is the finding
+            problems.append(f"{p.relative_to(root)} is not a readable parquet file ({type(exc).__name__}: "
+                            f"{' '.join(str(exc).split())})")
+    if problems:
+        return problems
+    eps = pa.concat_tables([pq.read_table(p) for p in sorted((root / "meta" / "episodes").rglob("*.parquet"))])
+    if info.get("total_episodes") != eps.num_rows:
+        problems.append(f"info.json total_episodes={info.get('total_episodes')} but meta/episodes has "
+                        f"{eps.num_rows} rows")
+    if "length" in eps.column_names and info.get("total_frames") != sum(eps.column("length").to_pylist()):
+        problems.append(f"info.json total_frames={info.get('total_frames')} but the episodes' lengths add up to "
+                        f"{sum(eps.column('length').to_pylist())}")
+    for key, ft in info.get("features", {}).items():
+        col = f"videos/{key}/chunk_index"
+        if ft.get("dtype") != "video" or col not in eps.column_names or "video_path" not in info:
+            continue
+        pairs = set(zip(eps.column(col).to_pylist(), eps.column(f"videos/{key}/file_index").to_pylist()))
+        for ch, fl in sorted(pairs):
+            path = root / info["video_path"].format(video_key=key, chunk_index=ch, file_index=fl)
+            if not path.is_file():
+                problems.append(f"video file {path.relative_to(root)} is missing")
+    return problems
+
+
 def check_dataset(root: str | Path, repo_id: str | None = None,
                   decode_videos: bool = True) -> tuple[list[str], list[str]]:
     """Check the dataset at ``root``. Returns ``(problems, summary_lines)``; no problems means OK.
@@ -74,6 +112,9 @@ def check_dataset(root: str | Path, repo_id: str | None = None,
         return [f"meta/info.json is not valid JSON: {exc}"], summary
     side = read_sidecar(root)
     repo_id = repo_id or side.get("repo_id") or f"local/{root.resolve().name}"
+    early = file_problems(root, info)
+    if early:
+        return early, summary
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
