@@ -171,7 +171,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.dataset:
             raise ValueError(f"{algo} learns from the environment: pass --env ID, not --dataset")
         cfg = SB3Config(algo=algo, env_id=args.env or DEFAULT_ENV, residual=args.residual,
-                        safety_filter=args.safety_filter, **common, **({"steps": args.steps} if args.steps is not None else {}))
+                        safety_filter=args.safety_filter, **common,
+                        **({"steps": args.steps} if args.steps is not None else {}))
         r = train(cfg, resume=args.resume)
     for k, v in r.items():
         print(f"{k}: {v}")

@@ -14,8 +14,8 @@ the folder and the holder (pid, host, start time, command). Readers take no lock
 How it works:
 
 - The lock is an OS file lock (``flock``) from the ``filelock`` library on ``.<name>.lock`` *beside* the
-  folder (removed again, with the side file, when the writer ends normally) — not inside it: a dataset commit swaps the whole folder atomically, and LeRobot wants to create
-  a run folder itself. The kernel drops the lock when its process ends, however it ends (SIGKILL, a
+  folder, not inside it (a dataset commit swaps the whole folder atomically, and LeRobot wants to create a
+  run folder itself); it is removed again, with the side file, when the writer ends normally. The kernel drops the lock when its process ends, however it ends (SIGKILL, a
   crash), so a lock can never be held by a process that is gone.
 - Who holds it is recorded in a side file, ``.<name>.lock.json`` (pid, host, boot id, the process's start
   time, the command), written atomically after the lock is taken and removed before it is released. A

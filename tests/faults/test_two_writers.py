@@ -1,5 +1,5 @@
 """Two writers on one folder: the second is refused at once, naming the folder and the holder, whichever
-starts first; a writer that was killed leaves a lock the next one takes over, saying so; and `vitreo
+starts first (the first is paused with SIGSTOP while it holds the lock, so that the second cannot miss it); a writer that was killed leaves a lock the next one takes over, saying so; and `vitreo
 dataset check` reports an episode recorded twice (what two unlocked writers used to leave)."""
 
 from __future__ import annotations
@@ -37,7 +37,9 @@ def test_two_demos_on_one_root_in_either_order(launcher, tmp_path):
     # 1. the 3-episode command first (a real `vitreo` process, started as a user would), the 5 second
     first = start(three)
     wait_for(_holder_is(root, first.pid), 120, "the first writer's lock", alive=lambda: first.poll() is None)
+    first.send_signal(signal.SIGSTOP)  # paused while it holds the lock, so the test does not race it
     _refused(launcher.run(five), root, first.pid)
+    first.send_signal(signal.SIGCONT)
     out, err = first.communicate(timeout=300)
     assert first.returncode == 0, err[-3000:]
     assert "Traceback" not in err and err.count("torchcodec") <= 1, err[-3000:]  # FFmpeg noise: one line at most
@@ -45,7 +47,9 @@ def test_two_demos_on_one_root_in_either_order(launcher, tmp_path):
     # 2. the 5-episode command first (it resumes to 5), the 3 second
     second = launcher.run(five)
     wait_for(_holder_is(root, second.pid), 120, "the second writer's lock", alive=second.alive)
+    second.signal(signal.SIGSTOP)
     _refused(launcher.run(three), root, second.pid)
+    second.signal(signal.SIGCONT)
     assert second.wait(timeout=300) == 0, second.stderr[-3000:]
     assert _seeds(root) == [3, 4, 5, 6, 7]  # each seed once: nothing recorded twice
     problems, _ = check_dataset(root, decode_videos=False)
@@ -55,21 +59,25 @@ def test_two_demos_on_one_root_in_either_order(launcher, tmp_path):
 
 def test_two_trainings_on_one_run_folder_and_two_evals_on_one_out(fault_ds, launcher, tmp_path):
     run = tmp_path / "bc"
-    train = ["train", "bc", "--dataset", str(fault_ds), "--out", str(run), "--steps", "1000"]
+    train = ["train", "bc", "--dataset", str(fault_ds), "--out", str(run), "--steps", "400"]
     a = launcher.run(train)
     wait_for(_holder_is(run, a.pid), 120, "the training's lock", alive=a.alive)
+    a.signal(signal.SIGSTOP)
     _refused(launcher.run(train), run, a.pid)
     _refused(launcher.run(train + ["--resume"]), run, a.pid)  # a retried job resuming a run that still runs
+    a.signal(signal.SIGCONT)
     out = tmp_path / "eval"
-    ev = ["eval", "--episodes", "12", "--out", str(out)]
+    ev = ["eval", "--episodes", "3", "--out", str(out)]
     e = launcher.run(ev)
     wait_for(_holder_is(out, e.pid), 120, "the evaluation's lock", alive=e.alive)
+    e.signal(signal.SIGSTOP)
     _refused(launcher.run(["eval", "--episodes", "1", "--out", str(out)]), out, e.pid)
+    e.signal(signal.SIGCONT)
     assert e.wait(timeout=300) == 0, e.stderr[-3000:]
-    assert json.loads((out / "metrics.json").read_text())["episodes"] == 12  # the first writer's outputs
+    assert json.loads((out / "metrics.json").read_text())["episodes"] == 3  # the first writer's outputs
     assert a.wait(timeout=300) == 0, a.stderr[-3000:]
     steps = [ln.split(",")[0] for ln in (run / "log.csv").read_text().splitlines()[1:]]
-    assert steps == [str(100 * i) for i in range(1, 11)]
+    assert steps == [str(100 * i) for i in range(1, 5)]
 
 
 def test_a_killed_writers_lock_is_taken_over_with_a_warning(launcher, tmp_path):
