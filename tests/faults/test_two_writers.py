@@ -59,9 +59,11 @@ def test_two_demos_on_one_root_in_either_order(launcher, tmp_path):
 
 def test_two_trainings_on_one_run_folder_and_two_evals_on_one_out(fault_ds, launcher, tmp_path):
     run = tmp_path / "bc"
-    train = ["train", "bc", "--dataset", str(fault_ds), "--out", str(run), "--steps", "400"]
+    train = ["train", "bc", "--dataset", str(fault_ds), "--out", str(run), "--steps", "1000"]
     a = launcher.run(train)
-    wait_for(_holder_is(run, a.pid), 120, "the training's lock", alive=a.alive)
+    # paused once it trains: while it loads the dataset it holds Hugging Face datasets' cache lock, which
+    # every reader of the dataset (the second command's check of it, too) waits for
+    wait_for(lambda: _holder_is(run, a.pid)() and (run / "log.csv").is_file(), 120, "the training", alive=a.alive)
     a.signal(signal.SIGSTOP)
     _refused(launcher.run(train), run, a.pid)
     _refused(launcher.run(train + ["--resume"]), run, a.pid)  # a retried job resuming a run that still runs
@@ -77,7 +79,7 @@ def test_two_trainings_on_one_run_folder_and_two_evals_on_one_out(fault_ds, laun
     assert json.loads((out / "metrics.json").read_text())["episodes"] == 3  # the first writer's outputs
     assert a.wait(timeout=300) == 0, a.stderr[-3000:]
     steps = [ln.split(",")[0] for ln in (run / "log.csv").read_text().splitlines()[1:]]
-    assert steps == [str(100 * i) for i in range(1, 5)]
+    assert steps == [str(100 * i) for i in range(1, 11)]
 
 
 def test_a_killed_writers_lock_is_taken_over_with_a_warning(launcher, tmp_path):
