@@ -229,7 +229,7 @@ def test_dataset_check_reports_problems(tmp_path, pixels_dataset):
     assert r.returncode == 1 and "total_frames" in r.stderr
     r = subprocess.run([sys.executable, "-m", "vitreo.cli", "dataset", "check", str(tmp_path / "none")],
                        capture_output=True, text=True)
-    assert r.returncode == 1 and "does not exist" in r.stderr
+    assert r.returncode == 2 and "no such dataset folder" in r.stderr  # a bad argument, not a damaged dataset
 
 
 ROOT_ONLY = pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0,
