@@ -41,21 +41,29 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from vitreo import fileio
     from vitreo.eval import bench
 
-    benches = {
-        "env": lambda: (bench.run(from_args(BenchEnvConfig, args)), bench.format_result),
-        "demos": lambda: (bench.run_demos(from_args(BenchDemosConfig, args)), bench.format_demos),
-        "train": lambda: (bench.run_train(from_args(BenchTrainConfig, args,
-                                                    substeps_sweep=list(args.substeps_sweep or []))),
-                          bench.format_train),
-    }
+    benches = {"env": (BenchEnvConfig, bench.run, bench.format_result, {}),
+               "demos": (BenchDemosConfig, bench.run_demos, bench.format_demos, {}),
+               "train": (BenchTrainConfig, bench.run_train, bench.format_train,
+                         {"substeps_sweep": list(args.substeps_sweep or [])})}
     if args.what not in benches:
         raise ValueError(f"unknown benchmark {args.what!r}")
-    result, fmt = benches[args.what]()
-    print(fmt(result))
+    cls, fn, fmt, extra = benches[args.what]
+    cfg = from_args(cls, args, **extra)  # checks the options before anything is written
+
+    def measure() -> int:
+        result = fn(cfg)
+        print(fmt(result))
+        if args.json:
+            fileio.write_json(args.json, result)
+            print(f"wrote {args.json}")
+        return 0
+
     if args.json:
-        fileio.write_json(args.json, result)
-        print(f"wrote {args.json}")
-    return 0
+        from vitreo.locks import folder_lock
+
+        with folder_lock(args.json, f"vitreo bench {args.what}"):  # one writer of the --json file
+            return measure()
+    return measure()
 
 
 def _cmd_demos(args: argparse.Namespace) -> int:
@@ -84,8 +92,12 @@ def _cmd_demos(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from vitreo.datasets.check import check_dataset
 
+    if not Path(args.dir).is_dir():
+        raise FileNotFoundError(f"no such dataset folder: {args.dir}")
     problems, summary = check_dataset(args.dir)
     for line in summary:
         print(line)
@@ -161,9 +173,12 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from vitreo.eval import analyses
 
+    from vitreo.locks import folder_lock
+
     mod = analyses.load(args.analysis)
     cfg = mod.config_from_args(args)
-    mod.run(cfg)
+    with folder_lock(args.out, f"vitreo analyze {args.analysis}"):  # one writer per --out
+        mod.run(cfg)
     print(f"wrote {args.out}/{args.analysis}.json, {args.analysis}.md and plots")
     return 0
 
@@ -176,8 +191,22 @@ def _cmd_envs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (exit status 2), naming where ``--help`` is."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vitreo", description="Robot learning for vitreoretinal micro-surgery.")
+    p = _Parser(prog="vitreo", description="Robot learning for vitreoretinal micro-surgery.")
     sub = p.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quickstart", help="run the built-in demo on its defaults")
@@ -238,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
                         f"environment steps for ppo/sac, {SB3Config.steps})")
     t.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    t.add_argument("--save-every", type=_positive_int, default=None, metavar="N",
+                   help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
     add_options(t, SB3Config, ["residual", "safety_filter"])
     t.set_defaults(func=_cmd_train)
 
@@ -267,11 +298,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _close_progress_bars() -> None:
+    if "tqdm" in sys.modules:
+        from tqdm import tqdm
+
+        for bar in list(getattr(tqdm, "_instances", ())):
+            bar.close()
+
+
 def main(argv: list[str] | None = None) -> int:
+    from vitreo.logs import quieten_torchcodec
+
+    quieten_torchcodec()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as exc:  # OSError: unreadable input, unwritable --out, ...
+        _close_progress_bars()  # so that the error is the last line, not a progress bar redrawn at exit
         print(f"vitreo {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from vitreo.datasets.config import DemosConfig
 from vitreo.envs import DEFAULT_ENV_ID
 from vitreo.eval.config import EvalConfig
+from vitreo.locks import folder_lock
 from vitreo.options import option
 from vitreo.train.config import BCConfig
 
@@ -25,6 +26,11 @@ class QuickstartConfig:
 
 def run(cfg: QuickstartConfig) -> int:
     """Run the loop into ``cfg.out`` and print the side-by-side table; 0 when the baseline succeeds."""
+    with folder_lock(Path(cfg.out), "vitreo quickstart"):
+        return _run(cfg)
+
+
+def _run(cfg: QuickstartConfig) -> int:
     from vitreo.datasets.demos import run as run_demos
     from vitreo.eval.run import run as run_eval
     from vitreo.train.bc import train as train_bc

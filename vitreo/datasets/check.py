@@ -26,8 +26,78 @@ def _count_video_frames(path: Path) -> int:
         return sum(1 for _ in c.decode(video=0))
 
 
-def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[str], list[str]]:
-    """Check the dataset at ``root``. Returns ``(problems, summary_lines)``; no problems means OK."""
+def duplicate_episodes(side: dict) -> list[str]:
+    """Problems for episodes that ``meta/vitreo.json`` lists more than once: the same slot (of the same
+    environment, in a combined dataset) recorded twice, or the same seed recorded in two slots."""
+    problems = []
+    by_slot: dict[tuple, list[int]] = defaultdict(list)
+    by_seed: dict[tuple, list[int]] = defaultdict(list)
+    for i, e in enumerate(side.get("episodes", [])):
+        env = e.get("env_id", side.get("env_id"))
+        by_slot[(env, e.get("slot"))].append(e.get("episode_index", i))
+        by_seed[(env, e.get("seed"))].append(e.get("episode_index", i))
+    for (env, slot), idx in by_slot.items():
+        if len(idx) > 1:
+            problems.append(f"slot {slot} ({env}) is recorded {len(idx)} times: episodes {idx} (two writers at once?)")
+    for (env, seed), idx in by_seed.items():
+        if len(idx) > 1:
+            problems.append(f"seed {seed} ({env}) is recorded {len(idx)} times: episodes {idx}")
+    return problems
+
+
+def require_intact(root: str | Path, what: str = "--dataset") -> None:
+    """Raise ``ValueError`` (one line naming the damage) unless the dataset at ``root`` passes
+    :func:`check_dataset` (without decoding its videos: their files must exist). For commands that read a
+    dataset, so that damage is named before anything is written."""
+    problems, _ = check_dataset(root, decode_videos=False)
+    if problems:
+        first = " ".join(problems[0].split())
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise ValueError(f"{what} {root} is damaged: {first}{more}; `vitreo dataset check {root}` lists it all")
+
+
+def file_problems(root: Path, info: dict) -> list[str]:
+    """What can be checked without loading the dataset through LeRobot (which, when files are missing or
+    counts disagree, goes looking for them on the Hub and fails, offline, without saying what is wrong):
+    every parquet file is readable, ``meta/info.json`` agrees with ``meta/episodes``, video files exist."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    problems = []
+    files = sorted((root / "data").rglob("*.parquet")) + sorted((root / "meta" / "episodes").rglob("*.parquet"))
+    if not files:
+        return ["no parquet files under data/ and meta/episodes/"]
+    for p in files:
+        try:
+            pq.read_metadata(p)
+        except Exception as exc:  # noqa: BLE001 - any failure to read is the finding
+            problems.append(f"{p.relative_to(root)} is not a readable parquet file ({type(exc).__name__}: "
+                            f"{' '.join(str(exc).split())})")
+    if problems:
+        return problems
+    eps = pa.concat_tables([pq.read_table(p) for p in sorted((root / "meta" / "episodes").rglob("*.parquet"))])
+    if info.get("total_episodes") != eps.num_rows:
+        problems.append(f"info.json total_episodes={info.get('total_episodes')} but meta/episodes has "
+                        f"{eps.num_rows} rows")
+    if "length" in eps.column_names and info.get("total_frames") != sum(eps.column("length").to_pylist()):
+        problems.append(f"info.json total_frames={info.get('total_frames')} but the episodes' lengths add up to "
+                        f"{sum(eps.column('length').to_pylist())}")
+    for key, ft in info.get("features", {}).items():
+        col = f"videos/{key}/chunk_index"
+        if ft.get("dtype") != "video" or col not in eps.column_names or "video_path" not in info:
+            continue
+        pairs = set(zip(eps.column(col).to_pylist(), eps.column(f"videos/{key}/file_index").to_pylist()))
+        for ch, fl in sorted(pairs):
+            path = root / info["video_path"].format(video_key=key, chunk_index=ch, file_index=fl)
+            if not path.is_file():
+                problems.append(f"video file {path.relative_to(root)} is missing")
+    return problems
+
+
+def check_dataset(root: str | Path, repo_id: str | None = None,
+                  decode_videos: bool = True) -> tuple[list[str], list[str]]:
+    """Check the dataset at ``root``. Returns ``(problems, summary_lines)``; no problems means OK.
+    ``decode_videos=False`` only checks that the video files exist (fast)."""
     root = Path(root)
     problems: list[str] = []
     summary: list[str] = []
@@ -42,6 +112,9 @@ def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[st
         return [f"meta/info.json is not valid JSON: {exc}"], summary
     side = read_sidecar(root)
     repo_id = repo_id or side.get("repo_id") or f"local/{root.resolve().name}"
+    early = file_problems(root, info)
+    if early:
+        return early, summary
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -105,6 +178,8 @@ def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[st
             if not path.is_file():
                 problems.append(f"video file {path.relative_to(root)} is missing")
                 continue
+            if not decode_videos:
+                continue
             try:
                 got = _count_video_frames(path)
             except Exception as exc:  # noqa: BLE001
@@ -112,7 +187,7 @@ def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[st
                 continue
             if got != expected:
                 problems.append(f"video file {path.relative_to(root)} has {got} frames, its episodes have {expected}")
-        summary.append(f"video {vkey}: {len(per_file)} file(s) decoded")
+        summary.append(f"video {vkey}: {len(per_file)} file(s) {'decoded' if decode_videos else 'present'}")
 
     # statistics
     stats = ds.meta.stats or {}
@@ -126,5 +201,6 @@ def check_dataset(root: str | Path, repo_id: str | None = None) -> tuple[list[st
     if side:
         if len(side.get("episodes", [])) != n_eps:
             problems.append(f"meta/vitreo.json lists {len(side['episodes'])} episodes, the dataset has {n_eps}")
+        problems += duplicate_episodes(side)
         summary.append(f"env {side.get('env_id')}, model hash {side.get('model_hash')}")
     return problems, summary
