@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1] / "vitreo"
 
 # layer of each top-level part of the package (a module or subpackage of vitreo); lower imports nothing higher
 LAYERS = {
-    "keys": 0, "spatial": 0, "fileio": 0, "runs": 0, "eye": 0, "locks": 0, "options": 0,
+    "keys": 0, "spatial": 0, "fileio": 0, "runs": 0, "eye": 0, "locks": 0, "options": 0, "logs": 0,
     "robots": 1,
     "envs": 2,
     "policies": 3, "lerobot_env": 3,

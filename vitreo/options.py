@@ -44,6 +44,18 @@ def check(cfg) -> None:
             raise ValueError(f"{f.name.replace('_', '-')} must be one of {', '.join(map(str, choices))}, got {v!r}")
 
 
+def _annotated_type(f: dataclasses.Field, default):
+    """The scalar type of a field: its default's, or for a ``None`` default the annotation's
+    (``int | None`` -> int)."""
+    if default is not None and not isinstance(default, (list, dict)):
+        return type(default)
+    ann = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    for kind in (int, float):
+        if kind.__name__ in ann.replace(" ", "").split("|"):
+            return kind
+    return str
+
+
 def _number(kind):
     def parse(text: str):
         try:
@@ -70,7 +82,7 @@ def add_options(parser: argparse.ArgumentParser, cls, names: list[str] | tuple[s
             kw["action"] = "append"
             kw["default"] = None
         else:
-            kind = type(default) if default is not None and not isinstance(default, (list, dict)) else str
+            kind = _annotated_type(f, default)
             kw["type"] = _number(kind) if kind in (int, float) else kind
             if meta.get("choices"):
                 kw["choices"] = list(meta["choices"])

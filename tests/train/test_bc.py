@@ -107,3 +107,21 @@ def test_killed_bc_run_resumes_from_its_last_checkpoint(demos_small, tmp_path):
                        env=dict(os.environ, HF_HUB_OFFLINE="1"))
     assert r.returncode == 0, r.stderr[-2000:]
     assert latest_checkpoint(out).name == f"step-{step + 200:09d}"
+
+
+def test_csv_log_survives_a_kill_right_after_it_was_created(tmp_path):
+    """A run killed before its first row must not leave a header-less log.csv behind: the rows appended
+    by the resumed run would be read as the header (and lost)."""
+    import csv
+
+    from vitreo.train.common import CsvLog
+
+    path = tmp_path / "log.csv"
+    log = CsvLog(path, ["step", "loss"])
+    assert path.read_text().startswith("step,loss")  # on disk at once, not only in a buffer
+    log.close()
+    path.write_text("")  # what a kill before the first flush used to leave
+    log = CsvLog(path, ["step", "loss"], keep_until=0)
+    log.write(step=100, loss=0.5)
+    log.close()
+    assert [r["step"] for r in csv.DictReader(open(path))] == ["100"]

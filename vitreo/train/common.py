@@ -98,12 +98,14 @@ class CsvLog:
         self.path, self.fields = Path(path), fields
         if keep_until is not None and self.path.exists():
             self._truncate(keep_until)
-        new = not self.path.exists()
+        # a run killed right after creating the file may have left it empty (the header still buffered)
+        new = not self.path.exists() or self.path.stat().st_size == 0
         self.last_step = None if new else self._last_step()
-        self._f = open(self.path, "a", newline="")
+        self._f = open(self.path, "w" if new else "a", newline="")
         self._w = csv.DictWriter(self._f, fieldnames=fields)
         if new:
             self._w.writeheader()
+            self._f.flush()
 
     def _last_step(self):
         with open(self.path, newline="") as f:
