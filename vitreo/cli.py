@@ -68,6 +68,8 @@ def _cmd_demos(args: argparse.Namespace) -> int:
 
         if args.workers != 1 or args.backend != "local":
             raise ValueError("a combined dataset (several --env) is written by one local worker")
+        if args.target_region != DemosConfig.target_region:
+            raise ValueError("--target-region applies to one reach env, not to a combined dataset (several --env)")
         s = run_combined(from_args(CombinedDemosConfig, args, env_ids=envs))
         print(f"{s['root']}: {s['episodes']} episodes, {s['frames']} frames, tasks: {', '.join(s['tasks'])} "
               f"({s['written_now']} written now in {s['seconds']:.1f} s)")
@@ -204,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
     add_options(d, DemosConfig, ["env_id", "episodes", "root", "obs", "workers", "seed", "keep_failures", "backend",
-                                 "ray_address", "commit_every"],
+                                 "ray_address", "commit_every", "target_region"],
                 env_id={"action": "append", "default": None, "type": str,
                         "help": f"environment id (default {DEFAULT_ENV}); repeat it for one combined dataset of "
                                 "several environments (--episodes of each, a common state/action layout; see "

@@ -76,6 +76,12 @@ def test_eval_against_the_baseline_on_the_grid(tmp_path):
     assert m["episodes"] > 300 and m["coverage"] == 1.0 and m["coverage_vs_baseline"] == 1.0
     assert m["per_episode"] == m["baseline_per_episode"]  # identical seeds and targets, deterministic
     assert set(m["rcm_share_over_mm"]) == {"0.1", "0.5"}
+    # inside / outside the training region (the analytic expert: the task's default ±20° patch)
+    assert m["training_region"]["spec"]["name"] == "patch"
+    assert (m["targets_inside"], m["targets_outside"]) == (132, 206)
+    assert m["coverage_inside"] == m["coverage_outside"] == 1.0
+    assert m["baseline_summary"]["targets_inside"] == 132
+    assert sum(e["in_training_region"] for e in m["per_episode"]) == 132
     m1 = run(EvalConfig(policy="analytic", episodes=6, out=str(tmp_path / "w1"), workers=1, progress=False))
     m2 = run(EvalConfig(policy="analytic", episodes=6, out=str(tmp_path / "w2"), workers=2, progress=False))
     assert m1["per_episode"] == m2["per_episode"]  # workers do not change results
@@ -84,6 +90,8 @@ def test_eval_against_the_baseline_on_the_grid(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     report = (tmp_path / "g" / "report.md").read_text()
     assert "| metric | analytic | analytic |" in report
+    assert "| coverage inside / outside the training region (targets) | 1.000 (132) / 1.000 (206) |" in report
+    assert "Training region: the ±20° patch" in report
 
 
 def test_bench_env_json(tmp_path, capsys):

@@ -24,6 +24,9 @@ class DemosConfig:
     ray_address: str | None = option(None, "address of a running Ray cluster (default: a local one)")
     commit_every: int = option(10, "episodes per atomic commit (Ctrl-C/SIGTERM always commit what is complete)",
                                minimum=1)
+    # the reach tasks' target region (recorded in meta/vitreo.json); only "patch" on the other tasks
+    target_region: str = option("patch", "where the reach tasks draw their targets: the ±20° patch or the whole "
+                                         "region the microscope sees", choices=("patch", "visible"))
     image_size: int = 128
     repo_id: str | None = None
     progress: bool = True

@@ -31,6 +31,7 @@ import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, is_clean, record_episode, slot_seed
 from vitreo.datasets.store import SIDECAR, DatasetStore, _exchange, is_dataset, read_sidecar, staging_path
+from vitreo.envs.retinal_reach import DEFAULT_TARGET_REGION, RetinalReachTask
 from vitreo.policies import make_expert
 
 INTERRUPTED_EXIT = 130
@@ -66,11 +67,40 @@ class _StopFlag:
         return False
 
 
+def takes_target_region(env_id: str) -> bool:
+    """Whether the task of ``env_id`` draws retinal targets from a region (the reach tasks)."""
+    module, _, cls = venvs.ENV_IDS[env_id].partition(":")
+    import importlib
+
+    return issubclass(getattr(importlib.import_module(module), cls), RetinalReachTask)
+
+
 def _env_kwargs(cfg: DemosConfig) -> dict:
     kw = dict(cfg.env_kwargs, obs_mode=cfg.obs)
     if cfg.obs == "pixels":
         kw["image_size"] = cfg.image_size
+    region = kw.pop("target_region", cfg.target_region)
+    if takes_target_region(cfg.env_id):
+        kw["target_region"] = region
+    elif region != DEFAULT_TARGET_REGION:
+        raise ValueError(f"--target-region: {cfg.env_id} does not draw retinal targets from a region "
+                         "(only the reach tasks do)")
     return kw
+
+
+def _dataset_meta(env) -> dict:
+    """The dataset-wide facts recorded in ``meta/vitreo.json``: the target region of a reach task."""
+    base = env.unwrapped
+    return {"target_region": base.target_region_spec()} if isinstance(base, RetinalReachTask) else {}
+
+
+def _region_text(spec: dict | None) -> str:
+    if not spec:
+        return "the task's own goals (no retinal target region)"
+    if spec["name"] == "visible":
+        return "the whole region of the retina the microscope sees through the pupil (`target_region` visible)"
+    return (f"the ±{spec['half_angle_deg']:g}° patch around retinal angles {spec['center_angles_rad']} rad "
+            "(`target_region` patch)")
 
 
 def dataset_card(sidecar: dict, root: Path) -> str:
@@ -96,6 +126,7 @@ ds = LeRobotDataset("{sidecar['repo_id']}", root="<this folder>")
 - episodes: {len(eps)} ({kept} kept failures, flagged in `meta/vitreo.json`), frames: {info['total_frames']},
   {info['fps']} frames per second (the control rate)
 - task per episode: {", ".join(sorted({e['task'] for e in eps}))!s}
+- targets drawn in: {_region_text(sidecar.get('target_region'))}
 - `action` is the commanded, normalized action (the environment's action space), not the next state
 - per-frame diagnostics: `rcm_error_mm` (trocar to tool axis), `tip_error_mm` (tip to goal),
   `scleral_force_mN`; `next.reward`, `next.done`, `next.success` are the outcome of the frame's action
@@ -118,7 +149,7 @@ def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=No
     base = env.unwrapped
     store = DatasetStore(root, cfg.resolved_repo_id(), fps=base.metadata["render_fps"],
                          features=features_for(env, cfg.obs), env_id=cfg.env_id, model_hash=base.model_hash(),
-                         robot_type=base.robot, commit_every=cfg.commit_every)
+                         robot_type=base.robot, commit_every=cfg.commit_every, meta=_dataset_meta(env))
     store.card = dataset_card
     written = 0
     own_stop = stop is None
@@ -220,9 +251,14 @@ def run(cfg: DemosConfig) -> dict:
         raise ValueError(f"--backend must be 'local' or 'ray', got {cfg.backend!r}")
     if cfg.env_id not in venvs.ENV_IDS:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
+    _env_kwargs(cfg)  # a target region the task does not take is refused before anything is written
     root = Path(cfg.root).resolve()
     root.parent.mkdir(parents=True, exist_ok=True)
     recovered = merge_shards(root, cfg.resolved_repo_id())  # shards a killed multi-worker run left behind
+    if (is_dataset(root) and "target_region" not in read_sidecar(root) and takes_target_region(cfg.env_id)
+            and cfg.target_region != DEFAULT_TARGET_REGION):  # recorded before the option: the patch
+        raise ValueError(f"{root} holds demonstrations drawn in the {DEFAULT_TARGET_REGION} region, not "
+                         f"{cfg.target_region!r}; use another --root")
     done = read_sidecar(root).get("episodes", []) if is_dataset(root) else []
     have = {e["slot"] for e in done}
     missing = [s for s in range(cfg.episodes) if s not in have]

@@ -13,7 +13,8 @@ episode in progress is lost. After SIGKILL (or a power cut) at most the episodes
 are lost, and the leftover staging folder is discarded by the next run.
 
 Alongside LeRobot's metadata, ``meta/vitreo.json`` (vitreo's own file) holds the environment id, the
-hash of the compiled model and, per episode, its seed, slot, success and fault.
+hash of the compiled model, the writer's dataset-wide facts (``meta=``: e.g. the reach task's
+``target_region``) and, per episode, its seed, slot, success and fault.
 """
 
 from __future__ import annotations
@@ -108,7 +109,8 @@ class DatasetStore:
     """Append episodes to a LeRobotDataset at ``root`` with atomic commits (see the module docstring)."""
 
     def __init__(self, root: str | Path, repo_id: str, fps: int, features: dict, env_id: str, model_hash: str,
-                 robot_type: str, commit_every: int = 10, image_writer_threads: int = 4) -> None:
+                 robot_type: str, commit_every: int = 10, image_writer_threads: int = 4,
+                 meta: dict | None = None) -> None:
         import datasets as hf_datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
 
@@ -130,13 +132,19 @@ class DatasetStore:
                                  "choose another --root or remove it")
             self.root.rmdir()
         self.sidecar = read_sidecar(self.root) if is_dataset(self.root) else {}
+        meta = dict(meta or {})
         if self.sidecar:
             if self.sidecar.get("env_id") != env_id:
                 raise ValueError(f"{self.root} holds episodes of {self.sidecar.get('env_id')!r}, not {env_id!r}")
+            for k, v in meta.items():  # dataset-wide facts (e.g. the target region) must not change mid-way
+                if k in self.sidecar and self.sidecar[k] != v:
+                    raise ValueError(f"{self.root} was recorded with {k} {self.sidecar[k]!r}, not {v!r}; "
+                                     "use another folder")
             self._check_features()
+            self.sidecar = {**meta, **self.sidecar}
         else:
             self.sidecar = {"format": "vitreo-demos/1", "env_id": env_id, "model_hash": model_hash,
-                            "repo_id": repo_id, "episodes": []}
+                            "repo_id": repo_id, **meta, "episodes": []}
         if self.sidecar.get("model_hash") != model_hash:
             self.sidecar.setdefault("model_hashes", [self.sidecar.get("model_hash")])
             if model_hash not in self.sidecar["model_hashes"]:

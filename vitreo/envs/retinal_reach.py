@@ -40,15 +40,72 @@ START_ANGLE_NOISE_RAD = math.radians(3.0)
 START_DEPTH_NOISE_M = 1e-3
 
 
+# Where the reach tasks draw their targets (the ``target_region`` argument): "patch" (the default) — the
+# ±TARGET_PATCH_DEG cap around the task's patch centre, its visible points only; "visible" — every retinal
+# point the microscope sees through the pupil (the region ``vitreo.eye.visible_target_grid`` covers, out to
+# about 30° from the posterior pole on the Ø 24.2 mm eye), drawn uniformly by area.
+TARGET_REGIONS = ("patch", "visible")
+DEFAULT_TARGET_REGION = "patch"
+
+
+def check_target_region(region: str) -> str:
+    if region not in TARGET_REGIONS:
+        raise ValueError(f"target_region must be one of {', '.join(map(repr, TARGET_REGIONS))}, got {region!r}")
+    return region
+
+
+def region_spec(region: str, patch_center: tuple[float, float] = (0.0, 0.0)) -> dict:
+    """The description of a target region that datasets record (``meta/vitreo.json``) and evaluation reads:
+    ``{"name": "patch", "half_angle_deg", "center_angles_rad"}`` or ``{"name": "visible"}``."""
+    if check_target_region(region) == "patch":
+        return {"name": "patch", "half_angle_deg": TARGET_PATCH_DEG,
+                "center_angles_rad": [float(patch_center[0]), float(patch_center[1])]}
+    return {"name": "visible"}
+
+
+def visible_cap_half_angle(eye: eyemod.EyeParams) -> float:
+    """Half angle [rad] of the cap around the posterior pole that holds every visible retinal point: a
+    line of sight parallel to the axis passes the pupil only where ``r sin(theta) <= cornea radius``."""
+    return math.asin(min(1.0, eye.cornea_radius_m / eye.retina_radius_m)) + 1e-6
+
+
+def in_region(eye: eyemod.EyeParams, spec: dict, points) -> np.ndarray:
+    """Which retinal points (eye frame, (..., 3), any unit) lie in the target region ``spec`` (see
+    :func:`region_spec`); a small tolerance keeps a grid ring that falls on the patch edge inside."""
+    p = np.asarray(points, dtype=float)
+    name = spec.get("name")
+    if name == "visible":
+        return eyemod.is_visible(eye, p / np.linalg.norm(p, axis=-1, keepdims=True) * eye.retina_radius_m)
+    if name != "patch":
+        raise ValueError(f"unknown target region {spec!r} (expected one of {', '.join(TARGET_REGIONS)})")
+    axis = eyemod.retina_point(eye, *spec.get("center_angles_rad", (0.0, 0.0)), radius_m=1.0)
+    cos = (p @ axis) / np.linalg.norm(p, axis=-1)
+    return cos >= math.cos(math.radians(float(spec["half_angle_deg"])) + 1e-9)
+
+
 class RetinalReachTask:
-    """The reach task's part of a reach env (a mixin before the robot's env class): the target, the goal
-    and the success rule. The reward is the base's (progress in mm of tip error)."""
+    """The reach task's part of a reach env (a mixin before the robot's env class): the target region,
+    the target, the goal and the success rule. The reward is the base's (progress in mm of tip error).
+
+    ``target_region`` (an argument of every reach env, handled here before the base's common arguments):
+    ``"patch"`` (default) or ``"visible"`` (see :data:`TARGET_REGIONS`)."""
 
     TARGET_PATCH_CENTER = (0.0, 0.0)  # retinal angles of the patch centre: the posterior pole
 
+    def _init_common(self, target_region: str = DEFAULT_TARGET_REGION, **common) -> None:
+        self.target_region = check_target_region(target_region)
+        super()._init_common(**common)
+
+    def target_region_spec(self) -> dict:
+        """This env's target region as datasets record it (see :func:`region_spec`)."""
+        return region_spec(self.target_region, self.TARGET_PATCH_CENTER)
+
     def _choose_goal(self, options: dict) -> None:
-        self.target_eye = base.choose_target(self.eye, self.np_random, options, math.radians(TARGET_PATCH_DEG),
-                                             self.TARGET_PATCH_CENTER)
+        if self.target_region == "patch":
+            half, center = math.radians(TARGET_PATCH_DEG), self.TARGET_PATCH_CENTER
+        else:  # the cap around the pole that holds every visible point, of which only those are kept
+            half, center = visible_cap_half_angle(self.eye), (0.0, 0.0)
+        self.target_eye = base.choose_target(self.eye, self.np_random, options, half, center)
         self.goal_eye = eyemod.standoff_point(self.eye, self.target_eye, STANDOFF_MM * 1e-3)
         self.model.site_pos[self._target_site] = self.target_eye
 

@@ -24,8 +24,11 @@ from vitreo.eye import visible_target_grid
 from vitreo.eval.config import EvalConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo import fileio
+from vitreo.datasets.store import is_dataset, read_sidecar
 from vitreo.eval.metrics import EpisodeRecord, summarize
+from vitreo.envs.retinal_reach import DEFAULT_TARGET_REGION, TARGET_REGIONS, RetinalReachTask, in_region, region_spec
 from vitreo.policies import load_policy, make_policy
+from vitreo.runs import run_config
 
 
 
@@ -125,6 +128,46 @@ def evaluate(cfg: EvalConfig, spec: str, plan: list, desc: str) -> list[EpisodeR
     return out
 
 
+def training_region(cfg: EvalConfig) -> dict | None:
+    """The target region the policy was trained on, for a reach task (None for other tasks):
+    ``{"spec": <region spec>, "source": ...}``. Read from the metadata (``meta/vitreo.json``) of the dataset
+    that the run folder's ``config.json`` names, else from the run's own ``target_region`` (DAgger runs),
+    else the task's default patch (also for the analytic expert and for LeRobot checkpoints)."""
+    env = venvs.make(cfg.env_id)
+    try:
+        base = env.unwrapped
+        if not isinstance(base, RetinalReachTask):
+            return None
+        default = region_spec(DEFAULT_TARGET_REGION, base.TARGET_PATCH_CENTER)
+        center = base.TARGET_PATCH_CENTER
+    finally:
+        env.close()
+    if cfg.policy != "analytic":
+        rc = run_config(cfg.policy)
+        ds = rc.get("dataset")
+        if rc.get("target_region") in TARGET_REGIONS:  # a run that drew its own targets (DAgger)
+            return {"spec": region_spec(rc["target_region"], center), "source": f"the run config of {cfg.policy}"}
+        if isinstance(ds, str) and ds and is_dataset(Path(ds)):
+            # a dataset recorded before the option has no entry: it was drawn in the default patch
+            return {"spec": read_sidecar(Path(ds)).get("target_region", default), "source": f"dataset {ds}"}
+    return {"spec": default, "source": "the task's default"}
+
+
+def region_coverage(recs: list[EpisodeRecord], eye, spec: dict) -> dict:
+    """Coverage of the grid targets inside and outside the training region ``spec`` (None where a side
+    holds no target)."""
+    pts = np.array([r.target_eye_mm for r in recs], dtype=float)
+    inside = in_region(eye, spec, pts) if len(pts) else np.zeros(0, bool)
+    out = {}
+    for name, sel in (("inside", inside), ("outside", ~inside)):
+        n = int(sel.sum())
+        k = int(sum(r.reached for r, s in zip(recs, sel) if s))
+        out[f"coverage_{name}"] = k / n if n else None
+        out[f"targets_{name}"] = n
+        out[f"reached_{name}"] = k
+    return out
+
+
 def run(cfg: EvalConfig) -> dict:
     """Evaluate ``cfg.policy`` (and ``cfg.baseline``) and write the outputs; return the metrics."""
     if cfg.episodes < 1:
@@ -136,32 +179,44 @@ def run(cfg: EvalConfig) -> dict:
     if cfg.policy != "analytic":
         load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
     plan = episode_plan(cfg)
+    region = training_region(cfg) if cfg.targets == "grid" else None
     recs = evaluate(cfg, cfg.policy, plan, f"eval {cfg.policy}")
     base = evaluate(cfg, cfg.baseline, plan, f"eval {cfg.baseline}") if cfg.baseline else None
+    env = venvs.make(cfg.env_id)
+    eye = env.unwrapped.eye
+    env.close()
     grid = cfg.targets == "grid"
     summ = summarize(recs)
     metrics = {"env_id": cfg.env_id, "policy": cfg.policy, "baseline": cfg.baseline, "targets": cfg.targets,
                "seed": cfg.seed, **summ}
     metrics["coverage"] = summ["reached"] / len(recs) if grid else None
+    metrics["training_region"] = region
+    if region is not None:
+        metrics.update(region_coverage(recs, eye, region["spec"]))
     if base is not None:
         bsum = summarize(base)
         metrics["baseline_summary"] = bsum
         bcov = bsum["reached"] / len(base) if grid else None
         metrics["baseline_summary"]["coverage"] = bcov
+        if region is not None:
+            bsum.update(region_coverage(base, eye, region["spec"]))
         metrics["coverage_vs_baseline"] = (metrics["coverage"] / bcov) if grid and bcov else None
     else:
         metrics["coverage_vs_baseline"] = None
     metrics["per_episode"] = [r.summary() for r in recs]
     if base is not None:
         metrics["baseline_per_episode"] = [r.summary() for r in base]
+    if region is not None:
+        for key, rs in (("per_episode", recs), ("baseline_per_episode", base)):
+            if rs is not None:
+                flags = in_region(eye, region["spec"], np.array([r.target_eye_mm for r in rs], dtype=float))
+                for e, f in zip(metrics[key], flags):
+                    e["in_training_region"] = bool(f)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     fileio.atomic_write(out / "config.json", fileio.json_text(asdict(cfg)))
     fileio.atomic_write(out / "metrics.json", fileio.json_text(metrics))  # NaN (e.g. no success: no time) -> null
     fileio.atomic_write(out / "report.md", render_report(metrics))
-    env = venvs.make(cfg.env_id)
-    eye = env.unwrapped.eye
-    env.close()
     if grid:
         fileio.atomic_write(out / "coverage_map.png", coverage_map_png(eye, recs, base))
     if cfg.rerun:
@@ -213,8 +268,20 @@ def _rows(m: dict) -> list[tuple[str, str]]:
     rows.append(("share of steps with RCM error > 0.1 / > 0.5 mm", f"{_fmt(share['0.1'])} / {_fmt(share['0.5'])}"))
     rows.append(("faults", ", ".join(f"{k}: {v}" for k, v in m["faults"].items()) or "none"))
     rows.append(("coverage", _fmt(m.get("coverage"), 3)))
+    if "coverage_inside" in m:
+        rows.append(("coverage inside / outside the training region (targets)",
+                     f"{_fmt(m['coverage_inside'], 3)} ({m['targets_inside']}) / "
+                     f"{_fmt(m['coverage_outside'], 3)} ({m['targets_outside']})"))
     rows.append(("mean return", _fmt(m["mean_return"], 2)))
     return rows
+
+
+def _region_label(spec: dict) -> str:
+    if spec.get("name") == "patch":
+        th, ph = spec.get("center_angles_rad", (0.0, 0.0))
+        return (f"the ±{spec['half_angle_deg']:g}° patch around retinal angles "
+                f"({math.degrees(th):.0f}°, {math.degrees(ph):.0f}°)")
+    return "the whole visible region"
 
 
 def render_report(m: dict) -> str:
@@ -222,6 +289,9 @@ def render_report(m: dict) -> str:
     pol = _rows(m)
     head = [f"# Evaluation: `{m['policy']}` on `{m['env_id']}`", "",
             f"{m['episodes']} episodes, {m['targets']} targets, seeds from {m['seed']}."]
+    if m.get("training_region"):
+        head.append(f"Training region: {_region_label(m['training_region']['spec'])} "
+                    f"(from {m['training_region']['source']}).")
     if m.get("baseline_summary"):
         base = _rows({**m["baseline_summary"]})
         head.append(f"Baseline: `{m['baseline']}` on the same seeds and targets. "
