@@ -10,7 +10,7 @@ from vitreo.envs import DEFAULT_ENV_ID as DEFAULT_ENV
 from vitreo.eval.config import BenchDemosConfig, BenchEnvConfig, BenchTrainConfig, DatasetViewConfig, EvalConfig
 from vitreo.options import add_options, from_args
 from vitreo.quickstart import QuickstartConfig
-from vitreo.train.config import BCConfig, LeRobotTrainConfig, SB3Config
+from vitreo.train.config import BCConfig, DAggerConfig, LeRobotTrainConfig, SB3Config
 
 # The subcommands import their (heavy: torch, LeRobot) modules when they run, so that `vitreo --help` and
 # `vitreo envs` start in a moment; the options come from the light configuration modules above.
@@ -112,12 +112,22 @@ def _cmd_dataset_view(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     algo = args.algo
+    dagger_only = [f"--{n.replace('_', '-')}" for n in _DAGGER_OPTIONS if getattr(args, n) is not None]
+    if algo != "dagger" and dagger_only:
+        raise ValueError(f"{', '.join(dagger_only)}: only for dagger")
+    if algo in ("bc", "act", "diffusion") and args.env_id:
+        raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR, not --env")
     if algo == "bc":
         from vitreo.train.bc import train
 
         if not args.dataset:
             raise ValueError("bc trains from demonstrations: pass --dataset DIR")
         r = train(from_args(BCConfig, args), resume=args.resume)
+    elif algo == "dagger":
+        from vitreo.train.dagger import train
+
+        fixed = {"bc_steps": args.steps} if args.steps is not None else {}
+        r = train(from_args(DAggerConfig, args, dataset=args.dataset or "", **fixed), resume=args.resume)
     elif algo in ("act", "diffusion"):
         from vitreo.train.lerobot_train import train
 
@@ -133,6 +143,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for k, v in r.items():
         print(f"{k}: {v}")
     return 0
+
+
+_DAGGER_OPTIONS = ("rounds", "episodes_per_round", "initial_episodes", "beta", "target_region", "eval_episodes")
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -228,19 +241,23 @@ def build_parser() -> argparse.ArgumentParser:
     dv.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")
     dv.set_defaults(func=_cmd_dataset_view)
 
-    t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env)")
-    t.add_argument("algo", choices=["bc", "act", "diffusion", "ppo", "sac"])
-    src = t.add_mutually_exclusive_group()
+    t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env; "
+                                     "dagger on an env, from an optional dataset)")
+    t.add_argument("algo", choices=["bc", "dagger", "act", "diffusion", "ppo", "sac"])
     # the defaults of these options depend on the algorithm: each is its run configuration's
-    src.add_argument("--dataset", default=None, help="LeRobotDataset folder (bc, act, diffusion)")
-    src.add_argument("--env", dest="env_id", default=None, help=f"environment id (ppo, sac; default {DEFAULT_ENV})")
+    t.add_argument("--dataset", default=None, help="LeRobotDataset folder (bc, act, diffusion; dagger: round 0's "
+                                                   "demonstrations)")
+    t.add_argument("--env", dest="env_id", default=None, help=f"environment id (ppo, sac, dagger; default {DEFAULT_ENV})")
     t.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
     t.add_argument("--steps", type=int, default=None,
                    help=f"training steps (bc {BCConfig.steps}, act/diffusion {LeRobotTrainConfig.steps}; "
-                        f"environment steps for ppo/sac, {SB3Config.steps})")
+                        f"environment steps for ppo/sac, {SB3Config.steps}; dagger: BC steps per round, "
+                        f"{DAggerConfig.bc_steps})")
     t.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     add_options(t, SB3Config, ["residual", "safety_filter"])
+    # dagger's own options: no default here (None), so that another algorithm given one is refused
+    add_options(t, DAggerConfig, list(_DAGGER_OPTIONS), **{n: {"default": None} for n in _DAGGER_OPTIONS})
     t.set_defaults(func=_cmd_train)
 
     vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")

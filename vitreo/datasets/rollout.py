@@ -35,15 +35,25 @@ class Episode:
         return len(self.frames["action"])
 
 
-def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK) -> Episode:
+def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK, labeler=None, beta: float = 0.0,
+                   rng: np.random.Generator | None = None) -> Episode:
     """Run ``policy`` on ``env`` from ``seed`` and keep every frame (observation, commanded action,
     metrics of the observed state, reward/done/success of the step).
 
     The episode's task string is the environment's own when it sets one per episode (the unwrapped env's
-    ``task_string`` after ``reset``, e.g. "change to instrument 2"), else ``task``."""
+    ``task_string`` after ``reset``, e.g. "change to instrument 2"), else ``task``.
+
+    With a ``labeler`` (DAgger's relabelling): the recorded ``action`` of every frame is the labeler's
+    action at that observation (the expert queried at the state the rollout visited), while the action
+    executed is the labeler's with probability ``beta`` (drawn from ``rng`` each step) and ``policy``'s
+    otherwise; reward, done and success are the outcome of the executed action."""
     obs, info = env.reset(seed=seed)
     task = getattr(env.unwrapped, "task_string", None) or task
     policy.reset(seed)
+    if labeler is not None:
+        labeler.reset(seed)
+        if beta > 0 and rng is None:
+            raise ValueError("record_episode: beta > 0 needs an rng")
     pixels = isinstance(obs, dict)
     cols: dict[str, list] = {k: [] for k in (STATE_KEY, "action", *METRIC_KEYS, "next.reward", "next.done",
                                              "next.success")}
@@ -52,10 +62,15 @@ def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK) ->
     while True:
         state = obs["state"] if pixels else obs
         action = np.asarray(policy.act(obs), dtype=np.float32)
+        label = action
+        if labeler is not None:
+            label = np.asarray(labeler.act(obs), dtype=np.float32)
+            if beta > 0 and rng.random() < beta:
+                action = label
         cols[STATE_KEY].append(state)
         if pixels:
             cols[IMAGE_KEY].append(obs["pixels"])
-        cols["action"].append(action)
+        cols["action"].append(label)
         for k in METRIC_KEYS:
             cols[k].append(info[k])
         obs, reward, terminated, truncated, info = env.step(action)

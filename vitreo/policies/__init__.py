@@ -14,7 +14,7 @@ from vitreo.runs import latest_checkpoint, run_config
 
 
 def load_policy(spec: str):
-    """A learned policy from a path: a ``vitreo train`` run folder (bc, ppo, sac, act, diffusion) or a
+    """A learned policy from a path: a ``vitreo train`` run folder (bc, dagger, ppo, sac, act, diffusion) or a
     LeRobot checkpoint (``.../pretrained_model`` or a run folder holding ``checkpoints/last``).
 
     The returned policy has ``reset``/``act``, ``obs_mode`` (the observations it needs) and, for SB3
@@ -24,7 +24,7 @@ def load_policy(spec: str):
     if not p.exists():
         raise ValueError(f"policy {spec!r} is neither 'analytic' nor an existing run folder or checkpoint")
     kind = run_config(p).get("kind")
-    if kind == "BCConfig":
+    if kind in ("BCConfig", "DAggerConfig"):  # a DAgger run's checkpoints are its rounds' BC policies
         from vitreo.policies.bc import BCPolicy
 
         pol = BCPolicy.load(latest_checkpoint(p, ("model.safetensors", "bc_config.json")))

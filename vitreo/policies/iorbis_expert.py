@@ -72,6 +72,14 @@ class IORBISReachExpert:
         else:
             self._setup_offset = np.zeros(3)
         self._stage_cmd = self._setup_offset.copy()  # stage displacement from home, as commanded
+        # DAgger asks an expert for its action at states the learner visited: in joint and tip mode this
+        # expert is a function of the observation alone; in joint_stage mode it integrates its own past stage
+        # commands (the stage position is not observed), so its answer at a state it did not drive to is wrong
+        self.stateless = not self._with_stage
+        self.stateless_reason = ("" if self.stateless else
+                                 "in action_mode='joint_stage' the iORBIS expert integrates its own past stage "
+                                 "commands (the stage is not in the observation), so it cannot label a state "
+                                 "another policy drove to")
 
     def reset(self, seed: int | None = None) -> None:
         """The expert is deterministic; ``seed`` is accepted for the policy interface. The stage command it

@@ -73,6 +73,15 @@ class ToolChangeExpert:
         self.tip_speed_max = base.tip_speed_max
         self.reset()
 
+    # DAgger asks an expert for its action at states the learner visited. This one cannot answer there: its
+    # phase, via points and servo set-points are the integral of its own past commands (the set-point is not
+    # in the observation, and a phase such as "release" or "dock_pick" is not a function of the state), so
+    # its action at a state another policy drove to would follow a procedure that state never went through.
+    stateless = False
+    stateless_reason = ("the tool-change expert is a state machine (its phase and servo set-points integrate "
+                        "its own past commands, which the observation does not hold), so it cannot be queried "
+                        "at a state the learner visited")
+
     def reset(self, seed: int | None = None) -> None:
         """Start a new change; ``seed`` is accepted for the policy interface (the expert is deterministic)."""
         self.phase = "retract"

@@ -76,6 +76,10 @@ class TUMReachExpert:
         self.tip_speed_max = base.tip_speed_max
         self.last_singular = False
 
+    # a function of the observation alone (last_singular only reports the last call): DAgger may query it at
+    # any state
+    stateless = True
+
     def reset(self, seed: int | None = None) -> None:
         """Deterministic; ``seed`` is accepted for the policy interface."""
         self.last_singular = False

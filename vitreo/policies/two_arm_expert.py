@@ -49,6 +49,8 @@ class TwoArmExpert:
         self.eye = base.eye
         self.home_rot = [g.home_platform()[1] for g in self.setup.arms]
 
+    stateless = True  # a function of the observation alone: DAgger may query it at any state
+
     def reset(self, seed: int | None = None) -> None:
         """The expert is deterministic and stateless; ``seed`` is accepted for the policy interface."""
 

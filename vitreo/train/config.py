@@ -60,3 +60,41 @@ class SB3Config:
     # torch thread mostly contends with the simulation running in the same process: measured here, SB3 PPO
     # on gymnasium's Reacher-v5 ran at 3,466 steps/s with 1 thread and 1,878 with 2 on a 2-core machine.
     torch_threads: int = 1
+
+
+@dataclass
+class DAggerConfig:
+    """``vitreo train dagger`` (Ross, Gordon & Bagnell 2011, "A reduction of imitation learning and structured
+    prediction to no-regret online learning"): BC on expert data (round 0), then ``rounds`` rounds of rolling
+    the current policy out, relabelling every visited state with the analytic expert and retraining on the
+    aggregate."""
+
+    env_id: str = option(DEFAULT_ENV_ID, "environment id (see `vitreo envs`)", flag="env")
+    out: str = option("runs/dagger", _OUT)
+    dataset: str = option("", "LeRobotDataset of demonstrations for round 0 (default: expert rollouts)")
+    rounds: int = option(4, "DAgger rounds after the initial BC", minimum=0)
+    episodes_per_round: int = option(20, "learner rollouts relabelled per round", minimum=1)
+    initial_episodes: int = option(20, "expert episodes of round 0 when no --dataset is given", minimum=1)
+    # beta_i = beta * beta_decay^(i-1) in round i >= 1: the probability that a step executes the expert's
+    # action. 0 (chosen default) is the schedule Ross et al. 2011 found to work best in practice, beta_i =
+    # I(i = 1): round 0's policy is trained on the expert's own rollouts, later rounds roll the learner alone.
+    beta: float = option(0.0, "round 1's probability of executing the expert's action (decays per round)",
+                         minimum=0.0)
+    beta_decay: float = 0.5
+    # the reach tasks' target region of every rollout (None: "visible", the region the evaluation grid
+    # covers; the other tasks have none)
+    target_region: str | None = option(None, "reach tasks: where rollouts draw their targets (default visible)",
+                                       choices=("patch", "visible"))
+    bc_steps: int = option(2000, "BC gradient steps per round (from scratch on the aggregate)", minimum=1)
+    eval_episodes: int = option(10, "episodes of each round's policy on fixed seeds, for log.csv", minimum=0)
+    seed: int = option(0, _SEED, minimum=0)
+    batch_size: int = 256
+    lr: float = 1e-3
+    chunk: int = 8
+    hidden: int = 256
+    layers: int = 3
+    max_episode_steps: int | None = None  # None: the task's own
+    progress: bool = True
+    # torch threads for BC training and the rollouts' inference (chosen: 1). Measured here on the 2-core
+    # machine under other load: a BC step (batch 256, 3 x 256 MLP) took 3.9 ms with 1 thread and 246 ms with 2.
+    torch_threads: int = 1

@@ -1,0 +1,281 @@
+"""``vitreo train dagger``: DAgger with the analytic expert as the oracle (Ross, Gordon & Bagnell 2011).
+
+Round 0 trains vitreo's BC policy (:mod:`vitreo.train.bc`) on expert data — the ``--dataset`` of
+demonstrations, or ``initial_episodes`` expert rollouts recorded here. Each round ``i = 1..rounds`` then
+rolls the current policy out for ``episodes_per_round`` episodes (each step executes the expert's action
+with probability ``beta_i = beta * beta_decay^(i-1)``, the learner's otherwise), labels every visited
+state with the analytic expert's action *at that state* (``expert.act(obs)``: the reach experts are
+functions of the observation, so relabelling is one call per state), adds those episodes to the
+aggregate and retrains BC from scratch on it.
+
+Why it is written here: DAgger needs an oracle that can be queried at any state and a learner trained
+on the growing aggregate. The imitation library that implements it (HumanCompatibleAI ``imitation``) is
+not in the locked stack, trains its own SB3 policies and writes its own trajectory format; here the
+oracle is our analytic expert, the learner is our BC policy, and every aggregate is a LeRobotDataset.
+
+Run folder (``out``)::
+
+    config.json                    the DAggerConfig (kind "DAggerConfig"; `vitreo eval --policy out` loads it)
+    log.csv                        round, episodes, frames, beta, rollout_success, eval_success, bc_loss, seconds
+    data/round-RR/                 the aggregate after round RR, a LeRobotDataset written by LeRobot's writer
+                                   (vitreo.datasets.store.DatasetStore; `action` = the expert's label)
+    bc/round-RR/                   the BC run of round RR (its own checkpoints, log and config)
+    checkpoints/step-RRRRRRRRR/    round RR's policy (the "step" of a DAgger run is its round); `last`
+
+``--resume`` continues where the run stopped: a round whose aggregate is not written is collected again
+(its seeds are fixed, so it is the same data), a BC run that was interrupted resumes from its own last
+checkpoint, and the rounds already logged are not repeated.
+
+Seeds: the rollout of round ``r``, episode ``i`` uses ``SeedSequence([seed, r, i])`` (a 32-bit seed, so it
+does not fall among the small seeds `vitreo demos` and `vitreo eval` use by default); the log's evaluation
+uses seeds ``EVAL_SEED_BASE + k``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import vitreo.envs as venvs
+from vitreo.datasets.features import features_for
+from vitreo.datasets.rollout import record_episode
+from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
+from vitreo.envs.retinal_reach import RetinalReachTask
+from vitreo.policies import make_expert
+from vitreo.policies.bc import BCPolicy
+from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
+from vitreo.train.bc import train as train_bc
+from vitreo.train.common import CsvLog, save_checkpoint, write_json
+from vitreo.train.config import BCConfig, DAggerConfig  # noqa: F401  (DAggerConfig: this entry point's)
+
+# Seeds of the per-round evaluation in log.csv (chosen: far from the seeds 0.. that `vitreo demos` and
+# `vitreo eval` use by default, and fixed, so that every round is measured on the same episodes).
+EVAL_SEED_BASE = 2_000_000_000
+LOG_FIELDS = ["round", "episodes", "frames", "beta", "rollout_success", "eval_success", "bc_loss", "seconds"]
+
+
+def rollout_seed(seed: int, rnd: int, i: int) -> int:
+    return int(np.random.SeedSequence([seed, rnd, i]).generate_state(1)[0])
+
+
+def beta_of(cfg: DAggerConfig, rnd: int) -> float:
+    """The probability of executing the expert's action in round ``rnd`` (round 0 is the expert's own data)."""
+    return 1.0 if rnd == 0 else cfg.beta * cfg.beta_decay ** (rnd - 1)
+
+
+def env_kwargs(cfg: DAggerConfig) -> dict:
+    """The environment arguments of every rollout (the reach tasks' target region; the episode length)."""
+    venvs.check_env_id(cfg.env_id)
+    module, _, cls = venvs.ENV_IDS[cfg.env_id].partition(":")
+    import importlib
+
+    reach = issubclass(getattr(importlib.import_module(module), cls), RetinalReachTask)
+    kw: dict = {}
+    if reach:
+        kw["target_region"] = cfg.target_region or "visible"
+    elif cfg.target_region not in (None, "patch"):
+        raise ValueError(f"--target-region: {cfg.env_id} does not draw retinal targets from a region "
+                         "(only the reach tasks do)")
+    if cfg.max_episode_steps is not None:
+        kw["max_episode_steps"] = int(cfg.max_episode_steps)
+    return kw
+
+
+def make_env_and_expert(cfg: DAggerConfig):
+    """The environment and its analytic expert, refusing an expert that cannot label arbitrary states."""
+    env = venvs.make(cfg.env_id, **env_kwargs(cfg))
+    expert = make_expert(cfg.env_id, env)
+    if not getattr(expert, "stateless", False):
+        env.close()
+        why = getattr(expert, "stateless_reason", "") or "its action depends on more than the observation"
+        raise ValueError(f"DAgger does not apply to {cfg.env_id}: {why}; train bc on `vitreo demos` instead")
+    return env, expert
+
+
+def _check(cfg: DAggerConfig) -> None:
+    if not 0.0 <= cfg.beta <= 1.0:
+        raise ValueError(f"--beta must be in [0, 1], got {cfg.beta}")
+    if not 0.0 <= cfg.beta_decay <= 1.0:
+        raise ValueError(f"beta_decay must be in [0, 1], got {cfg.beta_decay}")
+    if cfg.dataset and not is_dataset(Path(cfg.dataset)):
+        raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
+    if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("env_id") not in (None, cfg.env_id):
+        raise ValueError(f"--dataset {cfg.dataset} holds episodes of {read_sidecar(Path(cfg.dataset))['env_id']!r}, "
+                         f"not {cfg.env_id!r}")
+
+
+def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
+    out = Path(cfg.out)
+    if resume:
+        rc = run_config(out)
+        if rc.get("kind") != "DAggerConfig":
+            raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
+        for k in ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round", "target_region"):
+            if rc.get(k) != getattr(cfg, k):
+                raise ValueError(f"--resume: the run in {out} has {k} {rc.get(k)!r}, not {getattr(cfg, k)!r}")
+        return out
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "config.json", {"kind": "DAggerConfig", **asdict(cfg)})
+    return out
+
+
+def _write_round(cfg: DAggerConfig, env, prev: Path | None, final: Path, episodes, rnd: int) -> None:
+    """The aggregate of round ``rnd``: the previous aggregate (hard links) plus ``episodes``, built next to
+    ``final`` and renamed into place when complete."""
+    build = final.parent / f".{final.name}.build"
+    shutil.rmtree(build, ignore_errors=True)
+    shutil.rmtree(final.parent / f".{build.name}.staging", ignore_errors=True)
+    if prev is not None:
+        _link_tree(prev, build)
+    base = env.unwrapped
+    meta = {"dagger": {"round": rnd, "target_region": base.target_region_spec()
+                       if isinstance(base, RetinalReachTask) else None,
+                       "action": "the analytic expert's action at the recorded state (relabelled)"}}
+    store = DatasetStore(build, f"vitreo/dagger-round-{rnd:02d}", fps=base.metadata["render_fps"],
+                         features=features_for(env, "state"), env_id=cfg.env_id, model_hash=base.model_hash(),
+                         robot_type=base.robot, commit_every=10**9)
+    store.sidecar["dagger"] = meta["dagger"]  # the newest round's facts (an initial dataset keeps its own)
+    try:
+        for ep, extra in episodes:
+            store.add(ep, extra=extra)
+        store.commit()
+    except BaseException:
+        store.discard()
+        shutil.rmtree(build, ignore_errors=True)
+        raise
+    os.rename(build, final)
+
+
+def _collect(cfg: DAggerConfig, env, expert, policy, rnd: int, bar) -> tuple[list, float]:
+    """``episodes_per_round`` (or, in round 0, ``initial_episodes``) relabelled rollouts."""
+    beta = beta_of(cfg, rnd)
+    n = cfg.initial_episodes if rnd == 0 else cfg.episodes_per_round
+    rng = np.random.default_rng([cfg.seed, rnd, 7])
+    eps, wins = [], 0
+    for i in range(n):
+        seed = rollout_seed(cfg.seed, rnd, i)
+        if rnd == 0:
+            ep = record_episode(env, expert, seed, i)
+        else:
+            ep = record_episode(env, policy, seed, i, labeler=expert, beta=beta, rng=rng)
+        wins += ep.success and ep.fault is None
+        eps.append((ep, {"dagger_round": rnd, "beta": beta, "executed": "expert" if rnd == 0 else
+                         ("learner" if beta == 0 else "mixed")}))
+        bar.set_postfix(round=rnd, episode=f"{i + 1}/{n}")
+    return eps, wins / n
+
+
+def _evaluate(env, policy, n: int) -> float:
+    if n == 0:
+        return float("nan")
+    wins = 0
+    for k in range(n):
+        obs, info = env.reset(seed=EVAL_SEED_BASE + k)
+        policy.reset(EVAL_SEED_BASE + k)
+        while True:
+            obs, _, term, trunc, info = env.step(policy.act(obs))
+            if term or trunc:
+                break
+        wins += bool(info.get("is_success", False)) and info.get("fault") is None
+    return wins / n
+
+
+def _bc_config(cfg: DAggerConfig, data: Path, out: Path, rnd: int) -> BCConfig:
+    return BCConfig(dataset=str(data), out=str(out), steps=cfg.bc_steps, seed=cfg.seed + rnd,
+                    batch_size=cfg.batch_size, lr=cfg.lr, chunk=cfg.chunk, hidden=cfg.hidden, layers=cfg.layers,
+                    save_every=max(1, cfg.bc_steps // 4), progress=False)
+
+
+def _bc_done(run: Path, steps: int) -> bool:
+    last = run / "checkpoints" / LAST
+    return last.is_file() and last.read_text().strip() == f"step-{steps:09d}"
+
+
+def _train_round(cfg: DAggerConfig, data: Path, run: Path, rnd: int) -> float:
+    """Train (or finish) round ``rnd``'s BC run; its final loss (NaN when it was already complete)."""
+    if _bc_done(run, cfg.bc_steps):
+        return float("nan")
+    bc_cfg = _bc_config(cfg, data, run, rnd)
+    resume = (run / "checkpoints" / LAST).is_file()
+    if not resume and run.exists():
+        shutil.rmtree(run)  # started, but killed before its first checkpoint
+    return float(train_bc(bc_cfg, resume=resume)["final_loss"])
+
+
+def _logged_rounds(path: Path) -> set[int]:
+    if not path.is_file():
+        return set()
+    import csv
+
+    with open(path, newline="") as f:
+        return {int(r["round"]) for r in csv.DictReader(f) if r.get("round", "").isdigit()}
+
+
+def train(cfg: DAggerConfig, resume: bool = False) -> dict:
+    """Run (or resume) DAgger; returns the final figures."""
+    from vitreo.options import check
+
+    check(cfg)
+    _check(cfg)
+    env, expert = make_env_and_expert(cfg)  # refuses a stateful expert before anything is written
+    out = _prepare(cfg, resume)
+    torch.set_num_threads(max(1, int(cfg.torch_threads)))  # bc.train keeps the count it finds
+    done = _logged_rounds(out / "log.csv")
+    log = CsvLog(out / "log.csv", LOG_FIELDS)
+    eval_env = venvs.make(cfg.env_id, **env_kwargs(cfg))
+    bar = tqdm(total=cfg.rounds + 1, initial=len(done & set(range(cfg.rounds + 1))), desc="dagger", unit="round",
+               disable=not cfg.progress)
+    policy, last = None, {}
+    try:
+        for rnd in range(cfg.rounds + 1):
+            t0 = time.perf_counter()
+            data = out / "data" / f"round-{rnd:02d}"
+            bc_run = out / "bc" / f"round-{rnd:02d}"
+            rollout_success = float("nan")
+            if not is_dataset(data) or not (data / "meta" / "vitreo.json").is_file():
+                shutil.rmtree(data, ignore_errors=True)
+                data.parent.mkdir(parents=True, exist_ok=True)
+                if rnd == 0 and cfg.dataset:
+                    _write_round(cfg, env, Path(cfg.dataset).resolve(), data, [], rnd)
+                else:
+                    if rnd > 0 and policy is None:
+                        policy = BCPolicy.load(latest_checkpoint(out / "bc" / f"round-{rnd - 1:02d}"))
+                    eps, rollout_success = _collect(cfg, env, expert, policy, rnd, bar)
+                    _write_round(cfg, env, out / "data" / f"round-{rnd - 1:02d}" if rnd > 0 else None, data, eps,
+                                 rnd)
+            loss = _train_round(cfg, data, bc_run, rnd)
+            policy = BCPolicy.load(latest_checkpoint(bc_run, ("model.safetensors", "bc_config.json")))
+            side = read_sidecar(data)
+            n_eps, n_frames = len(side["episodes"]), int(sum(e["length"] for e in side["episodes"]))
+            if rnd not in done:
+                ck = latest_checkpoint(bc_run, ("model.safetensors", "bc_config.json"))
+                save_checkpoint(out, rnd, lambda folder, ck=ck: [shutil.copy2(ck / f, folder / f)
+                                                                for f in ("model.safetensors", "bc_config.json")])
+                ev = _evaluate(eval_env, policy, cfg.eval_episodes)
+                last = {"round": rnd, "episodes": n_eps, "frames": n_frames, "beta": beta_of(cfg, rnd),
+                        "rollout_success": rollout_success, "eval_success": ev, "bc_loss": loss,
+                        "seconds": round(time.perf_counter() - t0, 2)}
+                log.write(**last)
+                done.add(rnd)
+                bar.update(1)
+    finally:
+        bar.close()
+        log.close()
+        env.close()
+        eval_env.close()
+    final = out / "data" / f"round-{cfg.rounds:02d}"
+    side = read_sidecar(final)
+    return {"run": str(out), "rounds": cfg.rounds, "episodes": len(side["episodes"]),
+            "frames": int(sum(e["length"] for e in side["episodes"])), "dataset": str(final),
+            "eval_success": last.get("eval_success", float("nan"))}
+
+
