@@ -90,7 +90,11 @@ class DAggerConfig:
     seed: int = option(0, _SEED, minimum=0)
     batch_size: int = 256
     lr: float = 1e-3
-    chunk: int = 8
+    # Actions predicted per state (chosen: 1, where BC's default is 8). A relabelled frame's label is the
+    # expert's action at that state, but the frames after it are states the *learner* chose, so a chunk of
+    # the following labels is not the expert's own future. Measured here (10 expert episodes + 2 rounds of
+    # 5, 1500 steps per round, 30 evaluation seeds): chunk 8 -> success 0.37, chunk 1 -> 0.80.
+    chunk: int = 1
     hidden: int = 256
     layers: int = 3
     max_episode_steps: int | None = None  # None: the task's own

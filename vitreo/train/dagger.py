@@ -36,7 +36,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -226,6 +226,8 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
 
     check(cfg)
     _check(cfg)
+    # the region actually used is what config.json records (`vitreo eval` reads it as the training region)
+    cfg = replace(cfg, target_region=env_kwargs(cfg).get("target_region"))
     env, expert = make_env_and_expert(cfg)  # refuses a stateful expert before anything is written
     out = _prepare(cfg, resume)
     torch.set_num_threads(max(1, int(cfg.torch_threads)))  # bc.train keeps the count it finds

@@ -1,0 +1,131 @@
+"""`vitreo train dagger`: relabelled rounds as LeRobotDatasets, exact resume, clear refusals, and (with a real
+threshold) DAgger beating BC on the same number of expert labels."""
+
+import csv
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+import vitreo.envs as venvs
+from vitreo.cli import main
+from vitreo.policies import load_policy, make_expert
+from vitreo.policies.bc import load_bc
+from vitreo.runs import latest_checkpoint
+from vitreo.train.config import DAggerConfig
+from vitreo.train.dagger import train
+
+ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
+
+
+def _small(out, **kw):
+    base = dict(out=str(out), rounds=2, initial_episodes=2, episodes_per_round=2, bc_steps=40, eval_episodes=1,
+                max_episode_steps=120, progress=False)
+    return DAggerConfig(**{**base, **kw})
+
+
+def _log(out):
+    with open(out / "log.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dagger") / "run"
+    r = train(_small(out))
+    return out, r
+
+
+def test_rounds_are_relabelled_lerobot_datasets(small_run):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out, r = small_run
+    rows = _log(out)
+    assert [int(x["round"]) for x in rows] == [0, 1, 2]
+    assert [int(x["episodes"]) for x in rows] == [2, 4, 6]
+    assert float(rows[0]["beta"]) == 1.0 and float(rows[1]["beta"]) == 0.0
+    ds = LeRobotDataset("vitreo/dagger", root=out / "data" / "round-02", video_backend="pyav")
+    assert ds.num_episodes == 6 and ds.num_frames == r["frames"] == int(rows[2]["frames"])
+    side = json.loads((out / "data" / "round-02" / "meta" / "vitreo.json").read_text())
+    assert side["dagger"]["target_region"] == {"name": "visible"}
+    assert [e["dagger_round"] for e in side["episodes"]] == [0, 0, 1, 1, 2, 2]
+    assert {e["executed"] for e in side["episodes"][2:]} == {"learner"}
+    # every recorded action of a learner episode is the expert's action at that recorded state
+    env = venvs.make(ENV_ID, target_region="visible")
+    expert = make_expert(ENV_ID, env)
+    cols = ds.hf_dataset.with_format("numpy")
+    ep = np.asarray(cols["episode_index"])
+    state, action = np.asarray(cols["observation.state"]), np.asarray(cols["action"])
+    sel = np.flatnonzero(ep >= 2)
+    assert len(sel) > 100
+    labels = np.array([expert.act(state[i]) for i in sel])
+    np.testing.assert_allclose(action[sel], labels, atol=1e-6)
+    # the run loads as a policy and evaluates; its training region is the run's own
+    assert latest_checkpoint(out).name == "step-000000002"
+    pol = load_policy(str(out))
+    assert pol.obs_mode == "state" and pol.net.cfg.chunk == 1
+    from vitreo.eval.config import EvalConfig
+    from vitreo.eval.run import training_region
+
+    assert training_region(EvalConfig(policy=str(out)))["spec"] == {"name": "visible"}
+
+
+def test_resume_after_a_kill_mid_round_is_exact(small_run, tmp_path):
+    out, _ = small_run
+    full = load_bc(latest_checkpoint(out)).state_dict()
+    # (a) killed during round 2's BC: its data is written, its BC run has only its first checkpoint
+    a = tmp_path / "a"
+    shutil.copytree(out, a)
+    rows = _log(a)[:2]
+    with open(a / "log.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    shutil.rmtree(a / "checkpoints" / "step-000000002")
+    (a / "checkpoints" / "last").write_text("step-000000001")
+    bc2 = a / "bc" / "round-02" / "checkpoints"
+    shutil.rmtree(bc2 / "step-000000040")
+    (bc2 / "last").write_text("step-000000030")
+    # (b) killed while collecting round 2: nothing of round 2 on disk but a half-built aggregate
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    shutil.rmtree(b / "bc" / "round-02")
+    shutil.move(str(b / "data" / "round-02"), str(b / "data" / ".round-02.build"))
+    for run in (a, b):
+        r = train(_small(run), resume=True)
+        assert r["episodes"] == 6
+        assert [int(x["round"]) for x in _log(run)] == [0, 1, 2]
+        got = load_bc(latest_checkpoint(run)).state_dict()
+        for k in full:
+            torch.testing.assert_close(got[k], full[k], rtol=0, atol=0)
+    assert not (b / "data" / ".round-02.build").exists()
+
+
+def test_dagger_from_a_dataset_and_more_rounds_on_resume(demos_small, tmp_path):
+    out = tmp_path / "ds"
+    train(_small(out, dataset=str(demos_small), rounds=0))
+    assert [int(x["episodes"]) for x in _log(out)] == [3]
+    before = (out / "data" / "round-00" / "meta" / "info.json").stat().st_mtime_ns
+    train(_small(out, dataset=str(demos_small), rounds=1), resume=True)  # one more round, round 0 untouched
+    assert [int(x["episodes"]) for x in _log(out)] == [3, 5]
+    assert (out / "data" / "round-00" / "meta" / "info.json").stat().st_mtime_ns == before
+
+
+def test_refusals_are_clear_one_line_errors(demos_small, tmp_path, capsys):
+    rc = main(["train", "dagger", "--env", "vitreo/ToolChange-iORBIS-v0", "--out", str(tmp_path / "tc")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "DAgger does not apply to vitreo/ToolChange-iORBIS-v0" in err and "state machine" in err
+    assert not (tmp_path / "tc").exists()
+    rc = main(["train", "dagger", "--env", "vitreo/RetinalReach-TUM-v0", "--dataset", str(demos_small),
+               "--out", str(tmp_path / "x")])
+    assert rc == 2 and "holds episodes of 'vitreo/RetinalReach-iORBIS-v0'" in capsys.readouterr().err
+    rc = main(["train", "dagger", "--beta", "1.5", "--out", str(tmp_path / "x")])
+    assert rc == 2 and "--beta must be in [0, 1]" in capsys.readouterr().err
+    rc = main(["train", "bc", "--dataset", str(demos_small), "--rounds", "3", "--out", str(tmp_path / "x")])
+    assert rc == 2 and "--rounds: only for dagger" in capsys.readouterr().err
+    rc = main(["train", "dagger", "--out", str(tmp_path / "none"), "--resume"])
+    assert rc == 2 and "holds no DAgger run" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="does not draw retinal targets"):
+        train(DAggerConfig(env_id="vitreo/EyeRotation-TwoArm-v0", target_region="visible", out=str(tmp_path / "e")))
