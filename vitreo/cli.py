@@ -256,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     add_options(t, SB3Config, ["residual", "safety_filter"])
+    add_options(t, BCConfig, ["drop_velocities"], drop_velocities={
+        "default": None, "help": "bc: leave the state's velocity entries out of the policy's input (dagger always "
+                                 "does; see BCConfig)"})
     # dagger's own options: no default here (None), so that another algorithm given one is refused
     add_options(t, DAggerConfig, list(_DAGGER_OPTIONS), **{n: {"default": None} for n in _DAGGER_OPTIONS})
     t.set_defaults(func=_cmd_train)

@@ -107,3 +107,16 @@ def test_killed_bc_run_resumes_from_its_last_checkpoint(demos_small, tmp_path):
                        env=dict(os.environ, HF_HUB_OFFLINE="1"))
     assert r.returncode == 0, r.stderr[-2000:]
     assert latest_checkpoint(out).name == f"step-{step + 200:09d}"
+
+
+def test_drop_velocities_makes_the_policy_blind_to_them(demos_small, tmp_path):
+    out = tmp_path / "novel"
+    train(BCConfig(dataset=str(demos_small), out=str(out), steps=20, drop_velocities=True, progress=False))
+    pol = load_policy(str(out))
+    assert pol.net.cfg.state_mask == [0.0 if 4 <= i < 8 else 1.0 for i in range(23)]  # the 4 joint velocities
+    obs, _ = gym.make(ENV_ID).reset(seed=1)
+    other = obs.copy()
+    other[4:8] += np.array([0.5, -0.5, 3.0, 0.2], dtype=np.float32)
+    np.testing.assert_array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
+    other[14] += 1.0  # goal - tip: the policy does see it
+    assert not np.array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])

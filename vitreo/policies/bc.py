@@ -30,6 +30,9 @@ class BCNetConfig:
     state_std: list[float] = field(default_factory=list)
     action_mean: list[float] = field(default_factory=list)
     action_std: list[float] = field(default_factory=list)
+    # 1 per state entry the network sees, 0 per entry it ignores (empty: it sees all). See
+    # BCConfig.drop_velocities for why the joint velocities may be left out.
+    state_mask: list[float] = field(default_factory=list)
 
 
 class ImageEncoder(nn.Module):
@@ -65,10 +68,18 @@ class BCNet(nn.Module):
             n = cfg.state_dim if name.startswith("state") else cfg.action_dim
             v = torch.tensor(vals if vals else ([0.0] * n if name.endswith("mean") else [1.0] * n))
             self.register_buffer(name, v.float())
+        if cfg.state_mask:
+            if len(cfg.state_mask) != cfg.state_dim:
+                raise ValueError(f"state_mask has {len(cfg.state_mask)} entries for a state of {cfg.state_dim}")
+            self.register_buffer("state_mask", torch.tensor(cfg.state_mask).float())
+        else:
+            self.state_mask = None
 
     def forward(self, state: torch.Tensor, image: torch.Tensor | None = None) -> torch.Tensor:
         """Normalized action chunk ``(B, chunk, action_dim)`` from raw state (and image in [0, 1])."""
         x = (state - self.state_mean) / self.state_std
+        if self.state_mask is not None:
+            x = x * self.state_mask
         if self.image is not None:
             x = torch.cat([x, self.image(image)], dim=-1)
         return self.mlp(x).view(-1, self.cfg.chunk, self.cfg.action_dim)

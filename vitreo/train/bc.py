@@ -40,6 +40,7 @@ class InMemoryDemos:
         ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
         cols = ds.hf_dataset.with_format("numpy")
         self.state = torch.as_tensor(np.asarray(cols[STATE_KEY], dtype=np.float32))
+        self.state_names = list(ds.meta.features[STATE_KEY].get("names") or [])
         actions = np.asarray(cols["action"], dtype=np.float32)
         ep = np.asarray(cols["episode_index"], dtype=np.int64)
         n, self.action_dim = actions.shape
@@ -89,7 +90,17 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
                        image_size=int(data.images.shape[-1]) if data.images is not None else None,
                        n_action_steps=cfg.n_action_steps, state_mean=data.state_mean.tolist(),
                        state_std=data.state_std.tolist(), action_mean=data.action_mean.tolist(),
-                       action_std=data.action_std.tolist())
+                       action_std=data.action_std.tolist(), state_mask=velocity_mask(data) if cfg.drop_velocities else [])
+
+
+def velocity_mask(data: InMemoryDemos) -> list[float]:
+    """0 for the state entries that are velocities (their names hold ``_vel_``), 1 for the others."""
+    if len(data.state_names) != data.state.shape[1]:
+        raise ValueError("drop_velocities needs the dataset's state names (meta/info.json features)")
+    mask = [0.0 if "_vel_" in n else 1.0 for n in data.state_names]
+    if all(mask):
+        raise ValueError("drop_velocities: the dataset's state has no velocity entries (names with '_vel_')")
+    return mask
 
 
 def train(cfg: BCConfig, resume: bool = False) -> dict:
