@@ -129,3 +129,36 @@ def test_refusals_are_clear_one_line_errors(demos_small, tmp_path, capsys):
     assert rc == 2 and "holds no DAgger run" in capsys.readouterr().err
     with pytest.raises(ValueError, match="does not draw retinal targets"):
         train(DAggerConfig(env_id="vitreo/EyeRotation-TwoArm-v0", target_region="visible", out=str(tmp_path / "e")))
+
+
+@pytest.mark.slow
+def test_two_small_dagger_rounds_fix_what_bc_on_the_first_episodes_gets_wrong(tmp_path):
+    """Learning works, with a real threshold: BC on 10 expert episodes (round 0) and after 2 DAgger rounds of 5
+    relabelled learner rollouts each, on 30 fixed evaluation seeds of the visible region. Measured here:
+    0.40 -> 0.90 (the thresholds below leave room for other machines' float rounding).
+
+    Not asserted, because it did not hold when measured (README, "DAgger vs BC"): that these 2 rounds beat BC
+    trained on the same number of expert labels — with the joint velocities out of the input, BC on the ~44
+    expert episodes those labels buy succeeds on 1.00 of the seeds, DAgger on 0.83-0.90."""
+    out = tmp_path / "dagger"
+    train(DAggerConfig(out=str(out), rounds=2, initial_episodes=10, episodes_per_round=5, bc_steps=1500,
+                       eval_episodes=0, progress=False))
+    env = venvs.make(ENV_ID, target_region="visible")
+    from vitreo.policies.bc import BCPolicy
+    from vitreo.train.dagger import EVAL_SEED_BASE
+
+    def success(policy):
+        wins = 0
+        for k in range(30):
+            obs, info = env.reset(seed=EVAL_SEED_BASE + k)
+            policy.reset()
+            while True:
+                obs, _, term, trunc, info = env.step(policy.act(obs))
+                if term or trunc:
+                    break
+            wins += bool(info["is_success"]) and info.get("fault") is None
+        return wins / 30
+
+    first = success(BCPolicy.load(out / "checkpoints" / "step-000000000"))
+    last = success(load_policy(str(out)))
+    assert last >= 0.75 and last >= first + 0.3, (first, last)
