@@ -115,6 +115,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     dagger_only = [f"--{n.replace('_', '-')}" for n in _DAGGER_OPTIONS if getattr(args, n) is not None]
     if algo != "dagger" and dagger_only:
         raise ValueError(f"{', '.join(dagger_only)}: only for dagger")
+    if algo != "bc" and args.drop_velocities:
+        raise ValueError("--drop-velocities: only for bc (dagger always leaves the velocities out)")
     if algo in ("bc", "act", "diffusion") and args.env_id:
         raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR, not --env")
     if algo == "bc":
