@@ -108,3 +108,61 @@ def test_killed_runs_resume_without_duplicated_or_missing_rows(algo, fault_ds, l
             assert math.isclose(float(got["lr"]), float(want["lr"]), rel_tol=1e-9, abs_tol=1e-15), (got, want)
     assert latest_checkpoint(out).name == latest_checkpoint(tmp_path / "reference").name
     assert not lock_paths(out)[1].exists(), "the finished run left its lock record"
+
+
+def test_killed_dagger_resumes_to_the_uninterrupted_result(launcher, tmp_path):
+    """SIGTERM and SIGKILL at seeded moments of ``vitreo train dagger`` (whatever it is doing: expert
+    rollouts, a round's BC, relabelling, writing a round's dataset); ``--resume`` finishes every round once
+    and ends with the weights of an uninterrupted run."""
+    import torch
+
+    from vitreo.policies.bc import load_bc
+    from vitreo.train.config import DAggerConfig
+    from vitreo.train.dagger import train
+
+    small = {"rounds": 2, "initial_episodes": 2, "episodes_per_round": 2, "bc_steps": 40, "eval_episodes": 1}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        t0 = time.monotonic()
+        train(DAggerConfig(out=str(tmp_path / "reference"), progress=False, **small))
+        took = time.monotonic() - t0
+    finally:
+        torch.set_num_threads(threads)
+    def argv(out):
+        return ["train", "dagger", "--out", out, "--steps", str(small["bc_steps"])] + [
+            f"--{k.replace('_', '-')}={v}" for k, v in small.items() if k != "bc_steps"]
+
+    # how long a launched run takes (warm imports): the kills fall inside it
+    t0 = time.monotonic()
+    timing = launcher.run(argv(tmp_path / "timing"))
+    assert timing.wait(timeout=300) == 0, timing.stderr[-2000:]
+    took = time.monotonic() - t0
+    out = tmp_path / "run"
+    argv = argv(out)
+    rng = random.Random("faults-dagger")
+    story = []
+    for sig in SIGNALS:
+        resume = ["--resume"] if (out / "config.json").is_file() else []
+        child = launcher.run(argv + resume)
+        delay = rng.uniform(0.05, 0.8 * took)  # somewhere inside a run
+        t0 = time.monotonic()
+        while child.alive() and time.monotonic() - t0 < delay:
+            time.sleep(0.01)
+        if child.alive():
+            child.signal(sig)
+            assert child.wait(timeout=60) == -sig, child.stderr[-2000:]
+            story.append(f"{sig.name} after {delay:.2f} s")
+        else:
+            story.append(f"finished before its {sig.name}")
+    child = launcher.run(argv + ["--resume"])
+    rc = child.wait(timeout=300)
+    print("dagger (a whole run %.1f s): " % took + "; ".join(story))
+    assert rc == 0, child.stderr[-3000:]
+    assert sum("after" in s for s in story) >= 2, story  # the kills hit running work
+    assert [int(r["round"]) for r in _rows(out / "log.csv")] == [0, 1, 2]
+    want = load_bc(latest_checkpoint(tmp_path / "reference")).state_dict()
+    got = load_bc(latest_checkpoint(out)).state_dict()
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], rtol=0, atol=0)
+    assert not lock_paths(out)[1].exists(), "the finished run left its lock record"

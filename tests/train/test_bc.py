@@ -125,3 +125,16 @@ def test_csv_log_survives_a_kill_right_after_it_was_created(tmp_path):
     log.write(step=100, loss=0.5)
     log.close()
     assert [r["step"] for r in csv.DictReader(open(path))] == ["100"]
+
+
+def test_drop_velocities_makes_the_policy_blind_to_them(demos_small, tmp_path):
+    out = tmp_path / "novel"
+    train(BCConfig(dataset=str(demos_small), out=str(out), steps=20, drop_velocities=True, progress=False))
+    pol = load_policy(str(out))
+    assert pol.net.cfg.state_mask == [0.0 if 4 <= i < 8 else 1.0 for i in range(23)]  # the 4 joint velocities
+    obs, _ = gym.make(ENV_ID).reset(seed=1)
+    other = obs.copy()
+    other[4:8] += np.array([0.5, -0.5, 3.0, 0.2], dtype=np.float32)
+    np.testing.assert_array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
+    other[14] += 1.0  # goal - tip: the policy does see it
+    assert not np.array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])

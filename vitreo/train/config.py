@@ -25,6 +25,13 @@ class BCConfig:
     hidden: int = 256
     layers: int = 3
     n_action_steps: int = 1
+    # Leave the state's velocity entries (names with "_vel_") out of the network's input. Off by default (the
+    # behaviour before the option). With them in, the policy can copy the previous command — the servos
+    # track it, so the measured joint velocity predicts the expert's next action — and it then comes to rest
+    # short of the goal, where the velocity, and so its command, is zero ("copycat" causal confusion: de Haan
+    # et al. 2019, Wen et al. 2020). Measured here (iORBIS reach, 49 visible-region demos, chunk 1,
+    # 1500 steps, 30 seeds): success 0.80 with them, 1.00 without.
+    drop_velocities: bool = option(False, "leave the state's velocity entries out of the policy's input")
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True
@@ -59,4 +66,48 @@ class SB3Config:
     # torch threads for the policy and its updates (chosen: 1). SB3's MLPs are small, and on a CPU a second
     # torch thread mostly contends with the simulation running in the same process: measured here, SB3 PPO
     # on gymnasium's Reacher-v5 ran at 3,466 steps/s with 1 thread and 1,878 with 2 on a 2-core machine.
+    torch_threads: int = 1
+
+
+@dataclass
+class DAggerConfig:
+    """``vitreo train dagger`` (Ross, Gordon & Bagnell 2011, "A reduction of imitation learning and structured
+    prediction to no-regret online learning"): BC on expert data (round 0), then ``rounds`` rounds of rolling
+    the current policy out, relabelling every visited state with the analytic expert and retraining on the
+    aggregate."""
+
+    env_id: str = option(DEFAULT_ENV_ID, "environment id (see `vitreo envs`)", flag="env")
+    out: str = option("runs/dagger", _OUT)
+    dataset: str = option("", "LeRobotDataset of demonstrations for round 0 (default: expert rollouts)")
+    rounds: int = option(4, "DAgger rounds after the initial BC", minimum=0)
+    episodes_per_round: int = option(20, "learner rollouts relabelled per round", minimum=1)
+    initial_episodes: int = option(20, "expert episodes of round 0 when no --dataset is given", minimum=1)
+    # beta_i = beta * beta_decay^(i-1) in round i >= 1: the probability that a step executes the expert's
+    # action. 0 (chosen default) is the schedule Ross et al. 2011 found to work best in practice, beta_i =
+    # I(i = 1): round 0's policy is trained on the expert's own rollouts, later rounds roll the learner alone.
+    beta: float = option(0.0, "round 1's probability of executing the expert's action (decays per round)",
+                         minimum=0.0)
+    beta_decay: float = 0.5
+    # the reach tasks' target region of every rollout (None: "visible", the region the evaluation grid
+    # covers; the other tasks have none)
+    target_region: str | None = option(None, "reach tasks: where rollouts draw their targets (default visible)",
+                                       choices=("patch", "visible"))
+    bc_steps: int = option(2000, "BC gradient steps per round (from scratch on the aggregate)", minimum=1)
+    eval_episodes: int = option(10, "episodes of each round's policy on fixed seeds, for log.csv", minimum=0)
+    seed: int = option(0, _SEED, minimum=0)
+    batch_size: int = 256
+    lr: float = 1e-3
+    # Actions predicted per state (chosen: 1, where BC's default is 8). A relabelled frame's label is the
+    # expert's action at that state, but the frames after it are states the *learner* chose, so a chunk of
+    # the following labels is not the expert's own future. Measured here (10 expert episodes + 2 rounds of
+    # 5, 1500 steps per round, 30 evaluation seeds): chunk 8 -> success 0.37, chunk 1 -> 0.80.
+    chunk: int = 1
+    # leave the joint velocities out of the policy's input (see BCConfig.drop_velocities; chosen: on)
+    drop_velocities: bool = True
+    hidden: int = 256
+    layers: int = 3
+    max_episode_steps: int | None = None  # None: the task's own
+    progress: bool = True
+    # torch threads for BC training and the rollouts' inference (chosen: 1). Measured here on the 2-core
+    # machine under other load: a BC step (batch 256, 3 x 256 MLP) took 3.9 ms with 1 thread and 246 ms with 2.
     torch_threads: int = 1
