@@ -41,7 +41,9 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("must be at least 1", ["train", "ppo", "--out", new, "--save-every", "0"]),
         ("incomplete", ["train", "ppo", "--out", str(bc), "--resume", "--steps", "10"]),  # a BC run as PPO's
         ("needs --dataset", ["train", "act", "--dataset", str(tmp / "missing"), "--out", new]),
-        ("invalid choice", ["train", "dagger", "--out", new]),
+        ("invalid choice", ["train", "dqn", "--out", new]),
+        ("rounds must be at least 0", ["train", "dagger", "--out", new, "--rounds", "-1"]),
+        ("DAgger does not apply", ["train", "dagger", "--env", "vitreo/ToolChange-iORBIS-v0", "--out", new]),
         ("unknown environment id", ["eval", "--env", "vitreo/Nope-v0", "--out", new]),
         ("neither 'analytic' nor", ["eval", "--policy", str(tmp / "missing"), "--out", new]),
         ("not a LeRobot checkpoint", ["eval", "--policy", str(ds), "--out", new]),  # a dataset given as a policy
