@@ -245,10 +245,8 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
         self.holder_of = [EE, 1, 2]  # where each instrument is: EE or a shelf holder
         self.inserted = True
         self._stage_at_insertion = self.stage_home.copy()
-        self._tip_vel = np.zeros(6)
         self._rcm_vec_eye = np.zeros(3)
         self._pending_fault: str | None = None
-        self._phi = 0.0
 
     # ------------------------------------------------------------------ VitreoEnv hooks
     def _reset_episode(self, options: dict) -> None:
@@ -300,7 +298,6 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
         self.target_eye = self.goal_eye.copy()
         m.site_pos[self._target_site] = self.goal_eye / np.linalg.norm(self.goal_eye) * self.eye.retina_radius_m
         self._pending_fault = None
-        self._phi = 0.0
 
     def _apply_action(self, a: np.ndarray) -> None:
         d = self.data
@@ -474,7 +471,7 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
 
     def _potential(self) -> float:
         if not math.isfinite(self._metrics.get("tip_error_mm", float("nan"))):
-            return self._phi
+            return self._prev_progress
         w = self.reward_weights
         returned = self.holder_of[self.start_instrument] != EE
         holds = self.holder_of[self.requested_instrument] == EE
@@ -482,9 +479,8 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
         return w.stage * (float(returned) + float(holds) + near)
 
     def _progress_value(self) -> float:
-        """Progress here is the potential (it grows); the base calls this at reset to start from it."""
-        self._phi = self._potential()
-        return self._phi
+        """Progress here is the potential (it grows); the base keeps its last value in ``_prev_progress``."""
+        return self._potential()
 
     def _reward_terms(self, a: np.ndarray, success: bool, fault: str | None) -> dict[str, float]:
         w, mt = self.reward_weights, self._metrics
@@ -492,10 +488,10 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
         if not math.isfinite(mt["tip_error_mm"]):
             terms = {"reward_progress": 0.0, "reward_rcm": 0.0, "reward_force": 0.0}
         else:
-            terms = {"reward_progress": phi - self._phi,
+            terms = {"reward_progress": phi - self._prev_progress,
                      "reward_rcm": -w.rcm * mt["rcm_error_mm"] if self.inserted else 0.0,
                      "reward_force": -w.force * mt["scleral_force_mN"]}
-        self._phi = phi
+        self._prev_progress = phi
         terms["reward_time"] = -w.time
         terms["reward_action"] = -w.action * float(np.dot(a, a))
         terms["reward_success"] = w.success if success else 0.0

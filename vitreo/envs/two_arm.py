@@ -92,7 +92,6 @@ class TwoArmEnv(base.VitreoEnv):
         self.rcm_world = self.eye.trocar_positions()[0].copy()
         self.goal2_eye = np.zeros(3)
         self.eye_goal_rot = np.eye(3)
-        self._tip_vel = np.zeros(6)
 
     # ------------------------------------------------------------------ task hooks of the two-arm tasks
     def _sample_task(self, options: dict) -> None:
