@@ -159,7 +159,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-_DAGGER_OPTIONS = ("rounds", "episodes_per_round", "initial_episodes", "beta", "target_region", "eval_episodes")
+_DAGGER_OPTIONS = ("rounds", "episodes_per_round", "initial_episodes", "beta", "target_region", "eval_episodes",
+                   "coverage_spacing_deg")
 
 
 def _cmd_view(args: argparse.Namespace) -> int:

@@ -22,7 +22,7 @@ ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
 
 def _small(out, **kw):
     base = dict(out=str(out), rounds=2, initial_episodes=2, episodes_per_round=2, bc_steps=40, eval_episodes=1,
-                max_episode_steps=120, progress=False)
+                max_episode_steps=120, coverage_spacing_deg=20.0, progress=False)
     return DAggerConfig(**{**base, **kw})
 
 
@@ -46,6 +46,8 @@ def test_rounds_are_relabelled_lerobot_datasets(small_run):
     assert [int(x["round"]) for x in rows] == [0, 1, 2]
     assert [int(x["episodes"]) for x in rows] == [2, 4, 6]
     assert float(rows[0]["beta"]) == 1.0 and float(rows[1]["beta"]) == 0.0
+    # each round's coverage of the coarse grid (7 targets at 20 degrees) is a fraction of those targets
+    assert all(round(float(x["eval_coverage"]) * 7, 6).is_integer() for x in rows)
     ds = LeRobotDataset("vitreo/dagger", root=out / "data" / "round-02", video_backend="pyav")
     assert ds.num_episodes == 6 and ds.num_frames == r["frames"] == int(rows[2]["frames"])
     side = json.loads((out / "data" / "round-02" / "meta" / "vitreo.json").read_text())
@@ -70,6 +72,38 @@ def test_rounds_are_relabelled_lerobot_datasets(small_run):
     from vitreo.eval.run import training_region
 
     assert training_region(EvalConfig(policy=str(out)))["spec"] == {"name": "visible"}
+
+
+def test_logged_coverage_counts_the_grid_targets_reached():
+    """log.csv's eval_coverage: the expert reaches every target of the coarse grid, a policy that holds still
+    none; a task without retinal targets has no coverage (NaN)."""
+    from vitreo.train.dagger import _coverage
+
+    class Still:
+        def reset(self, seed=None):
+            pass
+
+        def act(self, obs):
+            return np.zeros(4, dtype=np.float32)
+
+    env = venvs.make(ENV_ID, target_region="visible", max_episode_steps=200)
+    assert _coverage(env, make_expert(ENV_ID, env), 20.0) == 1.0
+    assert _coverage(env, Still(), 20.0) == 0.0
+    assert np.isnan(_coverage(env, Still(), 0.0))
+    tc = venvs.make("vitreo/ToolChange-iORBIS-v0")
+    assert np.isnan(_coverage(tc, Still(), 20.0))
+
+
+def test_a_log_with_older_columns_is_rewritten_on_resume(tmp_path):
+    from vitreo.train.common import CsvLog
+
+    p = tmp_path / "log.csv"
+    p.write_text("round,eval_success\n0,0.5\n")
+    log = CsvLog(p, ["round", "eval_success", "eval_coverage"])
+    log.write(round=1, eval_success=0.7, eval_coverage=0.4)
+    log.close()
+    assert _log(tmp_path) == [{"round": "0", "eval_success": "0.5", "eval_coverage": ""},
+                              {"round": "1", "eval_success": "0.7", "eval_coverage": "0.4"}]
 
 
 def test_resume_after_a_kill_mid_round_is_exact(small_run, tmp_path):
@@ -142,7 +176,7 @@ def test_two_small_dagger_rounds_fix_what_bc_on_the_first_episodes_gets_wrong(tm
     expert episodes those labels buy succeeds on 1.00 of the seeds, DAgger on 0.83-0.90."""
     out = tmp_path / "dagger"
     train(DAggerConfig(out=str(out), rounds=2, initial_episodes=10, episodes_per_round=5, bc_steps=1500,
-                       eval_episodes=0, progress=False))
+                       eval_episodes=0, coverage_spacing_deg=0.0, progress=False))
     env = venvs.make(ENV_ID, target_region="visible")
     from vitreo.policies.bc import BCPolicy
     from vitreo.train.dagger import EVAL_SEED_BASE

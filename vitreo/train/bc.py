@@ -122,7 +122,7 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
 
 
 def _train(cfg: BCConfig, resume: bool) -> dict:
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    torch.set_num_threads(max(1, int(cfg.torch_threads)))
     data = InMemoryDemos(cfg.dataset, cfg.chunk)
     out = prepare_run_dir(cfg.out, resume, cfg)
     resume = resume and has_checkpoint(out)

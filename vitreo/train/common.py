@@ -100,12 +100,30 @@ class CsvLog:
             self._truncate(keep_until)
         # a run killed right after creating the file may have left it empty (the header still buffered)
         new = not self.path.exists() or self.path.stat().st_size == 0
+        if not new:
+            self._upgrade_header()
         self.last_step = None if new else self._last_step()
         self._f = open(self.path, "w" if new else "a", newline="")
         self._w = csv.DictWriter(self._f, fieldnames=fields)
         if new:
             self._w.writeheader()
             self._f.flush()
+
+    def _upgrade_header(self) -> None:
+        """A log written with other columns (by an older version, resumed now) is rewritten with these (a
+        column it lacks stays empty), so that appended rows line up with the header."""
+        with open(self.path, newline="") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames == self.fields:
+                return
+            rows = list(reader)
+        import io
+
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self.fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+        fileio.atomic_write(self.path, buf.getvalue())
 
     def _last_step(self):
         with open(self.path, newline="") as f:

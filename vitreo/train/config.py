@@ -35,6 +35,11 @@ class BCConfig:
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True
+    # torch threads of the training loop (chosen: 1). The network is small (3 x 256 MLP, batch 256) and a
+    # second thread on the 2-core machine only waits for the other one whenever anything else runs: measured
+    # here under the load of one other process, 3.8 BC steps/s with torch's default of 2 threads against
+    # 99 with 1 (see also DAggerConfig.torch_threads).
+    torch_threads: int = 1
 
 
 @dataclass
@@ -94,6 +99,11 @@ class DAggerConfig:
                                        choices=("patch", "visible"))
     bc_steps: int = option(2000, "BC gradient steps per round (from scratch on the aggregate)", minimum=1)
     eval_episodes: int = option(10, "episodes of each round's policy on fixed seeds, for log.csv", minimum=0)
+    # the coarse grid of log.csv's eval_coverage (reach tasks; 0: not measured). Chosen: 9 degrees, a few
+    # dozen targets on the default eye and a few seconds per round, where `vitreo eval --targets grid` uses
+    # the 3-degree grid of 338
+    coverage_spacing_deg: float = option(9.0, "reach tasks: spacing (deg) of the target grid of log.csv's "
+                                         "eval_coverage (0: not measured)", minimum=0.0)
     seed: int = option(0, _SEED, minimum=0)
     batch_size: int = 256
     lr: float = 1e-3
@@ -102,7 +112,8 @@ class DAggerConfig:
     # the following labels is not the expert's own future. Measured here (10 expert episodes + 2 rounds of
     # 5, 1500 steps per round, 30 evaluation seeds): chunk 8 -> success 0.37, chunk 1 -> 0.80.
     chunk: int = 1
-    # leave the joint velocities out of the policy's input (see BCConfig.drop_velocities; chosen: on)
+    # leave the joint velocities out of the policy's input where the state has any (see BCConfig.drop_velocities;
+    # chosen: on; config.json records off for a state without velocity entries, as the two-arm robot's)
     drop_velocities: bool = True
     hidden: int = 256
     layers: int = 3

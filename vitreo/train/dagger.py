@@ -16,7 +16,8 @@ oracle is our analytic expert, the learner is our BC policy, and every aggregate
 Run folder (``out``)::
 
     config.json                    the DAggerConfig (kind "DAggerConfig"; `vitreo eval --policy out` loads it)
-    log.csv                        round, episodes, frames, beta, rollout_success, eval_success, bc_loss, seconds
+    log.csv                        round, episodes, frames, beta, rollout_success, eval_success, eval_coverage
+                                   (reach tasks: the coarse target grid of coverage_spacing_deg), bc_loss, seconds
     data/round-RR/                 the aggregate after round RR, a LeRobotDataset written by LeRobot's writer
                                    (vitreo.datasets.store.DatasetStore; `action` = the expert's label)
     bc/round-RR/                   the BC run of round RR (its own checkpoints, log and config)
@@ -48,6 +49,7 @@ from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import record_episode
 from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
 from vitreo.envs.retinal_reach import RetinalReachTask
+from vitreo.eye import visible_target_grid
 from vitreo.policies import make_expert
 from vitreo.policies.bc import BCPolicy
 from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
@@ -59,7 +61,10 @@ from vitreo.train.config import BCConfig, DAggerConfig  # noqa: F401  (DAggerCon
 # Seeds of the per-round evaluation in log.csv (chosen: far from the seeds 0.. that `vitreo demos` and
 # `vitreo eval` use by default, and fixed, so that every round is measured on the same episodes).
 EVAL_SEED_BASE = 2_000_000_000
-LOG_FIELDS = ["round", "episodes", "frames", "beta", "rollout_success", "eval_success", "bc_loss", "seconds"]
+# Seeds of the per-round coverage in log.csv (reach tasks: the coarse grid of DAggerConfig.coverage_spacing_deg)
+COVERAGE_SEED_BASE = EVAL_SEED_BASE + 1_000_000
+LOG_FIELDS = ["round", "episodes", "frames", "beta", "rollout_success", "eval_success", "eval_coverage", "bc_loss",
+              "seconds"]
 
 
 def rollout_seed(seed: int, rnd: int, i: int) -> int:
@@ -176,25 +181,38 @@ def _collect(cfg: DAggerConfig, env, expert, policy, rnd: int, bar, first_slot: 
     return eps, wins / n
 
 
+def _episode_won(env, policy, seed: int, options: dict | None = None) -> bool:
+    obs, info = env.reset(seed=seed, options=options)
+    policy.reset(seed)
+    while True:
+        obs, _, term, trunc, info = env.step(policy.act(obs))
+        if term or trunc:
+            break
+    return bool(info.get("is_success", False)) and info.get("fault") is None
+
+
 def _evaluate(env, policy, n: int) -> float:
+    """Success over ``n`` episodes on the fixed seeds ``EVAL_SEED_BASE + k`` (NaN for ``n = 0``)."""
     if n == 0:
         return float("nan")
-    wins = 0
-    for k in range(n):
-        obs, info = env.reset(seed=EVAL_SEED_BASE + k)
-        policy.reset(EVAL_SEED_BASE + k)
-        while True:
-            obs, _, term, trunc, info = env.step(policy.act(obs))
-            if term or trunc:
-                break
-        wins += bool(info.get("is_success", False)) and info.get("fault") is None
-    return wins / n
+    return sum(_episode_won(env, policy, EVAL_SEED_BASE + k) for k in range(n)) / n
+
+
+def _coverage(env, policy, spacing_deg: float) -> float:
+    """Fraction of the coarse grid of visible retinal targets (``spacing_deg`` apart) the policy reaches; NaN
+    for a task without retinal targets or ``spacing_deg = 0``."""
+    base = env.unwrapped
+    if spacing_deg <= 0 or not isinstance(base, RetinalReachTask):
+        return float("nan")
+    grid = visible_target_grid(base.eye, spacing_deg)
+    return sum(_episode_won(env, policy, COVERAGE_SEED_BASE + i, {"target": p.tolist()})
+               for i, p in enumerate(grid)) / len(grid)
 
 
 def _bc_config(cfg: DAggerConfig, data: Path, out: Path, rnd: int) -> BCConfig:
     return BCConfig(dataset=str(data), out=str(out), steps=cfg.bc_steps, seed=cfg.seed + rnd,
                     batch_size=cfg.batch_size, lr=cfg.lr, chunk=cfg.chunk, hidden=cfg.hidden, layers=cfg.layers,
-                    drop_velocities=cfg.drop_velocities,
+                    drop_velocities=cfg.drop_velocities, torch_threads=cfg.torch_threads,
                     save_every=max(1, cfg.bc_steps // 4), progress=False)
 
 
@@ -232,6 +250,9 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
     # the region actually used is what config.json records (`vitreo eval` reads it as the training region)
     cfg = replace(cfg, target_region=env_kwargs(cfg).get("target_region"))
     env, expert = make_env_and_expert(cfg)  # refuses a stateful expert before anything is written
+    # the velocities are left out where the state has any (the two-arm state has no joint velocities)
+    if cfg.drop_velocities and not any("_vel_" in n for n in env.unwrapped.STATE_LABELS):
+        cfg = replace(cfg, drop_velocities=False)
     # one writer of the run folder (and the round datasets inside it): a second one is refused at once
     with folder_lock(cfg.out, "vitreo train dagger"):
         return _train(cfg, resume, env, expert)
@@ -239,7 +260,7 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
 
 def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
     out = _prepare(cfg, resume)
-    torch.set_num_threads(max(1, int(cfg.torch_threads)))  # bc.train keeps the count it finds
+    torch.set_num_threads(max(1, int(cfg.torch_threads)))  # the rollouts' inference (bc.train sets its own)
     done = _logged_rounds(out / "log.csv")
     log = CsvLog(out / "log.csv", LOG_FIELDS)
     eval_env = venvs.make(cfg.env_id, **env_kwargs(cfg))
@@ -276,8 +297,10 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
                 save_checkpoint(out, rnd, lambda folder, ck=ck: [shutil.copy2(ck / f, folder / f)
                                                                 for f in ("model.safetensors", "bc_config.json")])
                 ev = _evaluate(eval_env, policy, cfg.eval_episodes)
+                cov = _coverage(eval_env, policy, cfg.coverage_spacing_deg)
                 last = {"round": rnd, "episodes": n_eps, "frames": n_frames, "beta": beta_of(cfg, rnd),
-                        "rollout_success": rollout_success, "eval_success": ev, "bc_loss": loss,
+                        "rollout_success": rollout_success, "eval_success": ev, "eval_coverage": cov,
+                        "bc_loss": loss,
                         "seconds": round(time.perf_counter() - t0, 2)}
                 log.write(**last)
                 done.add(rnd)
@@ -291,6 +314,7 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
     side = read_sidecar(final)
     return {"run": str(out), "rounds": cfg.rounds, "episodes": len(side["episodes"]),
             "frames": int(sum(e["length"] for e in side["episodes"])), "dataset": str(final),
-            "eval_success": last.get("eval_success", float("nan"))}
+            "eval_success": last.get("eval_success", float("nan")),
+            "eval_coverage": last.get("eval_coverage", float("nan"))}
 
 
