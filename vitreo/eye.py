@@ -255,6 +255,20 @@ def is_visible_rotated(eye: EyeParams, target_eye: np.ndarray, eye_rot: np.ndarr
     return bool(t > 0 and math.hypot(x[0], x[1]) <= eye.cornea_radius_m)
 
 
+def visible_under_microscope(eye: EyeParams, points: np.ndarray, eye_rot: np.ndarray) -> np.ndarray:
+    """Vectorized :func:`is_visible_rotated`: which retinal points (eye frame, shape (..., 3)) a fixed,
+    telecentric microscope looking down ``-z_W`` sees through the pupil of the eye turned by ``eye_rot``
+    (its world rotation). With ``eye_rot`` the identity it is :func:`is_visible` (telecentric)."""
+    p = np.asarray(points, dtype=float)
+    u = np.asarray(eye_rot, dtype=float).T @ np.array([0.0, 0.0, 1.0])  # towards the microscope, eye frame
+    if u[2] <= 1e-9:
+        return np.zeros(p.shape[:-1], dtype=bool)
+    t = (eye.limbus_height_m - p[..., 2]) / u[2]
+    x = p[..., 0] + t * u[0]
+    y = p[..., 1] + t * u[1]
+    return (t > 0) & (np.hypot(x, y) <= eye.cornea_radius_m)
+
+
 # --- MuJoCo model -----------------------------------------------------------------------------------
 
 _SCLERA_RGBA = (0.95, 0.93, 0.88, 1.0)

@@ -78,6 +78,79 @@ def test_actuator_grid_is_the_papers_sampling():
     np.testing.assert_allclose(np.unique(g[:, 0]), np.linspace(-0.015, 0.015, 11))
 
 
+def test_affine_reach_is_the_rcm_inverse_kinematics():
+    """The search's matrix form of the reachability is the IK's, candidate for candidate (up to a stroke
+    end hit exactly, where only the last bit of rounding differs)."""
+    eye = eyemod.EyeParams()
+    tro = eye.trocar_positions()[0]
+    centres = kin.tip(cov.actuator_grid(6.0))
+    pts = cov.search_grid(eye, 8.0)
+    for tilt, (z, y) in ((0.0, (0.0, 0.0)), (20.0, (30.0, 10.0)), (10.0, (-10.0, -10.0))):
+        r = cov.eye_to_base(tilt, z, y)
+        a = cov.reach_matrix(centres, r, pts, tro)
+        b = cov.reachable(centres, r, pts, tro)
+        assert a.any()
+        i, j = np.nonzero(a != b)
+        if i.size:
+            q = kin.rcm_inverse_kinematics(centres[i] + r @ tro, centres[i] + pts[j] @ r.T)
+            assert np.abs(np.abs(q).max(axis=1) - kin.TRAVEL_M).max() < 1e-12
+
+
+def test_fixed_microscope_sees_a_different_set_when_the_eye_turns():
+    """Under the fixed microscope (the default) turning the eye moves the visible set over the retina;
+    with the microscope turning with the eye it stays; unrotated, both are the paper's pupil model."""
+    eye = eyemod.EyeParams()
+    pts = cov.search_grid(eye, 4.0)
+    m = cov.visible_masks(eye, pts, [(0.0, 0.0), (30.0, 0.0), (-10.0, 10.0)])
+    np.testing.assert_array_equal(m["fixed"][0], eyemod.is_visible(eye, pts))
+    np.testing.assert_array_equal(pts[m["fixed"][0]], eyemod.visible_target_grid(eye, 4.0))
+    for j in (1, 2):
+        assert (m["fixed"][j] != m["fixed"][0]).sum() > 20  # the visible set moved
+        np.testing.assert_array_equal(m["eye"][j], m["eye"][0])
+    # the vectorized reading is the per-point one the eye-rotation task uses
+    r_w = kin.eye_rotation_world(math.radians(30.0), 0.0)
+    single = [eyemod.is_visible_rotated(eye, p, r_w) for p in pts]
+    np.testing.assert_array_equal(eyemod.visible_under_microscope(eye, pts, r_w), single)
+    # turning the eye about z by +30° lifts the trocar side towards the microscope: the line of sight
+    # moves the visible patch's centre away from the pole
+    th0 = eyemod.retina_angles(pts[m["fixed"][0]])[0].mean()
+    th1 = eyemod.retina_angles(pts[m["fixed"][1]])[0].mean()
+    assert th1 > th0 + math.radians(10.0)
+
+
+def test_search_best_is_the_best_of_every_candidate(tmp_path):
+    """The reported best of each tilt is the best over all candidates (scored here with the IK itself, one
+    by one), no neighbourhood candidate beats it, and the readings differ."""
+    cfg = cov.quick_config(str(tmp_path / "s"), sim=False, progress=False)
+    eye = eyemod.EyeParams()
+    res = cov.search(cfg, eye)
+    centres = res["_centres"]
+    vis0 = eyemod.visible_target_grid(eye, cfg.visible_spacing_deg)
+    pts = cov.search_grid(eye, cfg.visible_spacing_deg)
+    tro = eye.trocar_positions()[0]
+    rots = cov._rotations(cfg)
+    for tilt in cfg.tilts_deg:
+        col = res["columns"][f"{tilt:g}"]
+        nb = col["neighbourhood"]
+        assert nb["max"] <= col["performance"] + 1e-12
+        assert nb["max"] == pytest.approx(col["performance"])  # the best is in its own neighbourhood
+        # brute force with the IK: fixed microscope, mean over the rotations
+        perf = np.zeros(len(centres))
+        for z, y in rots:
+            v = eyemod.visible_under_microscope(eye, pts, kin.eye_rotation_world(math.radians(z), math.radians(y)))
+            perf += cov.coverage_of(centres, cov.eye_to_base(tilt, z, y), pts[v], tro)
+        perf /= len(rots)
+        assert col["performance"] == pytest.approx(perf.max(), abs=1e-12)
+        i = int(np.argmin(np.linalg.norm(centres * 1e3 - np.array(col["location_mm"]), axis=1)))
+        assert perf[i] == pytest.approx(perf.max(), abs=1e-12)
+        assert col["old_top_k_search"]["performance"] <= col["performance"] + 1e-12
+        # the other reading: the microscope turning with the eye (the unrotated visible set throughout)
+        perf_e = np.mean([cov.coverage_of(centres, cov.eye_to_base(tilt, z, y), vis0, tro) for z, y in rots], axis=0)
+        assert res["other_reading"]["best"][f"{tilt:g}"]["performance"] == pytest.approx(perf_e.max(), abs=1e-12)
+        assert col["readings"]["eye"]["performance"] == pytest.approx(perf_e[i], abs=1e-12)
+    assert res["columns"]["0"]["readings"]["fixed"]["performance"] != res["columns"]["0"]["readings"]["eye"]["performance"]
+
+
 def test_quick_analysis_writes_consistent_outputs(tmp_path):
     cfg = cov.quick_config(str(tmp_path / "cov"), sim_rot_z_deg=(0.0,), sphere_trials=20, progress=False)
     res = cov.run(cfg)
@@ -117,6 +190,12 @@ def test_quick_analysis_writes_consistent_outputs(tmp_path):
         assert r["misses"] + r["rejected"] <= r["trials"]
         if r["trials"] > r["misses"] + r["rejected"]:
             assert r["rcm_error_mm_max"] < 2.0, r
+    # both readings side by side, the variants and the comparison with the paper
+    for n, c in cols.items():
+        assert set(c["readings"]) == {"fixed", "eye"}
+        assert c["performance"] == c["readings"]["fixed"]["performance"]  # the fixed microscope is the default
+    assert "Both readings of the microscope" in md and "Against the paper" in md and "Unstated choices" in md
+    assert set(ms["avg_readings"]) == {"fixed_sphere", "fixed_plane", "eye_sphere", "eye_plane"}
     assert res["runtime_s"]["total"] > 0
 
 
@@ -126,5 +205,13 @@ def test_cli_quick_without_simulation(tmp_path, capsys):
     data = json.loads((out / "coverage.json").read_text())
     assert data["model_vs_sim"] is None and data["config"]["quick"]
     assert "Table I" in (out / "coverage.md").read_text()
+    assert data["config"]["microscope"] == "fixed"
+    assert main(["analyze", "coverage", "--robot", "tum", "--quick", "--no-sim", "--microscope", "eye",
+                 "--out", str(tmp_path / "e")]) == 0
+    data_e = json.loads((tmp_path / "e" / "coverage.json").read_text())
+    assert data_e["search"]["microscope"] == "eye"
+    assert data_e["search"]["columns"]["0"]["performance"] == data_e["search"]["columns"]["0"]["readings"]["eye"]["performance"]
+    with pytest.raises(ValueError, match="microscope"):
+        cov.run(cov.CoverageConfig(out=str(tmp_path / "x"), microscope="telescope"))
     with pytest.raises(ValueError, match="step_mm"):
         cov.run(cov.CoverageConfig(out=str(tmp_path / "x"), step_mm=0.0))

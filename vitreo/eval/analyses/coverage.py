@@ -10,15 +10,25 @@ Method (our reading of the paper, every step computed here):
    wherever the eye's rotation puts it.
 2. *Reachability under the RCM.* A retinal point is reachable when the tool, through the trocar, can
    put its tip there with every actuator within its travel — a closed-form RCM inverse kinematics
-   (``rcm_inverse_kinematics``), evaluated vectorized for every candidate and point. *Visible*: seen
-   through the pupil, a hole of the cornea's radius, without refraction (section II-B); *coverage* =
-   visible-and-reachable / visible, on a fixed equal-area grid of visible retinal points.
-3. *Search.* For each base tilt (0-30° in 10° steps about the paper's z) every candidate is scored with
-   the eye unrotated (the paper's filter); the best ``top_k`` are scored over the eye rotations of
-   section IV (-10..30° about z, -10..10° about y; performance = mean coverage over them); the best is
-   the location of Table I, and the candidates within a sphere of Ø 10 mm around it are its
-   neighbourhood, whose performance mean / deviation / max / min form Table II. ``ref`` is the paper's
-   reference: the eye centre at the zero configuration's tip, base untilted.
+   (``rcm_inverse_kinematics``; for the search written as an affine function of the eye centre,
+   ``affine_rcm_ik``, exact and tested against it). *Visible*: seen through the pupil, a hole of the
+   cornea's radius, without refraction (section II-B); *coverage* = visible-and-reachable / visible, on a
+   fixed equal-area grid of retinal points. *The microscope* (``--microscope``): ``fixed`` (default) —
+   the microscope stays and the eye turns under it, so the line of sight transforms with the eye's
+   rotation (section II-B) and the visible set moves over the retina; ``eye`` — the microscope turns
+   with the eye (the visible set fixed in the eye frame, the former reading). Both readings are computed
+   and reported side by side; the option picks the one that selects the locations.
+3. *Search.* For each base tilt (0-30° in 10° steps about the paper's z) *every* candidate is scored
+   under every eye rotation of section IV (-10..30° about z, -10..10° about y; performance = mean
+   coverage over them) — exhaustive, the limit of the paper's filter, which only drops candidates much
+   worse than the reference. (The former top-k of the unrotated filter kept grid-order-first candidates
+   among hundreds tied at 1.000 and missed the best; its pick is still reported.) The best (exact ties:
+   the larger worst-rotation coverage, then grid order) is the location of Table I; the candidates
+   within a sphere of Ø 10 mm around it are its neighbourhood, whose performance mean / deviation /
+   max / min form Table II. ``ref`` is the paper's reference: the eye centre at the zero
+   configuration's tip, base untilted. At tilt 0 the unstated choices (aggregation over rotations,
+   denominator of "overlap", rotation signs, areas on the sphere vs projected, microscope) are varied
+   one at a time, each with its own best location.
 4. *Automatic RCM location* (section VI-1): four registered marker points on the sclera (the trocar
    under four eye rotations, with Gaussian noise) -> sphere fit (the quadric ``x^T Q' x = 0``, linear in
    its unknowns) -> intersection of the tool axis ``p5 + lambda u`` with it, the smaller ``lambda``;
@@ -27,9 +37,11 @@ Method (our reading of the paper, every step computed here):
    of -10, 0 and 30° about z, the analytic expert (``vitreo/RetinalReach-TUM-v0``, extended-Jacobian)
    is run once per point of a coarse retinal grid; ``E_r`` = points it reaches, ``M_r`` = points the
    model predicts; ``o_r``, ``o_rv`` (intersection over union), ``v_M``, ``v_E`` (share of the visible
-   grid). Areas are counted on equal-area grids on the sphere rather than projected on a plane.
+   grid), for both microscope readings and with the areas on the sphere (equal-area grid) and projected
+   onto the plane normal to the line of sight (the paper's "projected onto a plane").
 
-Outputs: ``DIR/coverage.json`` (every number of the tables), ``coverage.md``, ``coverage_fig6_areas.png``,
+Outputs: ``DIR/coverage.json`` (every number of the tables), ``coverage.md`` (with a section "Against
+the paper"), ``coverage_fig6_areas.png``,
 ``coverage_fig7_locations.png``, ``coverage_fig8_performance.png``, ``coverage_fig10_model_vs_sim.png``.
 ``--quick`` uses a coarser search (6 mm actuator steps, fewer rotations and points, fewer episodes).
 """
@@ -57,8 +69,11 @@ NEIGHBOURHOOD_RADIUS_MM = 5.0  # section V: a sphere of 10 mm diameter around th
 SIM_ROT_Z_DEG = (-10.0, 0.0, 30.0)  # section VI, Table III: eye rotations about z of the evaluation runs
 VISIBLE_SPACING_DEG = 4.0  # grid of visible retinal points for coverage (chosen: 174 points)
 AREA_SPACING_DEG = 4.0  # grid over the posterior hemisphere for the area plots (chosen)
-TOP_K = 128  # filtered candidates analysed over all eye rotations (chosen)
-MAX_NEIGHBOURS = 600  # neighbourhood members scored (a deterministic subsample beyond this; chosen)
+# The former search kept this many candidates of the unrotated filter (stable order, so grid-order-first
+# among the hundreds tied at 1.000) and missed the best; its pick is still reported beside the exhaustive
+# search's to show what the fix changes (issue #17). Chosen then, not a paper value.
+TOP_K_OLD = 128
+MICROSCOPES = ("fixed", "eye")  # fixed: the eye turns under the microscope (default); eye: it turns with it
 SIM_SPACING_DEG = 12.0  # retinal grid of the simulated evaluation runs (chosen: 61 points per rotation)
 SIM_MAX_POLAR_DEG = 50.0  # ... up to 50° from the posterior pole (chosen: the visible cap is ~30°)
 START_DEPTH_M = 6e-3  # tip depth past the trocar at the start of an evaluation run (as the env's home)
@@ -86,8 +101,9 @@ class CoverageConfig:
     eye_rot_z_deg: tuple[float, ...] = EYE_ROT_Z_DEG
     eye_rot_y_deg: tuple[float, ...] = EYE_ROT_Y_DEG
     visible_spacing_deg: float = VISIBLE_SPACING_DEG
-    top_k: int = TOP_K
-    max_neighbours: int = MAX_NEIGHBOURS
+    microscope: str = option("fixed", "what the microscope sees when the eye turns: fixed (the microscope "
+                             "stays, the eye turns under it, section II-B) or eye (it turns with the eye)",
+                             choices=MICROSCOPES)
     neighbourhood_radius_mm: float = NEIGHBOURHOOD_RADIUS_MM
     sim: bool = True
     sim_rot_z_deg: tuple[float, ...] = SIM_ROT_Z_DEG
@@ -104,7 +120,7 @@ def quick_config(out: str, **kw) -> CoverageConfig:
     """The ``--quick`` search: 6 mm steps (6^5 configurations), 3 eye rotations, coarser grids, 2 tilts
     of the section's four, 2 simulated rotations on a 20° grid up to 40° from the pole."""
     base = dict(out=out, quick=True, step_mm=6.0, tilts_deg=(0.0, 20.0), eye_rot_z_deg=(-10.0, 0.0, 30.0),
-                eye_rot_y_deg=(0.0,), visible_spacing_deg=8.0, top_k=32, max_neighbours=150,
+                eye_rot_y_deg=(0.0,), visible_spacing_deg=8.0,
                 sim_rot_z_deg=(0.0, 30.0), sim_spacing_deg=20.0, sim_max_polar_deg=40.0, sphere_trials=50)
     base.update(kw)
     return CoverageConfig(**base)
@@ -115,11 +131,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quick", action="store_true", help="coarser search (6 mm steps, fewer rotations/points)")
     parser.add_argument("--step-mm", type=float, default=None, help="actuator sampling step (default 3 mm)")
     parser.add_argument("--no-sim", action="store_true", help="skip the simulated evaluation runs (Table III)")
-    add_options(parser, CoverageConfig, ["seed"])
+    add_options(parser, CoverageConfig, ["seed", "microscope"])
 
 
 def config_from_args(args) -> CoverageConfig:
-    kw = {"robot": args.robot, "sim": not args.no_sim, "seed": args.seed}
+    kw = {"robot": args.robot, "sim": not args.no_sim, "seed": args.seed, "microscope": args.microscope}
     if args.step_mm is not None:
         kw["step_mm"] = args.step_mm
     return quick_config(args.out, **kw) if args.quick else CoverageConfig(out=args.out, **kw)
@@ -134,8 +150,10 @@ def _validate(cfg: CoverageConfig) -> None:
         raise ValueError(f"tilts_deg must be angles in [0, 90], got {cfg.tilts_deg}")
     if not cfg.eye_rot_z_deg or not cfg.eye_rot_y_deg:
         raise ValueError("give at least one eye rotation about z and about y")
-    if cfg.top_k < 1 or cfg.max_neighbours < 1 or cfg.neighbourhood_radius_mm <= 0:
-        raise ValueError("top_k, max_neighbours and neighbourhood_radius_mm must be positive")
+    if cfg.neighbourhood_radius_mm <= 0:
+        raise ValueError(f"neighbourhood_radius_mm must be positive, got {cfg.neighbourhood_radius_mm}")
+    if cfg.microscope not in MICROSCOPES:
+        raise ValueError(f"microscope must be one of {', '.join(MICROSCOPES)}, got {cfg.microscope!r}")
 
 
 # --- geometry --------------------------------------------------------------------------------------
@@ -226,59 +244,246 @@ def _rotations(cfg: CoverageConfig) -> list[tuple[float, float]]:
     return [(z, y) for z in cfg.eye_rot_z_deg for y in cfg.eye_rot_y_deg]
 
 
-def _performance(centres: np.ndarray, tilt: float, cfg: CoverageConfig, vis: np.ndarray, tro: np.ndarray):
-    """Coverage of each centre under every eye rotation, shape (n, n_rotations)."""
-    rots = _rotations(cfg)
-    return np.stack([coverage_of(centres, eye_to_base(tilt, z, y), vis, tro) for z, y in rots], axis=1)
+def affine_rcm_ik(r_eb: np.ndarray, points_eye: np.ndarray, trocar_eye: np.ndarray,
+                  g: kin.TumGeometry = kin.GEOM) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The RCM IK of every point as an affine function of the eye centre ``c`` (base frame):
+    ``q = A + c @ B`` with ``A`` (m, 5), ``B`` (3, m, 5), and a mask of the points whose axis is
+    perpendicular to ``x_B`` (never reachable).
+
+    With the eye's rotation fixed, the tool axis ``u`` (trocar -> point) does not depend on where the eye
+    is, so in ``rcm_inverse_kinematics`` only ``t = (-L_AB cos(phi) - p_rcm,x) / u_x`` and the pivot
+    ``ob = p_rcm + t u`` move with ``c``, linearly: ``dt/dc = (-1/u_x, 0, 0)``, ``d ob/dc = I + u dt/dc``,
+    so ``dq1/dc = dq2/dc = (-u_y/u_x, 1, 0)``, ``dq3/dc = dq4/dc = (-u_z/u_x, 0, 1)``,
+    ``dq5/dc = (1/u_x, 0, 0)``. This turns the scoring of all candidates into one matrix product (the
+    exhaustive search fits in about a minute); ``reachable`` (the IK itself) is the reference it is tested
+    against."""
+    tro = r_eb @ np.asarray(trocar_eye, dtype=float)
+    pts = np.asarray(points_eye, dtype=float) @ r_eb.T
+    d = pts - tro
+    u = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    bad = np.abs(u[:, 0]) < 1e-9
+    u = np.where(bad[:, None], np.array([1.0, 0.0, 0.0]), u)  # placeholder axis; these are masked out
+    a = np.zeros((len(pts), 5))
+    a[~bad] = kin.rcm_inverse_kinematics(tro[None, :], pts[~bad], g)
+    m = len(pts)
+    b = np.zeros((3, m, 5))
+    b[0, :, 0] = b[0, :, 1] = -u[:, 1] / u[:, 0]
+    b[1, :, 0] = b[1, :, 1] = 1.0
+    b[0, :, 2] = b[0, :, 3] = -u[:, 2] / u[:, 0]
+    b[2, :, 2] = b[2, :, 3] = 1.0
+    b[0, :, 4] = 1.0 / u[:, 0]
+    return a, b, bad
 
 
-def _neighbourhood(centres: np.ndarray, best: np.ndarray, cfg: CoverageConfig, rng) -> np.ndarray:
+# A stroke end hit exactly (the 3 mm grid meets +-15 mm on the nose) counts as within travel whatever the
+# last bit of rounding says (chosen: 1 pm, far below any physical meaning).
+TRAVEL_TOL_M = 1e-12
+
+
+def reach_matrix(centres_b: np.ndarray, r_eb: np.ndarray, points_eye: np.ndarray, trocar_eye: np.ndarray,
+                 chunk: int = CHUNK) -> np.ndarray:
+    """``reachable`` for many candidates at once through :func:`affine_rcm_ik`, shape (n, m), bool.
+
+    ``q1, q2`` share their slope in ``c`` (and so do ``q3, q4``), so the five travel checks are three
+    interval checks: ``c_y + k1 c_x``, ``c_z + k2 c_x`` and ``c_x`` each within a per-point interval."""
+    a, b, bad = affine_rcm_ik(r_eb, points_eye, trocar_eye)
+    t = kin.TRAVEL_M + TRAVEL_TOL_M
+    k1, k2, k3 = b[0, :, 0], b[0, :, 2], b[0, :, 4]
+    lo1, hi1 = -t - np.minimum(a[:, 0], a[:, 1]), t - np.maximum(a[:, 0], a[:, 1])
+    lo2, hi2 = -t - np.minimum(a[:, 2], a[:, 3]), t - np.maximum(a[:, 2], a[:, 3])
+    e1, e2 = (-t - a[:, 4]) / k3, (t - a[:, 4]) / k3  # k3 c_x + A5 within +-t
+    lo3, hi3 = np.minimum(e1, e2), np.maximum(e1, e2)
+    out = np.empty((len(centres_b), len(a)), dtype=bool)
+    for i in range(0, len(centres_b), chunk):
+        c = centres_b[i:i + chunk]
+        cx = c[:, 0:1]
+        s1 = c[:, 1:2] + cx * k1
+        ok = (s1 >= lo1) & (s1 <= hi1)
+        s1 = c[:, 2:3] + cx * k2
+        ok &= (s1 >= lo2) & (s1 <= hi2)
+        ok &= (cx >= lo3) & (cx <= hi3)
+        out[i:i + chunk] = ok
+    out[:, bad] = False
+    return out
+
+
+def visible_masks(eye: eyemod.EyeParams, points_eye: np.ndarray, rots, signs: float = 1.0) -> dict:
+    """Visible points of ``points_eye`` under each eye rotation, for both readings of the microscope:
+    ``fixed`` (the microscope stays, the eye turns under it: the line of sight transforms with the eye's
+    rotation, section II-B) and ``eye`` (the microscope turns with the eye: the unrotated visible set for
+    every rotation). Shape (n_rotations, m) each."""
+    vis0 = eyemod.is_visible(eye, points_eye)
+    fixed = np.stack([eyemod.visible_under_microscope(
+        eye, points_eye, kin.eye_rotation_world(math.radians(signs * z), math.radians(signs * y)))
+        for z, y in rots])
+    return {"fixed": fixed, "eye": np.broadcast_to(vis0, fixed.shape).copy()}
+
+
+def search_grid(eye: eyemod.EyeParams, spacing_deg: float) -> np.ndarray:
+    """The equal-area retinal grid the search scores on: the rings of ``visible_target_grid`` out to 88°
+    from the pole (the visible set moves over the retina when the eye turns under a fixed microscope).
+    Its visible part for the unrotated eye is ``visible_target_grid`` point for point."""
+    return _retina_grid(eye, spacing_deg, 90.0 - 1e-6)
+
+
+def score_candidates(centres: np.ndarray, tilt: float, rots, eye: eyemod.EyeParams, spacing_deg: float,
+                     signs: float = 1.0, progress=None) -> dict:
+    """Coverage of every candidate under every eye rotation, for both microscope readings and for the
+    areas counted on the sphere (equal weights) or projected onto the plane normal to the line of sight
+    (weights ``|n . z|``): ``{"fixed": (n, n_rot), "eye": ..., "fixed_plane": ..., "eye_plane": ...}``.
+    ``signs = -1`` turns every rotation the other way (a variant: the paper gives no signs)."""
+    pts = search_grid(eye, spacing_deg)
+    tro = eye.trocar_positions()[0]
+    masks = visible_masks(eye, pts, rots, signs)
+    out = {k: np.empty((len(centres), len(rots))) for k in ("fixed", "eye", "fixed_plane", "eye_plane")}
+    nrm = pts / np.linalg.norm(pts, axis=-1, keepdims=True)
+    for j, (z, y) in enumerate(rots):
+        need = masks["fixed"][j] | masks["eye"][j]
+        reach = reach_matrix(centres, eye_to_base(tilt, signs * z, signs * y), pts[need], tro)
+        r_w = kin.eye_rotation_world(math.radians(signs * z), math.radians(signs * y))
+        for mode in ("fixed", "eye"):
+            sel = masks[mode][j][need]
+            out[mode][:, j] = reach[:, sel].mean(axis=1) if sel.any() else np.nan
+            # projected onto the plane normal to the line of sight (world z for a fixed microscope, the
+            # eye's optical axis when the microscope turns with it)
+            w = np.abs((nrm[need][sel] @ r_w.T)[:, 2] if mode == "fixed" else nrm[need][sel][:, 2])
+            out[f"{mode}_plane"][:, j] = (reach[:, sel] @ w) / w.sum() if sel.any() else np.nan
+        if progress is not None:
+            progress.update(1)
+    return out
+
+
+AGGREGATE = {"mean": lambda p: p.mean(axis=1), "min": lambda p: p.min(axis=1),
+             "median": lambda p: np.median(p, axis=1)}
+
+
+def best_index(perf: np.ndarray, agg: str = "mean") -> tuple[int, int]:
+    """The best candidate over *all* of them: the largest aggregated coverage; among exact ties the one
+    with the largest worst-rotation coverage, then the first in grid order (both chosen, stated in the
+    report). Returns (index, number of candidates tied at the largest aggregated value)."""
+    score = AGGREGATE[agg](perf)
+    top = score.max()
+    tied = np.flatnonzero(score >= top - 1e-12)
+    worst = perf[tied].min(axis=1)
+    return int(tied[np.flatnonzero(worst >= worst.max() - 1e-12)[0]]), int(len(tied))
+
+
+def _neighbourhood(centres: np.ndarray, best: np.ndarray, cfg: CoverageConfig) -> np.ndarray:
     d = np.linalg.norm(centres - best, axis=1)
-    idx = np.flatnonzero(d <= cfg.neighbourhood_radius_mm * 1e-3)
-    if len(idx) > cfg.max_neighbours:
-        idx = np.sort(rng.choice(idx, cfg.max_neighbours, replace=False))
-    return idx
+    return np.flatnonzero(d <= cfg.neighbourhood_radius_mm * 1e-3 + 1e-12)
+
+
+def _column(name_tilt: float, centres, q, perf_all: dict, i: int, nb: np.ndarray, n_tied: int, cfg) -> dict:
+    """One column of Tables I-II: the location ``i`` and, under each microscope reading, its performance
+    and its neighbourhood's statistics."""
+    col = {"tilt_deg": float(name_tilt), "location_mm": (centres[i] * 1e3).tolist(), "q_mm": (q[i] * 1e3).tolist(),
+           "candidates_tied_at_best": n_tied, "readings": {}}
+    for mode in MICROSCOPES:
+        p = perf_all[mode]
+        col["readings"][mode] = {"performance": float(p[i].mean()), "per_rotation": p[i].tolist(),
+                                 "neighbourhood": _stats(p[nb].mean(axis=1))}
+    main_ = col["readings"][cfg.microscope]
+    col.update(performance=main_["performance"], per_rotation=main_["per_rotation"],
+               neighbourhood=main_["neighbourhood"])
+    return col
 
 
 def search(cfg: CoverageConfig, eye: eyemod.EyeParams) -> dict:
-    """Steps 1-3: candidates, filter, full-rotation analysis, neighbourhoods (ref and every tilt)."""
-    rng = np.random.default_rng(cfg.seed)
+    """Steps 1-3: every candidate scored under every eye rotation (exhaustive), for both microscope
+    readings; the best of each tilt under ``cfg.microscope``; neighbourhoods; the other reading's own best
+    and the variants of the unstated choices."""
     q = actuator_grid(cfg.step_mm)
     centres = kin.tip(q)
     vis = eyemod.visible_target_grid(eye, cfg.visible_spacing_deg)
     tro = eye.trocar_positions()[0]
     rots = _rotations(cfg)
+    other = "eye" if cfg.microscope == "fixed" else "fixed"
     cols: dict[str, dict] = {}
-    bar = tqdm(total=len(cfg.tilts_deg) + 1, desc="coverage search (tilts)", unit="tilt", disable=not cfg.progress)
+    other_best: dict[str, dict] = {}
+    variants: dict[str, dict] = {}
+    n_pass = (len(cfg.tilts_deg) + 1) * len(rots) + (len(rots) if 0.0 in cfg.tilts_deg else 0)
+    bar = tqdm(total=n_pass, desc="coverage search (tilt x rotation)", unit="pass", disable=not cfg.progress)
     # the paper's reference: eye centre at the zero configuration's tip, base untilted
     ref_c = kin.tip(np.zeros(5))[None, :]
-    perf = _performance(ref_c, 0.0, cfg, vis, tro)[0]
-    nb = _neighbourhood(centres, ref_c[0], cfg, rng)
-    nb_perf = _performance(centres[nb], 0.0, cfg, vis, tro).mean(axis=1)
-    cols["ref"] = {"tilt_deg": 0.0, "location_mm": (ref_c[0] * 1e3).tolist(), "q_mm": [0.0] * 5,
-                   "performance": float(perf.mean()), "per_rotation": perf.tolist(),
-                   "filter_coverage": float(coverage_of(ref_c, eye_to_base(0.0), vis, tro)[0]),
-                   "neighbourhood": _stats(nb_perf)}
-    bar.update(1)
+    nb = _neighbourhood(centres, ref_c[0], cfg)
+    sub = np.vstack([ref_c, centres[nb]])
+    p_ref = score_candidates(sub, 0.0, rots, eye, cfg.visible_spacing_deg, progress=bar)
+    p_ref_sub = {k: v for k, v in p_ref.items()}
+    cols["ref"] = _column(0.0, sub, np.vstack([np.zeros((1, 5)), q[nb]]), p_ref_sub, 0, np.arange(1, len(sub)), 1, cfg)
+    cols["ref"]["filter_coverage"] = float(coverage_of(ref_c, eye_to_base(0.0), vis, tro)[0])
     for tilt in cfg.tilts_deg:
-        filt = coverage_of(centres, eye_to_base(tilt), vis, tro)  # the paper's filter: eye not rotated
-        top = np.argsort(-filt, kind="stable")[:cfg.top_k]
-        p_top = _performance(centres[top], tilt, cfg, vis, tro)
-        k = int(np.argmax(p_top.mean(axis=1)))
-        best_i = int(top[k])
-        nb = _neighbourhood(centres, centres[best_i], cfg, rng)
-        nb_perf = _performance(centres[nb], tilt, cfg, vis, tro).mean(axis=1)
-        cols[f"{tilt:g}"] = {
-            "tilt_deg": float(tilt), "location_mm": (centres[best_i] * 1e3).tolist(),
-            "q_mm": (q[best_i] * 1e3).tolist(), "performance": float(p_top[k].mean()),
-            "per_rotation": p_top[k].tolist(), "filter_coverage": float(filt[best_i]),
-            "filter_all": {"mean": float(filt.mean()), "max": float(filt.max()),
-                           "share_nonzero": float((filt > 0).mean())},
-            "neighbourhood": _stats(nb_perf)}
-        bar.update(1)
+        perf = score_candidates(centres, tilt, rots, eye, cfg.visible_spacing_deg, progress=bar)
+        i, n_tied = best_index(perf[cfg.microscope])
+        nb = _neighbourhood(centres, centres[i], cfg)
+        filt = coverage_of(centres, eye_to_base(tilt), vis, tro) if (0.0, 0.0) not in rots else perf["eye"][:, rots.index((0.0, 0.0))]
+        col = _column(tilt, centres, q, perf, i, nb, n_tied, cfg)
+        col["filter_coverage"] = float(filt[i])
+        col["filter_all"] = {"mean": float(filt.mean()), "max": float(filt.max()),
+                             "share_nonzero": float((filt > 0).mean()),
+                             "candidates_at_max": int((filt >= filt.max() - 1e-12).sum())}
+        # what the old search (top-k of the unrotated filter, stable order) would have kept
+        top = np.argsort(-filt, kind="stable")[:TOP_K_OLD]
+        k_old = int(top[np.argmax(perf[cfg.microscope][top].mean(axis=1))])
+        col["old_top_k_search"] = {"top_k": TOP_K_OLD, "location_mm": (centres[k_old] * 1e3).tolist(),
+                                   "performance": float(perf[cfg.microscope][k_old].mean())}
+        cols[f"{tilt:g}"] = col
+        j, n_t = best_index(perf[other])
+        nb_o = _neighbourhood(centres, centres[j], cfg)
+        other_best[f"{tilt:g}"] = {"location_mm": (centres[j] * 1e3).tolist(),
+                                   "performance": float(perf[other][j].mean()),
+                                   "performance_under_default": float(perf[cfg.microscope][j].mean()),
+                                   "candidates_tied_at_best": n_t,
+                                   "neighbourhood": _stats(perf[other][nb_o].mean(axis=1))}
+        if tilt == 0.0:
+            variants = _variants(cfg, eye, centres, perf, i, rots, bar)
     bar.close()
     return {"columns": cols, "rotations_deg": [list(r) for r in rots], "n_candidates": int(len(q)),
-            "n_visible_points": int(len(vis)), "_centres": centres}
+            "n_visible_points": int(len(vis)), "microscope": cfg.microscope,
+            "other_reading": {"microscope": other, "best": other_best}, "variants_tilt0": variants,
+            "_centres": centres}
+
+
+def _variants(cfg, eye, centres, perf, i_best, rots, bar) -> dict:
+    """The paper's unstated choices, each varied alone at tilt 0 (the others as the default): the best
+    location and its value when the search is redone with the variant."""
+    mode = cfg.microscope
+    rows = {}
+
+    def row(label, p, agg="mean"):
+        k, n_t = best_index(p, agg)
+        rows[label] = {"location_mm": (centres[k] * 1e3).tolist(), "value": float(AGGREGATE[agg](p[k:k + 1])[0]),
+                       "value_at_default_best": float(AGGREGATE[agg](p[i_best:i_best + 1])[0]),
+                       "moved_mm": float(np.linalg.norm(centres[k] - centres[i_best]) * 1e3), "tied": n_t}
+
+    row("default (mean over rotations, sphere areas, / visible)", perf[mode])
+    row("aggregation: worst rotation (min)", perf[mode], "min")
+    row("aggregation: median rotation", perf[mode], "median")
+    row("areas projected onto the plane normal to the line of sight", perf[f"{mode}_plane"])
+    row(f"microscope: {'eye' if mode == 'fixed' else 'fixed'}", perf["eye" if mode == "fixed" else "fixed"])
+    flipped = score_candidates(centres, 0.0, rots, eye, cfg.visible_spacing_deg, signs=-1.0, progress=bar)
+    row("rotation signs reversed", flipped[mode])
+    # "overlap" as intersection over union |V ∩ R| / |V ∪ R| instead of |V & R| / |V|: needs R over the
+    # whole posterior retina, so it is evaluated at the default's best location and its neighbourhood
+    nb = _neighbourhood(centres, centres[i_best], cfg)
+    iou = _iou_performance(centres[nb], 0.0, rots, eye, cfg, mode)
+    k = int(np.argmax(iou))
+    rows["overlap = V ∩ R / V ∪ R (best in the default's neighbourhood)"] = {
+        "location_mm": (centres[nb[k]] * 1e3).tolist(), "value": float(iou[k]),
+        "value_at_default_best": float(iou[int(np.flatnonzero(nb == i_best)[0])]),
+        "moved_mm": float(np.linalg.norm(centres[nb[k]] - centres[i_best]) * 1e3), "tied": int((iou >= iou[k] - 1e-12).sum())}
+    return rows
+
+
+def _iou_performance(centres, tilt, rots, eye, cfg, mode) -> np.ndarray:
+    pts = search_grid(eye, cfg.visible_spacing_deg)
+    masks = visible_masks(eye, pts, rots)[mode]
+    tro = eye.trocar_positions()[0]
+    vals = np.empty((len(centres), len(rots)))
+    for j, (z, y) in enumerate(rots):
+        reach = reach_matrix(centres, eye_to_base(tilt, z, y), pts, tro)
+        v = masks[j][None, :]
+        vals[:, j] = (reach & v).sum(axis=1) / np.maximum((reach | v).sum(axis=1), 1)
+    return vals.mean(axis=1)
 
 
 def area_sets(eye: eyemod.EyeParams, centre_b, tilt: float, rot=(0.0, 0.0), spacing: float = AREA_SPACING_DEG,
@@ -353,14 +558,19 @@ def model_vs_sim(cfg: CoverageConfig, eye: eyemod.EyeParams, centre_b: np.ndarra
     from vitreo.policies.tum_expert import TUMReachExpert
 
     pts = _retina_grid(eye, cfg.sim_spacing_deg, cfg.sim_max_polar_deg)
-    vis = eyemod.is_visible(eye, pts)
+    vis_eye = eyemod.is_visible(eye, pts)
     tro = eye.trocar_positions()[0]
+    nrm = pts / np.linalg.norm(pts, axis=-1, keepdims=True)
     th, ph = eyemod.retina_angles(pts)
-    out = {"points": int(len(pts)), "visible_points": int(vis.sum()), "rotations": {}}
+    out = {"points": int(len(pts)), "visible_points": int(vis_eye.sum()), "microscope": cfg.microscope,
+           "rotations": {}}
     total = len(cfg.sim_rot_z_deg) * len(pts)
     bar = tqdm(total=total, desc="coverage model vs sim", unit="ep", disable=not cfg.progress)
     episodes = 0
     for rz in cfg.sim_rot_z_deg:
+        r_w = kin.eye_rotation_world(math.radians(rz), 0.0)
+        vis_by = {"fixed": eyemod.visible_under_microscope(eye, pts, r_w), "eye": vis_eye}
+        vis = vis_by[cfg.microscope]
         m_r = reachable(centre_b[None, :], eye_to_base(0.0, rz, 0.0), pts, tro)[0]
         e_r = np.zeros(len(pts), dtype=bool)
         # the home axis aims at the visible model-reachable point whose IK is most central in the travel
@@ -391,21 +601,37 @@ def model_vs_sim(cfg: CoverageConfig, eye: eyemod.EyeParams, centre_b: np.ndarra
             env.close()
         else:
             bar.update(len(pts))
-        m_rv, e_rv = m_r & vis, e_r & vis
-        union = (m_r | e_r).sum()
-        union_v = (m_rv | e_rv).sum()
-        out["rotations"][f"{rz:g}"] = {
-            "o_r": float((m_r & e_r).sum() / union) if union else float("nan"),
-            "o_rv": float((m_rv & e_rv).sum() / union_v) if union_v else float("nan"),
-            "v_M": float(m_rv.sum() / vis.sum()), "v_E": float(e_rv.sum() / vis.sum()),
-            "model_reachable": int(m_r.sum()), "sim_reached": int(e_r.sum()), "simulated": bool(cand.size),
-            "_sets": (pts, vis, m_r, e_r)}
+        readings = {}
+        for mode, v in vis_by.items():
+            # areas on the sphere (equal weights: the grid is equal-area) and projected onto the plane
+            # normal to the line of sight (weights |n . z|: the paper's "projected onto a plane")
+            view = (nrm @ r_w.T)[:, 2] if mode == "fixed" else nrm[:, 2]
+            for area, w in (("sphere", np.ones(len(pts))), ("plane", np.abs(view))):
+                readings[f"{mode}_{area}"] = _indicators(m_r, e_r, v, w)
+        row = dict(readings[f"{cfg.microscope}_sphere"])
+        row.update(model_reachable=int(m_r.sum()), sim_reached=int(e_r.sum()), simulated=bool(cand.size),
+                   readings=readings, _sets=(pts, vis, m_r, e_r))
+        out["rotations"][f"{rz:g}"] = row
     bar.close()
     keys = ("o_r", "o_rv", "v_M", "v_E")
     rows = list(out["rotations"].values())
     out["avg"] = {k: float(np.nanmean([r[k] for r in rows])) for k in keys}
+    out["avg_readings"] = {name: {k: float(np.nanmean([r["readings"][name][k] for r in rows])) for k in keys}
+                           for name in rows[0]["readings"]} if rows else {}
     out["episodes"] = episodes
     return out
+
+
+def _indicators(m_r, e_r, vis, w) -> dict:
+    """Eqs. (12)-(15) with the areas as sums of the grid points' weights ``w``."""
+    def area(mask):
+        return float(w[mask].sum())
+    m_rv, e_rv = m_r & vis, e_r & vis
+    union, union_v, v = area(m_r | e_r), area(m_rv | e_rv), area(vis)
+    nan = float("nan")
+    return {"o_r": area(m_r & e_r) / union if union else nan,
+            "o_rv": area(m_rv & e_rv) / union_v if union_v else nan,
+            "v_M": area(m_rv) / v if v else nan, "v_E": area(e_rv) / v if v else nan}
 
 
 # --- outputs ---------------------------------------------------------------------------------------
@@ -437,6 +663,48 @@ def render_markdown(res: dict) -> str:
     for k, label in (("mean", "Mean"), ("deviation", "Deviation"), ("max", "Max"), ("min", "Min"), ("n", "candidates")):
         lines.append(f"| {label} | " + " | ".join(
             str(cols[n]["neighbourhood"][k]) if k == "n" else _fmt(cols[n]["neighbourhood"][k]) for n in names) + " |")
+    s_ = res["search"]
+    other = s_["other_reading"]["microscope"]
+    label = {"fixed": "fixed microscope (the eye turns under it)", "eye": "microscope turning with the eye"}
+    lines += ["", f"Reading: **{label[s_['microscope']]}** (`--microscope {s_['microscope']}`). Search: exhaustive, "
+              f"every one of the {s_['n_candidates']} candidates scored under every eye rotation; among exact "
+              "ties of the mean the largest worst-rotation coverage wins, then the first in grid order.", "",
+              "## Both readings of the microscope, side by side", "",
+              "Each reading's own best location per tilt, its performance and its neighbourhood; the reference "
+              "location's figures are the `ref` column of each.", "",
+              "| | reading | " + " | ".join("ref" if n == "ref" else f"{n}°" for n in names) + " |",
+              "|---|---|" + "---|" * len(names)]
+    for mode in (s_["microscope"], other):
+        def col_of(n, mode=mode):
+            if n == "ref" or mode == s_["microscope"]:
+                c = cols[n]
+                return c["location_mm"], c["readings"][mode]["performance"], c["readings"][mode]["neighbourhood"]
+            b = s_["other_reading"]["best"][n]
+            return b["location_mm"], b["performance"], b["neighbourhood"]
+        vals = [col_of(n) for n in names]
+        lines.append(f"| best location [mm] | {mode} | " + " | ".join(
+            "(" + ", ".join(f"{x:.1f}" for x in v[0]) + ")" for v in vals) + " |")
+        lines.append(f"| performance | {mode} | " + " | ".join(_fmt(v[1]) for v in vals) + " |")
+        for k in ("mean", "deviation", "max", "min"):
+            lines.append(f"| neighbourhood {k} | {mode} | " + " | ".join(_fmt(v[2][k]) for v in vals) + " |")
+    lines.append(f"| default's best, read with `{other}` | {other} | " + " | ".join(
+        _fmt(cols[n]["readings"][other]["performance"]) for n in names) + " |")
+    lines += ["", "## The location search: exhaustive vs the former top-k prefilter", "",
+              "| tilt | candidates at the unrotated filter's max | former pick (top "
+              f"{TOP_K_OLD} of the filter) [mm] | its performance | exhaustive best [mm] | performance | "
+              "tied at best | neighbourhood max |", "|---|---|---|---|---|---|---|---|"]
+    for n in names:
+        if n == "ref":
+            continue
+        c = cols[n]
+        o = c["old_top_k_search"]
+        lines.append(f"| {n}° | {c['filter_all']['candidates_at_max']} | "
+                     f"({', '.join(f'{x:.1f}' for x in o['location_mm'])}) | {_fmt(o['performance'])} | "
+                     f"({', '.join(f'{x:.1f}' for x in c['location_mm'])}) | {_fmt(c['performance'])} | "
+                     f"{c['candidates_tied_at_best']} | {_fmt(c['neighbourhood']['max'])} |")
+    lines += ["", "The neighbourhood's maximum can no longer exceed the reported best: every candidate was "
+              "scored.", ""]
+    lines += _variants_md(res)
     lines += ["", "## Coverage of the best location per eye rotation", "",
               "| rotation (z, y) | " + " | ".join("ref" if n == "ref" else f"{n}°" for n in names) + " |", sep]
     for j, (z, y) in enumerate(res["search"]["rotations_deg"]):
@@ -463,15 +731,80 @@ def render_markdown(res: dict) -> str:
             lines.append(f"| {k} | " + " | ".join(_fmt(ms["rotations"][z][k]) for z in rz) + f" | {_fmt(ms['avg'][k])} |")
         lines.append("| model reachable / reached in sim | " + " | ".join(
             f"{ms['rotations'][z]['model_reachable']} / {ms['rotations'][z]['sim_reached']}" for z in rz) + " | |")
+        lines += ["", "The same runs read four ways (microscope reading x areas on the sphere / projected onto the "
+                  "plane normal to the line of sight, as the paper's \"projected onto a plane\"), averages over the "
+                  "rotations:", "", "| reading | o_r | o_rv | v_M | v_E |", "|---|---|---|---|---|"]
+        for name, a in ms.get("avg_readings", {}).items():
+            lines.append(f"| {name.replace('_', ', ')} | " + " | ".join(_fmt(a[k]) for k in ("o_r", "o_rv", "v_M", "v_E")) + " |")
         skipped = [z for z in rz if not ms["rotations"][z]["simulated"]]
-        lines += ["", "Areas are counted on an equal-area retinal grid (not projected on a plane); the average "
-                  "skips n/a entries."]
+        lines += ["", f"The table above: the `{ms.get('microscope', 'fixed')}` reading, areas counted on an "
+                  "equal-area retinal grid on the sphere; the average skips n/a entries."]
         if skipped:
             lines.append(f"Not simulated (the model reaches no grid point, so no start pose exists; E is empty): "
                          f"{', '.join(z + '°' for z in skipped)}.")
+    lines += _against_paper(res)
     lines += ["", f"Runtime: {res['runtime_s']['total']:.1f} s (search {res['runtime_s']['search']:.1f} s, "
               f"simulation {res['runtime_s']['sim']:.1f} s)."]
     return "\n".join(lines) + "\n"
+
+
+def _variants_md(res: dict) -> list[str]:
+    v = res["search"].get("variants_tilt0") or {}
+    if not v:
+        return []
+    lines = ["## Unstated choices and how much each moves the result (tilt 0, each varied alone)", "",
+             "| variant | best location [mm] | its value | value at the default's best | best moved by [mm] | tied |",
+             "|---|---|---|---|---|---|"]
+    for name, r in v.items():
+        lines.append(f"| {name} | ({', '.join(f'{x:.1f}' for x in r['location_mm'])}) | {_fmt(r['value'])} | "
+                     f"{_fmt(r['value_at_default_best'])} | {r['moved_mm']:.1f} | {r['tied']} |")
+    lines += ["", "Values are each variant's own measure (min / median over the rotations, a weighted share, an "
+              "intersection over union), so compare a row's two values with each other, and the rows by how far "
+              "the best location moves."]
+    return lines
+
+
+def _against_paper(res: dict) -> list[str]:
+    s_ = res["search"]
+    cols = s_["columns"]
+    ms = res.get("model_vs_sim")
+    lines = ["", "## Against the paper", "",
+             "**What the paper states.** The actuators sampled in 3 mm steps over ±15 mm (11^5 = 161051 "
+             "candidates); a filter without eye rotation at tilts 0-30° in 10° steps that drops candidates "
+             "\"much worse than our reference\"; the rest scored over eye rotations of -10..30° about z and "
+             "-10..10° about y; coverage = \"overlap of visible and reachable points\"; a Ø 10 mm "
+             "neighbourhood around each tilt's best (Tables I-II); the line of sight \"transforms accordingly\" "
+             "when the eye is tilted (section II-B); Table III's areas \"projected onto a plane\". Its robot "
+             "geometry and its table values are not in our copy (held out), so no number here is compared "
+             "with a printed one.", "",
+             "**What we computed with its method as literally as the text allows.** Every candidate scored "
+             "(the paper's filter only drops much worse candidates, so an exhaustive search is its limit); "
+             "the fixed microscope (section II-B); coverage = visible-and-reachable / visible; performance = "
+             "mean over the rotations. Results, fixed microscope: " + ", ".join(
+                 f"{'ref' if n == 'ref' else n + '°'} {cols[n]['readings']['fixed']['performance']:.3f}"
+                 for n in cols) + "; microscope turning with the eye: " + ", ".join(
+                 f"{'ref' if n == 'ref' else n + '°'} {cols[n]['readings']['eye']['performance']:.3f}"
+                 for n in cols) + " (at the default reading's locations).", "",
+             "**Choices the text leaves open (see the variants table).** (1) how the rotations are aggregated "
+             "into one performance (mean taken; min and median shown); (2) the denominator of \"overlap\" "
+             "(the visible set taken, as in v_M, eq. 14; intersection over union, as in eqs. 12-13, shown); "
+             "(3) the rotations' signs (the paper gives none; ours in `eye_rotation_world`, reversed shown); "
+             "(4) areas on the sphere or projected onto a plane (sphere for the search, where the paper "
+             "counts points; both for Table III, where it projects); (5) the microscope's reading (fixed "
+             "taken, from section II-B; turning with the eye shown)."]
+    if ms:
+        a = ms.get("avg_readings", {})
+        if a:
+            lines += ["", "Table III with the paper's projected areas and the fixed microscope: " + ", ".join(
+                f"{k} {a['fixed_plane'][k]:.3f}" for k in ("o_r", "o_rv", "v_M", "v_E")) + " (averages over the "
+                "rotations); on the sphere: " + ", ".join(f"{k} {a['fixed_sphere'][k]:.3f}"
+                                                         for k in ("o_r", "o_rv", "v_M", "v_E")) + "."]
+    lines += ["", "**What stays unknowable.** The robot's link lengths (our geometry is inferred, "
+              "vitreo/robots/tum/kinematics.py), hence every absolute location and coverage; the paper's "
+              "retinal sampling density and its visible-point set; how its manual RCM placement in the "
+              "simulation (Table III) differed from the model's best; its tie-breaking among equally good "
+              "candidates."]
+    return lines
 
 
 def _figures(res: dict, eye: eyemod.EyeParams, sim_sets) -> dict[str, bytes]:
@@ -570,8 +903,7 @@ def run(cfg: CoverageConfig) -> dict:
     t3 = time.perf_counter()
     res = {"robot": cfg.robot, "config": {"step_mm": cfg.step_mm, "tilts_deg": list(cfg.tilts_deg),
                                           "neighbourhood_radius_mm": cfg.neighbourhood_radius_mm,
-                                          "quick": cfg.quick, "top_k": cfg.top_k,
-                                          "max_neighbours": cfg.max_neighbours},
+                                          "quick": cfg.quick, "microscope": cfg.microscope},
            "eye": {"radius_mm": eye.radius_m * 1e3, "cornea_radius_mm": eye.cornea_radius_m * 1e3,
                    "trocar_behind_limbus_mm": eye.trocar_behind_limbus_m * 1e3},
            "geometry_m": {k: getattr(kin.GEOM, k) for k in ("b_a", "b_b", "l_ab", "l_b5", "l_tool")},
