@@ -64,6 +64,27 @@ def test_estimates_are_accurate_and_correction_meets_the_papers_bound(small_run)
     assert r["before"]["precision_mm"]["fraction_below_bound"] < 0.2
 
 
+def test_paper_method_is_the_primary_result_and_its_loss_is_located(small_run):
+    """The paper's features (r_YZ, r_XZ) are the headline with ours beside them; the step-by-step study
+    shows the loss is the other radial error's share of the projection, not noise, sampling, the
+    polynomial's constant or the clipping."""
+    out, res = small_run
+    h = res["headline"]
+    assert h["paper_method"]["epsilon"] == res["test"]["aspect"]["epsilon"]["rms"]
+    assert h["ours"]["delta"] == res["test"]["tilt"]["delta"]["rms"]
+    rows = {r["step"] + ": " + r["variant"]: r for r in res["paper_method_study"]["rows"]}
+    printed = next(r for r in res["paper_method_study"]["rows"] if r["step"] == "as printed")
+    assert printed["epsilon"] > 0.5 and printed["delta"] > 0.5  # far from our feature
+    for step in ("contour sampling", "noise model", "polynomial form", "clipping"):
+        r = next(r for r in rows.values() if r["step"] == step)
+        for k in ("epsilon", "delta"):
+            assert abs(r[k] - printed[k]) < 0.15, (step, k)  # none of these explains it
+    iso = [r for r in rows.values() if r["step"] == "isolated errors"]
+    assert len(iso) == 2 and all(r.get("epsilon", r.get("delta")) < 0.3 for r in iso)  # alone, it works
+    md = (out / "assembly-errors.md").read_text()
+    assert "## Against the paper" in md and f"{printed['epsilon']:.3f}" in md
+
+
 def test_zero_errors_estimate_zero(fitted):
     q, est = fitted
     e = cal.estimate_errors(cal.contours(0.0, 0.0, 0.0, q), est)[0]

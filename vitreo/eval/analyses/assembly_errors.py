@@ -32,7 +32,12 @@ their tilt from the error sought. Two variants of the magnitude feature are ther
 - ``"aspect"``: the projection's height over width ``sqrt(var_2 / var_1)`` along the plane's axes — the
   literal "aspect ratio of the projected contour"; it mixes in the thickness set by the other error.
 
-Both are reported; the choice of ``"tilt"`` was made before looking at test errors, for the reason above.
+Both are reported; the paper's features (``"aspect"``) give the primary result, ours (``"tilt"``, chosen
+before looking at test errors, for the reason above) is reported beside it and drives the correction. A
+step-by-step study (``paper_method_study``: contour sampling, noise, a constant term, clipping, the
+aspect ratio's definition, what the functions are fitted on, isolated errors) finds where the paper's
+features lose: with all three errors random the height of the YZ projection is set by epsilon and delta
+alike, which a function of ``(phi_hat, r_YZ)`` cannot separate; with the other error at zero they work.
 Even the tilt is not entirely blind: for large positive ``phi`` the YZ contour shortens (to a third of its
 length at 3°) and the thickness ``delta`` gives it starts to bias its slope — the epsilon error grows in
 that corner of the range (``test_rms_by_phi``), as the paper's ``epsilon_hat(phi_hat, r_YZ)`` has no
@@ -88,6 +93,11 @@ CIRCLE_PERIOD_S = 8.0
 ENV_ERROR_SETS = 10
 ENV_SEEDS = 3
 ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
+PAPER_VARIANT = "aspect"  # r_YZ, r_XZ as the paper names them: the projection's height over width
+# Error sets of the step-by-step study of the paper's method (chosen: a quarter of the test, enough for RMS
+# to 0.01 mm) and the independent sets the "fit on joint sets" step fits on (chosen).
+STUDY_N = 5000
+STUDY_FIT_N = 8000
 @dataclass
 class AssemblyErrorsConfig:
     out: str = "runs/assembly-errors"
@@ -231,6 +241,15 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
                      "accuracy_mm": _dist(r["accuracy_m"] * 1e3, rs.PRECISION_BOUND_MM)}
     timings["rcm_s"] = time.perf_counter() - t2
 
+    # the paper's method with its own features, after correction, and the step-by-step study of why it does
+    # not reach our feature's errors
+    e = est_all[PAPER_VARIANT]
+    after_p = rs.best_rcm(np.radians(truth["phi"] - e["phi"]), (truth["delta"] - e["delta"]) * 1e-3,
+                          (truth["epsilon"] - e["epsilon"]) * 1e-3, qg)
+    rcm["after_paper_method"] = {"precision_mm": _dist(after_p["precision_m"] * 1e3, rs.PRECISION_BOUND_MM),
+                                 "accuracy_mm": _dist(after_p["accuracy_m"] * 1e3, rs.PRECISION_BOUND_MM)}
+    study = paper_method_study(cfg)
+
     # the environment
     t3 = time.perf_counter()
     env_res = run_env_comparison(cfg, ests[PRIMARY_VARIANT], q) if cfg.env_error_sets > 0 else None
@@ -245,6 +264,10 @@ def run(cfg: AssemblyErrorsConfig) -> dict:
         "noise_mm": cfg.noise_mm,
         "n_test": cfg.n_test,
         "primary_variant": PRIMARY_VARIANT,
+        "paper_variant": PAPER_VARIANT,
+        "headline": {"paper_method": {k: test[PAPER_VARIANT][k]["rms"] for k in ("phi", "epsilon", "delta")},
+                     "ours": {k: test[PRIMARY_VARIANT][k]["rms"] for k in ("phi", "epsilon", "delta")}},
+        "paper_method_study": study,
         "sign_rules_agree_with_paper": sign_ok,
         "fig6": fig6,
         "r_xy_linearity": r_xy_linearity,
@@ -371,6 +394,95 @@ def run_env_comparison(cfg: AssemblyErrorsConfig, est: dict, q: np.ndarray) -> d
     return out
 
 
+def _study_features(errs: dict, q: np.ndarray, noise_mm: float, seed: int) -> dict:
+    p = contours(np.radians(errs["phi"]), errs["delta"] * 1e-3, errs["epsilon"] * 1e-3, q, noise_mm * 1e-3,
+                 np.random.default_rng(seed))
+    return contour_features(p)
+
+
+def _study_design(x, y, degree, const):
+    lo = 0 if const else 1
+    if y is None:
+        return np.stack([x ** k for k in range(lo, degree + 1)], axis=-1)
+    return np.stack([x ** i * y ** j for i in range(lo, degree + 1) for j in range(degree + 1 - i)], axis=-1)
+
+
+def _study_feature(kind: str, feats: dict, feature: str) -> np.ndarray:
+    plane = "YZ" if kind == "epsilon" else "XZ"
+    return {"axis_ratio": feats[plane]["axis_ratio"], "principal": feats[plane]["aspect"] - 1.0,
+            "tilt": feats[plane]["tilt"]}[feature]
+
+
+def _study_rms(cfg, test: dict, *, feature="axis_ratio", const=False, clip=True, noise_mm=None, n_points=None,
+               fit_on="sweeps", kinds=("epsilon", "delta")) -> dict:
+    """RMS errors of epsilon, delta for one variant of the paper's method on the error sets ``test``."""
+    q = reference_joints(n_points or cfg.n_contour_points)
+    noise = cfg.noise_mm if noise_mm is None else noise_mm
+    data = fitting_data(q, cfg.phi_max_deg, cfg.offset_max_mm)
+    ft = _study_features(test, q, noise, cfg.seed + 11)
+    phi_hat = estimate(fit_estimators(data, PRIMARY_VARIANT), ft, PRIMARY_VARIANT, cfg.phi_max_deg,
+                       cfg.offset_max_mm)["phi"]  # phi's function is the same in every variant
+    if fit_on == "joint":
+        tj = random_errors(np.random.default_rng(cfg.seed + 12), STUDY_FIT_N, cfg.phi_max_deg, cfg.offset_max_mm)
+        fj = _study_features(tj, q, noise, cfg.seed + 13)
+    n = len(test["phi"])
+    out = {}
+    for kind in kinds:
+        if fit_on == "sweeps":
+            d = data[kind]
+            x, amount, y = _study_feature(kind, d["feats"], feature), d["amount"], d["phi_deg"]
+        else:
+            x, amount, y = _study_feature(kind, fj, feature), tj[kind], tj["phi"]
+        xs = float(np.max(np.abs(x))) or 1.0
+        ys = cfg.phi_max_deg
+        deg = 5 if kind == "epsilon" else 3
+        sign_t, x_t = sign_from_angle(kind, ft), _study_feature(kind, ft, feature)
+        val = np.zeros(n)
+        for sgn in (-1.0, 1.0):
+            m, mt = np.sign(amount) == sgn, sign_t == sgn
+            a = _study_design(x[m] / xs, y[m] / ys if kind == "epsilon" else None, deg, const)
+            coef = np.linalg.lstsq(a, np.abs(amount[m]), rcond=None)[0]
+            v = sgn * (_study_design(x_t[mt] / xs, phi_hat[mt] / ys if kind == "epsilon" else None, deg, const) @ coef)
+            val[mt] = np.clip(v, 0.0, cfg.offset_max_mm) if (clip and sgn > 0) else (
+                np.clip(v, -cfg.offset_max_mm, 0.0) if clip else v)
+        out[kind] = float(np.sqrt(np.mean((val - test[kind]) ** 2)))
+    return out
+
+
+def paper_method_study(cfg: AssemblyErrorsConfig) -> dict:
+    """The paper's method (r_YZ, r_XZ, Table 2's functions fitted on single-error sweeps) varied one step at
+    a time, to find where its epsilon / delta errors come from: the contour sampling, the noise, the
+    polynomial's constant term, the clipping, the aspect ratio's definition, what the functions are fitted
+    on, and test sets where only the error sought (and phi) is non-zero."""
+    rng = np.random.default_rng(cfg.seed + 10)
+    n = min(STUDY_N, cfg.n_test)
+    test = random_errors(rng, n, cfg.phi_max_deg, cfg.offset_max_mm)
+    rows = []
+
+    def add(step, label, **kw):
+        rows.append({"step": step, "variant": label, **_study_rms(cfg, test, **kw)})
+
+    add("as printed", "r = height / width of the projection, poly3 / poly55 without constant, clipped to "
+        "Table 2's ranges, fitted on single-error sweeps, ±0.1 mm uniform noise")
+    add("contour sampling", "1000 samples per contour instead of 100", n_points=1000)
+    add("noise model", "no measurement noise", noise_mm=0.0)
+    add("polynomial form", "with a constant term", const=True)
+    add("clipping", "no clipping", clip=False)
+    add("aspect ratio", "long / short principal axis (as r_XY) instead of height / width", feature="principal")
+    add("fitting sweeps", "fitted on random joint error sets (the test's distribution) instead of sweeps",
+        fit_on="joint")
+    add("ours", "slope of the long axis |tan theta| (our feature)", feature="tilt")
+    for kind, other in (("epsilon", "delta"), ("delta", "epsilon")):
+        iso = {k: (v if k in (kind, "phi") else np.zeros(n)) for k, v in test.items()}
+        rows.append({"step": "isolated errors", "variant": f"test sets with {other} = 0 (only {kind} and phi "
+                     f"non-zero)", **_study_rms(cfg, iso, kinds=(kind,))})
+    # the sign rules on the noisy test sets
+    q = reference_joints(cfg.n_contour_points)
+    ft = _study_features(test, q, cfg.noise_mm, cfg.seed + 11)
+    signs = {k: float(np.mean(sign_from_angle(k, ft) == np.sign(test[k]))) for k in ("epsilon", "delta")}
+    return {"n_sets": n, "rows": rows, "sign_rules_right_on_noisy_sets": signs}
+
+
 def _residual(true: kin.AssemblyErrors, est: kin.AssemblyErrors) -> kin.AssemblyErrors:
     return kin.AssemblyErrors(phi=true.phi - est.phi, delta=true.delta - est.delta, epsilon=true.epsilon - est.epsilon)
 
@@ -385,7 +497,9 @@ def markdown(res: dict) -> str:
         f"{res['reference_circle']['radius_mm']:g} mm, {res['reference_circle']['n_points']} samples, commanded "
         f"with the nominal IK. Test: N = {res['n_test']} error sets uniform in |phi| ≤ {res['ranges']['phi_deg']:g}°, "
         f"|delta|, |epsilon| ≤ {res['ranges']['delta_mm']:g} mm, uniform ±{res['noise_mm']:g} mm noise on every "
-        f"coordinate. Primary feature variant: `{res['primary_variant']}` (see the module docstring).",
+        f"coordinate. Primary result: the paper's features r_YZ, r_XZ (variant `{res['paper_variant']}`); ours "
+        f"beside it: variant `{res['primary_variant']}`, which the correction and the environment runs use (see "
+        f"the module docstring and \"Against the paper\").",
         "",
         "## Estimating functions (Table 2)",
         "",
@@ -407,10 +521,12 @@ def markdown(res: dict) -> str:
           ", ".join(f"{k} {v:.3f}" for k, v in res["sign_rules_agree_with_paper"].items()), "",
           "## Test: RMS estimation errors", "",
           "| variant | error | RMS | mean abs | 95th pct abs | max abs | sign right |", "|---|---|---|---|---|---|---|"]
-    for v, t in res["test"].items():
+    for v in (res["paper_variant"], res["primary_variant"]):
+        t = res["test"][v]
+        who = "paper" if v == res["paper_variant"] else "ours"
         for k in ("phi", "epsilon", "delta"):
             s = t[k]
-            L.append(f"| {v} | {k} [{u[k]}] | {s['rms']:.4f} | {s['mean_abs']:.4f} | {s['p95_abs']:.4f} | "
+            L.append(f"| {who}: {v} | {k} [{u[k]}] | {s['rms']:.4f} | {s['mean_abs']:.4f} | {s['p95_abs']:.4f} | "
                      f"{s['max_abs']:.4f} | {t['sign_correct'][k]:.3f} |")
     L += ["", f"RMS errors of the `{res['primary_variant']}` variant by band of the true phi:", "",
           "| phi band [deg] | sets | phi RMS [deg] | epsilon RMS [mm] | delta RMS [mm] |", "|---|---|---|---|---|"]
@@ -457,9 +573,51 @@ def markdown(res: dict) -> str:
             L.append(f"| {i} | {t['phi_deg']:+.3f} | {t['delta_mm']:+.3f} | {t['epsilon_mm']:+.3f} | "
                      f"{e['phi_deg']:+.3f} | {e['delta_mm']:+.3f} | {e['epsilon_mm']:+.3f} |")
     L += ["", "## Against the paper's qualitative statements", ""] + _claims(res)
+    L += _against_paper(res)
     tm = res["timings_s"]
     L += ["", "Timings: " + ", ".join(f"{k} {v:.2f} s" for k, v in tm.items()), ""]
     return "\n".join(L)
+
+
+def _against_paper(res: dict) -> list[str]:
+    h = res["headline"]
+    st = res["paper_method_study"]
+    r = res["rcm_eq11"]
+    L = ["", "## Against the paper", "",
+         "**What the paper states** (section 2.4, Table 2): phi from the aspect ratio r_XY of the XY projection, "
+         "epsilon from phi_hat and the aspect ratio r_YZ, delta from r_XZ; signs from the long-axis angles; poly3 / "
+         "poly55 fitted to the points of Fig. 6; N = 20,000 random sets, ±0.1 mm uniform noise; RCM precision and "
+         "accuracy better than 0.5 mm after the correction. Its RMS values are not in our copy (held out), so "
+         "none is compared here.", "",
+         "**What we computed with its method as literally as the text allows** (primary result; r_YZ, r_XZ as the "
+         "projection's height over width, functions fitted on single-error sweeps): RMS "
+         f"phi {h['paper_method']['phi']:.4f}°, epsilon {h['paper_method']['epsilon']:.3f} mm, delta "
+         f"{h['paper_method']['delta']:.3f} mm. **Ours** (the slope of the long axis as the magnitude feature, "
+         f"everything else the same): epsilon {h['ours']['epsilon']:.3f} mm, delta {h['ours']['delta']:.3f} mm. "
+         f"After correcting with the paper's method, precision ≤ 0.5 mm for "
+         f"{r['after_paper_method']['precision_mm']['fraction_below_bound'] * 100:.1f}% and accuracy for "
+         f"{r['after_paper_method']['accuracy_mm']['fraction_below_bound'] * 100:.1f}% of the test sets (ours: "
+         f"{r['after']['precision_mm']['fraction_below_bound'] * 100:.1f}% / "
+         f"{r['after']['accuracy_mm']['fraction_below_bound'] * 100:.1f}%).", "",
+         f"**Step by step: where the paper's method loses** ({st['n_sets']} random sets; each row changes one step "
+         "of the row \"as printed\"):", "",
+         "| step | variant | epsilon RMS [mm] | delta RMS [mm] |", "|---|---|---|---|"]
+    for row in st["rows"]:
+        L.append(f"| {row['step']} | {row['variant']} | " + " | ".join(
+            f"{row[k]:.3f}" if k in row else "—" for k in ("epsilon", "delta")) + " |")
+    L += ["", "Sign rules on the noisy sets: " + ", ".join(
+        f"{k} {v:.3f}" for k, v in st["sign_rules_right_on_noisy_sets"].items()) + " right.", "",
+          "**Finding.** Sampling, noise, a constant term and clipping move the errors by hundredths of a mm; the "
+          "sign rules hold. With the other radial error set to zero the printed method works (the isolated "
+          "rows); with all three errors random, as the paper's test draws them, the projection's height is set by "
+          "epsilon *and* delta alike (the YZ projection is thickened by delta, the XZ one tilted by epsilon), and "
+          "a function of r_YZ and phi_hat alone cannot tell them apart — even fitted on the test's own "
+          "distribution it stays far above our feature. So either the paper's r_YZ, r_XZ are computed in a way "
+          "it does not print (one that isolates the tilt, as our slope does), or its test did not vary the errors "
+          "jointly; its figure does not reproduce with the features as named, and stays here with this reason.", "",
+          "**What stays unknowable.** How the paper computes an aspect ratio of a contour that is nearly a line; "
+          "the sampling and fitting points behind Fig. 6; the printed RMS values (held out)."]
+    return L
 
 
 def _claims(res: dict) -> list[str]:

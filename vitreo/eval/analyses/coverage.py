@@ -75,7 +75,9 @@ AREA_SPACING_DEG = 4.0  # grid over the posterior hemisphere for the area plots 
 TOP_K_OLD = 128
 MICROSCOPES = ("fixed", "eye")  # fixed: the eye turns under the microscope (default); eye: it turns with it
 SIM_SPACING_DEG = 12.0  # retinal grid of the simulated evaluation runs (chosen: 61 points per rotation)
-SIM_MAX_POLAR_DEG = 50.0  # ... up to 50° from the posterior pole (chosen: the visible cap is ~30°)
+# ... up to 80° from the posterior pole (chosen: the visible cap is ~30° for the unrotated eye, but under the
+# fixed microscope a 30° turn moves the visible set out to ~75°, where the model also reaches)
+SIM_MAX_POLAR_DEG = 80.0
 START_DEPTH_M = 6e-3  # tip depth past the trocar at the start of an evaluation run (as the env's home)
 SIM_MAX_STEPS = 300  # 6 s per evaluation episode (the expert needs < 4.5 s where it succeeds)
 SPHERE_NOISE_MM = (0.0, 0.05, 0.1, 0.2)  # marker noise levels (chosen; 0.18 mm is hand tremor, DESIGN.md)
@@ -118,10 +120,10 @@ class CoverageConfig:
 
 def quick_config(out: str, **kw) -> CoverageConfig:
     """The ``--quick`` search: 6 mm steps (6^5 configurations), 3 eye rotations, coarser grids, 2 tilts
-    of the section's four, 2 simulated rotations on a 20° grid up to 40° from the pole."""
+    of the section's four, 2 simulated rotations on a 20° grid up to 70° from the pole."""
     base = dict(out=out, quick=True, step_mm=6.0, tilts_deg=(0.0, 20.0), eye_rot_z_deg=(-10.0, 0.0, 30.0),
                 eye_rot_y_deg=(0.0,), visible_spacing_deg=8.0,
-                sim_rot_z_deg=(0.0, 30.0), sim_spacing_deg=20.0, sim_max_polar_deg=40.0, sphere_trials=50)
+                sim_rot_z_deg=(0.0, 30.0), sim_spacing_deg=20.0, sim_max_polar_deg=70.0, sphere_trials=50)
     base.update(kw)
     return CoverageConfig(**base)
 
