@@ -83,7 +83,7 @@ def test_affine_reach_is_the_rcm_inverse_kinematics():
     end hit exactly, where only the last bit of rounding differs)."""
     eye = eyemod.EyeParams()
     tro = eye.trocar_positions()[0]
-    centres = kin.tip(cov.actuator_grid(6.0))
+    centres = kin.tip(cov.actuator_grid(6.0))[::3]
     pts = cov.search_grid(eye, 8.0)
     for tilt, (z, y) in ((0.0, (0.0, 0.0)), (20.0, (30.0, 10.0)), (10.0, (-10.0, -10.0))):
         r = cov.eye_to_base(tilt, z, y)

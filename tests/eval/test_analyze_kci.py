@@ -62,3 +62,33 @@ def test_scan_centre_is_in_the_lower_hemisphere():
     th, ph = kin.SCAN_CENTER_RAD
     assert th == pytest.approx(5 * math.pi / 6) and ph == pytest.approx(7 * math.pi / 4)
     assert kin.retina_point_polar(1.0, th, ph)[2] < 0
+
+
+def test_sensitivity_table_sweeps_the_unstated_parameters(tmp_path):
+    """Each unstated parameter swept alone; its default row is the plain scan on the same grid; the
+    kinematics' constants the start-pose / pairing rows set are restored after."""
+    saved = (kin.HOME_LEG_LENGTH_M, kin.PLATFORM_POINTS_P.copy(), kin.SETUP_BEND_RAD)
+    cfg = kci.KCIConfig(out=str(tmp_path / "k"), grid=3, sensitivity_grid=3, progress=False)
+    res = kci.run(cfg)
+    assert (kin.HOME_LEG_LENGTH_M, kin.SETUP_BEND_RAD) == (saved[0], saved[2])
+    np.testing.assert_array_equal(kin.PLATFORM_POINTS_P, saved[1])
+    rows = res["sensitivity"]["rows"]
+    params = {r["parameter"] for r in rows}
+    assert len(params) == 6  # bend, bending plane, incision, home legs, start bend, pairing
+    plain = kci.table(kci.scan(kci.KCIConfig(grid=3, progress=False))["maps"])
+    for p in params:
+        d = [r for r in rows if r["parameter"] == p and r["default"]]
+        assert len(d) == 1, p  # every sweep contains our default once
+        assert d[0]["translational"]["with_iodr"] == pytest.approx(plain["translational"]["with_iodr"])
+        assert d[0]["rotational"]["no_iodr"] == pytest.approx(plain["rotational"]["rotary_cannula_no_iodr"])
+    # the IODR-only parameters leave the 7-DoF arm alone; the set-up ones move it
+    for p in ("IODR bend [deg]", "bending plane about the incision-target line [deg]"):
+        vals = {round(r["translational"]["no_iodr"], 12) for r in rows if r["parameter"] == p}
+        assert len(vals) == 1
+    assert len({round(r["translational"]["no_iodr"], 9) for r in rows if r["parameter"].startswith("incision")}) > 1
+    md = (tmp_path / "k" / "kci.md").read_text()
+    assert "## Sensitivity" in md and "## Against the paper" in md
+    with pytest.raises(ValueError, match="pairing"):
+        with kci._stewart_variant(pairing="crossed"):
+            pass
+    assert kin.HOME_LEG_LENGTH_M == saved[0]

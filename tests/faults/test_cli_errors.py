@@ -54,6 +54,7 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("no such recording", ["view", str(tmp / "missing.rrd")]),
         ("required", ["analyze"]),
         ("invalid choice", ["analyze", "coverage", "--robot", "nope", "--out", new]),
+        ("invalid choice", ["analyze", "coverage", "--microscope", "telescope", "--out", new]),
         ("/proc", ["analyze", "rcm-sensitivity", "--out", unwritable]),
         ("unknown environment id", ["bench", "env", "--env", "vitreo/Nope-v0"]),
         ("at least 1", ["bench", "env", "--steps", "-1"]),
