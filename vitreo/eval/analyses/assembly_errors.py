@@ -471,7 +471,7 @@ def paper_method_study(cfg: AssemblyErrorsConfig) -> dict:
     add("aspect ratio", "long / short principal axis (as r_XY) instead of height / width", feature="principal")
     add("fitting sweeps", "fitted on random joint error sets (the test's distribution) instead of sweeps",
         fit_on="joint")
-    add("ours", "slope of the long axis |tan theta| (our feature)", feature="tilt")
+    add("ours", "slope of the long axis, abs(tan theta) (our feature)", feature="tilt")
     for kind, other in (("epsilon", "delta"), ("delta", "epsilon")):
         iso = {k: (v if k in (kind, "phi") else np.zeros(n)) for k, v in test.items()}
         rows.append({"step": "isolated errors", "variant": f"test sets with {other} = 0 (only {kind} and phi "
@@ -607,8 +607,8 @@ def _against_paper(res: dict) -> list[str]:
             f"{row[k]:.3f}" if k in row else "—" for k in ("epsilon", "delta")) + " |")
     L += ["", "Sign rules on the noisy sets: " + ", ".join(
         f"{k} {v:.3f}" for k, v in st["sign_rules_right_on_noisy_sets"].items()) + " right.", "",
-          "**Finding.** Sampling, noise, a constant term and clipping move the errors by hundredths of a mm; the "
-          "sign rules hold. With the other radial error set to zero the printed method works (the isolated "
+          "**Finding.** Sampling, noise and a constant term move the errors by hundredths of a mm, dropping the "
+          "clipping makes them about a tenth worse; the sign rules hold. With the other radial error set to zero the printed method works (the isolated "
           "rows); with all three errors random, as the paper's test draws them, the projection's height is set by "
           "epsilon *and* delta alike (the YZ projection is thickened by delta, the XZ one tilted by epsilon), and "
           "a function of r_YZ and phi_hat alone cannot tell them apart — even fitted on the test's own "
