@@ -410,14 +410,18 @@ def search(cfg: CoverageConfig, eye: eyemod.EyeParams) -> dict:
     nb = _neighbourhood(centres, ref_c[0], cfg)
     sub = np.vstack([ref_c, centres[nb]])
     p_ref = score_candidates(sub, 0.0, rots, eye, cfg.visible_spacing_deg, progress=bar)
-    p_ref_sub = {k: v for k, v in p_ref.items()}
-    cols["ref"] = _column(0.0, sub, np.vstack([np.zeros((1, 5)), q[nb]]), p_ref_sub, 0, np.arange(1, len(sub)), 1, cfg)
+    q_sub = np.vstack([np.zeros((1, 5)), q[nb]])
+    cols["ref"] = _column(0.0, sub, q_sub, p_ref, 0, np.arange(1, len(sub)), 1, cfg)
     cols["ref"]["filter_coverage"] = float(coverage_of(ref_c, eye_to_base(0.0), vis, tro)[0])
     for tilt in cfg.tilts_deg:
         perf = score_candidates(centres, tilt, rots, eye, cfg.visible_spacing_deg, progress=bar)
         i, n_tied = best_index(perf[cfg.microscope])
         nb = _neighbourhood(centres, centres[i], cfg)
-        filt = coverage_of(centres, eye_to_base(tilt), vis, tro) if (0.0, 0.0) not in rots else perf["eye"][:, rots.index((0.0, 0.0))]
+        # the paper's filter (the unrotated eye), reported; no longer used to select
+        if (0.0, 0.0) in rots:
+            filt = perf["eye"][:, rots.index((0.0, 0.0))]
+        else:
+            filt = coverage_of(centres, eye_to_base(tilt), vis, tro)
         col = _column(tilt, centres, q, perf, i, nb, n_tied, cfg)
         col["filter_coverage"] = float(filt[i])
         col["filter_all"] = {"mean": float(filt.mean()), "max": float(filt.max()),
@@ -472,7 +476,8 @@ def _variants(cfg, eye, centres, perf, i_best, rots, bar) -> dict:
     rows["overlap = V ∩ R / V ∪ R (best in the default's neighbourhood)"] = {
         "location_mm": (centres[nb[k]] * 1e3).tolist(), "value": float(iou[k]),
         "value_at_default_best": float(iou[int(np.flatnonzero(nb == i_best)[0])]),
-        "moved_mm": float(np.linalg.norm(centres[nb[k]] - centres[i_best]) * 1e3), "tied": int((iou >= iou[k] - 1e-12).sum())}
+        "moved_mm": float(np.linalg.norm(centres[nb[k]] - centres[i_best]) * 1e3),
+        "tied": int((iou >= iou[k] - 1e-12).sum())}
     return rows
 
 
