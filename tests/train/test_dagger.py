@@ -48,6 +48,11 @@ def test_rounds_are_relabelled_lerobot_datasets(small_run):
     assert float(rows[0]["beta"]) == 1.0 and float(rows[1]["beta"]) == 0.0
     # each round's coverage of the coarse grid (7 targets at 20 degrees) is a fraction of those targets
     assert all(round(float(x["eval_coverage"]) * 7, 6).is_integer() for x in rows)
+    png = out / "learning_curve.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from PIL import Image
+
+    assert Image.open(png).size[0] > 500
     ds = LeRobotDataset("vitreo/dagger", root=out / "data" / "round-02", video_backend="pyav")
     assert ds.num_episodes == 6 and ds.num_frames == r["frames"] == int(rows[2]["frames"])
     side = json.loads((out / "data" / "round-02" / "meta" / "vitreo.json").read_text())

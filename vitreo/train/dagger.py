@@ -21,6 +21,7 @@ Run folder (``out``)::
     data/round-RR/                 the aggregate after round RR, a LeRobotDataset written by LeRobot's writer
                                    (vitreo.datasets.store.DatasetStore; `action` = the expert's label)
     bc/round-RR/                   the BC run of round RR (its own checkpoints, log and config)
+    learning_curve.png             eval_success and eval_coverage against the expert labels, redrawn each round
     checkpoints/step-RRRRRRRRR/    round RR's policy (the "step" of a DAgger run is its round); `last`
 
 ``--resume`` continues where the run stopped: a round whose aggregate is not written is collected again
@@ -56,6 +57,7 @@ from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
 from vitreo.train.bc import train as train_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import CsvLog, save_checkpoint, write_json
+from vitreo.train.curves import learning_curve_png
 from vitreo.train.config import BCConfig, DAggerConfig  # noqa: F401  (DAggerConfig: this entry point's)
 
 # Seeds of the per-round evaluation in log.csv (chosen: far from the seeds 0.. that `vitreo demos` and
@@ -303,6 +305,7 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
                         "bc_loss": loss,
                         "seconds": round(time.perf_counter() - t0, 2)}
                 log.write(**last)
+                learning_curve_png({Path(cfg.out).name: out}, out / "learning_curve.png", title=cfg.env_id)
                 done.add(rnd)
                 bar.update(1)
     finally:

@@ -1,0 +1,66 @@
+"""Learning curves of DAgger runs: success and coverage of each round's policy against the expert labels.
+
+Every ``vitreo train dagger`` run writes ``learning_curve.png`` beside its ``log.csv`` after each round;
+:func:`learning_curve_png` also draws several runs (seeds, settings) in one figure, as the README's curves.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+
+def read_log(path: Path) -> list[dict]:
+    """The rows of a DAgger ``log.csv`` (numbers as floats; an empty or missing entry is NaN)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "log.csv"
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: not a DAgger run folder")
+
+    def num(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return math.nan
+
+    with open(path, newline="") as f:
+        rows = [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    if rows and "frames" not in rows[0]:
+        raise ValueError(f"{path} is not a DAgger log (no 'frames' column)")
+    return rows
+
+
+def learning_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Path:
+    """Draw ``eval_success`` and ``eval_coverage`` of each run's rounds against its expert labels (frames of
+    the aggregate) into ``out`` (PNG); a column a run did not measure is left out of its panel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharex=True)
+    for label, path in runs.items():
+        rows = read_log(path)
+        x = [r["frames"] for r in rows]
+        for ax, key in zip(axes, ("eval_success", "eval_coverage")):
+            y = [r.get(key, math.nan) for r in rows]
+            if any(not math.isnan(v) for v in y):
+                ax.plot(x, y, marker="o", ms=3, label=label)
+    for ax, name in zip(axes, ("success (fixed seeds)", "coverage (coarse grid)")):
+        ax.set_xlabel("expert labels (frames in the aggregate)")
+        ax.set_ylabel(name)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    if any(ax.get_lines() for ax in axes):
+        (axes[0] if axes[0].get_lines() else axes[1]).legend(fontsize=7, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.tmp")
+    fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
