@@ -41,20 +41,21 @@ def learning_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Pat
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4), sharex=True)
-    for label, path in runs.items():
+    for i, (label, path) in enumerate(runs.items()):
         rows = read_log(path)
         x = [r["frames"] for r in rows]
         for ax, key in zip(axes, ("eval_success", "eval_coverage")):
             y = [r.get(key, math.nan) for r in rows]
             if any(not math.isnan(v) for v in y):
-                ax.plot(x, y, marker="o", ms=3, label=label)
+                ax.plot(x, y, marker="o", ms=3, label=label, color=f"C{i % 10}")  # one colour per run
     for ax, name in zip(axes, ("success (fixed seeds)", "coverage (coarse grid)")):
         ax.set_xlabel("expert labels (frames in the aggregate)")
         ax.set_ylabel(name)
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
-    if any(ax.get_lines() for ax in axes):
-        (axes[0] if axes[0].get_lines() else axes[1]).legend(fontsize=7, loc="lower right")
+    for ax in axes:
+        if ax.get_lines():
+            ax.legend(fontsize=7, loc="lower right")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
