@@ -201,3 +201,16 @@ def test_two_small_dagger_rounds_fix_what_bc_on_the_first_episodes_gets_wrong(tm
     first = success(BCPolicy.load(out / "checkpoints" / "step-000000000"))
     last = success(load_policy(str(out)))
     assert last >= 0.75 and last >= first + 0.3, (first, last)
+
+
+def test_default_region_is_where_the_expert_reaches_every_target():
+    """DAgger's rollouts draw targets where the analytic expert is complete: the visible region on the iORBIS
+    and TUM robots, the patch on the two-arm robot (its expert misses 155 of the 338 visible grid points)."""
+    from vitreo.train.dagger import env_kwargs
+
+    assert env_kwargs(DAggerConfig(env_id=ENV_ID))["target_region"] == "visible"
+    assert env_kwargs(DAggerConfig(env_id="vitreo/RetinalReach-TUM-v0"))["target_region"] == "visible"
+    assert env_kwargs(DAggerConfig(env_id="vitreo/RetinalReach-TwoArm-v0"))["target_region"] == "patch"
+    assert env_kwargs(DAggerConfig(env_id="vitreo/RetinalReach-TwoArm-v0", target_region="visible"))[
+        "target_region"] == "visible"
+    assert "target_region" not in env_kwargs(DAggerConfig(env_id="vitreo/EyeRotation-TwoArm-v0"))

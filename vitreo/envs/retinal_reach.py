@@ -91,6 +91,9 @@ class RetinalReachTask:
     ``"patch"`` (default) or ``"visible"`` (see :data:`TARGET_REGIONS`)."""
 
     TARGET_PATCH_CENTER = (0.0, 0.0)  # retinal angles of the patch centre: the posterior pole
+    # The region over which the analytic expert reaches every target: where `vitreo train dagger` draws its
+    # rollouts by default. The iORBIS and TUM experts cover all 338 points of the visible grid.
+    EXPERT_TARGET_REGION = "visible"
 
     def _init_common(self, target_region: str = DEFAULT_TARGET_REGION, **common) -> None:
         self.target_region = check_target_region(target_region)
@@ -592,6 +595,10 @@ class RetinalReachTwoArmEnv(RetinalReachTask, ta.TwoArmEnv):
     # The patch is centred on the scan centre of Wei et al. section IV ([5 pi/6, 7 pi/4]: 30 deg from the
     # posterior pole at azimuth 315 deg, eye-frame retinal angles (pi/6, 7 pi/4)); only visible points.
     TARGET_PATCH_CENTER = (math.pi - two_arm_kin.SCAN_CENTER_RAD[0], two_arm_kin.SCAN_CENTER_RAD[1])
+    # Measured (`vitreo eval --env vitreo/RetinalReach-TwoArm-v0 --targets grid`): the analytic expert reaches
+    # 183 of the 338 visible grid points, all 67 inside the patch and 0.428 of the 271 beyond it (the arms'
+    # travel ends), so an expert that labels states cannot teach the rest: DAgger's default region is the patch.
+    EXPERT_TARGET_REGION = "patch"
 
     def _sample_task(self, options: dict) -> None:
         self._choose_goal(options)

@@ -84,10 +84,11 @@ def env_kwargs(cfg: DAggerConfig) -> dict:
     module, _, cls = venvs.ENV_IDS[cfg.env_id].partition(":")
     import importlib
 
-    reach = issubclass(getattr(importlib.import_module(module), cls), RetinalReachTask)
+    env_cls = getattr(importlib.import_module(module), cls)
+    reach = issubclass(env_cls, RetinalReachTask)
     kw: dict = {}
     if reach:
-        kw["target_region"] = cfg.target_region or "visible"
+        kw["target_region"] = cfg.target_region or env_cls.EXPERT_TARGET_REGION
     elif cfg.target_region not in (None, "patch"):
         raise ValueError(f"--target-region: {cfg.env_id} does not draw retinal targets from a region "
                          "(only the reach tasks do)")
