@@ -94,13 +94,22 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
                        action_std=data.action_std.tolist(), state_mask=velocity_mask(data) if cfg.drop_velocities else [])
 
 
+VELOCITY_MARKERS = ("_vel_", "_angvel_")  # a state entry whose name holds one of these is a velocity
+
+
+def is_velocity(name: str) -> bool:
+    """Whether the state entry ``name`` is a velocity (joint, stage, actuator or the eye's angular one)."""
+    return any(m in name for m in VELOCITY_MARKERS)
+
+
 def velocity_mask(data: InMemoryDemos) -> list[float]:
-    """0 for the state entries that are velocities (their names hold ``_vel_``), 1 for the others."""
+    """0 for the state entries that are velocities (:func:`is_velocity`), 1 for the others."""
     if len(data.state_names) != data.state.shape[1]:
         raise ValueError("drop_velocities needs the dataset's state names (meta/info.json features)")
-    mask = [0.0 if "_vel_" in n else 1.0 for n in data.state_names]
+    mask = [0.0 if is_velocity(n) else 1.0 for n in data.state_names]
     if all(mask):
-        raise ValueError("drop_velocities: the dataset's state has no velocity entries (names with '_vel_')")
+        raise ValueError("drop_velocities: the dataset's state has no velocity entries (names with "
+                         f"{' or '.join(map(repr, VELOCITY_MARKERS))})")
     return mask
 
 

@@ -25,8 +25,8 @@ class BCConfig:
     hidden: int = 256
     layers: int = 3
     n_action_steps: int = 1
-    # Leave the state's velocity entries (names with "_vel_") out of the network's input. Off by default (the
-    # behaviour before the option). With them in, the policy can copy the previous command — the servos
+    # Leave the state's velocity entries (names with "_vel_" or "_angvel_") out of the network's input. Off by
+    # default (the behaviour before the option). With them in, the policy can copy the previous command — the servos
     # track it, so the measured joint velocity predicts the expert's next action — and it then comes to rest
     # short of the goal, where the velocity, and so its command, is zero ("copycat" causal confusion: de Haan
     # et al. 2019, Wen et al. 2020). Measured here (iORBIS reach, 49 visible-region demos, chunk 1,
@@ -114,8 +114,8 @@ class DAggerConfig:
     # the following labels is not the expert's own future. Measured here (10 expert episodes + 2 rounds of
     # 5, 1500 steps per round, 30 evaluation seeds): chunk 8 -> success 0.37, chunk 1 -> 0.80.
     chunk: int = 1
-    # leave the joint velocities out of the policy's input where the state has any (see BCConfig.drop_velocities;
-    # chosen: on; config.json records off for a state without velocity entries, as the two-arm robot's)
+    # leave the velocities out of the policy's input (see BCConfig.drop_velocities; chosen: on; config.json
+    # records off for a state without velocity entries)
     drop_velocities: bool = True
     hidden: int = 256
     layers: int = 3

@@ -54,7 +54,7 @@ from vitreo.eye import visible_target_grid
 from vitreo.policies import make_expert
 from vitreo.policies.bc import BCPolicy
 from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
-from vitreo.train.bc import train as train_bc
+from vitreo.train.bc import is_velocity, train as train_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import CsvLog, save_checkpoint, write_json
 from vitreo.train.curves import learning_curve_png
@@ -253,8 +253,8 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
     # the region actually used is what config.json records (`vitreo eval` reads it as the training region)
     cfg = replace(cfg, target_region=env_kwargs(cfg).get("target_region"))
     env, expert = make_env_and_expert(cfg)  # refuses a stateful expert before anything is written
-    # the velocities are left out where the state has any (the two-arm state has no joint velocities)
-    if cfg.drop_velocities and not any("_vel_" in n for n in env.unwrapped.STATE_LABELS):
+    # the velocities are left out where the state has any
+    if cfg.drop_velocities and not any(is_velocity(n) for n in env.unwrapped.STATE_LABELS):
         cfg = replace(cfg, drop_velocities=False)
     # one writer of the run folder (and the round datasets inside it): a second one is refused at once
     with folder_lock(cfg.out, "vitreo train dagger"):
