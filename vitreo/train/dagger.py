@@ -49,7 +49,7 @@ import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import record_episode
 from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
-from vitreo.envs.retinal_reach import RetinalReachTask
+from vitreo.envs.retinal_reach import RetinalReachTask, in_region
 from vitreo.eye import visible_target_grid
 from vitreo.policies import make_expert
 from vitreo.policies.bc import BCPolicy
@@ -202,12 +202,16 @@ def _evaluate(env, policy, n: int) -> float:
 
 
 def _coverage(env, policy, spacing_deg: float) -> float:
-    """Fraction of the coarse grid of visible retinal targets (``spacing_deg`` apart) the policy reaches; NaN
-    for a task without retinal targets or ``spacing_deg = 0``."""
+    """Fraction of the coarse grid of visible retinal targets (``spacing_deg`` apart) inside the rollouts' target
+    region (``env``'s) that the policy reaches; NaN for a task without retinal targets or ``spacing_deg = 0``.
+    (The two-arm robot's patch holds 6 of the 9-degree grid's 37 points.)"""
     base = env.unwrapped
     if spacing_deg <= 0 or not isinstance(base, RetinalReachTask):
         return float("nan")
     grid = visible_target_grid(base.eye, spacing_deg)
+    grid = grid[in_region(base.eye, base.target_region_spec(), grid)]
+    if len(grid) == 0:
+        return float("nan")
     return sum(_episode_won(env, policy, COVERAGE_SEED_BASE + i, {"target": p.tolist()})
                for i, p in enumerate(grid)) / len(grid)
 
