@@ -120,7 +120,8 @@ def test_killed_dagger_resumes_to_the_uninterrupted_result(launcher, tmp_path):
     from vitreo.train.config import DAggerConfig
     from vitreo.train.dagger import train
 
-    small = {"rounds": 2, "initial_episodes": 2, "episodes_per_round": 2, "bc_steps": 40, "eval_episodes": 1}
+    small = {"rounds": 2, "initial_episodes": 2, "episodes_per_round": 2, "bc_steps": 40, "eval_episodes": 1,
+             "coverage_spacing_deg": 0.0}
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

@@ -91,8 +91,9 @@ class RetinalReachTask:
     ``"patch"`` (default) or ``"visible"`` (see :data:`TARGET_REGIONS`)."""
 
     TARGET_PATCH_CENTER = (0.0, 0.0)  # retinal angles of the patch centre: the posterior pole
-    # The region over which the analytic expert reaches every target: where `vitreo train dagger` draws its
-    # rollouts by default. The iORBIS and TUM experts cover all 338 points of the visible grid.
+    # Where `vitreo train dagger` draws its rollouts by default: the region over which the analytic expert
+    # reaches (nearly) every target. Measured on the 338 points of the visible grid: the iORBIS expert reaches
+    # all, the TUM expert 322 (it misses 16 at the edge of the actuators' travel).
     EXPERT_TARGET_REGION = "visible"
 
     def _init_common(self, target_region: str = DEFAULT_TARGET_REGION, **common) -> None:

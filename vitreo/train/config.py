@@ -84,7 +84,11 @@ class DAggerConfig:
     env_id: str = option(DEFAULT_ENV_ID, "environment id (see `vitreo envs`)", flag="env")
     out: str = option("runs/dagger", _OUT)
     dataset: str = option("", "LeRobotDataset of demonstrations for round 0 (default: expert rollouts)")
-    rounds: int = option(4, "DAgger rounds after the initial BC", minimum=0)
+    # rounds and BC steps per round (chosen: 8 and 6000, the defaults that meet issue #14's TUM joint-mode row;
+    # measured there, 2000 steps per round left the policy at 0.6-0.9 success on 10 seeds after 7 rounds, and
+    # retraining round 6's aggregate for 6000 steps instead lifted it from 15/20 to 19/20: the final approach,
+    # 0.05 mm, needs the lower loss)
+    rounds: int = option(8, "DAgger rounds after the initial BC", minimum=0)
     episodes_per_round: int = option(20, "learner rollouts relabelled per round", minimum=1)
     initial_episodes: int = option(20, "expert episodes of round 0 when no --dataset is given", minimum=1)
     # beta_i = beta * beta_decay^(i-1) in round i >= 1: the probability that a step executes the expert's
@@ -99,7 +103,7 @@ class DAggerConfig:
     target_region: str | None = option(None, "reach tasks: where rollouts draw their targets (default: where "
                                        "the expert reaches all: visible; the two-arm robot's patch)",
                                        choices=("patch", "visible"))
-    bc_steps: int = option(2000, "BC gradient steps per round (from scratch on the aggregate)", minimum=1)
+    bc_steps: int = option(6000, "BC gradient steps per round (from scratch on the aggregate)", minimum=1)
     eval_episodes: int = option(10, "episodes of each round's policy on fixed seeds, for log.csv", minimum=0)
     # the coarse grid of log.csv's eval_coverage (reach tasks; 0: not measured). Chosen: 9 degrees, a few
     # dozen targets on the default eye and a few seconds per round, where `vitreo eval --targets grid` uses
