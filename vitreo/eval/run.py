@@ -109,12 +109,21 @@ def evaluate(cfg: EvalConfig, spec: str, plan: list, desc: str) -> list[EpisodeR
     plan = [(s, o, i < n_trace) for i, (s, o) in enumerate(plan)]
     workers = max(1, min(cfg.workers, len(plan)))
     if workers == 1:
+        import torch
+
+        # one torch thread, as in the workers (_run_chunk): a policy acts on one observation at a time, and a
+        # second thread only contends with the simulation and any other process. Measured here on the 2-core
+        # machine with two other jobs running: BC's act() took 39 ms with torch's default of 2 threads, 1.3 ms
+        # with 1 (under cProfile).
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
         env, policy = _make(cfg, spec)
         try:
             return [rollout(env, policy, s, o, trace=t)
                     for s, o, t in tqdm(plan, desc=desc, unit="ep", disable=not cfg.progress)]
         finally:
             env.close()
+            torch.set_num_threads(threads)
     import multiprocessing as mp
 
     size = math.ceil(len(plan) / (4 * workers))
