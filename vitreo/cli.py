@@ -129,6 +129,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{', '.join(dagger_only)}: only for dagger")
     if algo != "bc" and args.drop_velocities:
         raise ValueError("--drop-velocities: only for bc (dagger always leaves the velocities out)")
+    bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder", "batch_size") if getattr(args, n) is not None]
+    if algo != "bc" and bc_only:
+        raise ValueError(f"{', '.join(bc_only)}: only for bc")
     if algo in ("bc", "act", "diffusion") and args.env_id:
         raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR, not --env")
     if algo == "bc":
@@ -228,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quickstart", help="run the built-in demo on its defaults")
-    add_options(q, QuickstartConfig, ["episodes", "bc_steps", "seed", "out"])
+    add_options(q, QuickstartConfig, ["episodes", "bc_steps", "seed", "target_region", "out"])
     q.set_defaults(func=_cmd_quickstart)
 
     e = sub.add_parser("eval", help="evaluate a policy on seeded episodes")
@@ -293,6 +296,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(t, BCConfig, ["drop_velocities"], drop_velocities={
         "default": None, "help": "bc: leave the state's velocity entries out of the policy's input (dagger always "
                                  "does; see BCConfig)"})
+    add_options(t, BCConfig, ["state_input", "image_encoder", "batch_size"], batch_size={
+        "default": None, "help": f"bc: samples per gradient step (default {BCConfig.batch_size})"}, state_input={
+        "default": None, "help": "bc: the state entries the policy sees: all (default), or robot (no tip / goal "
+                                 "/ RCM / eye entries: the target must come from the image; see BCConfig)"},
+        image_encoder={"default": None, "help": "bc: the CNN over the microscope image: avgpool (default) or "
+                                                "keypoints (spatial soft-argmax; see BCConfig)"})
     # dagger's own options: no default here (None), so that another algorithm given one is refused
     add_options(t, DAggerConfig, list(_DAGGER_OPTIONS), **{n: {"default": None} for n in _DAGGER_OPTIONS})
     t.set_defaults(func=_cmd_train)

@@ -20,6 +20,12 @@ class QuickstartConfig:
     episodes: int = option(30, "expert demonstrations to record", minimum=1)
     bc_steps: int = option(2000, "behaviour-cloning training steps", minimum=1)
     seed: int = option(0, "seed of the demonstrations, the training and the evaluation", minimum=0)
+    # Where the demonstrations draw their targets. The evaluation's grid covers the whole region the
+    # microscope sees (out to 30°), so the demonstrations do too: measured here (30 demos, 2000 BC steps,
+    # velocities left out, seed 0) the BC policy covers 0.893 of the grid from visible-region demos and
+    # 0.432 from the ±20° patch (0.992 inside it, 0.073 beyond).
+    target_region: str = option("visible", "where the demonstrations draw their targets: the whole visible "
+                                "region or the ±20° patch", choices=("visible", "patch"))
     out: str = option("outputs/quickstart", "output folder")
     workers: int = 2  # demonstrations and evaluation in two processes (the development machine's cores)
 
@@ -37,16 +43,19 @@ def _run(cfg: QuickstartConfig) -> int:
 
     out = Path(cfg.out)
     print(f"vitreo quickstart -> {out}/  ({DEFAULT_ENV_ID})")
-    print(f"[1/3] {cfg.episodes} analytic-expert demonstrations -> {out}/demos (LeRobotDataset)")
+    print(f"[1/3] {cfg.episodes} analytic-expert demonstrations ({cfg.target_region} region) -> {out}/demos "
+          "(LeRobotDataset)")
     run_demos(DemosConfig(env_id=DEFAULT_ENV_ID, episodes=cfg.episodes, root=str(out / "demos"),
-                          workers=cfg.workers, seed=cfg.seed))
+                          workers=cfg.workers, seed=cfg.seed, target_region=cfg.target_region))
     bc_dir = out / "bc"
-    print(f"[2/3] behaviour cloning, {cfg.bc_steps} steps -> {bc_dir}")
+    print(f"[2/3] behaviour cloning, {cfg.bc_steps} steps, joint velocities left out -> {bc_dir}")
     if (bc_dir / "checkpoints" / "last").exists():
         print("      (already trained; delete the folder to train again)")
     else:
+        # velocities out of the policy's input: with them in, BC copies its last command and stops short of
+        # the goal (BCConfig.drop_velocities; here 0.893 coverage without them)
         train_bc(BCConfig(dataset=str(out / "demos"), out=str(bc_dir), steps=cfg.bc_steps, seed=cfg.seed,
-                          save_every=cfg.bc_steps))
+                          save_every=cfg.bc_steps, drop_velocities=True))
     print(f"[3/3] BC vs the analytic baseline on the grid of visible retinal targets -> {out}/eval")
     m = run_eval(EvalConfig(env_id=DEFAULT_ENV_ID, policy=str(bc_dir), baseline="analytic", targets="grid",
                             seed=cfg.seed, out=str(out / "eval"), workers=cfg.workers))

@@ -66,6 +66,9 @@ def test_console_script_quickstart(tmp_path):
     for f in ("demos/meta/info.json", "bc/checkpoints/last", "eval/metrics.json", "eval/report.md",
               "eval/coverage_map.png"):
         assert (tmp_path / "qs" / f).exists(), f
+    # its defaults: demonstrations over the whole visible region (the grid's), BC blind to the velocities
+    assert json.load(open(tmp_path / "qs" / "demos" / "meta" / "vitreo.json"))["target_region"]["name"] == "visible"
+    assert json.load(open(tmp_path / "qs" / "bc" / "config.json"))["drop_velocities"] is True
 
 
 def test_eval_against_the_baseline_on_the_grid(tmp_path):

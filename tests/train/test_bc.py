@@ -138,3 +138,55 @@ def test_drop_velocities_makes_the_policy_blind_to_them(demos_small, tmp_path):
     np.testing.assert_array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
     other[14] += 1.0  # goal - tip: the policy does see it
     assert not np.array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
+
+
+def test_keypoint_encoder_reports_where_a_marker_is():
+    """Its features are positions: a spatial soft-argmax moves with the marker it responds to (at sub-pixel
+    resolution, as a weighted mean), which the global average of the avgpool encoder cannot do."""
+    from vitreo.policies.bc import KeypointEncoder
+
+    torch.manual_seed(0)
+    enc = KeypointEncoder(keypoints=1)
+    with torch.no_grad():  # one feature map that is the green channel minus the red one: a green-marker detector
+        for m in enc.net:
+            if isinstance(m, torch.nn.Conv2d):
+                m.weight.zero_(), m.bias.zero_()
+        enc.net[0].weight[0, 1, 2, 2], enc.net[0].weight[0, 0, 2, 2] = 1.0, -1.0
+        enc.net[2].weight[0, 0, 0, 0] = 1.0
+        enc.net[4].weight[0, 0] = 1.0
+        enc.log_temperature.fill_(np.log(0.002))  # sharp: the marker (0.2 after the ReLU) outweighs 4096 zeros
+    xs = []
+    for col in (20, 40, 41, 100):
+        img = torch.zeros(1, 3, 128, 128)
+        img[0, 0] = 0.8  # the retina's orange
+        img[0, 1, 60:63, col:col + 3] = 1.0  # a 3-pixel green marker
+        xs.append(enc(img)[0, 0].item())
+    assert xs[0] < xs[1] < xs[2] < xs[3]  # x moves with the marker, one pixel included
+    assert xs[0] == pytest.approx(2 * 21 / 127 - 1, abs=0.05) and xs[3] == pytest.approx(2 * 101 / 127 - 1, abs=0.05)
+
+
+def test_state_input_robot_hides_the_task_entries(demos_small, tmp_path):
+    """--state-input robot: the policy sees only the joints (iORBIS: 4 positions, 4 velocities) and the image;
+    tip, goal, goal - tip, RCM error and eye rotation are masked. On a state-only dataset it is refused."""
+    from vitreo.datasets.demos import DemosConfig, run as run_demos
+
+    root = tmp_path / "px"
+    run_demos(DemosConfig(root=str(root), episodes=2, obs="pixels", image_size=64, progress=False))
+    out = tmp_path / "bc_px"
+    train(BCConfig(dataset=str(root), out=str(out), steps=5, state_input="robot", image_encoder="keypoints",
+                   progress=False))
+    pol = load_policy(str(out))
+    assert pol.obs_mode == "pixels" and pol.net.cfg.image_encoder == "keypoints"
+    assert pol.net.cfg.state_mask == [1.0] * 8 + [0.0] * 15
+    assert pol.net.cfg.aux_indices == list(range(8, 23))  # the image head is trained to tell the hidden entries
+    assert "aux_loss" in open(out / "log.csv").readline()
+    env = gym.make(ENV_ID, obs_mode="pixels", image_size=64)
+    obs, _ = env.reset(seed=1)
+    other = {"state": obs["state"].copy(), "pixels": obs["pixels"]}
+    other["state"][8:] += 1.0  # tip, goal, goal - tip, RCM error, eye rotation
+    np.testing.assert_array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
+    other["state"][0] += 0.1  # a joint: seen
+    assert not np.array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
+    with pytest.raises(ValueError, match="--obs pixels"):  # a state-only dataset: the goal would be nowhere
+        train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "x"), steps=1, state_input="robot",
+                       progress=False))

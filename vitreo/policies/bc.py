@@ -25,6 +25,7 @@ class BCNetConfig:
     hidden: int = 256
     layers: int = 3
     image_size: int | None = None  # None: state only
+    image_encoder: str = "avgpool"  # "avgpool" (ImageEncoder) | "keypoints" (KeypointEncoder); see BCConfig
     n_action_steps: int = 1
     state_mean: list[float] = field(default_factory=list)
     state_std: list[float] = field(default_factory=list)
@@ -33,6 +34,9 @@ class BCNetConfig:
     # 1 per state entry the network sees, 0 per entry it ignores (empty: it sees all). See
     # BCConfig.drop_velocities for why the joint velocities may be left out.
     state_mask: list[float] = field(default_factory=list)
+    # Training only: indices of state entries hidden from the network that a head predicts from the image
+    # features (BCConfig.image_aux_weight); empty: no such head.
+    aux_indices: list[int] = field(default_factory=list)
 
 
 class ImageEncoder(nn.Module):
@@ -52,12 +56,63 @@ class ImageEncoder(nn.Module):
         return self.net(img)
 
 
+INITIAL_TEMPERATURE = 0.05  # KeypointEncoder's initial softmax temperature (see there)
+
+
+class KeypointEncoder(nn.Module):
+    """Convolutions kept at half resolution (one 5x5, then per-pixel 1x1 ones), then a spatial soft-argmax per channel: 128x128x3 -> the expected
+    image (x, y) of ``keypoints`` feature maps, in [-1, 1] (Levine, Finn, Darrell & Abbeel 2016, "End-to-end
+    training of deep visuomotor policies", section 4.2). Unlike the global average of :class:`ImageEncoder`,
+    its output *is* a position, at sub-pixel resolution: what the reach needs to know of a target marker a
+    few pixels wide."""
+
+    def __init__(self, keypoints: int = 16) -> None:
+        super().__init__()
+        self.keypoints = keypoints
+        self.net = nn.Sequential(
+            nn.Conv2d(3, 16, 5, stride=2, padding=2), nn.ReLU(),
+            nn.Conv2d(16, 16, 1), nn.ReLU(),  # 1x1: colour features per pixel (a marker is told by its colour)
+            nn.Conv2d(16, keypoints, 1),
+        )
+        # Initial softmax temperature (chosen; learned from there): at 1 the soft-argmax of a marker covering 4 of
+        # the 4096 positions is the image's centre whatever the marker does, and the goal is not learned
+        # (measured here: the auxiliary goal loss stayed at 0.47-0.65 over 800 steps); at 0.05 the strongest
+        # responses dominate from the start (a goal-regression probe: median goal error 3.9 -> 1.2 mm in 400
+        # steps).
+        self.log_temperature = nn.Parameter(torch.tensor(float(np.log(INITIAL_TEMPERATURE))))
+
+    @property
+    def out_features(self) -> int:
+        return 2 * self.keypoints
+
+    def forward(self, img: torch.Tensor) -> torch.Tensor:  # img: (B, 3, H, W) in [0, 1]
+        f = self.net(img)
+        b, k, h, w = f.shape
+        p = torch.softmax(f.view(b, k, h * w) / self.log_temperature.exp(), dim=-1).view(b, k, h, w)
+        ys = torch.linspace(-1.0, 1.0, h, device=img.device)
+        xs = torch.linspace(-1.0, 1.0, w, device=img.device)
+        return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], dim=-1)
+
+
+IMAGE_ENCODERS = ("avgpool", "keypoints")
+
+
 class BCNet(nn.Module):
     def __init__(self, cfg: BCNetConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.image = ImageEncoder() if cfg.image_size else None
-        d_in = cfg.state_dim + (64 if self.image is not None else 0)
+        if cfg.image_encoder not in IMAGE_ENCODERS:
+            raise ValueError(f"image_encoder must be one of {', '.join(IMAGE_ENCODERS)}, got {cfg.image_encoder!r}")
+        self.image = None
+        if cfg.image_size:
+            self.image = KeypointEncoder() if cfg.image_encoder == "keypoints" else ImageEncoder()
+        n_img = 0 if self.image is None else (self.image.out_features if cfg.image_encoder == "keypoints" else 64)
+        d_in = cfg.state_dim + n_img
+        self.aux = None
+        if cfg.aux_indices:
+            if self.image is None:
+                raise ValueError("aux_indices needs an image encoder (a dataset recorded with --obs pixels)")
+            self.aux = nn.Sequential(nn.Linear(n_img, 64), nn.GELU(), nn.Linear(64, len(cfg.aux_indices)))
         mods: list[nn.Module] = []
         for i in range(cfg.layers):
             mods += [nn.Linear(d_in if i == 0 else cfg.hidden, cfg.hidden), nn.GELU()]
@@ -77,12 +132,20 @@ class BCNet(nn.Module):
 
     def forward(self, state: torch.Tensor, image: torch.Tensor | None = None) -> torch.Tensor:
         """Normalized action chunk ``(B, chunk, action_dim)`` from raw state (and image in [0, 1])."""
+        return self.forward_with_aux(state, image)[0]
+
+    def forward_with_aux(self, state: torch.Tensor, image: torch.Tensor | None = None):
+        """The action chunk and, where the net has the auxiliary head, its prediction of the normalized
+        hidden state entries ``cfg.aux_indices`` from the image features (else None)."""
         x = (state - self.state_mean) / self.state_std
         if self.state_mask is not None:
             x = x * self.state_mask
+        aux = None
         if self.image is not None:
-            x = torch.cat([x, self.image(image)], dim=-1)
-        return self.mlp(x).view(-1, self.cfg.chunk, self.cfg.action_dim)
+            feats = self.image(image)
+            aux = self.aux(feats) if self.aux is not None else None
+            x = torch.cat([x, feats], dim=-1)
+        return self.mlp(x).view(-1, self.cfg.chunk, self.cfg.action_dim), aux
 
     def unnormalize(self, a: torch.Tensor) -> torch.Tensor:
         return a * self.action_std + self.action_mean

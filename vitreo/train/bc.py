@@ -89,9 +89,37 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
     return BCNetConfig(state_dim=data.state.shape[1], action_dim=data.action_dim, chunk=cfg.chunk,
                        hidden=cfg.hidden, layers=cfg.layers,
                        image_size=int(data.images.shape[-1]) if data.images is not None else None,
+                       image_encoder=cfg.image_encoder,
                        n_action_steps=cfg.n_action_steps, state_mean=data.state_mean.tolist(),
                        state_std=data.state_std.tolist(), action_mean=data.action_mean.tolist(),
-                       action_std=data.action_std.tolist(), state_mask=velocity_mask(data) if cfg.drop_velocities else [])
+                       action_std=data.action_std.tolist(), state_mask=state_mask(cfg, data),
+                       aux_indices=aux_indices(cfg, data))
+
+
+def aux_indices(cfg: BCConfig, data: InMemoryDemos) -> list[int]:
+    """The state entries the image's auxiliary head predicts: those --state-input robot hides (none
+    without an image, without that input or with ``image_aux_weight`` 0)."""
+    if cfg.state_input != "robot" or data.images is None or cfg.image_aux_weight <= 0:
+        return []
+    return [i for i, m in enumerate(robot_mask(data)) if m == 0.0]
+
+
+def state_mask(cfg: BCConfig, data: InMemoryDemos) -> list[float]:
+    """The network's state mask for ``cfg`` (empty: it sees every entry); see :func:`velocity_mask` and
+    :func:`robot_mask`."""
+    masks = []
+    if cfg.drop_velocities:
+        masks.append(velocity_mask(data))
+    if cfg.state_input == "robot":
+        if data.images is None:
+            raise ValueError("--state-input robot leaves the goal out of the state, so the policy needs the "
+                             "microscope image: record the dataset with --obs pixels")
+        masks.append(robot_mask(data))
+    elif cfg.state_input != "all":
+        raise ValueError(f"--state-input must be all or robot, got {cfg.state_input!r}")
+    if not masks:
+        return []
+    return [float(all(m[i] for m in masks)) for i in range(data.state.shape[1])]
 
 
 VELOCITY_MARKERS = ("_vel_", "_angvel_")  # a state entry whose name holds one of these is a velocity
@@ -110,6 +138,26 @@ def velocity_mask(data: InMemoryDemos) -> list[float]:
     if all(mask):
         raise ValueError("drop_velocities: the dataset's state has no velocity entries (names with "
                          f"{' or '.join(map(repr, VELOCITY_MARKERS))})")
+    return mask
+
+
+# A state entry whose name holds one of these belongs to the task, not to the robot's own sensors: the tool
+# tip(s), the goal and goal - tip, the RCM error, the view target and the eye's rotation / angular velocity.
+TASK_MARKERS = ("tip", "goal", "rcm", "view_target", "eye_")
+
+
+def robot_mask(data: InMemoryDemos) -> list[float]:
+    """1 for the state entries the robot measures itself (joints, actuators, stage, platforms), 0 for the
+    task's (:data:`TASK_MARKERS`, and the dataset's ``observation.environment_state`` entries)."""
+    from vitreo.keys import ENV_STATE_SLICE
+
+    names = data.state_names
+    if len(names) != data.state.shape[1]:
+        raise ValueError("--state-input robot needs the dataset's state names (meta/info.json features)")
+    env_idx = set(range(len(names))[ENV_STATE_SLICE])
+    mask = [0.0 if (i in env_idx or any(m in n for m in TASK_MARKERS)) else 1.0 for i, n in enumerate(names)]
+    if not any(mask):
+        raise ValueError("--state-input robot: no state entry of this dataset is a robot measurement")
     return mask
 
 
@@ -156,18 +204,20 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
         gen.set_state(state["generator"])
         set_rng_state(state["rng"])
         step = int(state["step"])
-    log = CsvLog(out / "log.csv", ["step", "loss", "lr", "samples_per_s", "data_wait_fraction"], keep_until=step)
+    log = CsvLog(out / "log.csv", ["step", "loss", "aux_loss", "lr", "samples_per_s", "data_wait_fraction"],
+                 keep_until=step)
 
     def write_ck(folder: Path) -> None:
         save_bc(net, folder)
         torch.save({"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
                     "rng": rng_state(), "step": step}, folder / "trainer.pt")
 
+    aux_idx = torch.as_tensor(net.cfg.aux_indices, dtype=torch.long)
     a_mean = torch.as_tensor(data.action_mean, dtype=torch.float32)
     a_std = torch.as_tensor(data.action_std, dtype=torch.float32)
     t_data = t_total = 0.0
     samples = 0
-    loss_val = float("nan")
+    loss_val = aux_val = float("nan")
     bar = tqdm(total=cfg.steps, initial=step, desc="train bc", unit="step", disable=not cfg.progress)
     net.train()
     while step < cfg.steps:
@@ -176,8 +226,13 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
         state, img, act, mask = data.batch(idx)
         t1 = time.perf_counter()
         target = (act - a_mean) / a_std
-        pred = net(state, img)
+        pred, aux = net.forward_with_aux(state, img)
         loss = (((pred - target) ** 2).mean(-1) * mask).sum() / mask.sum()
+        if aux is not None:
+            hidden = ((state - net.state_mean) / net.state_std)[:, aux_idx]
+            aux_loss = ((aux - hidden) ** 2).mean()
+            aux_val = aux_loss.item()
+            loss = loss + cfg.image_aux_weight * aux_loss
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -191,7 +246,7 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
         bar.update(1)
         if step % cfg.log_every == 0 or step == cfg.steps:
             bar.set_postfix(loss=f"{loss_val:.4f}")
-            log.write(step=step, loss=loss_val, lr=sched.get_last_lr()[0], samples_per_s=samples / t_total,
+            log.write(step=step, loss=loss_val, aux_loss=aux_val, lr=sched.get_last_lr()[0], samples_per_s=samples / t_total,
                       data_wait_fraction=t_data / t_total)
         if step % cfg.save_every == 0 or step == cfg.steps:
             save_checkpoint(out, step, write_ck)

@@ -18,7 +18,7 @@ class BCConfig:
     out: str = option("runs/bc", _OUT)
     steps: int = option(3000, "gradient steps", minimum=1)
     seed: int = option(0, _SEED, minimum=0)
-    batch_size: int = 256
+    batch_size: int = option(256, "samples per gradient step", minimum=1)
     lr: float = 1e-3
     weight_decay: float = 1e-4
     chunk: int = 8
@@ -32,6 +32,24 @@ class BCConfig:
     # et al. 2019, Wen et al. 2020). Measured here (iORBIS reach, 49 visible-region demos, chunk 1,
     # 1500 steps, 30 seeds): success 0.80 with them, 1.00 without.
     drop_velocities: bool = option(False, "leave the state's velocity entries out of the policy's input")
+    # What of the state the network sees. "all" (default); "robot": only what the robot itself measures
+    # (joint / actuator / stage / platform positions and velocities), none of the task's entries (tip, goal,
+    # goal - tip, RCM error, eye rotation: see state_input_mask) -- for a policy that must find the target in
+    # the microscope image (issue #14's pixel row: image + joint state, no goal coordinates).
+    state_input: str = option("all", "state entries the policy sees: all, or robot (no tip / goal / RCM / eye "
+                              "entries; for image policies)", choices=("all", "robot"))
+    # The CNN over the microscope image (datasets recorded with --obs pixels): "avgpool" (default; features
+    # averaged over the image, so positions are only implicit) or "keypoints" (spatial soft-argmax: expected
+    # image positions of learned features, Levine et al. 2016), for targets a few pixels wide.
+    image_encoder: str = option("avgpool", "CNN over the microscope image: avgpool or keypoints",
+                                choices=("avgpool", "keypoints"))
+    # With --state-input robot and an image: weight of an auxiliary loss, training only, in which a small head
+    # predicts the hidden task entries (tip, goal, goal - tip, RCM error, eye rotation; normalized) from the
+    # image features, so that the encoder is told directly where the target is rather than only through the
+    # actions' error. 0: no auxiliary loss. Chosen: 1 (the two losses are both mean squares of normalized
+    # quantities). Measured here (iORBIS reach, 100 visible-region pixel demos, keypoints, batch 64): without
+    # it the action loss stayed at 0.10-0.46 over steps 100-800 (see README).
+    image_aux_weight: float = option(1.0, "weight of the image's auxiliary hidden-state loss", minimum=0.0)
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True
