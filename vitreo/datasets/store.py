@@ -105,6 +105,22 @@ def kept_scheduling():
             pass
 
 
+def microscope_encoder():
+    """LeRobot's encoder settings for the microscope stream: H.264 at full colour resolution (yuv444p), crf 10.
+
+    LeRobot's default (AV1, yuv420p, crf 30) halves the colour resolution and quantizes hard; the target
+    marker is a few pixels wide and told from the retina only by its colour, and that default erases it.
+    Measured here on 10 rendered 128 x 128 frames (``/`` = encoded then decoded against the render): marker
+    peak green - red 80 / 222 and the peak moved by 21 pixels on average (the marker lost among artefacts);
+    with these settings 219 / 222 and 0.28 pixels, at 1.5 KiB per frame against 0.9."""
+    from lerobot.configs.video import RGBEncoderConfig
+
+    return RGBEncoderConfig(vcodec="h264", pix_fmt="yuv444p", crf=MICROSCOPE_CRF)
+
+
+MICROSCOPE_CRF = 10  # chosen: the marker survives (above); 0 (lossless) costs 3.9 KiB per frame for 0.28 px less
+
+
 class DatasetStore:
     """Append episodes to a LeRobotDataset at ``root`` with atomic commits (see the module docstring)."""
 
@@ -169,7 +185,8 @@ class DatasetStore:
             shutil.rmtree(self.stage)  # left over from a killed run: never committed
         # video_backend: LeRobot's default probes torchcodec, which without system FFmpeg logs a long
         # library-loading traceback; vitreo decodes with PyAV anyway
-        kw = {"image_writer_threads": self.image_writer_threads, "video_backend": "pyav"}
+        kw = {"image_writer_threads": self.image_writer_threads, "video_backend": "pyav",
+              "rgb_encoder": microscope_encoder()}
         if is_dataset(self.root):
             _link_tree(self.root, self.stage)
             self._ds = self._LeRobotDataset.resume(self.repo_id, root=self.stage, **kw)
