@@ -112,3 +112,90 @@ def travel_limited(q: np.ndarray, qd: np.ndarray, vmax: np.ndarray, dt: float, m
         if v != 0.0 and abs(v) * dt > room:
             scale = min(scale, max(room, 0.0) / (abs(v) * dt))
     return qd * scale
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The expert's extended-Jacobian step in closed form (plain floats: ~20x faster than the numpy path above,
+# which builds J_ext from broadcasting kinematics and solves it with LAPACK; the same actions to round-off).
+
+
+def extended_waypoint_rates(q, trocar_b, waypoint_b, k_t: float, k_rcm: float,
+                            g: kin.TumGeometry = kin.GEOM) -> list[float]:
+    """Actuator velocities (5) of the extended-Jacobian controller (eqs. 9-11) towards a tip waypoint with the
+    RCM at the trocar: :func:`rcm_state`, :func:`waypoint_task_rates` and :func:`extended_rates` in one
+    closed form, on plain floats (``q``, ``trocar_b``, ``waypoint_b`` as sequences, base frame, m).
+
+    The angle rows of ``J_ext`` fix ``q1 - q2`` and ``q3 - q4``; with them known, the task's ``x`` row
+    holds only ``q5_dot`` (common modes move the tip in ``y_B, z_B`` alone), and then the RCM rows are
+    triangular in ``lambda_dot`` (its column is along the axis), ``(q1 + q2)/2`` and ``(q3 + q4)/2``. The
+    conditioning test is the same as :func:`extended_rates`'s (singular values of the unit-scaled
+    ``J_ext``). Raises ``AlgorithmicSingularityError``."""
+    q1, q2, q3, q4, q5 = (float(x) for x in q)
+    ox, oy, oz = (float(x) for x in trocar_b)
+    wx, wy, wz = (float(x) for x in waypoint_b)
+    a, b = (q1 - q2) / g.b_a, (q3 - q4) / g.b_b
+    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
+    ux, uy, uz = -ca * cb, -sa * cb, sb
+    obx, oby, obz = -g.l_ab * ca, 0.5 * (q1 + q2) - g.l_ab * sa, 0.5 * (q3 + q4)
+    d5 = g.l_b5 + q5
+    dt = d5 + g.l_tool
+    p5x, p5y, p5z = obx + d5 * ux, oby + d5 * uy, obz + d5 * uz
+    tx, ty, tz = obx + dt * ux, oby + dt * uy, obz + dt * uz
+    lx, ly, lz = tx - p5x, ty - p5y, tz - p5z  # p_tool - p5: lambda_dot's column
+    lam = ((ox - p5x) * lx + (oy - p5y) * ly + (oz - p5z) * lz) / (lx * lx + ly * ly + lz * lz)
+    # eq. (11): K_rcm e_rcm and K_t (x_d - x_t), the waypoint's axis through the trocar
+    cx, cy, cz = (k_rcm * (ox - (p5x + lam * lx)), k_rcm * (oy - (p5y + lam * ly)), k_rcm * (oz - (p5z + lam * lz)))
+    ex, ey, ez = wx - ox, wy - oy, wz - oz
+    rho = math.sqrt(ex * ex + ey * ey + ez * ez)
+    phi_d = math.atan2(-ey / rho, -ex / rho)
+    psi_d = math.asin(min(1.0, max(-1.0, ez / rho)))
+    rx, rphi, rpsi = k_t * (wx - tx), k_t * (phi_d - a), k_t * (psi_d - b)
+    # the point Jacobians at distance d along the axis: d p / d alpha = do_da + d du_da, d p / d beta = d du_db
+    dua_x, dua_y = sa * cb, -ca * cb
+    dub_x, dub_y, dub_z = ca * sb, sa * sb, cb
+    doa_x, doa_y = g.l_ab * sa, -g.l_ab * ca
+    dr = d5 + lam * g.l_tool  # J_5 + lambda (J_tool - J_5) is the point Jacobian at this distance
+    pt_ax, pt_bx = doa_x + dt * dua_x, dt * dub_x  # tip, x row
+    pr_ax, pr_ay = doa_x + dr * dua_x, doa_y + dr * dua_y  # RCM point
+    pr_bx, pr_by, pr_bz = dr * dub_x, dr * dub_y, dr * dub_z
+    # the conditioning test of extended_rates, on J_ext (unit-scaled rows and columns)
+    lever = math.sqrt(lx * lx + ly * ly + lz * lz)
+    ia, ib = 1.0 / g.b_a, 1.0 / g.b_b
+    m = [
+        [pt_ax * ia, -pt_ax * ia, pt_bx * ib, -pt_bx * ib, ux, 0.0],
+        [rho * ia, -rho * ia, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, rho * ib, -rho * ib, 0.0, 0.0],
+        [pr_ax * ia, -pr_ax * ia, pr_bx * ib, -pr_bx * ib, ux, lx / lever],
+        [0.5 + pr_ay * ia, 0.5 - pr_ay * ia, pr_by * ib, -pr_by * ib, uy, ly / lever],
+        [0.0, 0.0, 0.5 + pr_bz * ib, 0.5 - pr_bz * ib, uz, lz / lever],
+    ]
+    da, db = g.b_a * rphi, g.b_b * rpsi
+    if ux == 0.0:
+        check_conditioning(np.array(m), "the extended Jacobian J_ext (eq. 9)")  # raises
+
+    def solve(rx, rphi, rpsi, cx, cy, cz):
+        """J_ext^-1 (task rates, RCM rates): the angle rows, then x (q5 alone), then the RCM rows
+        (lambda_dot, the two common modes); returns the common modes, q5_dot and lambda_dot."""
+        qd5 = (rx - pt_ax * rphi - pt_bx * rpsi) / ux
+        lamd = (cx - pr_ax * rphi - pr_bx * rpsi - ux * qd5) / lx
+        return (cy - pr_ay * rphi - pr_by * rpsi - uy * qd5 - ly * lamd,
+                cz - pr_bz * rpsi - uz * qd5 - lz * lamd, qd5, lamd)
+
+    # The conditioning test without an SVD where it is clear: smallest/largest singular value >=
+    # 1 / (|M|_F |M^-1|_F) (M the unit-scaled J_ext, M^-1 = C J_ext^-1 R^-1 from `solve`); only where that
+    # bound is below the tolerance are the singular values computed, as `extended_rates` does.
+    f2 = sum(x * x for row in m for x in row)
+    g2 = 0.0
+    for k, unit in enumerate(((1.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
+                              (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0),
+                              (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0))):
+        sa_k, sb_k, q5_k, lam_k = solve(*unit)
+        dk = g.b_a if k == 1 else 0.0
+        ek = g.b_b if k == 2 else 0.0
+        col = 2.0 * sa_k * sa_k + 0.5 * dk * dk + 2.0 * sb_k * sb_k + 0.5 * ek * ek + q5_k * q5_k \
+            + (lever * lam_k) ** 2
+        g2 += col / (rho * rho) if k in (1, 2) else col
+    if SINGULAR_TOL * SINGULAR_TOL * f2 * g2 > 1.0:
+        check_conditioning(np.array(m), "the extended Jacobian J_ext (eq. 9)")  # raises where singular
+    sa_, sb_, qd5, _ = solve(rx, rphi, rpsi, cx, cy, cz)
+    return [sa_ + 0.5 * da, sa_ - 0.5 * da, sb_ + 0.5 * db, sb_ - 0.5 * db, qd5]
