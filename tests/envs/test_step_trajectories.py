@@ -93,10 +93,11 @@ def test_replayed_trajectory_is_unchanged(name, recorded):
     np.testing.assert_array_equal(now["terminated"], rec["terminated"])
     np.testing.assert_array_equal(now["truncated"], rec["truncated"])
     np.testing.assert_array_equal(now["fault"], rec["fault"])
-    np.testing.assert_allclose(now["obs"], rec["obs"], rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(now["reward"], rec["reward"], rtol=1e-9, atol=1e-9)
+    # identical, not close: the throughput work reorders no floating-point operation of the step
+    np.testing.assert_array_equal(now["obs"], rec["obs"])
+    np.testing.assert_array_equal(now["reward"], rec["reward"])
     assert list(now["info_keys"]) == list(rec["info_keys"])
-    np.testing.assert_allclose(now["info"], rec["info"], rtol=1e-9, atol=1e-9, equal_nan=True)
+    np.testing.assert_array_equal(now["info"], rec["info"])
 
 
 if __name__ == "__main__":

@@ -141,10 +141,13 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     Raises ``ValueError`` naming the problem (wrong shape, NaN or inf entries) — never lets a bad command
     reach the simulator.
     """
-    if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape == shape:
-        a = action.astype(np.float64)  # the fast path: a float array of the right shape (a copy)
-        if math.isfinite(a.sum()):
-            return a.clip(-1.0, 1.0, out=a)
+    if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape == shape and len(shape) == 1:
+        # the fast path, a float vector of the right shape: plain floats are checked and clipped in
+        # ~1 us where numpy's astype, sum and clip of a 4-16 vector cost ~5 us (the same values: the
+        # clip of a finite float, -0.0 kept)
+        v = action.tolist()
+        if math.isfinite(sum(v)):
+            return np.array([-1.0 if x < -1.0 else 1.0 if x > 1.0 else x for x in v])
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -167,12 +170,14 @@ def warning_count(data: mujoco.MjData) -> int:
     MuJoCo checks positions and velocities for NaN, inf and runaway values at every physics step and
     accelerations after it; a change of this total between two control steps means one of those checks
     fired during the substeps."""
-    return int(data.warning.number.sum())
+    return sum(data.warning.number.tolist())
 
 
 def state_is_finite(data: mujoco.MjData) -> bool:
-    """True when no position, velocity or actuator state is NaN or inf (NaN and inf propagate into sums)."""
-    return math.isfinite(float(data.qpos.sum()) + float(data.qvel.sum()) + float(data.act.sum()))
+    """True when no position, velocity or actuator state is NaN or inf (NaN and inf propagate into sums;
+    ``mju_sum`` adds in C without numpy's per-call cost)."""
+    return math.isfinite(mujoco.mju_sum(data.qpos) + mujoco.mju_sum(data.qvel)
+                         + (mujoco.mju_sum(data.act) if data.act.size else 0.0))
 
 
 def sync_derived(model: mujoco.MjModel, data: mujoco.MjData) -> None:
@@ -262,8 +267,8 @@ class TrocarProbe:
     def force_mN(self, d: mujoco.MjData) -> float:
         """The sclera's reaction on the tool [mN]: spring and damper on the lateral offset."""
         lq, lv = self.lat_qpos, self.lat_dof
-        lx, ly = d.qpos[lq], d.qpos[lq + 1]
-        vx, vy = d.qvel[lv], d.qvel[lv + 1]
+        lx, ly = d.qpos[lq:lq + 2].tolist()  # plain floats: numpy scalars cost ~0.1 us per operation
+        vx, vy = d.qvel[lv:lv + 2].tolist()
         return math.hypot(self.k * lx + self.c * vx, self.k * ly + self.c * vy) * 1e3
 
     def depth_mm(self, d: mujoco.MjData) -> float:
@@ -400,7 +405,7 @@ class VitreoEnv(gym.Env):
         frame, m): tip [mm], then the protocol's 12 — goal [mm], goal − tip [mm], RCM error vector [mm],
         eye rotation vector [rad]."""
         t = [x * 1e3 for x in tip_eye]
-        g = (self.goal_eye * 1e3).tolist()
+        g = [x * 1e3 for x in self.goal_eye.tolist()]
         return [*t, *g, g[0] - t[0], g[1] - t[1], g[2] - t[2], *[x * 1e3 for x in rcm_eye], *self._eye_rotvec.tolist()]
 
     def model_hash(self) -> str:
@@ -481,7 +486,7 @@ class VitreoEnv(gym.Env):
             terms = {"reward_progress": w.progress * (self._prev_progress - prog), "reward_tip": -w.tip * prog,
                      "reward_rcm": -w.rcm * mt["rcm_error_mm"], "reward_force": -w.force * mt["scleral_force_mN"]}
             self._prev_progress = prog
-        terms["reward_action"] = -w.action * float(np.dot(a, a))
+        terms["reward_action"] = -w.action * float(a @ a)
         terms["reward_success"] = w.success if success else 0.0
         terms["reward_fault"] = -w.fault if fault is not None else 0.0
         return terms

@@ -458,7 +458,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
         self.rcm_world = self.placement.r_eye_w @ self.eye.trocar_positions()[0]
         self.vmax = np.full(5, tkin.VMAX_M_S)
         self._j2q = tm.actuators_from_joints_matrix(self.geom)  # joints (y_A, alpha, z_B, beta, q5) -> q1..q5
-        self._rcm_vec_eye = np.zeros(3)
+        self._tip_eye_t = self._rcm_eye_t = (0.0, 0.0, 0.0)
         self._singular = False
 
     def actuator_positions(self) -> np.ndarray:
@@ -510,9 +510,10 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
         rot = self._read_eye()
         te, re, rcm_mm = self._probe.tip_and_rcm(d, rot)
         self._tip_eye = np.array(te)
-        self._rcm_vec_eye = np.array(re)
+        self._tip_eye_t, self._rcm_eye_t = te, re
         self._metrics = self._tool_metrics(self._probe, te, rcm_mm)
-        self._metrics["travel_margin_mm"] = float(tkin.TRAVEL_M - np.max(np.abs(self.actuator_positions()))) * 1e3
+        # plain floats (the same values as numpy's max of abs)
+        self._metrics["travel_margin_mm"] = (tkin.TRAVEL_M - max(map(abs, self.actuator_positions().tolist()))) * 1e3
 
     def _info_extra(self, info: dict) -> None:
         if self._singular:
@@ -520,11 +521,10 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
 
     def _state_vector(self) -> np.ndarray:
         d = self.data
-        s = np.empty(len(TUM_STATE_LABELS))
-        s[0:5] = self._j2q @ d.qpos[self._jnt_qpos] * 1e3
-        s[5:10] = self._j2q @ d.qvel[self._jnt_dof] * 1e3
-        s[10:25] = self._protocol_entries(self._tip_eye.tolist(), self._rcm_vec_eye.tolist())
-        return s.astype(np.float32)
+        q = (self._j2q @ d.qpos[self._jnt_qpos]).tolist()
+        qd = (self._j2q @ d.qvel[self._jnt_dof]).tolist()
+        return np.array([*(x * 1e3 for x in q), *(x * 1e3 for x in qd),
+                         *self._protocol_entries(self._tip_eye_t, self._rcm_eye_t)], dtype=np.float32)
 
 
 # ==================================================================================================== two-arm
