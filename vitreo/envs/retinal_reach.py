@@ -521,10 +521,10 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
 
     def _state_vector(self) -> np.ndarray:
         d = self.data
-        q = (self._j2q @ d.qpos[self._jnt_qpos]).tolist()
-        qd = (self._j2q @ d.qvel[self._jnt_dof]).tolist()
-        return np.array([*(x * 1e3 for x in q), *(x * 1e3 for x in qd),
-                         *self._protocol_entries(self._tip_eye_t, self._rcm_eye_t)], dtype=np.float32)
+        s = [x * 1e3 for x in (self._j2q @ d.qpos[self._jnt_qpos]).tolist()]
+        s += [x * 1e3 for x in (self._j2q @ d.qvel[self._jnt_dof]).tolist()]
+        s += self._protocol_entries(self._tip_eye_t, self._rcm_eye_t)
+        return np.array(s, dtype=np.float32)
 
 
 # ==================================================================================================== two-arm

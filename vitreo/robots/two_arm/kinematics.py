@@ -159,9 +159,53 @@ def stewart_inverse_kinematics(geom: ArmGeometry, p: np.ndarray, r: np.ndarray) 
     return np.linalg.norm(stewart_leg_vectors(geom, p, r), axis=1)
 
 
+# Memo of the per-pose quantities that one control step asks for many times (the frames of an arm 18
+# times, J_P and its inverse 6-8 times per two-arm step): the same inputs give the very same arrays, so the
+# results are bitwise those of the computation. Keyed by the geometry object (kept alive by its entry, so
+# its id is not reused) and the exact bytes of the pose; a few entries: the poses of the current step.
+_MEMO: dict = {}
+_MEMO_SIZE = 32
+
+
+def _memo_key(kind: str, geom, *arrays) -> tuple:
+    return (kind, id(geom), *(None if a is None else np.asarray(a, dtype=float).tobytes() for a in arrays))
+
+
+def _memo_get(key, geom):
+    hit = _MEMO.get(key)
+    return hit[1] if hit is not None and hit[0] is geom else None
+
+
+def _memo_put(key, geom, value):
+    if len(_MEMO) >= _MEMO_SIZE:
+        _MEMO.clear()
+    _MEMO[key] = (geom, value)
+    return value
+
+
 def stewart_jacobian(geom: ArmGeometry, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     """``J_P`` of eq. (1), ``J_P x_P' = q_P'``: row ``j`` is ``[u_j, (R s_j) x u_j]`` with ``u_j`` the unit
-    leg direction and ``s_j`` the platform joint; ``x_P' = [v_P; w_P]`` in ``{W}``. Shape (6, 6)."""
+    leg direction and ``s_j`` the platform joint; ``x_P' = [v_P; w_P]`` in ``{W}``. Shape (6, 6); a new
+    array each call (the memo keeps its own copy)."""
+    key = _memo_key("jp", geom, p, r)
+    hit = _memo_get(key, geom)
+    if hit is not None:
+        return hit.copy()
+    return _memo_put(key, geom, _stewart_jacobian(geom, p, r)).copy()
+
+
+def stewart_jacobian_inverse(geom: ArmGeometry, p: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``J_P^-1`` (memoized like :func:`stewart_jacobian`; read-only: do not modify it)."""
+    key = _memo_key("jp_inv", geom, p, r)
+    hit = _memo_get(key, geom)
+    if hit is not None:
+        return hit
+    inv = np.linalg.inv(stewart_jacobian(geom, p, r))
+    inv.flags.writeable = False
+    return _memo_put(key, geom, inv)
+
+
+def _stewart_jacobian(geom: ArmGeometry, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     legs = stewart_leg_vectors(geom, p, r)
     u = legs / np.linalg.norm(legs, axis=1, keepdims=True)
     s = PLATFORM_POINTS_P @ r.T
@@ -208,7 +252,19 @@ def iodr_tip_offset(q_s2: float, r: float = BEND_RADIUS_M) -> np.ndarray:
 def arm_frames(geom: ArmGeometry, p: np.ndarray, r_p: np.ndarray, q_s: np.ndarray | None = None) -> ArmFrames:
     """Frames of one arm for the platform pose ``(p, R_P)`` and IODR joints ``q_s = (q_s1, q_s2)``.
 
-    ``q_s=None`` is the 7-DoF tool of section IV (straight rotary cannula, no tube): ``G = N``."""
+    ``q_s=None`` is the 7-DoF tool of section IV (straight rotary cannula, no tube): ``G = N``. Memoized
+    per pose (see ``_MEMO``): the frames' arrays are read-only."""
+    key = _memo_key("frames", geom, p, r_p, q_s)
+    hit = _memo_get(key, geom)
+    if hit is not None:
+        return hit
+    f = _arm_frames(geom, np.array(p, dtype=float), np.array(r_p, dtype=float), q_s)
+    for a in (f.p, f.r_p, f.q, f.r_q, f.n, f.r_n, f.g, f.r_g):
+        a.flags.writeable = False
+    return _memo_put(key, geom, f)
+
+
+def _arm_frames(geom: ArmGeometry, p: np.ndarray, r_p: np.ndarray, q_s) -> ArmFrames:
     q_s1, q_s2 = (0.0, 0.0) if q_s is None else (float(q_s[0]), float(q_s[1]))
     q = p + r_p @ geom.link_p
     r_q = r_p @ geom.q_rot_p
@@ -225,7 +281,7 @@ def hybrid_jacobian(geom: ArmGeometry, p: np.ndarray, r_p: np.ndarray, q_s: np.n
     a = twist_transform(f.q - f.p)  # eq. (4)
     b = twist_transform(f.n - f.q)  # eq. (7)
     c = twist_transform(f.g - f.n)  # eq. (10)
-    j_p_inv = np.linalg.inv(stewart_jacobian(geom, p, r_p))
+    j_p_inv = stewart_jacobian_inverse(geom, p, r_p)
     z_q = f.r_q[:, 2]
     j_s = np.zeros((6, 2))  # eq. (12)
     j_s[:3, 0] = -np.cross(f.g - f.n, z_q)
@@ -241,7 +297,7 @@ def straight_cannula_jacobian(geom: ArmGeometry, p: np.ndarray, r_p: np.ndarray)
     f = arm_frames(geom, p, r_p, None)
     a = twist_transform(f.q - f.p)
     b = twist_transform(f.n - f.q)
-    j_p_inv = np.linalg.inv(stewart_jacobian(geom, p, r_p))
+    j_p_inv = stewart_jacobian_inverse(geom, p, r_p)
     col = np.concatenate([np.zeros(3), f.r_q[:, 2]])
     return np.hstack([b @ a @ j_p_inv, col[:, None]])
 
@@ -322,7 +378,7 @@ def needle_point_matrix(geom: ArmGeometry, p: np.ndarray, r_p: np.ndarray, m_pri
     a = twist_transform(f.q - f.p)
     e = skew(np.asarray(m_prime, float) - f.q)
     sel = np.hstack([np.eye(3), np.zeros((3, 3))]) - e @ np.hstack([np.zeros((3, 3)), np.eye(3)])
-    j6 = sel @ a @ np.linalg.inv(stewart_jacobian(geom, p, r_p))
+    j6 = sel @ a @ stewart_jacobian_inverse(geom, p, r_p)
     return np.hstack([j6, np.zeros((3, 2))])
 
 
