@@ -41,7 +41,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from vitreo import fileio
     from vitreo.eval import bench
 
-    benches = {"env": (BenchEnvConfig, bench.run, bench.format_result, {}),
+    benches = {"env": (BenchEnvConfig, bench.run_env, bench.format_env, {}),
                "demos": (BenchDemosConfig, bench.run_demos, bench.format_demos, {}),
                "train": (BenchTrainConfig, bench.run_train, bench.format_train,
                          {"substeps_sweep": list(args.substeps_sweep or [])})}
@@ -241,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
     b.add_argument("what", choices=["env", "demos", "train"])
-    add_options(b, BenchEnvConfig, ["env_id", "control_steps"])
+    add_options(b, BenchEnvConfig, ["env_id", "control_steps", "expert_episodes", "all_envs"])
     add_options(b, BenchDemosConfig, ["speedup_episodes"])
     b.add_argument("--json", default=None, help="also write the figures to this JSON file")
     b.add_argument("--substeps-sweep", type=int, nargs="+", default=None, metavar="N",

@@ -104,6 +104,21 @@ def test_bench_env_json(tmp_path, capsys):
     assert "ratio env / raw" in capsys.readouterr().out
 
 
+def test_bench_env_all_reports_every_env(tmp_path, capsys):
+    from vitreo.envs import ENV_IDS
+
+    out = tmp_path / "all.json"
+    assert main(["bench", "env", "--all", "--steps", "40", "--expert-episodes", "1", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert [e["env_id"] for e in r["envs"]] == list(ENV_IDS)
+    assert all(e["env_over_raw"] > 0 and e["expert_act_ms"]["n"] > 0 for e in r["envs"])
+    assert r["goals_met"] == all(e["goals_met"] for e in r["envs"])
+    text = capsys.readouterr().out
+    assert all(env_id in text for env_id in ENV_IDS)
+    assert main(["bench", "env", "--expert-episodes", "0"]) == 2  # a clear error, nothing measured
+    assert "expert-episodes must be at least 1" in capsys.readouterr().err
+
+
 def test_bench_demos_and_train_report_their_figures():
     from vitreo.eval.bench import BenchDemosConfig, BenchTrainConfig, format_demos, format_train, run_demos, run_train
 

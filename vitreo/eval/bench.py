@@ -18,8 +18,8 @@ from vitreo.eval.config import BenchEnvConfig, BenchDemosConfig, BenchTrainConfi
 import vitreo.envs as venvs
 from vitreo.policies import make_expert
 
-GOAL_ENV_OVER_RAW = 0.5  # issue #2: env.step physics throughput >= half of raw mj_step
-GOAL_EXPERT_P99_MS = 0.1  # issue #2: analytic controller p99 <= 0.1 ms per control step
+GOAL_ENV_OVER_RAW = 0.9  # issue #16 (was 0.5, issue #2): env.step physics throughput >= 0.9 of raw mj_step
+GOAL_EXPERT_P99_MS = 0.1  # issues #2, #16: analytic controller p99 <= 0.1 ms per control step
 
 
 
@@ -85,6 +85,32 @@ def run(cfg: BenchEnvConfig) -> dict:
     result["goals_met"] = bool(result["env_over_raw"] >= GOAL_ENV_OVER_RAW
                                and result["expert_act_ms"]["p99"] <= GOAL_EXPERT_P99_MS)
     return result
+
+
+def run_env(cfg: BenchEnvConfig) -> dict:
+    """``vitreo bench env``: :func:`run` for ``cfg.env_id``, or with ``cfg.all_envs`` for every registered
+    environment in turn: ``{"bench": "env", "envs": [result, ...], "goals_met"}``."""
+    if not cfg.all_envs:
+        venvs.check_env_id(cfg.env_id)
+        return run(cfg)
+    results = []
+    for env_id in venvs.ENV_IDS:
+        results.append(run(BenchEnvConfig(**{**asdict(cfg), "env_id": env_id, "all_envs": False})))
+    return {"bench": "env", "config": asdict(cfg), "envs": results,
+            "env_over_raw_goal": GOAL_ENV_OVER_RAW, "expert_p99_goal_ms": GOAL_EXPERT_P99_MS,
+            "goals_met": all(r["goals_met"] for r in results)}
+
+
+def format_env(r: dict) -> str:
+    if "envs" not in r:
+        return format_result(r)
+    rows = [f"vitreo bench env --all ({len(r['envs'])} environments)",
+            f"  {'environment':34s} {'env/raw':>8s} {'act p50 ms':>11s} {'act p99 ms':>11s}",
+            *(f"  {e['env_id']:34s} {e['env_over_raw']:8.3f} {e['expert_act_ms']['p50']:11.4f} "
+              f"{e['expert_act_ms']['p99']:11.4f}" for e in r["envs"]),
+            f"  goals: env/raw >= {r['env_over_raw_goal']}, act() p99 <= {r['expert_p99_goal_ms']} ms; "
+            f"met: {'yes' if r['goals_met'] else 'NO'}"]
+    return "\n".join(rows)
 
 
 def format_result(r: dict) -> str:

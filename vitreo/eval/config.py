@@ -40,8 +40,10 @@ class EvalConfig:
 class BenchEnvConfig:
     env_id: str = option(DEFAULT_ENV_ID, _ENV, flag="env")
     control_steps: int = option(4000, "control steps to time", minimum=1, flag="steps")
-    expert_episodes: int = 20
+    expert_episodes: int = option(20, "expert episodes whose act() calls are timed", minimum=1)
     seed: int = 0
+    # env: every registered environment, one after the other (--env is then ignored)
+    all_envs: bool = option(False, "env: every registered environment (instead of --env)", flag="all")
 
 
 @dataclass
