@@ -254,3 +254,29 @@ def test_writing_a_video_dataset_leaves_the_caller_at_its_priority(tmp_path):
     before = (os.sched_getscheduler(0), os.sched_getparam(0))
     run(DemosConfig(root=str(tmp_path / "px"), episodes=1, obs="pixels", image_size=32, progress=False))
     assert (os.sched_getscheduler(0), os.sched_getparam(0)) == before
+
+
+def test_state_episodes_skip_the_embedding_pass_and_print_no_hf_bars(tmp_path, capfd):
+    """Issue #16: LeRobot's per-frame image-embedding map is skipped where no feature needs it (the data is
+    what it would have written: the pass returns the table unchanged), and LeRobot's loading on resume
+    does not bring back Hugging Face's per-episode progress bars."""
+    import pyarrow.parquet as pq
+    from datasets.features.features import Image
+    from lerobot.datasets import dataset_writer
+
+    root = tmp_path / "r"
+    run(DemosConfig(root=str(root), episodes=3, obs="state", commit_every=1, progress=False))  # resumes twice
+    err = capfd.readouterr().err
+    assert "Map" not in err and "examples/s" not in err
+    assert getattr(dataset_writer.embed_images, "_vitreo_skips_needless", False)
+    tables = [pq.read_table(f) for f in sorted((root / "data").glob("*/*.parquet"))]
+    assert all("observation.state" in t.column_names for t in tables)
+    assert check_dataset(root)[0] == []
+    assert len(LeRobotDataset("vitreo/reach", root=root, video_backend="pyav")) == sum(t.num_rows for t in tables)
+    # where a feature does need embedding, LeRobot's own pass still runs
+    import datasets
+
+    ds = datasets.Dataset.from_dict({"x": [1, 2]})
+    assert dataset_writer.embed_images(ds) is ds
+    img = datasets.Dataset.from_dict({"im": [None]}, features=datasets.Features({"im": Image()}))
+    assert dataset_writer.embed_images(img) is not img

@@ -105,16 +105,51 @@ def kept_scheduling():
             pass
 
 
+def _quiet_hf_datasets() -> None:
+    """No progress bars of Hugging Face ``datasets`` (vitreo's own bar covers the run). Called again after
+    every call into LeRobot that loads a dataset: LeRobot's ``SuppressProgressBars`` *enables* them on
+    exit whatever they were before, and each episode then printed a ``Map`` bar."""
+    import datasets as hf_datasets
+
+    hf_datasets.disable_progress_bars()
+
+
+def _skip_needless_embedding() -> None:
+    """Make LeRobot's writer skip the image-embedding pass where no feature has anything to embed.
+
+    ``DatasetWriter._save_episode_data`` passes every episode through ``embed_images``: a Hugging Face
+    ``datasets.map(embed_table_storage, batched=False)``, one Python call per frame that rebuilds the
+    features from the Arrow schema (~5 ms a frame here: 12x the expert rollout's time for a state-only
+    dataset). ``embed_table_storage`` only changes columns whose feature ``require_storage_embed``
+    (``Image``, ``Audio``, ... — LeRobot's ``image`` dtype); vitreo's datasets hold numbers and videos, so
+    the pass returns the table it was given. This wraps LeRobot's function (once per process) to return the
+    episode unchanged in that case and to call it as before otherwise; what is written is the same."""
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets import dataset_writer
+
+    embed = dataset_writer.embed_images
+    if getattr(embed, "_vitreo_skips_needless", False):
+        return
+
+    def embed_images(dataset):
+        if any(require_storage_embed(f) for f in dataset.features.values()):
+            return embed(dataset)
+        return dataset
+
+    embed_images._vitreo_skips_needless = True
+    dataset_writer.embed_images = embed_images
+
+
 class DatasetStore:
     """Append episodes to a LeRobotDataset at ``root`` with atomic commits (see the module docstring)."""
 
     def __init__(self, root: str | Path, repo_id: str, fps: int, features: dict, env_id: str, model_hash: str,
                  robot_type: str, commit_every: int = 10, image_writer_threads: int = 4,
                  meta: dict | None = None) -> None:
-        import datasets as hf_datasets
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
 
-        hf_datasets.disable_progress_bars()  # one progress bar (vitreo's), not one per episode
+        _quiet_hf_datasets()  # one progress bar (vitreo's), not one per episode
+        _skip_needless_embedding()
 
         self._LeRobotDataset = LeRobotDataset
         self.root = Path(root).resolve()
@@ -177,6 +212,7 @@ class DatasetStore:
             self._ds = self._LeRobotDataset.create(self.repo_id, fps=self.fps, features=self.features,
                                                    root=self.stage, robot_type=self.robot_type,
                                                    use_videos=True, metadata_buffer_size=1, **kw)
+        _quiet_hf_datasets()  # LeRobot's loading turned them back on
         return self._ds
 
     # -------------------------------------------------------------- writing
