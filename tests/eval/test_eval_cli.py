@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from vitreo.cli import main
@@ -99,7 +100,9 @@ def test_bench_env_json(tmp_path, capsys):
     assert main(["bench", "env", "--steps", "300", "--json", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["env_physics_steps_per_s"] > 0 and r["raw_mj_step_steps_per_s"] > 0
-    assert r["env_over_raw"] == pytest.approx(r["env_physics_steps_per_s"] / r["raw_mj_step_steps_per_s"])
+    assert r["env_over_raw_total"] == pytest.approx(r["env_physics_steps_per_s"] / r["raw_mj_step_steps_per_s"])
+    assert r["env_over_raw"] == pytest.approx(float(np.median(r["env_over_raw_rounds"])), abs=1e-3)
+    assert len(r["env_over_raw_rounds"]) == 8
     assert r["expert_act_ms"]["p99"] >= r["expert_act_ms"]["p50"] > 0
     assert "ratio env / raw" in capsys.readouterr().out
 

@@ -24,16 +24,17 @@ GOAL_EXPERT_P99_MS = 0.1  # issues #2, #16: analytic controller p99 <= 0.1 ms pe
 
 
 
-def _raw_steps_per_s(model: mujoco.MjModel, n_steps: int) -> float:
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, 0)
-    mujoco.mj_step(model, data, nstep=100)  # warm-up
-    t0 = time.perf_counter()
-    mujoco.mj_step(model, data, nstep=n_steps)
-    return n_steps / (time.perf_counter() - t0)
+ENV_ROUNDS = 8  # env.step and raw mj_step are timed in alternating rounds (see run)
 
 
 def run(cfg: BenchEnvConfig) -> dict:
+    """env.step physics steps/s over raw ``mj_step`` steps/s on the same compiled model, and the expert's
+    ``act()`` time per control step.
+
+    The two are timed in :data:`ENV_ROUNDS` alternating rounds (env, raw, env, raw, ...) of
+    ``control_steps / ENV_ROUNDS`` control steps each, so that both see the same machine load (the other
+    processes of a shared machine); ``env_over_raw`` is the median of the rounds' ratios (the totals'
+    ratio is ``env_over_raw_total``)."""
     env = venvs.make(cfg.env_id)
     base = env.unwrapped
     rng = np.random.default_rng(cfg.seed)
@@ -43,17 +44,28 @@ def run(cfg: BenchEnvConfig) -> dict:
     for a in actions[:50]:
         env.step(a)  # warm-up
     env.reset(seed=cfg.seed)
+    raw = mujoco.MjData(base.model)
+    mujoco.mj_resetDataKeyframe(base.model, raw, 0)
+    mujoco.mj_step(base.model, raw, nstep=100)  # warm-up
     resets = 0
-    t0 = time.perf_counter()
-    for a in actions:
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-            resets += 1
-    env_time = time.perf_counter() - t0
+    env_time = raw_time = 0.0
+    ratios = []
+    for chunk in np.array_split(actions, min(ENV_ROUNDS, len(actions))):
+        t0 = time.perf_counter()
+        for a in chunk:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+                resets += 1
+        te = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        mujoco.mj_step(base.model, raw, nstep=len(chunk) * base.n_substeps)
+        tr = time.perf_counter() - t0
+        env_time, raw_time = env_time + te, raw_time + tr
+        ratios.append(tr / te)  # (physics steps / te) / (physics steps / tr)
     physics_steps = cfg.control_steps * base.n_substeps
     env_sps = physics_steps / env_time
-    raw_sps = _raw_steps_per_s(base.model, physics_steps)
+    raw_sps = physics_steps / raw_time
 
     expert = make_expert(cfg.env_id, env)
     times = []
@@ -74,7 +86,9 @@ def run(cfg: BenchEnvConfig) -> dict:
         "config": asdict(cfg),
         "env_physics_steps_per_s": env_sps,
         "raw_mj_step_steps_per_s": raw_sps,
-        "env_over_raw": env_sps / raw_sps,
+        "env_over_raw": float(np.median(ratios)),
+        "env_over_raw_total": env_sps / raw_sps,
+        "env_over_raw_rounds": [round(x, 4) for x in ratios],
         "env_over_raw_goal": GOAL_ENV_OVER_RAW,
         "substeps_per_control_step": base.n_substeps,
         "resets_during_run": resets,
