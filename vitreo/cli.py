@@ -45,6 +45,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                "demos": (BenchDemosConfig, bench.run_demos, bench.format_demos, {}),
                "train": (BenchTrainConfig, bench.run_train, bench.format_train,
                          {"substeps_sweep": list(args.substeps_sweep or [])})}
+    if args.what != "train" and (args.workers is not None or args.scaling_only):
+        raise ValueError("--workers and --scaling-only: only for `vitreo bench train`")
     if args.what not in benches:
         raise ValueError(f"unknown benchmark {args.what!r}")
     cls, fn, fmt, extra = benches[args.what]
@@ -129,6 +131,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{', '.join(dagger_only)}: only for dagger")
     if algo != "bc" and args.drop_velocities:
         raise ValueError("--drop-velocities: only for bc (dagger always leaves the velocities out)")
+    if algo not in ("ppo", "sac") and args.workers is not None:
+        raise ValueError("--workers: only for ppo and sac (their environment processes)")
     if algo in ("bc", "act", "diffusion") and args.env_id:
         raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR, not --env")
     if algo == "bc":
@@ -243,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("what", choices=["env", "demos", "train"])
     add_options(b, BenchEnvConfig, ["env_id", "control_steps", "expert_episodes", "all_envs"])
     add_options(b, BenchDemosConfig, ["speedup_episodes"])
+    add_options(b, BenchTrainConfig, ["scaling_only"])
+    b.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="train: environment processes of the PPO scaling figure (default: one per core)")
     b.add_argument("--json", default=None, help="also write the figures to this JSON file")
     b.add_argument("--substeps-sweep", type=int, nargs="+", default=None, metavar="N",
                    help="train: also time PPO on our task with N physics substeps per control step (a "
@@ -289,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--save-every", type=_positive_int, default=None, metavar="N",
                    help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
-    add_options(t, SB3Config, ["residual", "safety_filter"])
+    add_options(t, SB3Config, ["residual", "safety_filter", "workers"])
     add_options(t, BCConfig, ["drop_velocities"], drop_velocities={
         "default": None, "help": "bc: leave the state's velocity entries out of the policy's input (dagger always "
                                  "does; see BCConfig)"})

@@ -141,8 +141,15 @@ def test_bench_demos_and_train_report_their_figures():
     assert t["substeps_sweep"]["5"]["ppo_ratio"] == pytest.approx(
         t["substeps_sweep"]["5"]["ppo_steps_per_s"] / t["ppo_steps_per_s_reacher_v5"])
     assert "substeps per control step" in format_train(t)
+    assert t["ppo_workers_speedup"] == pytest.approx(t["ppo_steps_per_s_workers"] / t["ppo_steps_per_s_1_worker"])
+    assert t["ppo_steps_per_s_1_worker"] == t["ppo_steps_per_s_ours"] and "env processes" in format_train(t)
     with pytest.raises(ValueError, match="substeps_sweep"):
         run_train(BenchTrainConfig(substeps_sweep=[0]))
+    s = run_train(BenchTrainConfig(ppo_steps=512, ppo_warmup=256, ppo_rounds=1, workers=2, scaling_only=True))
+    assert s["ppo_workers"] == 2 and len(s["ppo_rounds_workers"]) == 1 and "bc_samples_per_s" not in s
+    assert "worker scaling only" in format_train(s)
+    with pytest.raises(ValueError, match="between 1 and the number of environments"):
+        run_train(BenchTrainConfig(workers=9, scaling_only=True))
 
 
 def test_bench_substeps_sweep_integrates_that_many_physics_steps():

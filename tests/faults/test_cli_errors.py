@@ -39,6 +39,9 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("learns from the environment", ["train", "ppo", "--dataset", str(ds), "--out", new]),
         ("at least 1", ["train", "sac", "--out", new, "--steps", "0"]),
         ("must be at least 1", ["train", "ppo", "--out", new, "--save-every", "0"]),
+        ("workers must be at least 1", ["train", "ppo", "--out", new, "--workers", "0"]),
+        ("between 1 and the number of environments (4)", ["train", "sac", "--out", new, "--workers", "5"]),
+        ("only for ppo and sac", ["train", "bc", "--dataset", str(ds), "--out", new, "--workers", "2"]),
         ("incomplete", ["train", "ppo", "--out", str(bc), "--resume", "--steps", "10"]),  # a BC run as PPO's
         ("needs --dataset", ["train", "act", "--dataset", str(tmp / "missing"), "--out", new]),
         ("invalid choice", ["train", "dqn", "--out", new]),

@@ -103,3 +103,44 @@ def test_residual_with_zero_action_is_the_expert():
     plain = gym.make(ENV_ID)
     exp = summarize([rollout(plain, make_expert(ENV_ID, plain), i) for i in range(5)])
     assert s["mean_return"] == pytest.approx(exp["mean_return"])
+
+
+def test_env_worker_processes_give_the_same_learning_as_one_process():
+    """Issue #16: `--workers K` splits the run's environments over K processes; each environment sees the
+    same actions as in one process, so PPO learns the same parameters (and the VecEnv answers its queries
+    in environment order)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from vitreo.train.sb3 import _new_model, make_vec_env
+
+    cfg = SB3Config(algo="ppo", seed=3)
+    params = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.torch_threads)  # as `vitreo train` runs (2 threads contend with the envs)
+    for workers in (1, 2):
+        torch.manual_seed(3)
+        venv = make_vec_env(cfg, workers=workers)
+        if workers == 2:
+            assert venv.env_is_wrapped(Monitor) == [True] * 4
+            assert venv.get_attr("n_substeps", indices=[3, 0]) == [20, 20]
+            assert len(venv.env_method("model_hash")) == 4
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0)
+        model = _new_model(cfg, venv)
+        assert isinstance(model, PPO)
+        model.learn(total_timesteps=1024)
+        params.append(torch.nn.utils.parameters_to_vector(model.policy.parameters()).detach().clone())
+        venv.close()
+    torch.set_num_threads(threads)
+    assert torch.equal(params[0], params[1])
+
+
+def test_workers_are_checked():
+    from vitreo.train.sb3 import resolved_workers
+
+    assert 1 <= resolved_workers(SB3Config()) <= 4
+    assert resolved_workers(SB3Config(workers=2)) == 2
+    with pytest.raises(ValueError, match="between 1 and the number of environments"):
+        resolved_workers(SB3Config(workers=5))

@@ -221,6 +221,7 @@ def format_demos(r: dict) -> str:
 # ----------------------------------------------------------------------------------------------- train
 GOAL_BC_DATA_WAIT = 0.1  # issue #4: fraction of BC step time spent waiting for data
 GOAL_PPO_RATIO = 0.8  # issue #4: SB3 PPO steps/s on our reach task / on gymnasium's Reacher-v5
+GOAL_PPO_WORKERS_SPEEDUP = 1.6  # issue #16: PPO steps/s, one env process per core / one process, on 2 cores
 
 
 
@@ -234,17 +235,20 @@ def _with_substeps(env_fn, n_substeps: int):
     return thunk
 
 
-def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048) -> float:
-    """SB3 PPO environment steps/s with vitreo's PPO settings (``vitreo train ppo``: DummyVecEnv +
-    VecNormalize, the same hyper-parameters and torch thread count), timed after a warm-up."""
+def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048, workers: int = 1) -> float:
+    """SB3 PPO environment steps/s with vitreo's PPO settings (``vitreo train ppo``: VecNormalize, the same
+    hyper-parameters and torch thread count; the environments in this process, DummyVecEnv, or in
+    ``workers`` processes), timed after a warm-up."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from vitreo.train.sb3 import SB3Config, _new_model
+    from vitreo.train.vec_env import grouped_subproc_vec_env
 
     torch.set_num_threads(SB3Config.torch_threads)
-    venv = VecNormalize(DummyVecEnv(env_fns), norm_obs=True, norm_reward=False, clip_obs=10.0)
+    vec = DummyVecEnv(env_fns) if workers == 1 else grouped_subproc_vec_env(env_fns, workers)
+    venv = VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0)
     model = _new_model(SB3Config(algo="ppo", seed=seed), venv)
     assert isinstance(model, PPO)
     model.learn(total_timesteps=warmup)  # warm-up (first rollouts, lazy initialisations)
@@ -270,12 +274,15 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     from vitreo.datasets.demos import run as run_demos_job
     from vitreo.train.bc import BCConfig
     from vitreo.train.bc import train as train_bc
-    from vitreo.train.sb3 import SB3Config, make_env_fn
+    from vitreo.train.sb3 import SB3Config, make_env_fn, resolved_workers
 
     if cfg.ppo_rounds < 1 or cfg.ppo_steps < 1:
         raise ValueError("ppo_rounds and ppo_steps must be at least 1")
     if any(int(n) < 1 for n in cfg.substeps_sweep):
         raise ValueError(f"substeps_sweep entries must be at least 1, got {list(cfg.substeps_sweep)}")
+    workers = resolved_workers(SB3Config(algo="ppo", env_id=cfg.env_id, workers=cfg.workers))
+    if cfg.scaling_only:
+        return _run_scaling(cfg, workers)
     tmp = Path(tempfile.mkdtemp(prefix="vitreo-bench-train-"))
     threads = torch.get_num_threads()
     try:
@@ -294,12 +301,14 @@ def run_train(cfg: BenchTrainConfig) -> dict:
             return env
         return thunk
 
-    ours_rounds, theirs_rounds = [], []
+    ours_rounds, theirs_rounds, workers_rounds = [], [], []
     sweep_rounds: dict[int, list[float]] = {int(n): [] for n in cfg.substeps_sweep}
     try:
         for _ in range(cfg.ppo_rounds):
             ours_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
                                                 cfg.ppo_steps, cfg.seed, cfg.ppo_warmup))
+            workers_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
+                                                   cfg.ppo_steps, cfg.seed, cfg.ppo_warmup, workers=workers))
             for n, rounds in sweep_rounds.items():
                 rounds.append(_ppo_steps_per_s([_with_substeps(make_env_fn(sb3cfg, i), n)
                                                 for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed,
@@ -327,17 +336,62 @@ def run_train(cfg: BenchTrainConfig) -> dict:
                         f"batch 256, 4 epochs, CPU, {SB3Config.torch_threads} torch thread(s); best of "
                         f"{cfg.ppo_rounds} alternating rounds of {cfg.ppo_steps} steps",
     }
+    r.update(_scaling_result(ours_rounds, workers_rounds, workers))
     if sweep_rounds:
         env = venvs.make(cfg.env_id)
         r["substeps_shipped"] = env.unwrapped.n_substeps
         env.close()
         r["substeps_sweep"] = {str(n): {"ppo_steps_per_s": max(v), "ppo_ratio": max(v) / theirs}
                                for n, v in sweep_rounds.items()}
-    r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO)
+    r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO
+                          and r["ppo_workers_speedup"] >= GOAL_PPO_WORKERS_SPEEDUP)
     return r
 
 
+def _scaling_rounds(cfg: BenchTrainConfig, workers: int) -> tuple[list[float], list[float]]:
+    """PPO steps/s on our task with the environments in one process and in ``workers`` processes, in
+    ``cfg.ppo_rounds`` alternating rounds."""
+    from vitreo.train.sb3 import SB3Config, make_env_fn
+
+    sb3cfg = SB3Config(algo="ppo", env_id=cfg.env_id, seed=cfg.seed)
+    one, many = [], []
+    for _ in range(cfg.ppo_rounds):
+        for k, out in ((1, one), (workers, many)):
+            out.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps,
+                                        cfg.seed, cfg.ppo_warmup, workers=k))
+    return one, many
+
+
+def _scaling_result(one: list[float], many: list[float], workers: int) -> dict:
+    return {"ppo_workers": workers, "ppo_steps_per_s_1_worker": max(one),
+            "ppo_steps_per_s_workers": max(many), "ppo_workers_speedup": max(many) / max(one),
+            "ppo_workers_speedup_goal": GOAL_PPO_WORKERS_SPEEDUP, "ppo_rounds_1_worker": one,
+            "ppo_rounds_workers": many, "cpu_count": os.cpu_count()}
+
+
+def _run_scaling(cfg: BenchTrainConfig, workers: int) -> dict:
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        one, many = _scaling_rounds(cfg, workers)
+    finally:
+        torch.set_num_threads(threads)
+    r = {"bench": "train", "env_id": cfg.env_id, "config": asdict(cfg), **_scaling_result(one, many, workers)}
+    r["goals_met"] = bool(r["ppo_workers_speedup"] >= GOAL_PPO_WORKERS_SPEEDUP)
+    return r
+
+
+def _format_scaling(r: dict) -> list[str]:
+    return [f"  SB3 PPO steps/s, {r['ppo_workers']} env processes / 1 : {r['ppo_steps_per_s_workers']:,.0f} / "
+            f"{r['ppo_steps_per_s_1_worker']:,.0f} = {r['ppo_workers_speedup']:.3f}   "
+            f"(goal >= {r['ppo_workers_speedup_goal']} on 2 cores; {r['cpu_count']} CPUs)"]
+
+
 def format_train(r: dict) -> str:
+    if "bc_samples_per_s" not in r:  # --scaling-only
+        return "\n".join([f"vitreo bench train — {r['env_id']} (PPO worker scaling only)", *_format_scaling(r),
+                          f"  goals met                       : {'yes' if r['goals_met'] else 'NO'}"])
     return "\n".join([
         f"vitreo bench train — {r['env_id']}",
         f"  BC samples/s                    : {r['bc_samples_per_s']:,.0f}",
@@ -346,6 +400,7 @@ def format_train(r: dict) -> str:
         f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f}   (goal >= {r['ppo_ratio_goal']})",
         f"  per round: {', '.join(f'{x:.3f}' for x in r['ppo_round_ratios'])}",
         f"  ({r['ppo_settings']})",
+        *_format_scaling(r),
         *([f"  diagnostic, physics substeps per control step (shipped: {r['substeps_shipped']}) -> ratio: "
            + ", ".join(f"{n}: {v['ppo_ratio']:.3f}" for n, v in r["substeps_sweep"].items())]
           if r.get("substeps_sweep") else []),

@@ -71,6 +71,11 @@ class BenchTrainConfig:
     # issue #2 requires (20 substeps at 50 Hz control). Empty: no sweep.
     substeps_sweep: list[int] = field(default_factory=list)
     seed: int = 0
+    # issue #16: PPO steps/s with the environments in `workers` processes (None: one per core) over one
+    # process, timed in the same alternating rounds; `scaling_only` measures just that figure
+    workers: int | None = option(None, "train: environment processes of the scaling figure (default: one per "
+                                       "core)", minimum=1)
+    scaling_only: bool = option(False, "train: only the PPO worker-scaling figure (no BC, no Reacher-v5)")
 
 
 @dataclass

@@ -41,10 +41,28 @@ def make_env_fn(cfg: SB3Config, rank: int):
     return thunk
 
 
-def make_vec_env(cfg: SB3Config):
+def resolved_workers(cfg: SB3Config) -> int:
+    """The number of environment processes of a run: ``cfg.workers``, or one per core (at most ``n_envs``)."""
+    from vitreo.train.vec_env import default_workers
+
+    if cfg.workers is None:
+        return default_workers(cfg.n_envs)
+    if not 1 <= cfg.workers <= cfg.n_envs:
+        raise ValueError(f"--workers must be between 1 and the number of environments ({cfg.n_envs}), "
+                         f"got {cfg.workers}")
+    return int(cfg.workers)
+
+
+def make_vec_env(cfg: SB3Config, workers: int | None = None):
+    """The run's ``n_envs`` environments: in this process (``DummyVecEnv``) for 1 worker, else split over
+    ``workers`` processes (:func:`vitreo.train.vec_env.grouped_subproc_vec_env`)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    return DummyVecEnv([make_env_fn(cfg, i) for i in range(cfg.n_envs)])
+    from vitreo.train.vec_env import grouped_subproc_vec_env
+
+    k = resolved_workers(cfg) if workers is None else workers
+    fns = [make_env_fn(cfg, i) for i in range(cfg.n_envs)]
+    return DummyVecEnv(fns) if k == 1 else grouped_subproc_vec_env(fns, k)
 
 
 def _new_model(cfg: SB3Config, venv):
@@ -83,6 +101,7 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
         raise ValueError("torch_threads must be at least 1")
     if cfg.save_every < 1:
         raise ValueError("--save-every must be at least 1")
+    resolved_workers(cfg)  # a bad --workers is refused before anything is written
     with folder_lock(cfg.out, f"vitreo train {cfg.algo}"):
         return _train(cfg, resume)
 
@@ -165,7 +184,7 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
     bar.close()
     log.close()
     venv.close()
-    result = {"run": str(out), "steps": int(model.num_timesteps),
+    result = {"run": str(out), "steps": int(model.num_timesteps), "workers": resolved_workers(cfg),
               "steps_per_s": (model.num_timesteps - start_steps) / max(time.perf_counter() - t0, 1e-9)}
     if cfg.safety_filter:
         result["safety_filter"] = {

@@ -1,0 +1,223 @@
+"""Stable-baselines3 environments in worker processes, several environments per process.
+
+SB3's ``SubprocVecEnv`` runs one environment per process. ``vitreo train ppo|sac`` steps ``n_envs``
+environments (4, a hyper-parameter of the run) and wants one process per core (2 here), so
+:func:`grouped_subproc_vec_env` splits the environments into ``workers`` contiguous groups; each worker
+process steps its group with SB3's own ``DummyVecEnv`` (auto-reset, ``terminal_observation``, seeds and
+options exactly as in one process), and the main process concatenates their results in environment
+order. Each environment is built from the same thunk and sees the same actions as under a single
+``DummyVecEnv``, so a run's trajectories — and, with the same seeds, its learning — do not depend on the
+number of workers (a test checks it).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+
+def _worker(remote, parent_remote, fns_wrapper) -> None:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    parent_remote.close()
+    try:
+        venv = DummyVecEnv(fns_wrapper.var)
+    except BaseException as exc:  # noqa: BLE001 - reported to the main process
+        remote.send(("error", f"{type(exc).__name__}: {exc}"))
+        remote.close()
+        return
+    remote.send(("ok", (venv.observation_space, venv.action_space, venv.render_mode)))
+    try:
+        while True:
+            cmd, data = remote.recv()
+            if cmd == "step":
+                venv.step_async(data)
+                remote.send(venv.step_wait())
+            elif cmd == "reset":
+                seeds, options = data
+                venv._seeds, venv._options = list(seeds), list(options)
+                obs = venv.reset()
+                remote.send((obs, venv.reset_infos))
+            elif cmd == "get_attr":
+                remote.send(venv.get_attr(*data))
+            elif cmd == "set_attr":
+                remote.send(venv.set_attr(*data))
+            elif cmd == "env_method":
+                name, args, kwargs, indices = data
+                remote.send(venv.env_method(name, *args, indices=indices, **kwargs))
+            elif cmd == "env_is_wrapped":
+                remote.send(venv.env_is_wrapped(*data))
+            elif cmd == "close":
+                venv.close()
+                remote.close()
+                return
+            else:  # pragma: no cover - a programming error in this module
+                raise RuntimeError(f"unknown command {cmd!r}")
+    except (EOFError, KeyboardInterrupt):  # the main process went away or was interrupted
+        venv.close()
+
+
+def _obs_concat(parts: list) -> np.ndarray | dict:
+    if isinstance(parts[0], dict):
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return np.concatenate(parts)
+
+
+def split(n: int, k: int) -> list[range]:
+    """``n`` environments in ``k`` contiguous groups of sizes differing by at most one."""
+    q, r = divmod(n, k)
+    out, i = [], 0
+    for j in range(k):
+        m = q + (1 if j < r else 0)
+        out.append(range(i, i + m))
+        i += m
+    return out
+
+
+def grouped_subproc_vec_env(env_fns: Sequence[Callable], workers: int, start_method: str | None = None):
+    """A ``VecEnv`` of ``len(env_fns)`` environments stepped by ``workers`` processes (see the module
+    docstring); the class is made on first use (importing SB3 is slow)."""
+    return _make_class()(env_fns, workers, start_method)
+
+
+_CLASS = None
+
+
+def _make_class():
+    global _CLASS
+    if _CLASS is not None:
+        return _CLASS
+    from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper, VecEnv
+
+    class _Grouped(VecEnv):
+        def __init__(self, env_fns, workers, start_method=None):
+            n = len(env_fns)
+            if not 1 <= workers <= n:
+                raise ValueError(f"workers must be between 1 and the number of environments ({n}), got {workers}")
+            if start_method is None:
+                # fork: the workers inherit the imported libraries instead of importing them again (seconds
+                # each); the main process has run no torch thread pool yet (SB3 on the CPU, 1 thread)
+                start_method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+            ctx = mp.get_context(start_method)
+            self.groups = split(n, workers)
+            self.remotes, self.processes = [], []
+            for g in self.groups:
+                remote, work_remote = ctx.Pipe()
+                p = ctx.Process(target=_worker, args=(work_remote, remote,
+                                                      CloudpickleWrapper([env_fns[i] for i in g])), daemon=True)
+                p.start()
+                work_remote.close()
+                self.remotes.append(remote)
+                self.processes.append(p)
+            first = None
+            errors = []
+            for remote in self.remotes:
+                status, payload = remote.recv()
+                if status == "error":
+                    errors.append(payload)
+                elif first is None:
+                    first = payload
+            if errors:
+                self._terminate()
+                raise RuntimeError(f"an environment worker could not build its environments: {errors[0]}")
+            self.closed = False
+            self.waiting = False
+            obs_space, act_space, render_mode = first
+            super().__init__(n, obs_space, act_space)
+            self.render_mode = render_mode
+
+        def _terminate(self) -> None:
+            for p in self.processes:
+                if p.is_alive():
+                    p.terminate()
+                p.join(timeout=5)
+
+        def _locate(self, indices) -> list[tuple[int, int]]:
+            """(worker, local index) of each of the global ``indices``, in their order."""
+            out = []
+            for i in self._get_indices(indices):
+                w = next(w for w, g in enumerate(self.groups) if i in g)
+                out.append((w, i - self.groups[w].start))
+            return out
+
+        def step_async(self, actions: np.ndarray) -> None:
+            for remote, g in zip(self.remotes, self.groups):
+                remote.send(("step", actions[g.start:g.stop]))
+            self.waiting = True
+
+        def step_wait(self):
+            results = [remote.recv() for remote in self.remotes]
+            self.waiting = False
+            obs, rews, dones, infos = zip(*results)
+            return (_obs_concat(list(obs)), np.concatenate(rews), np.concatenate(dones),
+                    [i for part in infos for i in part])
+
+        def reset(self):
+            for remote, g in zip(self.remotes, self.groups):
+                remote.send(("reset", ([self._seeds[i] for i in g], [self._options[i] for i in g])))
+            results = [remote.recv() for remote in self.remotes]
+            obs, infos = zip(*results)
+            self.reset_infos = [i for part in infos for i in part]
+            self._reset_seeds()
+            self._reset_options()
+            return _obs_concat(list(obs))
+
+        def close(self) -> None:
+            if self.closed:
+                return
+            if self.waiting:
+                for remote in self.remotes:
+                    remote.recv()
+            for remote in self.remotes:
+                try:
+                    remote.send(("close", None))
+                except (BrokenPipeError, EOFError):
+                    pass
+            for p in self.processes:
+                p.join(timeout=30)
+            self._terminate()
+            self.closed = True
+
+        def _ask(self, cmd: str, make_args, indices) -> list:
+            """Send ``cmd`` to the workers that hold ``indices``; their answers in the order of ``indices``."""
+            where = self._locate(indices)
+            by: dict[int, list[int]] = {}
+            for w, j in where:
+                by.setdefault(w, []).append(j)
+            for w, local in by.items():
+                self.remotes[w].send((cmd, make_args(local)))
+            answers = {w: self.remotes[w].recv() for w in by}
+            if cmd == "set_attr":
+                return []
+            got = {w: dict(zip(local, answers[w])) for w, local in by.items()}
+            return [got[w][j] for w, j in where]
+
+        def get_attr(self, attr_name: str, indices=None) -> list:
+            return self._ask("get_attr", lambda local: (attr_name, local), indices)
+
+        def set_attr(self, attr_name: str, value, indices=None) -> None:
+            self._ask("set_attr", lambda local: (attr_name, value, local), indices)
+
+        def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
+            return self._ask("env_method", lambda local: (method_name, method_args, method_kwargs, local), indices)
+
+        def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+            return self._ask("env_is_wrapped", lambda local: (wrapper_class, local), indices)
+
+        def get_images(self):  # pragma: no cover - training does not render
+            return [None] * self.num_envs
+
+    _CLASS = _Grouped
+    return _CLASS
+
+
+def default_workers(n_envs: int) -> int:
+    """One worker process per core this process may run on, at most one per environment."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, n_envs))
