@@ -104,6 +104,8 @@ def test_bench_env_json(tmp_path, capsys):
     assert r["env_over_raw"] == pytest.approx(float(np.median(r["env_over_raw_rounds"])), abs=1e-3)
     assert len(r["env_over_raw_rounds"]) == 8
     assert r["expert_act_ms"]["p99"] >= r["expert_act_ms"]["p50"] > 0
+    assert r["expert_act_cpu_ms"]["p99"] >= r["expert_act_cpu_ms"]["p50"] > 0
+    assert r["env_over_raw_cpu"] > 0 and len(r["env_over_raw_cpu_rounds"]) == 8
     assert "ratio env / raw" in capsys.readouterr().out
 
 
