@@ -111,9 +111,11 @@ def test_rerun_resumes_to_n_without_duplicates(tmp_path):
     assert s["written_now"] == 0
 
 
-def test_two_workers_write_the_same_episodes_as_one(tmp_path, state_dataset):
+def test_two_workers_write_the_same_episodes_as_one(tmp_path, state_dataset, capfd):
     root = tmp_path / "w2"
     run(DemosConfig(root=str(root), episodes=4, workers=2, progress=False))
+    err = capfd.readouterr().err  # no third-party progress bars (LeRobot's merge has two)
+    assert "Copy data and videos" not in err and "Validate all meta data" not in err
     a, b = read_sidecar(state_dataset)["episodes"], read_sidecar(root)["episodes"]
     assert [(e["seed"], e["length"]) for e in a] == [(e["seed"], e["length"]) for e in b]
     ds1, ds2 = load(state_dataset), load(root)

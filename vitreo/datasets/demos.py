@@ -16,6 +16,7 @@ with status 130; the dataset at ``root`` loads, and the same command resumes it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -216,6 +217,24 @@ def _shard_dirs(root: Path) -> list[Path]:
     return sorted(root.parent.glob(f".{root.name}.shard-*"))
 
 
+@contextlib.contextmanager
+def _quiet_aggregate():
+    """LeRobot's ``aggregate_datasets`` without its two tqdm bars (vitreo's own bar covers the run): its
+    module's ``tqdm.tqdm`` is, for the call, tqdm with ``disable=True``."""
+    import functools
+    import types
+
+    import tqdm as tqdm_module
+    from lerobot.datasets import aggregate
+
+    real = aggregate.tqdm
+    aggregate.tqdm = types.SimpleNamespace(tqdm=functools.partial(tqdm_module.tqdm, disable=True))
+    try:
+        yield
+    finally:
+        aggregate.tqdm = real
+
+
 def merge_shards(root: Path, repo_id: str) -> int:
     """Merge every shard dataset next to ``root`` into ``root`` (LeRobot's ``aggregate_datasets``)."""
     shards = [s for s in _shard_dirs(root) if is_dataset(s)]
@@ -231,7 +250,8 @@ def merge_shards(root: Path, repo_id: str) -> int:
 
     sources = ([root] if is_dataset(root) else []) + shards
     shutil.rmtree(stage, ignore_errors=True)
-    aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources, aggr_root=stage)
+    with _quiet_aggregate():
+        aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources, aggr_root=stage)
     side = None
     for src in sources:
         sc = read_sidecar(src)
