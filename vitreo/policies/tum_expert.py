@@ -128,14 +128,15 @@ class TUMReachExpert:
                  sn * kz + c1 * kx * ky, 1.0 + c1 * (ky * ky - 1.0), -sn * kx + c1 * ky * kz,
                  -sn * ky + c1 * kx * kz, sn * kx + c1 * ky * kz, 1.0 + c1 * (kz * kz - 1.0))
         a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._rest_to_b
-        m = [[a00 * r[0 + j] + a01 * r[3 + j] + a02 * r[6 + j] for j in range(3)],
-             [a10 * r[0 + j] + a11 * r[3 + j] + a12 * r[6 + j] for j in range(3)],
-             [a20 * r[0 + j] + a21 * r[3 + j] + a22 * r[6 + j] for j in range(3)]]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+        m = ((a00 * r00 + a01 * r10 + a02 * r20, a00 * r01 + a01 * r11 + a02 * r21, a00 * r02 + a01 * r12 + a02 * r22),
+             (a10 * r00 + a11 * r10 + a12 * r20, a10 * r01 + a11 * r11 + a12 * r21, a10 * r02 + a11 * r12 + a12 * r22),
+             (a20 * r00 + a21 * r10 + a22 * r20, a20 * r01 + a21 * r11 + a22 * r21, a20 * r02 + a21 * r12 + a22 * r22))
         ex, ey, ez = self._trocar_eye
-        bx, by, bz = self._base_b
-        trocar_b = [m[i][0] * ex + m[i][1] * ey + m[i][2] * ez - (bx, by, bz)[i] for i in range(3)]
+        base_b = self._base_b
+        trocar_b = [row[0] * ex + row[1] * ey + row[2] * ez - b for row, b in zip(m, base_b)]
         gx, gy, gz = (x * 1e-3 for x in s[TUM_S_TIP_TO_GOAL])  # goal - tip, eye frame
-        d_b = [m[i][0] * gx + m[i][1] * gy + m[i][2] * gz for i in range(3)]
+        d_b = [row[0] * gx + row[1] * gy + row[2] * gz for row in m]
         dist = math.sqrt(d_b[0] * d_b[0] + d_b[1] * d_b[1] + d_b[2] * d_b[2])
         f = min(APPROACH_FRACTION, MAX_STEP_M / dist) if dist > 0 else 0.0
         self.last_singular = False

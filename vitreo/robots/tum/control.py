@@ -158,44 +158,53 @@ def extended_waypoint_rates(q, trocar_b, waypoint_b, k_t: float, k_rcm: float,
     pt_ax, pt_bx = doa_x + dt * dua_x, dt * dub_x  # tip, x row
     pr_ax, pr_ay = doa_x + dr * dua_x, doa_y + dr * dua_y  # RCM point
     pr_bx, pr_by, pr_bz = dr * dub_x, dr * dub_y, dr * dub_z
-    # the conditioning test of extended_rates, on J_ext (unit-scaled rows and columns)
     lever = math.sqrt(lx * lx + ly * ly + lz * lz)
     ia, ib = 1.0 / g.b_a, 1.0 / g.b_b
-    m = [
-        [pt_ax * ia, -pt_ax * ia, pt_bx * ib, -pt_bx * ib, ux, 0.0],
-        [rho * ia, -rho * ia, 0.0, 0.0, 0.0, 0.0],
-        [0.0, 0.0, rho * ib, -rho * ib, 0.0, 0.0],
-        [pr_ax * ia, -pr_ax * ia, pr_bx * ib, -pr_bx * ib, ux, lx / lever],
-        [0.5 + pr_ay * ia, 0.5 - pr_ay * ia, pr_by * ib, -pr_by * ib, uy, ly / lever],
-        [0.0, 0.0, 0.5 + pr_bz * ib, 0.5 - pr_bz * ib, uz, lz / lever],
-    ]
-    da, db = g.b_a * rphi, g.b_b * rpsi
+
+    def scaled_jext() -> np.ndarray:
+        """J_ext with unit-scaled rows and columns, as extended_rates tests it."""
+        return np.array([
+            [pt_ax * ia, -pt_ax * ia, pt_bx * ib, -pt_bx * ib, ux, 0.0],
+            [rho * ia, -rho * ia, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, rho * ib, -rho * ib, 0.0, 0.0],
+            [pr_ax * ia, -pr_ax * ia, pr_bx * ib, -pr_bx * ib, ux, lx / lever],
+            [0.5 + pr_ay * ia, 0.5 - pr_ay * ia, pr_by * ib, -pr_by * ib, uy, ly / lever],
+            [0.0, 0.0, 0.5 + pr_bz * ib, 0.5 - pr_bz * ib, uz, lz / lever],
+        ])
+
+    what = "the extended Jacobian J_ext (eq. 9)"
     if ux == 0.0:
-        check_conditioning(np.array(m), "the extended Jacobian J_ext (eq. 9)")  # raises
-
-    def solve(rx, rphi, rpsi, cx, cy, cz):
-        """J_ext^-1 (task rates, RCM rates): the angle rows, then x (q5 alone), then the RCM rows
-        (lambda_dot, the two common modes); returns the common modes, q5_dot and lambda_dot."""
-        qd5 = (rx - pt_ax * rphi - pt_bx * rpsi) / ux
-        lamd = (cx - pr_ax * rphi - pr_bx * rpsi - ux * qd5) / lx
-        return (cy - pr_ay * rphi - pr_by * rpsi - uy * qd5 - ly * lamd,
-                cz - pr_bz * rpsi - uz * qd5 - lz * lamd, qd5, lamd)
-
-    # The conditioning test without an SVD where it is clear: smallest/largest singular value >=
-    # 1 / (|M|_F |M^-1|_F) (M the unit-scaled J_ext, M^-1 = C J_ext^-1 R^-1 from `solve`); only where that
-    # bound is below the tolerance are the singular values computed, as `extended_rates` does.
-    f2 = sum(x * x for row in m for x in row)
-    g2 = 0.0
-    for k, unit in enumerate(((1.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
-                              (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, 0.0, 0.0),
-                              (0.0, 0.0, 0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0))):
-        sa_k, sb_k, q5_k, lam_k = solve(*unit)
-        dk = g.b_a if k == 1 else 0.0
-        ek = g.b_b if k == 2 else 0.0
-        col = 2.0 * sa_k * sa_k + 0.5 * dk * dk + 2.0 * sb_k * sb_k + 0.5 * ek * ek + q5_k * q5_k \
-            + (lever * lam_k) ** 2
-        g2 += col / (rho * rho) if k in (1, 2) else col
+        check_conditioning(scaled_jext(), what)  # raises
+    # The solve, J_ext^-1 (task rates, RCM rates): the angle rows fix q1 - q2 and q3 - q4, the x row then
+    # holds q5_dot alone, and the RCM rows give lambda_dot and the two common modes.
+    da, db = g.b_a * rphi, g.b_b * rpsi
+    qd5 = (rx - pt_ax * rphi - pt_bx * rpsi) / ux
+    lamd = (cx - pr_ax * rphi - pr_bx * rpsi - ux * qd5) / lx
+    sa_ = cy - pr_ay * rphi - pr_by * rpsi - uy * qd5 - ly * lamd
+    sb_ = cz - pr_bz * rpsi - uz * qd5 - lz * lamd
+    # The conditioning test without an SVD where it is clear: smallest/largest singular value of the
+    # unit-scaled J_ext, M, is >= 1 / (|M|_F |M^-1|_F); only where that bound falls below the tolerance are
+    # the singular values computed (as extended_rates does). |M^-1|_F^2 sums the columns of
+    # M^-1 = C J_ext^-1 R^-1: the solve above for each unit right-hand side, in closed form.
+    f2 = (2.0 * ((pt_ax * ia) ** 2 + (pt_bx * ib) ** 2 + (rho * ia) ** 2 + (rho * ib) ** 2 + (pr_ax * ia) ** 2
+                 + (pr_bx * ib) ** 2 + (pr_by * ib) ** 2)
+          + (0.5 + pr_ay * ia) ** 2 + (0.5 - pr_ay * ia) ** 2 + (0.5 + pr_bz * ib) ** 2 + (0.5 - pr_bz * ib) ** 2
+          + 2.0 * ux * ux + uy * uy + uz * uz + 1.0)  # the lambda column, (l / |l|), is a unit vector
+    g2 = 4.0  # the cy and cz columns: one common mode each, 2 * 1^2
+    q5_k = 1.0 / ux  # rx
+    lam_k = -(ux * q5_k) / lx
+    sa_k, sb_k = -uy * q5_k - ly * lam_k, -uz * q5_k - lz * lam_k
+    g2 += 2.0 * (sa_k * sa_k + sb_k * sb_k) + q5_k * q5_k + (lever * lam_k) ** 2
+    q5_k = -pt_ax / ux  # r_phi
+    lam_k = (-pr_ax - ux * q5_k) / lx
+    sa_k, sb_k = -pr_ay - uy * q5_k - ly * lam_k, -uz * q5_k - lz * lam_k
+    g2 += (2.0 * (sa_k * sa_k + sb_k * sb_k) + 0.5 * g.b_a * g.b_a + q5_k * q5_k + (lever * lam_k) ** 2) / (rho * rho)
+    q5_k = -pt_bx / ux  # r_psi
+    lam_k = (-pr_bx - ux * q5_k) / lx
+    sa_k, sb_k = -pr_by - uy * q5_k - ly * lam_k, -pr_bz - uz * q5_k - lz * lam_k
+    g2 += (2.0 * (sa_k * sa_k + sb_k * sb_k) + 0.5 * g.b_b * g.b_b + q5_k * q5_k + (lever * lam_k) ** 2) / (rho * rho)
+    lam_k = 1.0 / lx  # cx
+    g2 += 2.0 * ((ly * lam_k) ** 2 + (lz * lam_k) ** 2) + (lever * lam_k) ** 2
     if SINGULAR_TOL * SINGULAR_TOL * f2 * g2 > 1.0:
-        check_conditioning(np.array(m), "the extended Jacobian J_ext (eq. 9)")  # raises where singular
-    sa_, sb_, qd5, _ = solve(rx, rphi, rpsi, cx, cy, cz)
+        check_conditioning(scaled_jext(), what)  # raises where singular
     return [sa_ + 0.5 * da, sa_ - 0.5 * da, sb_ + 0.5 * db, sb_ - 0.5 * db, qd5]
