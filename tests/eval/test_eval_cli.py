@@ -131,6 +131,7 @@ def test_bench_demos_and_train_report_their_figures():
     for k in ("rollout_frames_per_s", "written_state_frames_per_s", "written_video_frames_per_s"):
         assert d[k] > 0
     assert d["speedup_2_over_1"] == pytest.approx(d["workers_1_seconds"] / d["workers_2_seconds"])
+    assert d["written_state_over_rollout"] == pytest.approx(d["written_state_frames_per_s"] / d["rollout_frames_per_s"])
     assert d["rollout_frames_per_s"] > d["written_state_frames_per_s"] > d["written_video_frames_per_s"]
     assert "speed-up" in format_demos(d)
     t = run_train(BenchTrainConfig(demo_episodes=2, bc_steps=20, ppo_steps=512, ppo_warmup=256, ppo_rounds=2,

@@ -155,6 +155,7 @@ def format_result(r: dict) -> str:
 
 # ----------------------------------------------------------------------------------------------- demos
 GOAL_DEMOS_SPEEDUP = 1.6  # issue #3: 2 workers vs 1 on 2 cores
+GOAL_WRITTEN_OVER_ROLLOUT = 0.5  # issue #16: written state-only frames/s / expert rollout frames/s
 
 
 
@@ -211,13 +212,16 @@ def run_demos(cfg: BenchDemosConfig) -> dict:
         "rollout_frames_per_s": rollout_fps,
         "written_state_frames_per_s": state_fps,
         "written_video_frames_per_s": pixel_fps,
+        "written_state_over_rollout": state_fps / rollout_fps,
+        "written_state_over_rollout_goal": GOAL_WRITTEN_OVER_ROLLOUT,
         "workers_1_seconds": times[1],
         "workers_2_seconds": times[2],
         "speedup_2_over_1": times[1] / times[2],
         "speedup_goal": GOAL_DEMOS_SPEEDUP,
         "cpu_count": os.cpu_count(),
     }
-    r["goals_met"] = bool(r["speedup_2_over_1"] >= GOAL_DEMOS_SPEEDUP)
+    r["goals_met"] = bool(r["speedup_2_over_1"] >= GOAL_DEMOS_SPEEDUP
+                          and r["written_state_over_rollout"] >= GOAL_WRITTEN_OVER_ROLLOUT)
     return r
 
 
@@ -225,7 +229,8 @@ def format_demos(r: dict) -> str:
     return "\n".join([
         f"vitreo bench demos — {r['env_id']} ({r['cpu_count']} CPUs)",
         f"  expert rollout, no writing      : {r['rollout_frames_per_s']:,.0f} frames/s",
-        f"  written, state only             : {r['written_state_frames_per_s']:,.0f} frames/s",
+        f"  written, state only             : {r['written_state_frames_per_s']:,.0f} frames/s "
+        f"({r['written_state_over_rollout']:.3f} of the rollout; goal >= {r['written_state_over_rollout_goal']})",
         f"  written, 128x128 video          : {r['written_video_frames_per_s']:,.0f} frames/s",
         f"  {r['config']['speedup_episodes']} episodes, 1 worker / 2 workers : {r['workers_1_seconds']:.1f} s / "
         f"{r['workers_2_seconds']:.1f} s -> speed-up {r['speedup_2_over_1']:.2f} (goal >= {r['speedup_goal']})",
