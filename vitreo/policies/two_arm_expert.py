@@ -20,6 +20,8 @@ with ``reset(seed)`` and ``act(observation)``, like any learned one.
 
 from __future__ import annotations
 
+import math
+
 
 import numpy as np
 
@@ -64,18 +66,28 @@ class TwoArmExpert:
 
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
+        if self.task == "reach" and self.action_mode == "task":
+            # the env resolves eq. (32): the tip velocity is all there is to compute, in plain floats
+            # (the numpy formulation below to round-off; ~3x cheaper per control step)
+            st = s.tolist() if isinstance(s, np.ndarray) else list(s)
+            ex, ey, ez = (float(x) * 1e-3 for x in st[ta.I_TIP_GOAL])
+            dist = math.sqrt(ex * ex + ey * ey + ez * ez)
+            vmax = self.tip_speed_max
+            k = min(APPROACH_GAIN, vmax / dist) if dist > 0 else 0.0
+            return np.array([ex * k / vmax, ey * k / vmax, ez * k / vmax, 0.0], dtype=np.float32)
         s = np.asarray(s, dtype=float)
-        eye_rot = kin.rotvec_to_matrix(s[ta.I_EYEROT])
-        hold2 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP2_GOAL] * 1e-3)
         if self.task == "reach":
             err = s[ta.I_TIP_GOAL] * 1e-3  # goal - tip, eye frame
             dist = float(np.linalg.norm(err))
             vmax = self.tip_speed_max
             v_eye = err * min(APPROACH_GAIN, vmax / dist) if dist > 0 else np.zeros(3)
-            if self.action_mode == "task":
+            if self.action_mode == "task":  # (the plain-float path above)
                 return np.append(v_eye / vmax, 0.0).astype(np.float32)
             if self.action_mode == "tip":
                 return (v_eye / vmax).astype(np.float32)
+        eye_rot = kin.rotvec_to_matrix(s[ta.I_EYEROT])
+        hold2 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP2_GOAL] * 1e-3)
+        if self.task == "reach":
             v1, w_e = eye_rot @ v_eye, -ctl.STEADY_GAIN * s[ta.I_EYEROT]
         else:
             err_rot = kin.matrix_to_rotvec(kin.rotvec_to_matrix(s[ta.I_EYEGOAL]) @ eye_rot.T)  # world frame
