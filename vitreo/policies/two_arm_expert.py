@@ -86,7 +86,6 @@ class TwoArmExpert:
             if self.action_mode == "tip":
                 return (v_eye / vmax).astype(np.float32)
         eye_rot = kin.rotvec_to_matrix(s[ta.I_EYEROT])
-        hold2 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP2_GOAL] * 1e-3)
         if self.task == "reach":
             v1, w_e = eye_rot @ v_eye, -ctl.STEADY_GAIN * s[ta.I_EYEROT]
         else:
@@ -100,6 +99,7 @@ class TwoArmExpert:
             if self.action_mode == "tip":  # the tip mode cannot turn the eye: hold the tool
                 return np.clip(eye_rot.T @ hold1 / (self.tip_speed_max), -1, 1).astype(np.float32)
             v1 = hold1
+        hold2 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP2_GOAL] * 1e-3)
         poses = self._poses(s)
         qd = ctl.compose_rates(self.setup, self.eye, poses, eye_rot, (v1, hold2), w_e, self.task == "reach",
                               tip_row_weight=ctl.W_ROW_TIP if self.task == "reach" else ctl.W_ROW_TIP_EYE_TASK)
