@@ -29,6 +29,7 @@ from vitreo.envs import two_arm as ta
 from vitreo.envs.eye_rotation import EyeRotationTwoArmEnv
 from vitreo.robots.two_arm import control as ctl
 from vitreo.robots.two_arm import kinematics as kin
+from vitreo.spatial import matrix_to_rotvec_floats, rotvec_to_matrix_floats
 
 APPROACH_GAIN = 10.0  # 1/s: tip speed per metre of remaining distance (chosen: 100 ms time constant)
 EYE_GAIN = 3.0  # 1/s: eye angular speed per radian of remaining rotation (chosen: settles in ~1.5 s)
@@ -75,6 +76,18 @@ class TwoArmExpert:
             vmax = self.tip_speed_max
             k = min(APPROACH_GAIN, vmax / dist) if dist > 0 else 0.0
             return np.array([ex * k / vmax, ey * k / vmax, ez * k / vmax, 0.0], dtype=np.float32)
+        if self.task == "eye" and self.action_mode == "task":
+            # likewise the eye's angular velocity towards its goal rotation: R_goal R_eye^T in plain floats
+            st = s.tolist() if isinstance(s, np.ndarray) else list(s)
+            g = rotvec_to_matrix_floats(st[ta.I_EYEGOAL])
+            e = rotvec_to_matrix_floats(st[ta.I_EYEROT])
+            prod = tuple(g[3 * i] * e[3 * j] + g[3 * i + 1] * e[3 * j + 1] + g[3 * i + 2] * e[3 * j + 2]
+                         for i in range(3) for j in range(3))
+            wx, wy, wz = matrix_to_rotvec_floats(prod)  # world frame
+            ang = math.sqrt(wx * wx + wy * wy + wz * wz)
+            wmax = self.eye_speed_max
+            k = min(EYE_GAIN, wmax / ang) if ang > 0 else 0.0
+            return np.array([wx * k / wmax, wy * k / wmax, wz * k / wmax, 0.0], dtype=np.float32)
         s = np.asarray(s, dtype=float)
         if self.task == "reach":
             err = s[ta.I_TIP_GOAL] * 1e-3  # goal - tip, eye frame
