@@ -119,10 +119,10 @@ def _skip_needless_embedding() -> None:
 
     ``DatasetWriter._save_episode_data`` passes every episode through ``embed_images``: a Hugging Face
     ``datasets.map(embed_table_storage, batched=False)``, one Python call per frame that rebuilds the
-    features from the Arrow schema (~5 ms a frame here: 12x the expert rollout's time for a state-only
-    dataset). ``embed_table_storage`` only changes columns whose feature ``require_storage_embed``
-    (``Image``, ``Audio``, ... — LeRobot's ``image`` dtype); vitreo's datasets hold numbers and videos, so
-    the pass returns the table it was given. This wraps LeRobot's function (once per process) to return the
+    features from the Arrow schema (several ms a frame here, most of the 12x between a state-only
+    episode written and its rollout). ``embed_table_storage`` only changes columns whose feature
+    ``require_storage_embed`` (``Image``, ``Audio``, ... — LeRobot's ``image`` dtype); vitreo's datasets
+    hold numbers and videos, so the pass returns the table it was given. This wraps LeRobot's function (once per process) to return the
     episode unchanged in that case and to call it as before otherwise; what is written is the same."""
     from datasets.features.features import require_storage_embed
     from lerobot.datasets import dataset_writer
