@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from vitreo.cli import main
@@ -102,9 +103,28 @@ def test_bench_env_json(tmp_path, capsys):
     assert main(["bench", "env", "--steps", "300", "--json", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["env_physics_steps_per_s"] > 0 and r["raw_mj_step_steps_per_s"] > 0
-    assert r["env_over_raw"] == pytest.approx(r["env_physics_steps_per_s"] / r["raw_mj_step_steps_per_s"])
+    assert r["env_over_raw_total"] == pytest.approx(r["env_physics_steps_per_s"] / r["raw_mj_step_steps_per_s"])
+    assert r["env_over_raw"] == pytest.approx(float(np.median(r["env_over_raw_rounds"])), abs=1e-3)
+    assert len(r["env_over_raw_rounds"]) == 8
     assert r["expert_act_ms"]["p99"] >= r["expert_act_ms"]["p50"] > 0
+    assert r["expert_act_cpu_ms"]["p99"] >= r["expert_act_cpu_ms"]["p50"] > 0
+    assert r["env_over_raw_cpu"] > 0 and len(r["env_over_raw_cpu_rounds"]) == 8
     assert "ratio env / raw" in capsys.readouterr().out
+
+
+def test_bench_env_all_reports_every_env(tmp_path, capsys):
+    from vitreo.envs import ENV_IDS
+
+    out = tmp_path / "all.json"
+    assert main(["bench", "env", "--all", "--steps", "40", "--expert-episodes", "1", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert [e["env_id"] for e in r["envs"]] == list(ENV_IDS)
+    assert all(e["env_over_raw"] > 0 and e["expert_act_ms"]["n"] > 0 for e in r["envs"])
+    assert r["goals_met"] == all(e["goals_met"] for e in r["envs"])
+    text = capsys.readouterr().out
+    assert all(env_id in text for env_id in ENV_IDS)
+    assert main(["bench", "env", "--expert-episodes", "0"]) == 2  # a clear error, nothing measured
+    assert "expert-episodes must be at least 1" in capsys.readouterr().err
 
 
 def test_bench_demos_and_train_report_their_figures():
@@ -114,6 +134,7 @@ def test_bench_demos_and_train_report_their_figures():
     for k in ("rollout_frames_per_s", "written_state_frames_per_s", "written_video_frames_per_s"):
         assert d[k] > 0
     assert d["speedup_2_over_1"] == pytest.approx(d["workers_1_seconds"] / d["workers_2_seconds"])
+    assert d["written_state_over_rollout"] == pytest.approx(d["written_state_frames_per_s"] / d["rollout_frames_per_s"])
     assert d["rollout_frames_per_s"] > d["written_state_frames_per_s"] > d["written_video_frames_per_s"]
     assert "speed-up" in format_demos(d)
     t = run_train(BenchTrainConfig(demo_episodes=2, bc_steps=20, ppo_steps=512, ppo_warmup=256, ppo_rounds=2,
@@ -126,8 +147,15 @@ def test_bench_demos_and_train_report_their_figures():
     assert t["substeps_sweep"]["5"]["ppo_ratio"] == pytest.approx(
         t["substeps_sweep"]["5"]["ppo_steps_per_s"] / t["ppo_steps_per_s_reacher_v5"])
     assert "substeps per control step" in format_train(t)
+    assert t["ppo_workers_speedup"] == pytest.approx(t["ppo_steps_per_s_workers"] / t["ppo_steps_per_s_1_worker"])
+    assert t["ppo_steps_per_s_1_worker"] == t["ppo_steps_per_s_ours"] and "env processes" in format_train(t)
     with pytest.raises(ValueError, match="substeps_sweep"):
         run_train(BenchTrainConfig(substeps_sweep=[0]))
+    s = run_train(BenchTrainConfig(ppo_steps=512, ppo_warmup=256, ppo_rounds=1, workers=2, scaling_only=True))
+    assert s["ppo_workers"] == 2 and len(s["ppo_rounds_workers"]) == 1 and "bc_samples_per_s" not in s
+    assert "worker scaling only" in format_train(s)
+    with pytest.raises(ValueError, match="between 1 and the number of environments"):
+        run_train(BenchTrainConfig(workers=9, scaling_only=True))
 
 
 def test_bench_substeps_sweep_integrates_that_many_physics_steps():

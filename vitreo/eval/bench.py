@@ -18,22 +18,23 @@ from vitreo.eval.config import BenchEnvConfig, BenchDemosConfig, BenchTrainConfi
 import vitreo.envs as venvs
 from vitreo.policies import make_expert
 
-GOAL_ENV_OVER_RAW = 0.5  # issue #2: env.step physics throughput >= half of raw mj_step
-GOAL_EXPERT_P99_MS = 0.1  # issue #2: analytic controller p99 <= 0.1 ms per control step
+GOAL_ENV_OVER_RAW = 0.9  # issue #16 (was 0.5, issue #2): env.step physics throughput >= 0.9 of raw mj_step
+GOAL_EXPERT_P99_MS = 0.1  # issues #2, #16: analytic controller p99 <= 0.1 ms per control step
 
 
 
 
-def _raw_steps_per_s(model: mujoco.MjModel, n_steps: int) -> float:
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, 0)
-    mujoco.mj_step(model, data, nstep=100)  # warm-up
-    t0 = time.perf_counter()
-    mujoco.mj_step(model, data, nstep=n_steps)
-    return n_steps / (time.perf_counter() - t0)
+ENV_ROUNDS = 8  # env.step and raw mj_step are timed in alternating rounds (see run)
 
 
 def run(cfg: BenchEnvConfig) -> dict:
+    """env.step physics steps/s over raw ``mj_step`` steps/s on the same compiled model, and the expert's
+    ``act()`` time per control step.
+
+    The two are timed in :data:`ENV_ROUNDS` alternating rounds (env, raw, env, raw, ...) of
+    ``control_steps / ENV_ROUNDS`` control steps each, so that both see the same machine load (the other
+    processes of a shared machine); ``env_over_raw`` is the median of the rounds' ratios (the totals'
+    ratio is ``env_over_raw_total``)."""
     env = venvs.make(cfg.env_id)
     base = env.unwrapped
     rng = np.random.default_rng(cfg.seed)
@@ -43,48 +44,99 @@ def run(cfg: BenchEnvConfig) -> dict:
     for a in actions[:50]:
         env.step(a)  # warm-up
     env.reset(seed=cfg.seed)
+    raw = mujoco.MjData(base.model)
+    mujoco.mj_resetDataKeyframe(base.model, raw, 0)
+    mujoco.mj_step(base.model, raw, nstep=100)  # warm-up
     resets = 0
-    t0 = time.perf_counter()
-    for a in actions:
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-            resets += 1
-    env_time = time.perf_counter() - t0
+    env_time = raw_time = 0.0
+    ratios, cpu_ratios = [], []
+    for chunk in np.array_split(actions, min(ENV_ROUNDS, len(actions))):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        for a in chunk:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+                resets += 1
+        te, ce = time.perf_counter() - t0, time.thread_time() - c0
+        t0, c0 = time.perf_counter(), time.thread_time()
+        mujoco.mj_step(base.model, raw, nstep=len(chunk) * base.n_substeps)
+        tr, cr = time.perf_counter() - t0, time.thread_time() - c0
+        env_time, raw_time = env_time + te, raw_time + tr
+        ratios.append(tr / te)  # (physics steps / te) / (physics steps / tr)
+        cpu_ratios.append(cr / ce if ce > 0 else float("nan"))
     physics_steps = cfg.control_steps * base.n_substeps
     env_sps = physics_steps / env_time
-    raw_sps = _raw_steps_per_s(base.model, physics_steps)
+    raw_sps = physics_steps / raw_time
 
     expert = make_expert(cfg.env_id, env)
-    times = []
+    times, cpu_times = [], []
     for ep in range(cfg.expert_episodes):
         obs, _ = env.reset(seed=cfg.seed + ep)
         while True:
-            t = time.perf_counter_ns()
+            t, c = time.perf_counter_ns(), time.thread_time_ns()
             a = expert.act(obs)
+            cpu_times.append(time.thread_time_ns() - c)
             times.append(time.perf_counter_ns() - t)
             obs, _, term, trunc, _ = env.step(a)
             if term or trunc:
                 break
     env.close()
     ms = np.asarray(times) / 1e6
+    cpu_ms = np.asarray(cpu_times) / 1e6
     result = {
         "bench": "env",
         "env_id": cfg.env_id,
         "config": asdict(cfg),
         "env_physics_steps_per_s": env_sps,
         "raw_mj_step_steps_per_s": raw_sps,
-        "env_over_raw": env_sps / raw_sps,
+        "env_over_raw": float(np.median(ratios)),
+        "env_over_raw_total": env_sps / raw_sps,
+        "env_over_raw_rounds": [round(x, 4) for x in ratios],
+        # the same ratio on the thread's CPU time: what the steps cost, not counting the time other
+        # processes of a shared machine held the core (the figure the goal is judged on)
+        "env_over_raw_cpu": float(np.nanmedian(cpu_ratios)),
+        "env_over_raw_cpu_rounds": [round(x, 4) for x in cpu_ratios],
         "env_over_raw_goal": GOAL_ENV_OVER_RAW,
         "substeps_per_control_step": base.n_substeps,
         "resets_during_run": resets,
         "expert_act_ms": {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
                           "mean": float(ms.mean()), "n": int(ms.size)},
+        # act()'s CPU time (the thread's): its compute, without preemption by other processes (judged)
+        "expert_act_cpu_ms": {"p50": float(np.percentile(cpu_ms, 50)), "p99": float(np.percentile(cpu_ms, 99)),
+                              "mean": float(cpu_ms.mean()), "n": int(cpu_ms.size)},
         "expert_p99_goal_ms": GOAL_EXPERT_P99_MS,
     }
-    result["goals_met"] = bool(result["env_over_raw"] >= GOAL_ENV_OVER_RAW
-                               and result["expert_act_ms"]["p99"] <= GOAL_EXPERT_P99_MS)
+    result["goals_met"] = bool(result["env_over_raw_cpu"] >= GOAL_ENV_OVER_RAW
+                               and result["expert_act_cpu_ms"]["p99"] <= GOAL_EXPERT_P99_MS)
     return result
+
+
+def run_env(cfg: BenchEnvConfig) -> dict:
+    """``vitreo bench env``: :func:`run` for ``cfg.env_id``, or with ``cfg.all_envs`` for every registered
+    environment in turn: ``{"bench": "env", "envs": [result, ...], "goals_met"}``."""
+    if not cfg.all_envs:
+        venvs.check_env_id(cfg.env_id)
+        return run(cfg)
+    results = []
+    for env_id in venvs.ENV_IDS:
+        results.append(run(BenchEnvConfig(**{**asdict(cfg), "env_id": env_id, "all_envs": False})))
+    return {"bench": "env", "config": asdict(cfg), "envs": results,
+            "env_over_raw_goal": GOAL_ENV_OVER_RAW, "expert_p99_goal_ms": GOAL_EXPERT_P99_MS,
+            "goals_met": all(r["goals_met"] for r in results)}
+
+
+def format_env(r: dict) -> str:
+    if "envs" not in r:
+        return format_result(r)
+    rows = [f"vitreo bench env --all ({len(r['envs'])} environments)",
+            f"  {'':34s} {'env / raw':>17s} {'act() p50 / p99 ms':>35s}",
+            f"  {'environment':34s} {'CPU':>8s} {'wall':>8s} {'CPU':>17s} {'wall':>17s}",
+            *(f"  {e['env_id']:34s} {e['env_over_raw_cpu']:8.3f} {e['env_over_raw']:8.3f} "
+              f"{e['expert_act_cpu_ms']['p50']:8.4f} {e['expert_act_cpu_ms']['p99']:8.4f} "
+              f"{e['expert_act_ms']['p50']:8.4f} {e['expert_act_ms']['p99']:8.4f}" for e in r["envs"]),
+            f"  goals (on CPU time): env/raw >= {r['env_over_raw_goal']}, act() p99 <= {r['expert_p99_goal_ms']} ms; "
+            f"met: {'yes' if r['goals_met'] else 'NO'}"]
+    return "\n".join(rows)
 
 
 def format_result(r: dict) -> str:
@@ -93,14 +145,17 @@ def format_result(r: dict) -> str:
         f"vitreo bench env — {r['env_id']}",
         f"  env.step physics steps/s : {r['env_physics_steps_per_s']:,.0f}",
         f"  raw mj_step steps/s      : {r['raw_mj_step_steps_per_s']:,.0f}",
-        f"  ratio env / raw          : {r['env_over_raw']:.3f}   (goal >= {r['env_over_raw_goal']})",
-        f"  expert act() p50 / p99   : {e['p50']:.4f} / {e['p99']:.4f} ms   (goal p99 <= {r['expert_p99_goal_ms']} ms)",
+        f"  ratio env / raw, CPU time: {r['env_over_raw_cpu']:.3f}   (goal >= {r['env_over_raw_goal']}; wall clock "
+        f"{r['env_over_raw']:.3f})",
+        f"  expert act() p50 / p99   : {r['expert_act_cpu_ms']['p50']:.4f} / {r['expert_act_cpu_ms']['p99']:.4f} ms "
+        f"CPU time (goal p99 <= {r['expert_p99_goal_ms']} ms); wall clock {e['p50']:.4f} / {e['p99']:.4f} ms",
         f"  goals met                : {'yes' if r['goals_met'] else 'NO'}",
     ])
 
 
 # ----------------------------------------------------------------------------------------------- demos
 GOAL_DEMOS_SPEEDUP = 1.6  # issue #3: 2 workers vs 1 on 2 cores
+GOAL_WRITTEN_OVER_ROLLOUT = 0.5  # issue #16: written state-only frames/s / expert rollout frames/s
 
 
 
@@ -157,13 +212,16 @@ def run_demos(cfg: BenchDemosConfig) -> dict:
         "rollout_frames_per_s": rollout_fps,
         "written_state_frames_per_s": state_fps,
         "written_video_frames_per_s": pixel_fps,
+        "written_state_over_rollout": state_fps / rollout_fps,
+        "written_state_over_rollout_goal": GOAL_WRITTEN_OVER_ROLLOUT,
         "workers_1_seconds": times[1],
         "workers_2_seconds": times[2],
         "speedup_2_over_1": times[1] / times[2],
         "speedup_goal": GOAL_DEMOS_SPEEDUP,
         "cpu_count": os.cpu_count(),
     }
-    r["goals_met"] = bool(r["speedup_2_over_1"] >= GOAL_DEMOS_SPEEDUP)
+    r["goals_met"] = bool(r["speedup_2_over_1"] >= GOAL_DEMOS_SPEEDUP
+                          and r["written_state_over_rollout"] >= GOAL_WRITTEN_OVER_ROLLOUT)
     return r
 
 
@@ -171,7 +229,8 @@ def format_demos(r: dict) -> str:
     return "\n".join([
         f"vitreo bench demos — {r['env_id']} ({r['cpu_count']} CPUs)",
         f"  expert rollout, no writing      : {r['rollout_frames_per_s']:,.0f} frames/s",
-        f"  written, state only             : {r['written_state_frames_per_s']:,.0f} frames/s",
+        f"  written, state only             : {r['written_state_frames_per_s']:,.0f} frames/s "
+        f"({r['written_state_over_rollout']:.3f} of the rollout; goal >= {r['written_state_over_rollout_goal']})",
         f"  written, 128x128 video          : {r['written_video_frames_per_s']:,.0f} frames/s",
         f"  {r['config']['speedup_episodes']} episodes, 1 worker / 2 workers : {r['workers_1_seconds']:.1f} s / "
         f"{r['workers_2_seconds']:.1f} s -> speed-up {r['speedup_2_over_1']:.2f} (goal >= {r['speedup_goal']})",
@@ -181,6 +240,7 @@ def format_demos(r: dict) -> str:
 # ----------------------------------------------------------------------------------------------- train
 GOAL_BC_DATA_WAIT = 0.1  # issue #4: fraction of BC step time spent waiting for data
 GOAL_PPO_RATIO = 0.8  # issue #4: SB3 PPO steps/s on our reach task / on gymnasium's Reacher-v5
+GOAL_PPO_WORKERS_SPEEDUP = 1.6  # issue #16: PPO steps/s, one env process per core / one process, on 2 cores
 
 
 
@@ -194,17 +254,20 @@ def _with_substeps(env_fn, n_substeps: int):
     return thunk
 
 
-def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048) -> float:
-    """SB3 PPO environment steps/s with vitreo's PPO settings (``vitreo train ppo``: DummyVecEnv +
-    VecNormalize, the same hyper-parameters and torch thread count), timed after a warm-up."""
+def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048, workers: int = 1) -> float:
+    """SB3 PPO environment steps/s with vitreo's PPO settings (``vitreo train ppo``: VecNormalize, the same
+    hyper-parameters and torch thread count; the environments in this process, DummyVecEnv, or in
+    ``workers`` processes), timed after a warm-up."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from vitreo.train.sb3 import SB3Config, _new_model
+    from vitreo.train.vec_env import grouped_subproc_vec_env
 
     torch.set_num_threads(SB3Config.torch_threads)
-    venv = VecNormalize(DummyVecEnv(env_fns), norm_obs=True, norm_reward=False, clip_obs=10.0)
+    vec = DummyVecEnv(env_fns) if workers == 1 else grouped_subproc_vec_env(env_fns, workers)
+    venv = VecNormalize(vec, norm_obs=True, norm_reward=False, clip_obs=10.0)
     model = _new_model(SB3Config(algo="ppo", seed=seed), venv)
     assert isinstance(model, PPO)
     model.learn(total_timesteps=warmup)  # warm-up (first rollouts, lazy initialisations)
@@ -230,12 +293,15 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     from vitreo.datasets.demos import run as run_demos_job
     from vitreo.train.bc import BCConfig
     from vitreo.train.bc import train as train_bc
-    from vitreo.train.sb3 import SB3Config, make_env_fn
+    from vitreo.train.sb3 import SB3Config, make_env_fn, resolved_workers
 
     if cfg.ppo_rounds < 1 or cfg.ppo_steps < 1:
         raise ValueError("ppo_rounds and ppo_steps must be at least 1")
     if any(int(n) < 1 for n in cfg.substeps_sweep):
         raise ValueError(f"substeps_sweep entries must be at least 1, got {list(cfg.substeps_sweep)}")
+    workers = resolved_workers(SB3Config(algo="ppo", env_id=cfg.env_id, workers=cfg.workers))
+    if cfg.scaling_only:
+        return _run_scaling(cfg, workers)
     tmp = Path(tempfile.mkdtemp(prefix="vitreo-bench-train-"))
     threads = torch.get_num_threads()
     try:
@@ -254,12 +320,14 @@ def run_train(cfg: BenchTrainConfig) -> dict:
             return env
         return thunk
 
-    ours_rounds, theirs_rounds = [], []
+    ours_rounds, theirs_rounds, workers_rounds = [], [], []
     sweep_rounds: dict[int, list[float]] = {int(n): [] for n in cfg.substeps_sweep}
     try:
         for _ in range(cfg.ppo_rounds):
             ours_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
                                                 cfg.ppo_steps, cfg.seed, cfg.ppo_warmup))
+            workers_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
+                                                   cfg.ppo_steps, cfg.seed, cfg.ppo_warmup, workers=workers))
             for n, rounds in sweep_rounds.items():
                 rounds.append(_ppo_steps_per_s([_with_substeps(make_env_fn(sb3cfg, i), n)
                                                 for i in range(sb3cfg.n_envs)], cfg.ppo_steps, cfg.seed,
@@ -287,17 +355,62 @@ def run_train(cfg: BenchTrainConfig) -> dict:
                         f"batch 256, 4 epochs, CPU, {SB3Config.torch_threads} torch thread(s); best of "
                         f"{cfg.ppo_rounds} alternating rounds of {cfg.ppo_steps} steps",
     }
+    r.update(_scaling_result(ours_rounds, workers_rounds, workers))
     if sweep_rounds:
         env = venvs.make(cfg.env_id)
         r["substeps_shipped"] = env.unwrapped.n_substeps
         env.close()
         r["substeps_sweep"] = {str(n): {"ppo_steps_per_s": max(v), "ppo_ratio": max(v) / theirs}
                                for n, v in sweep_rounds.items()}
-    r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO)
+    r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO
+                          and r["ppo_workers_speedup"] >= GOAL_PPO_WORKERS_SPEEDUP)
     return r
 
 
+def _scaling_rounds(cfg: BenchTrainConfig, workers: int) -> tuple[list[float], list[float]]:
+    """PPO steps/s on our task with the environments in one process and in ``workers`` processes, in
+    ``cfg.ppo_rounds`` alternating rounds."""
+    from vitreo.train.sb3 import SB3Config, make_env_fn
+
+    sb3cfg = SB3Config(algo="ppo", env_id=cfg.env_id, seed=cfg.seed)
+    one, many = [], []
+    for _ in range(cfg.ppo_rounds):
+        for k, out in ((1, one), (workers, many)):
+            out.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps,
+                                        cfg.seed, cfg.ppo_warmup, workers=k))
+    return one, many
+
+
+def _scaling_result(one: list[float], many: list[float], workers: int) -> dict:
+    return {"ppo_workers": workers, "ppo_steps_per_s_1_worker": max(one),
+            "ppo_steps_per_s_workers": max(many), "ppo_workers_speedup": max(many) / max(one),
+            "ppo_workers_speedup_goal": GOAL_PPO_WORKERS_SPEEDUP, "ppo_rounds_1_worker": one,
+            "ppo_rounds_workers": many, "cpu_count": os.cpu_count()}
+
+
+def _run_scaling(cfg: BenchTrainConfig, workers: int) -> dict:
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        one, many = _scaling_rounds(cfg, workers)
+    finally:
+        torch.set_num_threads(threads)
+    r = {"bench": "train", "env_id": cfg.env_id, "config": asdict(cfg), **_scaling_result(one, many, workers)}
+    r["goals_met"] = bool(r["ppo_workers_speedup"] >= GOAL_PPO_WORKERS_SPEEDUP)
+    return r
+
+
+def _format_scaling(r: dict) -> list[str]:
+    return [f"  SB3 PPO steps/s, {r['ppo_workers']} env processes / 1 : {r['ppo_steps_per_s_workers']:,.0f} / "
+            f"{r['ppo_steps_per_s_1_worker']:,.0f} = {r['ppo_workers_speedup']:.3f}   "
+            f"(goal >= {r['ppo_workers_speedup_goal']} on 2 cores; {r['cpu_count']} CPUs)"]
+
+
 def format_train(r: dict) -> str:
+    if "bc_samples_per_s" not in r:  # --scaling-only
+        return "\n".join([f"vitreo bench train — {r['env_id']} (PPO worker scaling only)", *_format_scaling(r),
+                          f"  goals met                       : {'yes' if r['goals_met'] else 'NO'}"])
     return "\n".join([
         f"vitreo bench train — {r['env_id']}",
         f"  BC samples/s                    : {r['bc_samples_per_s']:,.0f}",
@@ -306,6 +419,7 @@ def format_train(r: dict) -> str:
         f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f}   (goal >= {r['ppo_ratio_goal']})",
         f"  per round: {', '.join(f'{x:.3f}' for x in r['ppo_round_ratios'])}",
         f"  ({r['ppo_settings']})",
+        *_format_scaling(r),
         *([f"  diagnostic, physics substeps per control step (shipped: {r['substeps_shipped']}) -> ratio: "
            + ", ".join(f"{n}: {v['ppo_ratio']:.3f}" for n, v in r["substeps_sweep"].items())]
           if r.get("substeps_sweep") else []),

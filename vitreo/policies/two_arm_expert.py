@@ -20,6 +20,8 @@ with ``reset(seed)`` and ``act(observation)``, like any learned one.
 
 from __future__ import annotations
 
+import math
+
 
 import numpy as np
 
@@ -27,6 +29,7 @@ from vitreo.envs import two_arm as ta
 from vitreo.envs.eye_rotation import EyeRotationTwoArmEnv
 from vitreo.robots.two_arm import control as ctl
 from vitreo.robots.two_arm import kinematics as kin
+from vitreo.spatial import matrix_to_rotvec_floats, rotvec_to_matrix_floats
 
 APPROACH_GAIN = 10.0  # 1/s: tip speed per metre of remaining distance (chosen: 100 ms time constant)
 EYE_GAIN = 3.0  # 1/s: eye angular speed per radian of remaining rotation (chosen: settles in ~1.5 s)
@@ -64,18 +67,39 @@ class TwoArmExpert:
 
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
+        if self.task == "reach" and self.action_mode == "task":
+            # the env resolves eq. (32): the tip velocity is all there is to compute, in plain floats
+            # (the numpy formulation below to round-off; ~3x cheaper per control step)
+            st = s.tolist() if isinstance(s, np.ndarray) else list(s)
+            ex, ey, ez = (float(x) * 1e-3 for x in st[ta.I_TIP_GOAL])
+            dist = math.sqrt(ex * ex + ey * ey + ez * ez)
+            vmax = self.tip_speed_max
+            k = min(APPROACH_GAIN, vmax / dist) if dist > 0 else 0.0
+            return np.array([ex * k / vmax, ey * k / vmax, ez * k / vmax, 0.0], dtype=np.float32)
+        if self.task == "eye" and self.action_mode == "task":
+            # likewise the eye's angular velocity towards its goal rotation: R_goal R_eye^T in plain floats
+            st = s.tolist() if isinstance(s, np.ndarray) else list(s)
+            g = rotvec_to_matrix_floats(st[ta.I_EYEGOAL])
+            e = rotvec_to_matrix_floats(st[ta.I_EYEROT])
+            prod = tuple(g[3 * i] * e[3 * j] + g[3 * i + 1] * e[3 * j + 1] + g[3 * i + 2] * e[3 * j + 2]
+                         for i in range(3) for j in range(3))
+            wx, wy, wz = matrix_to_rotvec_floats(prod)  # world frame
+            ang = math.sqrt(wx * wx + wy * wy + wz * wz)
+            wmax = self.eye_speed_max
+            k = min(EYE_GAIN, wmax / ang) if ang > 0 else 0.0
+            return np.array([wx * k / wmax, wy * k / wmax, wz * k / wmax, 0.0], dtype=np.float32)
         s = np.asarray(s, dtype=float)
-        eye_rot = kin.rotvec_to_matrix(s[ta.I_EYEROT])
-        hold2 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP2_GOAL] * 1e-3)
         if self.task == "reach":
             err = s[ta.I_TIP_GOAL] * 1e-3  # goal - tip, eye frame
             dist = float(np.linalg.norm(err))
             vmax = self.tip_speed_max
             v_eye = err * min(APPROACH_GAIN, vmax / dist) if dist > 0 else np.zeros(3)
-            if self.action_mode == "task":
+            if self.action_mode == "task":  # (the plain-float path above)
                 return np.append(v_eye / vmax, 0.0).astype(np.float32)
             if self.action_mode == "tip":
                 return (v_eye / vmax).astype(np.float32)
+        eye_rot = kin.rotvec_to_matrix(s[ta.I_EYEROT])
+        if self.task == "reach":
             v1, w_e = eye_rot @ v_eye, -ctl.STEADY_GAIN * s[ta.I_EYEROT]
         else:
             err_rot = kin.matrix_to_rotvec(kin.rotvec_to_matrix(s[ta.I_EYEGOAL]) @ eye_rot.T)  # world frame
@@ -88,6 +112,7 @@ class TwoArmExpert:
             if self.action_mode == "tip":  # the tip mode cannot turn the eye: hold the tool
                 return np.clip(eye_rot.T @ hold1 / (self.tip_speed_max), -1, 1).astype(np.float32)
             v1 = hold1
+        hold2 = eye_rot @ (ctl.HOLD_GAIN * s[ta.I_TIP2_GOAL] * 1e-3)
         poses = self._poses(s)
         qd = ctl.compose_rates(self.setup, self.eye, poses, eye_rot, (v1, hold2), w_e, self.task == "reach",
                               tip_row_weight=ctl.W_ROW_TIP if self.task == "reach" else ctl.W_ROW_TIP_EYE_TASK)

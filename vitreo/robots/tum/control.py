@@ -112,3 +112,99 @@ def travel_limited(q: np.ndarray, qd: np.ndarray, vmax: np.ndarray, dt: float, m
         if v != 0.0 and abs(v) * dt > room:
             scale = min(scale, max(room, 0.0) / (abs(v) * dt))
     return qd * scale
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The expert's extended-Jacobian step in closed form (plain floats: ~20x faster than the numpy path above,
+# which builds J_ext from broadcasting kinematics and solves it with LAPACK; the same actions to round-off).
+
+
+def extended_waypoint_rates(q, trocar_b, waypoint_b, k_t: float, k_rcm: float,
+                            g: kin.TumGeometry = kin.GEOM) -> list[float]:
+    """Actuator velocities (5) of the extended-Jacobian controller (eqs. 9-11) towards a tip waypoint with the
+    RCM at the trocar: :func:`rcm_state`, :func:`waypoint_task_rates` and :func:`extended_rates` in one
+    closed form, on plain floats (``q``, ``trocar_b``, ``waypoint_b`` as sequences, base frame, m).
+
+    The angle rows of ``J_ext`` fix ``q1 - q2`` and ``q3 - q4``; with them known, the task's ``x`` row
+    holds only ``q5_dot`` (common modes move the tip in ``y_B, z_B`` alone), and then the RCM rows are
+    triangular in ``lambda_dot`` (its column is along the axis), ``(q1 + q2)/2`` and ``(q3 + q4)/2``. The
+    conditioning test is the same as :func:`extended_rates`'s (singular values of the unit-scaled
+    ``J_ext``). Raises ``AlgorithmicSingularityError``."""
+    q1, q2, q3, q4, q5 = (float(x) for x in q)
+    ox, oy, oz = (float(x) for x in trocar_b)
+    wx, wy, wz = (float(x) for x in waypoint_b)
+    a, b = (q1 - q2) / g.b_a, (q3 - q4) / g.b_b
+    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
+    ux, uy, uz = -ca * cb, -sa * cb, sb
+    obx, oby, obz = -g.l_ab * ca, 0.5 * (q1 + q2) - g.l_ab * sa, 0.5 * (q3 + q4)
+    d5 = g.l_b5 + q5
+    dt = d5 + g.l_tool
+    p5x, p5y, p5z = obx + d5 * ux, oby + d5 * uy, obz + d5 * uz
+    tx, ty, tz = obx + dt * ux, oby + dt * uy, obz + dt * uz
+    lx, ly, lz = tx - p5x, ty - p5y, tz - p5z  # p_tool - p5: lambda_dot's column
+    lam = ((ox - p5x) * lx + (oy - p5y) * ly + (oz - p5z) * lz) / (lx * lx + ly * ly + lz * lz)
+    # eq. (11): K_rcm e_rcm and K_t (x_d - x_t), the waypoint's axis through the trocar
+    cx, cy, cz = (k_rcm * (ox - (p5x + lam * lx)), k_rcm * (oy - (p5y + lam * ly)), k_rcm * (oz - (p5z + lam * lz)))
+    ex, ey, ez = wx - ox, wy - oy, wz - oz
+    rho = math.sqrt(ex * ex + ey * ey + ez * ez)
+    phi_d = math.atan2(-ey / rho, -ex / rho)
+    psi_d = math.asin(min(1.0, max(-1.0, ez / rho)))
+    rx, rphi, rpsi = k_t * (wx - tx), k_t * (phi_d - a), k_t * (psi_d - b)
+    # the point Jacobians at distance d along the axis: d p / d alpha = do_da + d du_da, d p / d beta = d du_db
+    dua_x, dua_y = sa * cb, -ca * cb
+    dub_x, dub_y, dub_z = ca * sb, sa * sb, cb
+    doa_x, doa_y = g.l_ab * sa, -g.l_ab * ca
+    dr = d5 + lam * g.l_tool  # J_5 + lambda (J_tool - J_5) is the point Jacobian at this distance
+    pt_ax, pt_bx = doa_x + dt * dua_x, dt * dub_x  # tip, x row
+    pr_ax, pr_ay = doa_x + dr * dua_x, doa_y + dr * dua_y  # RCM point
+    pr_bx, pr_by, pr_bz = dr * dub_x, dr * dub_y, dr * dub_z
+    lever = math.sqrt(lx * lx + ly * ly + lz * lz)
+    ia, ib = 1.0 / g.b_a, 1.0 / g.b_b
+
+    def scaled_jext() -> np.ndarray:
+        """J_ext with unit-scaled rows and columns, as extended_rates tests it."""
+        return np.array([
+            [pt_ax * ia, -pt_ax * ia, pt_bx * ib, -pt_bx * ib, ux, 0.0],
+            [rho * ia, -rho * ia, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, rho * ib, -rho * ib, 0.0, 0.0],
+            [pr_ax * ia, -pr_ax * ia, pr_bx * ib, -pr_bx * ib, ux, lx / lever],
+            [0.5 + pr_ay * ia, 0.5 - pr_ay * ia, pr_by * ib, -pr_by * ib, uy, ly / lever],
+            [0.0, 0.0, 0.5 + pr_bz * ib, 0.5 - pr_bz * ib, uz, lz / lever],
+        ])
+
+    what = "the extended Jacobian J_ext (eq. 9)"
+    if ux == 0.0:
+        check_conditioning(scaled_jext(), what)  # raises
+    # The solve, J_ext^-1 (task rates, RCM rates): the angle rows fix q1 - q2 and q3 - q4, the x row then
+    # holds q5_dot alone, and the RCM rows give lambda_dot and the two common modes.
+    da, db = g.b_a * rphi, g.b_b * rpsi
+    qd5 = (rx - pt_ax * rphi - pt_bx * rpsi) / ux
+    lamd = (cx - pr_ax * rphi - pr_bx * rpsi - ux * qd5) / lx
+    sa_ = cy - pr_ay * rphi - pr_by * rpsi - uy * qd5 - ly * lamd
+    sb_ = cz - pr_bz * rpsi - uz * qd5 - lz * lamd
+    # The conditioning test without an SVD where it is clear: smallest/largest singular value of the
+    # unit-scaled J_ext, M, is >= 1 / (|M|_F |M^-1|_F); only where that bound falls below the tolerance are
+    # the singular values computed (as extended_rates does). |M^-1|_F^2 sums the columns of
+    # M^-1 = C J_ext^-1 R^-1: the solve above for each unit right-hand side, in closed form.
+    f2 = (2.0 * ((pt_ax * ia) ** 2 + (pt_bx * ib) ** 2 + (rho * ia) ** 2 + (rho * ib) ** 2 + (pr_ax * ia) ** 2
+                 + (pr_bx * ib) ** 2 + (pr_by * ib) ** 2)
+          + (0.5 + pr_ay * ia) ** 2 + (0.5 - pr_ay * ia) ** 2 + (0.5 + pr_bz * ib) ** 2 + (0.5 - pr_bz * ib) ** 2
+          + 2.0 * ux * ux + uy * uy + uz * uz + 1.0)  # the lambda column, (l / |l|), is a unit vector
+    g2 = 4.0  # the cy and cz columns: one common mode each, 2 * 1^2
+    q5_k = 1.0 / ux  # rx
+    lam_k = -(ux * q5_k) / lx
+    sa_k, sb_k = -uy * q5_k - ly * lam_k, -uz * q5_k - lz * lam_k
+    g2 += 2.0 * (sa_k * sa_k + sb_k * sb_k) + q5_k * q5_k + (lever * lam_k) ** 2
+    q5_k = -pt_ax / ux  # r_phi
+    lam_k = (-pr_ax - ux * q5_k) / lx
+    sa_k, sb_k = -pr_ay - uy * q5_k - ly * lam_k, -uz * q5_k - lz * lam_k
+    g2 += (2.0 * (sa_k * sa_k + sb_k * sb_k) + 0.5 * g.b_a * g.b_a + q5_k * q5_k + (lever * lam_k) ** 2) / (rho * rho)
+    q5_k = -pt_bx / ux  # r_psi
+    lam_k = (-pr_bx - ux * q5_k) / lx
+    sa_k, sb_k = -pr_by - uy * q5_k - ly * lam_k, -pr_bz - uz * q5_k - lz * lam_k
+    g2 += (2.0 * (sa_k * sa_k + sb_k * sb_k) + 0.5 * g.b_b * g.b_b + q5_k * q5_k + (lever * lam_k) ** 2) / (rho * rho)
+    lam_k = 1.0 / lx  # cx
+    g2 += 2.0 * ((ly * lam_k) ** 2 + (lz * lam_k) ** 2) + (lever * lam_k) ** 2
+    if SINGULAR_TOL * SINGULAR_TOL * f2 * g2 > 1.0:
+        check_conditioning(scaled_jext(), what)  # raises where singular
+    return [sa_ + 0.5 * da, sa_ - 0.5 * da, sb_ + 0.5 * db, sb_ - 0.5 * db, qd5]
