@@ -9,6 +9,19 @@ from vitreo.policies import make_expert
 from vitreo.policies.two_arm_expert import APPROACH_GAIN
 
 
+def expert_states(env, expert, seeds: int = 2, steps: int = 40) -> list[np.ndarray]:
+    """The states the expert visits in the first ``steps`` steps of episodes with seeds 0..seeds-1."""
+    states = []
+    for seed in range(seeds):
+        obs, _ = env.reset(seed=seed)
+        for _ in range(steps):
+            states.append(obs)
+            obs, _, term, trunc, _ = env.step(expert.act(obs))
+            if term or trunc:
+                break
+    return states
+
+
 def reference_act(expert, s) -> np.ndarray:
     """The task-mode reach action as computed before: numpy over the goal − tip vector."""
     s = np.asarray(s, dtype=float)
@@ -23,14 +36,7 @@ def test_task_mode_act_matches_the_numpy_formulation():
     env = make("vitreo/RetinalReach-TwoArm-v0")
     expert = make_expert("vitreo/RetinalReach-TwoArm-v0", env)
     rng = np.random.default_rng(0)
-    states = []
-    for seed in range(2):
-        obs, _ = env.reset(seed=seed)
-        for _ in range(40):
-            states.append(obs)
-            obs, _, term, trunc, _ = env.step(expert.act(obs))
-            if term or trunc:
-                break
+    states = expert_states(env, expert)
     for s in list(states):
         p = s.copy()
         p[ta.I_TIP_GOAL] = rng.normal(0.0, 3.0, 3) * rng.choice([1e-3, 1.0, 10.0])
@@ -65,14 +71,7 @@ def test_eye_task_mode_act_matches_the_numpy_formulation():
     env = make("vitreo/EyeRotation-TwoArm-v0")
     expert = make_expert("vitreo/EyeRotation-TwoArm-v0", env)
     rng = np.random.default_rng(1)
-    states = []
-    for seed in range(2):
-        obs, _ = env.reset(seed=seed)
-        for _ in range(40):
-            states.append(obs)
-            obs, _, term, trunc, _ = env.step(expert.act(obs))
-            if term or trunc:
-                break
+    states = expert_states(env, expert)
     for s in list(states):
         p = s.copy()
         p[ta.I_EYEROT] = rng.normal(0.0, 0.2, 3)
