@@ -134,6 +134,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder", "batch_size") if getattr(args, n) is not None]
     if algo != "bc" and bc_only:
         raise ValueError(f"{', '.join(bc_only)}: only for bc")
+    if algo not in ("ppo", "sac") and args.residual:
+        raise ValueError("--residual: only for ppo and sac (a residual on the analytic expert's action)")
+    if algo not in ("ppo", "sac", "dagger") and args.safety_filter:
+        raise ValueError("--safety-filter: only for ppo, sac and dagger (their rollouts run behind it)")
     if algo not in ("ppo", "sac") and args.workers is not None:
         raise ValueError("--workers: only for ppo and sac (their environment processes)")
     if algo in ("bc", "act", "diffusion") and args.env_id:

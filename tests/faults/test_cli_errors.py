@@ -46,7 +46,8 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("needs --dataset", ["train", "act", "--dataset", str(tmp / "missing"), "--out", new]),
         ("invalid choice", ["train", "dqn", "--out", new]),
         ("rounds must be at least 0", ["train", "dagger", "--out", new, "--rounds", "-1"]),
-        ("DAgger does not apply", ["train", "dagger", "--env", "vitreo/ToolChange-iORBIS-v0", "--out", new]),
+        ("does not draw retinal targets", ["train", "dagger", "--env", "vitreo/ToolChange-iORBIS-v0",
+                                           "--target-region", "visible", "--out", new]),
         ("unknown environment id", ["eval", "--env", "vitreo/Nope-v0", "--out", new]),
         ("neither 'analytic' nor", ["eval", "--policy", str(tmp / "missing"), "--out", new]),
         ("not a LeRobot checkpoint", ["eval", "--policy", str(ds), "--out", new]),  # a dataset given as a policy

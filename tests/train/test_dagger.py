@@ -153,9 +153,10 @@ def test_dagger_from_a_dataset_and_more_rounds_on_resume(demos_small, tmp_path):
 
 
 def test_refusals_are_clear_one_line_errors(demos_small, tmp_path, capsys):
-    rc = main(["train", "dagger", "--env", "vitreo/ToolChange-iORBIS-v0", "--out", str(tmp_path / "tc")])
+    rc = main(["train", "dagger", "--env", "vitreo/ToolChange-iORBIS-v0", "--target-region", "visible",
+               "--out", str(tmp_path / "tc")])
     err = capsys.readouterr().err
-    assert rc == 2 and "DAgger does not apply to vitreo/ToolChange-iORBIS-v0" in err and "state machine" in err
+    assert rc == 2 and "does not draw retinal targets" in err
     assert not (tmp_path / "tc").exists()
     rc = main(["train", "dagger", "--env", "vitreo/RetinalReach-TUM-v0", "--dataset", str(demos_small),
                "--out", str(tmp_path / "x")])
@@ -214,3 +215,17 @@ def test_default_region_is_where_the_expert_reaches_every_target():
     assert env_kwargs(DAggerConfig(env_id="vitreo/RetinalReach-TwoArm-v0", target_region="visible"))[
         "target_region"] == "visible"
     assert "target_region" not in env_kwargs(DAggerConfig(env_id="vitreo/EyeRotation-TwoArm-v0"))
+
+
+def test_an_oracle_with_memory_is_refused_before_anything_is_written(tmp_path, monkeypatch, capsys):
+    """DAgger labels states the learner chose; an expert whose action depends on its own past (the
+    tool change's state machine) cannot, and is refused with its reason. The tool change's registered
+    oracle is the feedback-law twin, so the state machine is put in its place here."""
+    from vitreo.policies import experts
+    from vitreo.policies.tool_change_expert import ToolChangeExpert
+
+    monkeypatch.setitem(experts.ORACLES, "vitreo/ToolChange-iORBIS-v0", ToolChangeExpert)
+    rc = main(["train", "dagger", "--env", "vitreo/ToolChange-iORBIS-v0", "--out", str(tmp_path / "tc")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "DAgger does not apply to vitreo/ToolChange-iORBIS-v0" in err and "state machine" in err
+    assert not (tmp_path / "tc").exists()

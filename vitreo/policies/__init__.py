@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from vitreo.policies.experts import EXPERTS, make_expert  # noqa: F401
+from vitreo.policies.experts import EXPERTS, ORACLES, make_expert, make_oracle  # noqa: F401
 from vitreo.runs import latest_checkpoint, run_config
 
 
@@ -29,6 +29,10 @@ def load_policy(spec: str):
 
         pol = BCPolicy.load(latest_checkpoint(p, ("model.safetensors", "bc_config.json")))
         pol.obs_mode = "pixels" if pol.net.image is not None else "state"
+        if run_config(p).get("safety_filter"):  # a DAgger run trained behind the safety filter runs behind it
+            from vitreo.policies.wrappers import SafetyFilterWrapper
+
+            pol.wrap_env = SafetyFilterWrapper
         return pol
     if kind == "SB3Config":
         from vitreo.policies.sb3 import SB3Policy

@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from vitreo.robots.iorbis import kinematics as kin
+from vitreo.robots.iorbis.model import SERVO_OMEGA_RAD_S
 from vitreo.envs import tool_change as tc
 from vitreo.spatial import rotate_by_rotvec
 
@@ -210,4 +211,181 @@ class ToolChangeExpert:
             a[:7] /= n
             # keep the set-point copy honest when the action had to be scaled (tip mode)
             self._sp = self._sp - v * self.control_dt * (1.0 - 1.0 / n)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The same procedure as a feedback law of the observation (the oracle DAgger queries)
+# ---------------------------------------------------------------------------------------------------------
+
+# Lag of a critically damped integrated-velocity servo at constant speed v: the set-point leads the joint by
+# 2 v / omega (vitreo.robots.iorbis.model.SERVO_OMEGA_RAD_S = 100 rad/s). The feedback law subtracts it, so
+# that a move toward a target ends where the joint comes to rest and not one lag beyond.
+SERVO_LAG_S = 2.0 / SERVO_OMEGA_RAD_S
+# Time constant of the final approach (chosen): 3 control steps. The commanded velocity is
+# (target - position - lag * velocity) / max(T, the time the slowest axis needs at Table 4's speed), so a
+# move runs at the speed limits along a straight line until it is within T of the target, then decays.
+APPROACH_TIME_S = 0.06
+# Where the holders' clips are closed (chosen): the stage within 0.05 mm of the docking position (20 times
+# inside the 1 mm capture radius of the task, vitreo.envs.tool_change.CAPTURE_RADIUS_M), the joints within
+# 1e-4 rad / 0.01 mm of the docking pose, and slower than 0.5 mm/s and 0.01 rad/s. Looser than the state
+# machine's 2 um settle: a feedback law cannot wait for a settle it does not remember having started.
+CLAMP_STAGE_TOL_M = 0.05e-3
+CLAMP_JOINT_TOL = (1e-4, 1e-4, 1e-5, 1e-4)  # rad, rad, m, rad
+CLAMP_STAGE_SPEED_MM_S = 0.5
+CLAMP_JOINT_SPEED = 1e-2
+# The approach corridor of a holder (chosen): the straight 20 mm docking move, 1 mm wide (the capture
+# radius) and entered within 0.05 mm of its start; the zone that must be left along the corridor before a
+# lateral move: 5 mm wide (the holders are 30 mm apart) up to 1 mm before the corridor's start.
+CORRIDOR_RADIUS_M = 1.0e-3
+CORRIDOR_ENTRY_M = 0.05e-3
+ZONE_RADIUS_M = 5.0e-3
+ZONE_EXIT_M = 1.0e-3
+# Near the trocar (chosen): with the stage within 1 mm of home, the tip is first withdrawn to the docking
+# depth (2.5 mm out of the incision, 0.05 mm tolerance) before any other axis moves.
+NEAR_HOME_M = 1.0e-3
+RETRACTED_TOL_M = 0.05e-3
+# Entering the incision (chosen): the insertion starts once the stage is within 2 um of home and theta1,
+# theta2, theta4 within 2e-5 rad of the entry pose (the state machine's settle); once started, the tip keeps
+# going while they stay within 20 um / 2e-4 rad, and goes back to the entry pose otherwise.
+ENTRY_STAGE_TOL_M = 2e-6
+ENTRY_JOINT_TOL = 2e-5
+INSERTING_STAGE_TOL_M = 20e-6
+INSERTING_JOINT_TOL = 2e-4
+
+
+class ToolChangeFeedbackExpert(ToolChangeExpert):
+    """The instrument change of :class:`ToolChangeExpert` as a feedback law of the observation alone.
+
+    The procedure, the poses and the speed limits are the state machine's; what differs is that nothing is
+    remembered. The phase follows from what the observation holds — which instrument is on the end effector
+    and which is requested, whether the tool is in the eye, where the stage and the joints are — and every
+    command is a proportional move from the *measured* position toward the phase's target (the servo lag
+    compensated, Table 4's speeds as limits, straight lines in the 7-axis space). So DAgger can ask it for
+    its action at any state a learner drove to, and the answer is the way on from there:
+
+    ==========================================  ===========================================================
+    observation                                 command
+    ==========================================  ===========================================================
+    wrong instrument held, tool in the eye or   withdraw the tip to the docking depth (d3 only)
+    stage at home with the tip not withdrawn
+    wrong instrument held                       to its own holder: the corridor's start, then along the
+                                                corridor to the seat; there (settled), clamp −1
+    nothing held                                out of a holder's zone along its corridor, then to the
+                                                requested instrument's holder as above; clamp +1 there
+    requested instrument held, outside          out of the holder's zone, then to the entry pose (stage home,
+                                                θ1, θ2 from the goal's IK, tip 2.5 mm out); once settled,
+                                                d3 toward the goal
+    requested instrument held, in the eye       joints toward the goal's IK; the stage never moves
+    ==========================================  ===========================================================
+
+    Rollouts take longer than the state machine's (each stop decays over a few tenths of a second instead of
+    ending on a set-point), well inside the episode's 15 s.
+    """
+
+    stateless = True
+    stateless_reason = ""
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to reset: the expert is a function of the observation (``seed`` is for the interface)."""
+        self.phase = "retract"
+
+    def _corridor(self, stage: np.ndarray, holder: int) -> tuple[float, float]:
+        """(distance along the docking corridor from the seat toward its start, distance off its line)."""
+        length = float(np.linalg.norm(self.approach))
+        u = self.approach / length
+        rel = stage - self.shelf[holder]
+        along = float(rel @ u)
+        return along, float(np.linalg.norm(rel - along * u))
+
+    def _in_zone(self, stage: np.ndarray, holder: int) -> bool:
+        along, off = self._corridor(stage, holder)
+        return off < ZONE_RADIUS_M and -ZONE_RADIUS_M < along < float(np.linalg.norm(self.approach)) - ZONE_EXIT_M
+
+    def _in_corridor(self, stage: np.ndarray, holder: int) -> bool:
+        along, off = self._corridor(stage, holder)
+        return off < CORRIDOR_RADIUS_M and -CORRIDOR_RADIUS_M < along < float(np.linalg.norm(self.approach)) + CORRIDOR_ENTRY_M
+
+    def _toward(self, pos, vel, target) -> np.ndarray:
+        """Velocity (7 axes, SI) of the proportional move toward ``target`` along a straight line."""
+        delta = target - pos - SERVO_LAG_S * vel
+        t_need = float(np.max(np.abs(delta) / self.vmax))
+        return delta / max(t_need, APPROACH_TIME_S)
+
+    def _at_dock(self, pos, vel_mm, holder: int) -> bool:
+        err = np.abs(pos - self._dock_target(holder))
+        return bool(np.all(err[:3] <= CLAMP_STAGE_TOL_M) and np.all(err[3:] <= np.asarray(CLAMP_JOINT_TOL))
+                    and np.all(np.abs(vel_mm[:3]) < CLAMP_STAGE_SPEED_MM_S)
+                    and np.all(np.abs(vel_mm[3:]) < CLAMP_JOINT_SPEED))
+
+    def _to_holder_law(self, pos, vel, vel_mm, holder: int, clamp_cmd: float) -> tuple[np.ndarray, float, str]:
+        """Dock at ``holder`` (and close the clips there with ``clamp_cmd``), leaving other zones first."""
+        stage = pos[:3]
+        if self._in_corridor(stage, holder):
+            v = self._toward(pos, vel, self._dock_target(holder))
+            if self._at_dock(pos, vel_mm, holder):
+                return v, clamp_cmd, "release" if clamp_cmd < 0 else "grip"
+            return v, 0.0, "dock"
+        for k in range(len(self.shelf)):
+            if k != holder and self._in_zone(stage, k):
+                return self._toward(pos, vel, self._predock_target(k)), 0.0, "undock"
+        return self._toward(pos, vel, self._predock_target(holder)), 0.0, "to_holder"
+
+    def act(self, observation) -> np.ndarray:
+        s = observation["state"] if isinstance(observation, dict) else observation
+        s = np.asarray(s, dtype=float)
+        pos, vel_mm, held, req, inserted = self._parse(s)
+        vel = vel_mm.copy()
+        vel[:3] *= 1e-3
+        vel[5] *= 1e-3  # d3 mm/s -> m/s
+        stage = pos[:3]
+        near_home = float(np.linalg.norm(stage - self.stage_home)) < NEAR_HOME_M
+        retracted = pos[5] >= self.dock_joints[2] - RETRACTED_TOL_M
+        clamp = 0.0
+        if held != req:
+            if inserted or (near_home and not retracted):
+                target = pos - SERVO_LAG_S * vel  # hold every axis where it is ...
+                target[5] = self.dock_joints[2]    # ... and withdraw the tip
+                v, phase = self._toward(pos, vel, target), "retract"
+                v[:3] = 0.0
+            elif held >= 0:
+                v, clamp, phase = self._to_holder_law(pos, vel, vel_mm, held, -1.0)
+            else:
+                v, clamp, phase = self._to_holder_law(pos, vel, vel_mm, req, +1.0)
+        else:
+            q = self._goal_joints(s)
+            entry = np.concatenate([self.stage_home, [q[0], q[1], self.dock_joints[2], 0.0]])
+            final = np.concatenate([self.stage_home, [q[0], q[1], q[2], 0.0]])
+            zones = [k for k in range(len(self.shelf)) if self._in_zone(stage, k)]
+            if inserted:
+                v, phase = self._toward(pos, vel, final), "insert"
+                v[:3] = 0.0  # never move the stage with the tool in the eye
+            elif zones:
+                v, phase = self._toward(pos, vel, self._predock_target(zones[0])), "undock"
+            else:
+                err = np.abs(pos - entry)
+                ang = np.max(err[[3, 4, 6]])
+                started = pos[5] < self.dock_joints[2] - RETRACTED_TOL_M
+                if (not started and np.all(err[:3] <= ENTRY_STAGE_TOL_M) and ang <= ENTRY_JOINT_TOL) or \
+                        (started and np.all(err[:3] <= INSERTING_STAGE_TOL_M) and ang <= INSERTING_JOINT_TOL):
+                    v, phase = self._toward(pos, vel, final), "insert"
+                else:
+                    v, phase = self._toward(pos, vel, entry), "to_entry"
+        self.phase = phase
+        return self._feedback_action(v, clamp, s)
+
+    def _feedback_action(self, v: np.ndarray, clamp: float, s) -> np.ndarray:
+        a = np.zeros(8)
+        a[0:3] = v[0:3] / self.vmax[0:3]
+        if self.action_mode == "joint":
+            a[3:7] = v[3:7] / self.vmax[3:7]
+        else:
+            j = s[tc.S_JOINTS]
+            v_world = kin.jacobian(np.array([j[0], j[1], j[2] * 1e-3])) @ v[3:6]
+            a[3:6] = np.array(rotate_by_rotvec(s[tc.S_EYE_ROT], v_world, inverse=True)) / self.tip_speed_max
+            a[6] = v[6] / self.vmax[6]
+        n = float(np.max(np.abs(a[:7])))
+        if n > 1.0:
+            a[:7] /= n
+        a[7] = clamp
         return np.clip(a, -1.0, 1.0).astype(np.float32)

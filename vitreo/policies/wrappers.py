@@ -8,6 +8,7 @@ import numpy as np
 
 from vitreo.envs import DEFAULT_ENV_ID
 from vitreo.envs.base import check_action
+from vitreo.envs.tool_change import ToolChangeIORBISEnv
 from vitreo.policies.experts import make_expert
 from vitreo.robots.iorbis import control as iorbis_control
 
@@ -60,6 +61,12 @@ class SafetyFilterWrapper(gym.Wrapper):
     """Project each command so that, one control step ahead, the tool keeps the RCM at the trocar, stays
     inside the eye and clear of the retina.
 
+    On the tool change (``ToolChange-iORBIS-v0``) the filter is the iORBIS's stage interlock: while the
+    task reports the tool in the eye, the three stage commands are set to zero. Chen et al. 2021 (section
+    3.3) move the 3-axis stage only to carry the robot between the eye and the instrument shelf; during
+    surgery it is locked (our reach env models it without stage joints), and the RCM there is the
+    parallelogram's. The joints and the clamp command pass unchanged.
+
     The prediction is the robot's (``vitreo.robots.<robot>.control``; the iORBIS's is
     :func:`~vitreo.robots.iorbis.control.one_step_safe`): the servo set-points move by ``a * vmax * dt``,
     the tip and the tool axis follow from the nominal kinematics. If the command would violate a limit, it
@@ -71,20 +78,28 @@ class SafetyFilterWrapper(gym.Wrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         base = env.unwrapped
+        self.base = base
+        self.steps = 0
+        self.interventions = 0
+        self.correction_sum = 0.0
+        self.stage_interlock = isinstance(base, ToolChangeIORBISEnv)
+        if self.stage_interlock:
+            return
         if base.robot not in SAFETY_PREDICTORS:
             raise ValueError(f"no safety filter for the {base.robot!r} robot yet (it has one for: "
                              f"{', '.join(SAFETY_PREDICTORS)})")
         if base.action_mode != "joint":
             raise ValueError("the safety filter works on joint-velocity actions (action_mode='joint')")
-        self.base = base
-        self.steps = 0
-        self.interventions = 0
-        self.correction_sum = 0.0
 
     def _safe(self, q: np.ndarray, a: np.ndarray) -> bool:
         return SAFETY_PREDICTORS[self.base.robot](self.base, q, a)
 
     def filter(self, a: np.ndarray) -> np.ndarray:
+        if self.stage_interlock:
+            if self.base.inserted and np.any(a[:3] != 0.0):
+                a = a.copy()
+                a[:3] = 0.0
+            return a
         # predict from the servo set-points (the integrated commands), which the joints follow with a lag:
         # predicting from the measured joints would miss the motion still to come
         q = self.base.data.act[:4].copy()

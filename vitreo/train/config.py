@@ -144,6 +144,9 @@ class DAggerConfig:
     # leave the velocities out of the policy's input (see BCConfig.drop_velocities; chosen: on; config.json
     # records off for a state without velocity entries)
     drop_velocities: bool = True
+    # the safety filter around every rollout, the log's evaluation and `vitreo eval` of the run
+    # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock)
+    safety_filter: bool = False
     hidden: int = 256
     layers: int = 3
     max_episode_steps: int | None = None  # None: the task's own

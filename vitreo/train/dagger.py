@@ -51,8 +51,9 @@ from vitreo.datasets.rollout import record_episode
 from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
 from vitreo.envs.retinal_reach import RetinalReachTask, in_region
 from vitreo.eye import visible_target_grid
-from vitreo.policies import make_expert
+from vitreo.policies import make_oracle
 from vitreo.policies.bc import BCPolicy
+from vitreo.policies.wrappers import SafetyFilterWrapper
 from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
 from vitreo.train.bc import is_velocity, train as train_bc
 from vitreo.locks import folder_lock
@@ -98,9 +99,12 @@ def env_kwargs(cfg: DAggerConfig) -> dict:
 
 
 def make_env_and_expert(cfg: DAggerConfig):
-    """The environment and its analytic expert, refusing an expert that cannot label arbitrary states."""
+    """The environment and its oracle (the analytic expert, or its feedback-law twin where the expert is a
+    procedure with memory: ``vitreo.policies.experts.ORACLES``), refusing one that cannot label any state."""
     env = venvs.make(cfg.env_id, **env_kwargs(cfg))
-    expert = make_expert(cfg.env_id, env)
+    if cfg.safety_filter:  # the learner's commands pass the filter; the labels are the oracle's own
+        env = SafetyFilterWrapper(env)
+    expert = make_oracle(cfg.env_id, env)
     if not getattr(expert, "stateless", False):
         env.close()
         why = getattr(expert, "stateless_reason", "") or "its action depends on more than the observation"
@@ -126,8 +130,9 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
         rc = run_config(out)
         if rc.get("kind") != "DAggerConfig":
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
-        for k in ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round", "target_region"):
-            if rc.get(k) != getattr(cfg, k):
+        for k in ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round", "target_region",
+                  "safety_filter"):
+            if rc.get(k, False if k == "safety_filter" else None) != getattr(cfg, k):  # older runs: no filter
                 raise ValueError(f"--resume: the run in {out} has {k} {rc.get(k)!r}, not {getattr(cfg, k)!r}")
         return out
     if out.exists() and any(out.iterdir()):

@@ -1,0 +1,123 @@
+"""The tool change's feedback-law expert: the procedure from the observation alone (the oracle of DAgger)."""
+
+import numpy as np
+import pytest
+
+import vitreo  # noqa: F401  (registers the ids)
+from vitreo.envs import make
+from vitreo.envs import tool_change as tc
+from vitreo.policies import make_expert, make_oracle
+from vitreo.policies.tool_change_expert import ToolChangeExpert, ToolChangeFeedbackExpert
+
+ENV_ID = "vitreo/ToolChange-iORBIS-v0"
+
+
+def _finish(env, obs, policy, steps_done=0):
+    """Run ``policy`` from ``obs`` to the end of the episode: (info, steps, faults seen)."""
+    n = steps_done
+    while True:
+        obs, _, term, trunc, info = env.step(policy.act(obs))
+        n += 1
+        if term or trunc:
+            return info, n
+
+
+def test_the_feedback_law_changes_the_instrument_on_every_seed():
+    env = make(ENV_ID)
+    expert = make_oracle(ENV_ID, env)
+    assert isinstance(expert, ToolChangeFeedbackExpert) and expert.stateless
+    assert isinstance(make_expert(ENV_ID, env), ToolChangeExpert) and not make_expert(ENV_ID, env).stateless
+    for seed in range(8):
+        obs, _ = env.reset(seed=seed)
+        expert.reset(seed)
+        info, n = _finish(env, obs, expert)
+        assert info["is_success"] and info.get("fault") is None, (seed, info.get("fault"))
+        assert info["tip_error_mm"] <= tc.SUCCESS_TIP_ERROR_MM
+        assert n < 500  # 10 s: the paper's changer needs < 10 s (section 4.4); the episode allows 15
+
+
+@pytest.mark.parametrize("handover", [30, 70, 100, 130, 160, 200, 240])
+def test_it_takes_over_from_a_state_the_state_machine_drove_to(handover):
+    """Queried at a state another policy reached (here the state machine, stopped mid-procedure in every
+    phase: retracting, on the way, docking, undocked, picking, entering, inserting), the feedback law
+    finishes the change: its action is a function of the observation, not of its own past."""
+    env = make(ENV_ID)
+    machine, law = ToolChangeExpert(env), ToolChangeFeedbackExpert(env)
+    obs, _ = env.reset(seed=3)
+    machine.reset(3)
+    for _ in range(handover):
+        obs, _, term, _, _ = env.step(machine.act(obs))
+        assert not term
+    info, _ = _finish(env, obs, law, handover)
+    assert info["is_success"] and info.get("fault") is None, (machine.phase, info.get("fault"))
+
+
+def test_it_recovers_from_a_learner_that_stops_short_of_the_holder():
+    """A learner that brings the instrument near its holder and stalls 0.5 mm off the seat (inside the
+    capture radius) gets the way on: finish the docking, release, and so on to success."""
+    env = make(ENV_ID)
+    law = ToolChangeFeedbackExpert(env)
+    obs, _ = env.reset(seed=5)
+    while law.phase != "dock":
+        obs, _, term, _, _ = env.step(law.act(obs))
+        assert not term
+    stalled = 0
+    while True:  # follow the law, but with the stage's docking move scaled down: it creeps and stops short
+        a = law.act(obs)
+        base = env.unwrapped
+        held = base.ee_instrument()
+        dist = np.linalg.norm(np.asarray(obs[tc.S_STAGE]) * 1e-3 - base.shelf_stage_positions[held])
+        if dist < 0.5e-3:
+            a[:3] = 0.0
+            a[7] = 0.0
+            stalled += 1
+            if stalled > 20:
+                break
+        obs, _, term, _, _ = env.step(a)
+        assert not term
+    assert base.ee_instrument() == held  # it did not release on its own ...
+    info, _ = _finish(env, obs, law)
+    assert info["is_success"] and info.get("fault") is None  # ... the law takes it from there
+
+
+def test_the_stage_interlock_zeroes_stage_commands_only_while_the_tool_is_in_the_eye():
+    """`--safety-filter` on the tool change: the iORBIS's stage is locked while the tool is in the eye
+    (Chen et al. 2021, section 3.3). A policy that adds a 2 % stage command to the expert's while the tool
+    is in the eye drags the sclera and faults within steps unfiltered; behind the filter it changes the
+    instrument, and its stage commands outside the eye pass (the stage still travels to the shelf)."""
+    from vitreo.policies.wrappers import SafetyFilterWrapper
+
+    class Drifting:
+        def __init__(self, env):
+            self.law = ToolChangeFeedbackExpert(env)
+
+        def reset(self, seed=None):
+            self.law.reset(seed)
+
+        def act(self, obs):
+            a = self.law.act(obs)
+            if obs[tc.I_INSERTED] > 0.5:
+                a[:3] = np.clip(a[:3] + 0.02, -1, 1)
+            return a
+
+    plain = make(ENV_ID)
+    obs, _ = plain.reset(seed=2)
+    info, n = _finish(plain, obs, Drifting(plain))
+    assert info.get("fault") == tc.FAULT_STAGE_MOVED and n < 20
+
+    env = SafetyFilterWrapper(make(ENV_ID))
+    pol = Drifting(env)
+    obs, _ = env.reset(seed=2)
+    pol.reset(2)
+    stage0 = np.array(obs[tc.S_STAGE])
+    intervened_inside, far = 0, 0.0
+    while True:
+        inside = env.unwrapped.inserted
+        obs, _, term, trunc, info = env.step(pol.act(obs))
+        intervened_inside += bool(info["safety_intervened"]) and inside
+        assert info["safety_intervened"] == inside  # the drift is stopped inside, passes outside
+        far = max(far, float(np.linalg.norm(np.array(obs[tc.S_STAGE]) - stage0)))
+        if term or trunc:
+            break
+    assert info["is_success"] and info.get("fault") is None
+    assert intervened_inside > 50 and far > 30.0  # mm: it went to the shelf
