@@ -134,6 +134,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder", "batch_size") if getattr(args, n) is not None]
     if algo != "bc" and bc_only:
         raise ValueError(f"{', '.join(bc_only)}: only for bc")
+    if algo not in ("bc", "dagger") and args.action_std_floor is not None:
+        raise ValueError("--action-std-floor: only for bc and dagger")
     if algo not in ("ppo", "sac") and args.residual:
         raise ValueError("--residual: only for ppo and sac (a residual on the analytic expert's action)")
     if algo not in ("ppo", "sac", "dagger") and args.safety_filter:
@@ -307,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(t, BCConfig, ["drop_velocities"], drop_velocities={
         "default": None, "help": "bc: leave the state's velocity entries out of the policy's input (dagger always "
                                  "does; see BCConfig)"})
+    add_options(t, BCConfig, ["action_std_floor"], action_std_floor={
+        "default": None, "help": f"bc, dagger: the smallest action standard deviation the loss normalizes by "
+                                 f"(full-scale units; default {BCConfig.action_std_floor})"})
     add_options(t, BCConfig, ["state_input", "image_encoder", "batch_size"], batch_size={
         "default": None, "help": f"bc: samples per gradient step (default {BCConfig.batch_size})"}, state_input={
         "default": None, "help": "bc: the state entries the policy sees: all (default), or robot (no tip / goal "

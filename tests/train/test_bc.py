@@ -190,3 +190,18 @@ def test_state_input_robot_hides_the_task_entries(demos_small, tmp_path):
     with pytest.raises(ValueError, match="--obs pixels"):  # a state-only dataset: the goal would be nowhere
         train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "x"), steps=1, state_input="robot",
                        progress=False))
+
+
+def test_the_action_std_floor_bounds_the_loss_normalization(demos_small, tmp_path):
+    """The iORBIS reach's expert never turns theta4 (std 0): the floor is what it is normalized by, and the
+    trained policy keeps the floor it was trained with (its outputs are de-normalized with it)."""
+    from vitreo.train.bc import InMemoryDemos
+
+    raw = InMemoryDemos(demos_small, chunk=1, action_std_floor=1e-6).action_std
+    assert raw.min() < 1e-3  # an axis that does not move
+    floored = InMemoryDemos(demos_small, chunk=1, action_std_floor=0.05).action_std
+    np.testing.assert_array_equal(floored, np.maximum(raw, 0.05))
+    train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "bc"), steps=5, chunk=1, action_std_floor=0.05,
+                   progress=False))
+    pol = load_bc(latest_checkpoint(tmp_path / "bc"))
+    assert float(pol.action_std.min()) == pytest.approx(0.05)

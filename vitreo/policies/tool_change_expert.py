@@ -270,7 +270,8 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
     wrong instrument held, tool in the eye or   withdraw the tip to the docking depth (d3 only)
     stage at home with the tip not withdrawn
     wrong instrument held                       to its own holder: the corridor's start, then along the
-                                                corridor to the seat; there (settled), clamp −1
+                                                corridor to the seat (beside it: back onto its line);
+                                                there (settled), clamp −1
     nothing held                                out of a holder's zone along its corridor, then to the
                                                 requested instrument's holder as above; clamp +1 there
     requested instrument held, outside          out of the holder's zone, then to the entry pose (stage home,
@@ -326,6 +327,12 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
             if self._at_dock(pos, vel_mm, holder):
                 return v, clamp_cmd, "release" if clamp_cmd < 0 else "grip"
             return v, 0.0, "dock"
+        along, off = self._corridor(stage, holder)
+        length = float(np.linalg.norm(self.approach))
+        if off < ZONE_RADIUS_M and -CORRIDOR_RADIUS_M < along < length + CORRIDOR_ENTRY_M:
+            # beside the corridor (a learner drifted off it): straight back onto its line, where it stands
+            line = self.shelf[holder] + along * self.approach / length
+            return self._toward(pos, vel, np.concatenate([line, self.dock_joints])), 0.0, "align"
         for k in range(len(self.shelf)):
             if k != holder and self._in_zone(stage, k):
                 return self._toward(pos, vel, self._predock_target(k)), 0.0, "undock"

@@ -29,7 +29,7 @@ from vitreo.train.common import (CheckpointError, CsvLog, has_checkpoint, latest
 class InMemoryDemos:
     """A vitreo LeRobotDataset held as tensors, with chunked action targets."""
 
-    def __init__(self, root: str | Path, chunk: int) -> None:
+    def __init__(self, root: str | Path, chunk: int, action_std_floor: float = 1e-3) -> None:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         from vitreo.datasets.store import read_sidecar
@@ -55,7 +55,7 @@ class InMemoryDemos:
         self.state_mean = np.asarray(stats[STATE_KEY]["mean"], dtype=np.float64)
         self.state_std = np.maximum(np.asarray(stats[STATE_KEY]["std"], dtype=np.float64), 1e-3)
         self.action_mean = np.asarray(stats["action"]["mean"], dtype=np.float64)
-        self.action_std = np.maximum(np.asarray(stats["action"]["std"], dtype=np.float64), 1e-3)
+        self.action_std = np.maximum(np.asarray(stats["action"]["std"], dtype=np.float64), action_std_floor)
         self.images = self._decode_images(ds, root) if IMAGE_KEY in ds.meta.video_keys else None
         self.n = n
         self.episodes = int(ds.num_episodes)
@@ -180,7 +180,7 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
 
 def _train(cfg: BCConfig, resume: bool) -> dict:
     torch.set_num_threads(max(1, int(cfg.torch_threads)))
-    data = InMemoryDemos(cfg.dataset, cfg.chunk)
+    data = InMemoryDemos(cfg.dataset, cfg.chunk, cfg.action_std_floor)
     out = prepare_run_dir(cfg.out, resume, cfg)
     resume = resume and has_checkpoint(out)
     seed_everything(cfg.seed)

@@ -25,6 +25,12 @@ class BCConfig:
     hidden: int = 256
     layers: int = 3
     n_action_steps: int = 1
+    # The smallest action standard deviation the loss normalizes by, in full-scale units (the actions are in
+    # [-1, 1]). 1e-3 keeps an axis the demonstrations never move from dividing by zero, but also weighs an
+    # error of 0.001 on it like one of a full standard deviation on an axis that moves: see
+    # DAggerConfig.action_std_floor for where that matters.
+    action_std_floor: float = option(1e-3, "bc, dagger: the smallest action standard deviation the loss "
+                                     "normalizes by (full-scale units)", minimum=1e-6)
     # Leave the state's velocity entries (names with "_vel_" or "_angvel_") out of the network's input. Off by
     # default (the behaviour before the option). With them in, the policy can copy the previous command — the servos
     # track it, so the measured joint velocity predicts the expert's next action — and it then comes to rest
@@ -144,6 +150,12 @@ class DAggerConfig:
     # leave the velocities out of the policy's input (see BCConfig.drop_velocities; chosen: on; config.json
     # records off for a state without velocity entries)
     drop_velocities: bool = True
+    # BCConfig.action_std_floor of every round's BC. Measured on the tool change, whose stage Z and theta4
+    # axes hardly move in the expert's changes (standard deviations 0.0008 and 0 of full scale): on round 2's
+    # aggregate, with the floor at 1e-3 the loss stood at 0.43 (the learner's small Z / theta4 corrections,
+    # divided by 1e-3, outweigh every other axis); at 0.05, 0.02-0.03
+    action_std_floor: float = option(1e-3, "bc, dagger: the smallest action standard deviation the loss "
+                                     "normalizes by (full-scale units)", minimum=1e-6)
     # the safety filter around every rollout, the log's evaluation and `vitreo eval` of the run
     # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock)
     safety_filter: bool = False

@@ -225,6 +225,7 @@ def _bc_config(cfg: DAggerConfig, data: Path, out: Path, rnd: int) -> BCConfig:
     return BCConfig(dataset=str(data), out=str(out), steps=cfg.bc_steps, seed=cfg.seed + rnd,
                     batch_size=cfg.batch_size, lr=cfg.lr, chunk=cfg.chunk, hidden=cfg.hidden, layers=cfg.layers,
                     drop_velocities=cfg.drop_velocities, torch_threads=cfg.torch_threads,
+                    action_std_floor=cfg.action_std_floor,
                     save_every=max(1, cfg.bc_steps // 4), progress=False)
 
 
