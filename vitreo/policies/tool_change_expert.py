@@ -194,7 +194,9 @@ class ToolChangeExpert:
     def _to_holder(self, phase: str, holder: int, pos) -> None:
         self._enter(phase, [(self._predock_target(holder), False)])
 
-    def _action(self, v: np.ndarray, clamp: float, s) -> np.ndarray:
+    def _command(self, v: np.ndarray, clamp: float, s) -> tuple[np.ndarray, float]:
+        """The action of the 7-axis velocity ``v`` (SI) and clamp command, and the factor its motion part was
+        divided by to fit the action box (1: it fitted)."""
         a = np.zeros(8)
         a[0:3] = v[0:3] / self.vmax[0:3]
         if self.action_mode == "joint":
@@ -209,9 +211,15 @@ class ToolChangeExpert:
         n = float(np.max(np.abs(a[:7])))
         if n > 1.0 + 1e-9:
             a[:7] /= n
-            # keep the set-point copy honest when the action had to be scaled (tip mode)
+        else:
+            n = 1.0
+        return np.clip(a, -1.0, 1.0).astype(np.float32), n
+
+    def _action(self, v: np.ndarray, clamp: float, s) -> np.ndarray:
+        a, n = self._command(v, clamp, s)
+        if n > 1.0:  # keep the set-point copy honest when the action had to be scaled (tip mode)
             self._sp = self._sp - v * self.control_dt * (1.0 - 1.0 / n)
-        return np.clip(a, -1.0, 1.0).astype(np.float32)
+        return a
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -379,20 +387,4 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
                 else:
                     v, phase = self._toward(pos, vel, entry), "to_entry"
         self.phase = phase
-        return self._feedback_action(v, clamp, s)
-
-    def _feedback_action(self, v: np.ndarray, clamp: float, s) -> np.ndarray:
-        a = np.zeros(8)
-        a[0:3] = v[0:3] / self.vmax[0:3]
-        if self.action_mode == "joint":
-            a[3:7] = v[3:7] / self.vmax[3:7]
-        else:
-            j = s[tc.S_JOINTS]
-            v_world = kin.jacobian(np.array([j[0], j[1], j[2] * 1e-3])) @ v[3:6]
-            a[3:6] = np.array(rotate_by_rotvec(s[tc.S_EYE_ROT], v_world, inverse=True)) / self.tip_speed_max
-            a[6] = v[6] / self.vmax[6]
-        n = float(np.max(np.abs(a[:7])))
-        if n > 1.0:
-            a[:7] /= n
-        a[7] = clamp
-        return np.clip(a, -1.0, 1.0).astype(np.float32)
+        return self._command(v, clamp, s)[0]
