@@ -38,7 +38,6 @@ from __future__ import annotations
 import numpy as np
 
 from vitreo.robots.iorbis import kinematics as kin
-from vitreo.robots.iorbis.model import SERVO_OMEGA_RAD_S
 from vitreo.envs import tool_change as tc
 from vitreo.spatial import rotate_by_rotvec
 
@@ -226,22 +225,20 @@ class ToolChangeExpert:
 # The same procedure as a feedback law of the observation (the oracle DAgger queries)
 # ---------------------------------------------------------------------------------------------------------
 
-# Lag of a critically damped integrated-velocity servo at constant speed v: the set-point leads the joint by
-# 2 v / omega (vitreo.robots.iorbis.model.SERVO_OMEGA_RAD_S = 100 rad/s). The feedback law subtracts it, so
-# that a move toward a target ends where the joint comes to rest and not one lag beyond.
-SERVO_LAG_S = 2.0 / SERVO_OMEGA_RAD_S
-# Time constant of the final approach (chosen): 3 control steps. The commanded velocity is
-# (target - position - lag * velocity) / max(T, the time the slowest axis needs at Table 4's speed), so a
-# move runs at the speed limits along a straight line until it is within T of the target, then decays.
-APPROACH_TIME_S = 0.06
+# Time constant of the final approach (chosen): 5 control steps, five times the servos' lag (2 / omega =
+# 20 ms at vitreo.robots.iorbis.model.SERVO_OMEGA_RAD_S); measured, at 3 steps the stage overshot the
+# holders' seats by over 1 mm. The commanded velocity is
+# (target - position) / max(T, the time the slowest axis needs at Table 4's speed): a move runs at the
+# speed limits along a straight line until it is within T of the target, then decays. The law reads no
+# velocity: DAgger's learner does not see them (DAggerConfig.drop_velocities), and an oracle whose labels
+# depend on what the learner cannot see gives it labels it cannot fit.
+APPROACH_TIME_S = 0.1
 # Where the holders' clips are closed (chosen): the stage within 0.05 mm of the docking position (20 times
-# inside the 1 mm capture radius of the task, vitreo.envs.tool_change.CAPTURE_RADIUS_M), the joints within
-# 1e-4 rad / 0.01 mm of the docking pose, and slower than 0.5 mm/s and 0.01 rad/s. Looser than the state
-# machine's 2 um settle: a feedback law cannot wait for a settle it does not remember having started.
+# inside the 1 mm capture radius of the task, vitreo.envs.tool_change.CAPTURE_RADIUS_M) and the joints
+# within 1e-4 rad / 0.01 mm of the docking pose (the approach is then slower than 1 mm/s). Looser than the
+# state machine's 2 um settle: a feedback law cannot wait for a settle it does not remember having started.
 CLAMP_STAGE_TOL_M = 0.05e-3
 CLAMP_JOINT_TOL = (1e-4, 1e-4, 1e-5, 1e-4)  # rad, rad, m, rad
-CLAMP_STAGE_SPEED_MM_S = 0.5
-CLAMP_JOINT_SPEED = 1e-2
 # The approach corridor of a holder (chosen): the straight 20 mm docking move, 1 mm wide (the capture
 # radius) and entered within 0.05 mm of its start; the zone that must be left along the corridor before a
 # lateral move: 5 mm wide (the holders are 30 mm apart) up to 1 mm before the corridor's start.
@@ -253,13 +250,12 @@ ZONE_EXIT_M = 1.0e-3
 # depth (2.5 mm out of the incision, 0.05 mm tolerance) before any other axis moves.
 NEAR_HOME_M = 1.0e-3
 RETRACTED_TOL_M = 0.05e-3
-# Entering the incision (chosen): the insertion starts once the stage is within 2 um of home and theta1,
-# theta2, theta4 within 2e-5 rad of the entry pose (the state machine's settle); once started, the tip keeps
-# going while they stay within 20 um / 2e-4 rad, and goes back to the entry pose otherwise.
-ENTRY_STAGE_TOL_M = 2e-6
-ENTRY_JOINT_TOL = 2e-5
-INSERTING_STAGE_TOL_M = 20e-6
-INSERTING_JOINT_TOL = 2e-4
+# Entering the incision (chosen): the insertion runs while the stage is within 20 um of home and theta1,
+# theta2, theta4 within 2e-4 rad of the entry pose (the trocar's bore is 0.3 mm, vitreo.envs.tool_change.
+# TROCAR_ENTRY_RADIUS_M); outside, the tool goes back to the entry pose first. One bound, not the state
+# machine's 2 um settle then a looser one: without memory the two would flip the label at the tighter one.
+ENTRY_STAGE_TOL_M = 20e-6
+ENTRY_JOINT_TOL = 2e-4
 
 
 class ToolChangeFeedbackExpert(ToolChangeExpert):
@@ -283,7 +279,7 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
     nothing held                                out of a holder's zone along its corridor, then to the
                                                 requested instrument's holder as above; clamp +1 there
     requested instrument held, outside          out of the holder's zone, then to the entry pose (stage home,
-                                                θ1, θ2 from the goal's IK, tip 2.5 mm out); once settled,
+                                                θ1, θ2 from the goal's IK, tip 2.5 mm out); once there,
                                                 d3 toward the goal
     requested instrument held, in the eye       joints toward the goal's IK; the stage never moves
     ==========================================  ===========================================================
@@ -315,24 +311,22 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
         along, off = self._corridor(stage, holder)
         return off < CORRIDOR_RADIUS_M and -CORRIDOR_RADIUS_M < along < float(np.linalg.norm(self.approach)) + CORRIDOR_ENTRY_M
 
-    def _toward(self, pos, vel, target) -> np.ndarray:
+    def _toward(self, pos, target) -> np.ndarray:
         """Velocity (7 axes, SI) of the proportional move toward ``target`` along a straight line."""
-        delta = target - pos - SERVO_LAG_S * vel
+        delta = target - pos
         t_need = float(np.max(np.abs(delta) / self.vmax))
         return delta / max(t_need, APPROACH_TIME_S)
 
-    def _at_dock(self, pos, vel_mm, holder: int) -> bool:
+    def _at_dock(self, pos, holder: int) -> bool:
         err = np.abs(pos - self._dock_target(holder))
-        return bool(np.all(err[:3] <= CLAMP_STAGE_TOL_M) and np.all(err[3:] <= np.asarray(CLAMP_JOINT_TOL))
-                    and np.all(np.abs(vel_mm[:3]) < CLAMP_STAGE_SPEED_MM_S)
-                    and np.all(np.abs(vel_mm[3:]) < CLAMP_JOINT_SPEED))
+        return bool(np.all(err[:3] <= CLAMP_STAGE_TOL_M) and np.all(err[3:] <= np.asarray(CLAMP_JOINT_TOL)))
 
-    def _to_holder_law(self, pos, vel, vel_mm, holder: int, clamp_cmd: float) -> tuple[np.ndarray, float, str]:
+    def _to_holder_law(self, pos, holder: int, clamp_cmd: float) -> tuple[np.ndarray, float, str]:
         """Dock at ``holder`` (and close the clips there with ``clamp_cmd``), leaving other zones first."""
         stage = pos[:3]
         if self._in_corridor(stage, holder):
-            v = self._toward(pos, vel, self._dock_target(holder))
-            if self._at_dock(pos, vel_mm, holder):
+            v = self._toward(pos, self._dock_target(holder))
+            if self._at_dock(pos, holder):
                 return v, clamp_cmd, "release" if clamp_cmd < 0 else "grip"
             return v, 0.0, "dock"
         along, off = self._corridor(stage, holder)
@@ -340,51 +334,46 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
         if off < ZONE_RADIUS_M and -CORRIDOR_RADIUS_M < along < length + CORRIDOR_ENTRY_M:
             # beside the corridor (a learner drifted off it): straight back onto its line, where it stands
             line = self.shelf[holder] + along * self.approach / length
-            return self._toward(pos, vel, np.concatenate([line, self.dock_joints])), 0.0, "align"
+            return self._toward(pos, np.concatenate([line, self.dock_joints])), 0.0, "align"
         for k in range(len(self.shelf)):
             if k != holder and self._in_zone(stage, k):
-                return self._toward(pos, vel, self._predock_target(k)), 0.0, "undock"
-        return self._toward(pos, vel, self._predock_target(holder)), 0.0, "to_holder"
+                return self._toward(pos, self._predock_target(k)), 0.0, "undock"
+        return self._toward(pos, self._predock_target(holder)), 0.0, "to_holder"
 
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
         s = np.asarray(s, dtype=float)
-        pos, vel_mm, held, req, inserted = self._parse(s)
-        vel = vel_mm.copy()
-        vel[:3] *= 1e-3
-        vel[5] *= 1e-3  # d3 mm/s -> m/s
+        pos, _, held, req, inserted = self._parse(s)  # the velocities are not used
         stage = pos[:3]
         near_home = float(np.linalg.norm(stage - self.stage_home)) < NEAR_HOME_M
         retracted = pos[5] >= self.dock_joints[2] - RETRACTED_TOL_M
         clamp = 0.0
         if held != req:
             if inserted or (near_home and not retracted):
-                target = pos - SERVO_LAG_S * vel  # hold every axis where it is ...
-                target[5] = self.dock_joints[2]    # ... and withdraw the tip
-                v, phase = self._toward(pos, vel, target), "retract"
+                target = pos.copy()              # hold every axis where it is ...
+                target[5] = self.dock_joints[2]  # ... and withdraw the tip
+                v, phase = self._toward(pos, target), "retract"
                 v[:3] = 0.0
             elif held >= 0:
-                v, clamp, phase = self._to_holder_law(pos, vel, vel_mm, held, -1.0)
+                v, clamp, phase = self._to_holder_law(pos, held, -1.0)
             else:
-                v, clamp, phase = self._to_holder_law(pos, vel, vel_mm, req, +1.0)
+                v, clamp, phase = self._to_holder_law(pos, req, +1.0)
         else:
             q = self._goal_joints(s)
             entry = np.concatenate([self.stage_home, [q[0], q[1], self.dock_joints[2], 0.0]])
             final = np.concatenate([self.stage_home, [q[0], q[1], q[2], 0.0]])
             zones = [k for k in range(len(self.shelf)) if self._in_zone(stage, k)]
             if inserted:
-                v, phase = self._toward(pos, vel, final), "insert"
+                v, phase = self._toward(pos, final), "insert"
                 v[:3] = 0.0  # never move the stage with the tool in the eye
             elif zones:
-                v, phase = self._toward(pos, vel, self._predock_target(zones[0])), "undock"
+                v, phase = self._toward(pos, self._predock_target(zones[0])), "undock"
             else:
                 err = np.abs(pos - entry)
                 ang = np.max(err[[3, 4, 6]])
-                started = pos[5] < self.dock_joints[2] - RETRACTED_TOL_M
-                if (not started and np.all(err[:3] <= ENTRY_STAGE_TOL_M) and ang <= ENTRY_JOINT_TOL) or \
-                        (started and np.all(err[:3] <= INSERTING_STAGE_TOL_M) and ang <= INSERTING_JOINT_TOL):
-                    v, phase = self._toward(pos, vel, final), "insert"
+                if np.all(err[:3] <= ENTRY_STAGE_TOL_M) and ang <= ENTRY_JOINT_TOL:
+                    v, phase = self._toward(pos, final), "insert"
                 else:
-                    v, phase = self._toward(pos, vel, entry), "to_entry"
+                    v, phase = self._toward(pos, entry), "to_entry"
         self.phase = phase
         return self._command(v, clamp, s)[0]
