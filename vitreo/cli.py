@@ -7,7 +7,8 @@ import sys
 
 from vitreo.datasets.config import DemosConfig
 from vitreo.envs import DEFAULT_ENV_ID as DEFAULT_ENV
-from vitreo.eval.config import BenchDemosConfig, BenchEnvConfig, BenchTrainConfig, DatasetViewConfig, EvalConfig
+from vitreo.eval.config import (BenchBenchmarkConfig, BenchDemosConfig, BenchEnvConfig, BenchmarkConfig, BenchTrainConfig,
+                                DatasetViewConfig, EvalConfig)
 from vitreo.options import add_options, from_args
 from vitreo.quickstart import QuickstartConfig
 from vitreo.train.config import BCConfig, DAggerConfig, LeRobotTrainConfig, SB3Config
@@ -43,6 +44,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     benches = {"env": (BenchEnvConfig, bench.run_env, bench.format_env, {}),
                "demos": (BenchDemosConfig, bench.run_demos, bench.format_demos, {}),
+               "benchmark": (BenchBenchmarkConfig, bench.run_benchmark, bench.format_benchmark, {}),
                "train": (BenchTrainConfig, bench.run_train, bench.format_train,
                          {"substeps_sweep": list(args.substeps_sweep or [])})}
     if args.what != "train" and (args.workers is not None or args.scaling_only):
@@ -66,6 +68,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         with folder_lock(args.json, f"vitreo bench {args.what}"):  # one writer of the --json file
             return measure()
     return measure()
+
+
+def _cmd_benchmark(args: argparse.Namespace) -> int:
+    from vitreo.eval.benchmark import run
+
+    r = run(from_args(BenchmarkConfig, args))
+    out = args.out
+    print(open(f"{out}/benchmark.md").read())
+    print(f"wrote {out}/benchmark.json, {out}/benchmark.md and {out}/plots/ ({r['finished']} finished, "
+          f"{r['failed']} failed)")
+    return 1 if r["failed"] else 0
 
 
 def _cmd_demos(args: argparse.Namespace) -> int:
@@ -247,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
-    b.add_argument("what", choices=["env", "demos", "train"])
+    b.add_argument("what", choices=["env", "demos", "train", "benchmark"])
     add_options(b, BenchEnvConfig, ["env_id", "control_steps", "expert_episodes", "all_envs"])
     add_options(b, BenchDemosConfig, ["speedup_episodes"])
     add_options(b, BenchTrainConfig, ["scaling_only"])
@@ -258,6 +271,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train: also time PPO on our task with N physics substeps per control step (a "
                         "diagnostic of the physics cost, not the shipped task)")
     b.set_defaults(func=_cmd_bench)
+
+    bm = sub.add_parser("benchmark", help="run a benchmark suite: demos -> train -> eval against the analytic "
+                                          "baseline for every cell (resumable; see README)")
+    add_options(bm, BenchmarkConfig, ["suite", "out", "backend", "ray_address", "workers", "only", "quick"],
+                out={"required": True}, suite={"metavar": "FILE"})
+    bm.set_defaults(func=_cmd_benchmark)
 
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
     add_options(d, DemosConfig, ["env_id", "episodes", "root", "obs", "workers", "seed", "keep_failures", "backend",

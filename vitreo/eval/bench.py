@@ -14,7 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from vitreo.eval.config import BenchEnvConfig, BenchDemosConfig, BenchTrainConfig  # noqa: F401  (the configuration of this entry point)
+from vitreo.eval.config import BenchBenchmarkConfig, BenchEnvConfig, BenchDemosConfig, BenchTrainConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.policies import make_expert
 
@@ -424,4 +424,91 @@ def format_train(r: dict) -> str:
            + ", ".join(f"{n}: {v['ppo_ratio']:.3f}" for n, v in r["substeps_sweep"].items())]
           if r.get("substeps_sweep") else []),
         f"  goals met                       : {'yes' if r['goals_met'] else 'NO'}",
+    ])
+
+
+# ------------------------------------------------------------------------------------------- benchmark
+GOAL_BENCHMARK_SPEEDUP = 1.6  # issue #18: quick suite, --backend ray --workers 2 over --backend local, 2 cores
+GOAL_RAY_OVERHEAD = 0.02  # issue #18: Ray's scheduling time per cell (submit -> start, end -> result) / cell time
+
+
+def same_figures(a: Path, b: Path) -> list[str]:
+    """The (cell, seed) folders whose ``eval/metrics.json`` differ between two benchmark folders (every
+    figure, per-episode entries included; ``out`` and timings are not in metrics.json)."""
+    import json
+
+    diff = []
+    for m in sorted((a / "cells").glob("*/seed-*/eval/metrics.json")):
+        rel = m.relative_to(a)
+        other = b / rel
+        if not other.is_file() or json.loads(m.read_text()) != json.loads(other.read_text()):
+            diff.append(str(rel.parent.parent))
+    return diff
+
+
+def run_benchmark(cfg: BenchBenchmarkConfig) -> dict:
+    """Wall time of a suite (default: the quick one) on Ray with ``ray_workers`` workers against the local
+    backend, each in a fresh temporary folder, and Ray's scheduling overhead per cell."""
+    import json
+    import shutil
+    import tempfile
+
+    from vitreo.eval.benchmark import run as run_suite
+    from vitreo.eval.config import BenchmarkConfig
+
+    tmp = Path(tempfile.mkdtemp(prefix="vitreo-bench-benchmark-"))
+    try:
+        common = dict(suite=cfg.suite, quick=cfg.suite is None, only=cfg.only, progress=False)
+        t = time.perf_counter()
+        local = run_suite(BenchmarkConfig(out=str(tmp / "local"), backend="local", workers=1, **common))
+        local_s = time.perf_counter() - t
+        t = time.perf_counter()
+        ray_r = run_suite(BenchmarkConfig(out=str(tmp / "ray"), backend="ray", workers=cfg.ray_workers, **common))
+        ray_s = time.perf_counter() - t
+        timing = json.loads((tmp / "ray" / "timing.json").read_text())
+        differ = same_figures(tmp / "local", tmp / "ray")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    per_cell = []
+    for c in timing["cells"]:
+        if c.get("status") != "finished" or "submitted" not in c:
+            continue
+        work = c["ended"] - c["started"]
+        sched = (c["started"] - c["submitted"]) + (c["returned"] - c["ended"])
+        per_cell.append({"cell": c["cell"], "seed": c["seed"], "cell_s": work, "scheduling_s": sched,
+                         "overhead": sched / work if work > 0 else float("nan")})
+    over = [p["overhead"] for p in per_cell]
+    r = {"bench": "benchmark", "config": asdict(cfg), "cpu_count": os.cpu_count(),
+         "local_workers_1_seconds": local_s, f"ray_workers_{cfg.ray_workers}_seconds": ray_s,
+         "ray_init_seconds": timing.get("ray_init_s"),
+         "speedup_ray_over_local": local_s / ray_s, "speedup_goal": GOAL_BENCHMARK_SPEEDUP,
+         "ray_overhead_per_cell_median": float(np.median(over)) if over else None,
+         "ray_overhead_per_cell_mean": float(np.mean(over)) if over else None,
+         "ray_overhead_per_cell_max": float(np.max(over)) if over else None,
+         "ray_overhead_total": (sum(p["scheduling_s"] for p in per_cell) / sum(p["cell_s"] for p in per_cell)
+                                if per_cell else None),
+         "ray_overhead_goal": GOAL_RAY_OVERHEAD, "per_cell": per_cell,
+         "cells_finished_local": local["finished"], "cells_failed_local": local["failed"],
+         "cells_finished_ray": ray_r["finished"], "cells_failed_ray": ray_r["failed"],
+         "figures_differ": differ}
+    r["goals_met"] = bool(r["speedup_ray_over_local"] >= GOAL_BENCHMARK_SPEEDUP and over
+                          and r["ray_overhead_per_cell_median"] <= GOAL_RAY_OVERHEAD)
+    return r
+
+
+def format_benchmark(r: dict) -> str:
+    w = r["config"]["ray_workers"]
+    med = r["ray_overhead_per_cell_median"]
+    return "\n".join([
+        f"vitreo bench benchmark ({r['cpu_count']} CPUs)",
+        f"  suite, local 1 worker / ray {w} workers : {r['local_workers_1_seconds']:.1f} s / "
+        f"{r[f'ray_workers_{w}_seconds']:.1f} s (Ray start-up {r['ray_init_seconds'] or 0:.1f} s) -> speed-up "
+        f"{r['speedup_ray_over_local']:.2f} (goal >= {r['speedup_goal']})",
+        f"  Ray scheduling per cell, median / mean / max : "
+        + (f"{med:.3f} / {r['ray_overhead_per_cell_mean']:.3f} / {r['ray_overhead_per_cell_max']:.3f} of the "
+           f"cell's time (all cells: {r['ray_overhead_total']:.3f}; goal <= {r['ray_overhead_goal']})"
+           if med is not None else "n/a"),
+        f"  cells finished local / ray: {r['cells_finished_local']} / {r['cells_finished_ray']}; figures that "
+        f"differ: {', '.join(r['figures_differ']) or 'none'}",
+        f"  goals met: {'yes' if r['goals_met'] else 'NO'}",
     ])

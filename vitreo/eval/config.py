@@ -86,3 +86,32 @@ class DatasetViewConfig:
     episode: int | None = option(None, "only this episode (default: the first --max-episodes)", minimum=0)
     max_episodes: int = option(20, "episodes shown", minimum=1)
     out: str | None = option(None, "recording to write (default: DIR.rrd beside the dataset folder)")
+
+
+@dataclass
+class BenchmarkConfig:
+    """Configuration of ``vitreo benchmark`` (saved as ``config.json`` in ``--out``)."""
+
+    # the suite file (TOML); None: the suite shipped with vitreo (vitreo/eval/suites/default.toml, or
+    # quick.toml with --quick)
+    suite: str | None = option(None, "suite file (TOML; default: the shipped default suite, see README)")
+    out: str = option("outputs/benchmark", "output folder (resumed when it holds an earlier run of the suite)")
+    backend: str = option("local", "where the cells run: local (one at a time, in this process) or ray (Ray "
+                                   "tasks)", choices=("local", "ray"))
+    ray_address: str | None = option(None, "address of a running Ray cluster (--backend ray; default: a local "
+                                           "one)")
+    workers: int = option(1, "cells run at the same time (--backend ray)", minimum=1)
+    only: str | None = option(None, "only the cells whose name matches this glob pattern (comma-separated "
+                                    "patterns: any of them)")
+    quick: bool = option(False, "the tiny shipped suite (quick.toml: every policy family, minutes on 2 cores)")
+    progress: bool = True
+
+
+@dataclass
+class BenchBenchmarkConfig:
+    """``vitreo bench benchmark``: the quick suite with ``--backend ray --workers 2`` against ``--backend local
+    --workers 1``, each in a fresh temporary folder."""
+
+    ray_workers: int = 2
+    suite: str | None = None  # None: the shipped quick suite
+    only: str | None = None

@@ -1,0 +1,679 @@
+"""``vitreo benchmark``: a suite of cells, each demos -> train -> eval against the analytic baseline.
+
+A **suite** is a TOML file (the shipped ones: ``vitreo/eval/suites/default.toml``, the README's results
+rows, and ``quick.toml``, every policy family on tiny budgets). ``[defaults]`` holds fields every cell
+inherits (tables are merged key by key); each ``[[cells]]`` entry is one cell:
+
+============  ==========================================================================================
+``name``      unique; letters, digits, ``.``, ``_``, ``-`` (its folder: ``DIR/cells/<name>/``)
+``env``       a registered environment id (``vitreo envs``)
+``family``    ``analytic`` | ``bc`` | ``dagger`` | ``act`` | ``diffusion`` | ``ppo`` | ``sac`` | ``residual``
+              (``vitreo train ppo --residual``)
+``action_mode``  the environment's action mode (default: its own); ``dagger`` and the RL families train
+              on the environment's default mode only
+``obs``       ``state`` (default) or ``pixels`` (bc / act / diffusion: the demonstrations' observations)
+``seeds``     training seeds (default ``[0, 1, 2]``; ``analytic`` has none: one evaluation)
+``demos``     bc / act / diffusion: fields of :class:`~vitreo.datasets.config.DemosConfig` (``episodes``,
+              ``target_region``, ``keep_failures``, ``commit_every``)
+``train``     fields of the family's run configuration (:class:`~vitreo.train.config.BCConfig`,
+              ``DAggerConfig``, ``LeRobotTrainConfig``, ``SB3Config``), e.g. ``steps``
+``eval``      ``episodes``, ``targets`` (``random`` | ``grid``), ``seed`` (of episode 0), ``max_episode_steps``
+``target``    thresholds (see :data:`TARGETS`): the cell's target is met when all of them are
+``cpus``, ``gpus``  what the cell asks of a Ray worker (``cpus`` also sets the threads and env processes
+              of its training); ``note``: shown in ``benchmark.md``
+============  ==========================================================================================
+
+Each (cell, training seed) runs in ``DIR/cells/<name>/seed-<s>/``: ``run/`` (the training run folder),
+``eval/`` (``vitreo eval``'s outputs: ``metrics.json``, ``report.md``, ...), ``cell.json`` (its spec) and,
+written atomically once everything else is complete, the completion marker ``done.json`` (timings and the
+training's result). A cell with a marker is not run again; a cell without one (killed, failed) is started
+afresh. A failed cell writes ``error.txt`` (message and traceback) and ``error.json``; the others go on.
+Demonstrations are shared between cells: ``DIR/demos/<key>/`` where the key is the environment, the
+options, the number of episodes and the seed.
+
+Seeds: evaluation episode *i* uses seed ``eval.seed + i`` (0, 1, ...); training seed *s* records its
+demonstrations from seed :data:`DEMO_SEED_BASE` ``* (1 + s)`` and seeds the RL runs (weights and
+environments) the same way, so training and evaluation seeds never overlap. BC, DAgger and LeRobot runs
+use ``s`` as their own seed (weights, data order; DAgger's rollouts draw 32-bit ``SeedSequence`` seeds).
+
+Backends: ``local`` runs the cells one at a time in this process; ``ray`` runs each (cell, seed) — and
+before them each set of demonstrations — as a Ray task with the cell's ``num_cpus`` / ``num_gpus``,
+at most ``workers`` at a time. Every stage seeds its RNGs and fixes its thread counts itself, so the two
+backends give the same figures (tested).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import fnmatch
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import time
+import tomllib
+import traceback
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from vitreo import fileio
+from vitreo.eval.config import BenchmarkConfig  # noqa: F401  (the configuration of this entry point)
+
+FAMILIES = ("analytic", "bc", "dagger", "act", "diffusion", "ppo", "sac", "residual")
+DEMO_FAMILIES = ("bc", "act", "diffusion")  # trained from demonstrations
+RL_FAMILIES = ("ppo", "sac", "residual")
+DEFAULT_SEEDS = (0, 1, 2)  # the protocol's >= 3 training seeds (DESIGN.md)
+# Demonstrations of training seed s start at seed DEMO_SEED_BASE * (1 + s) (and the RL runs are seeded so):
+# evaluation seeds run from 0 up, so the two never overlap for suites of fewer than 100,000 episodes.
+# (The README's pixel row was recorded with --seed 100000, the same choice.)
+DEMO_SEED_BASE = 100_000
+DEFAULT_EVAL_SEED = 0
+CELL_FIELDS = ("name", "env", "family", "action_mode", "obs", "seeds", "demos", "train", "eval", "target", "cpus",
+               "gpus", "note")
+EVAL_FIELDS = ("episodes", "targets", "seed", "max_episode_steps")
+DEMOS_FIELDS = ("episodes", "target_region", "keep_failures", "commit_every")
+# the fields of a family's run configuration that the benchmark sets itself (not from the suite's `train`)
+_OWN_TRAIN_FIELDS = ("dataset", "out", "seed", "env_id", "progress", "policy", "algo", "residual", "workers")
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+DONE = "done.json"  # the completion marker of a (cell, seed)
+
+# target key -> (figure of the cell's aggregate it bounds, "min" | "max")
+TARGETS = {
+    "success_min": ("success_mean", "min"),
+    "coverage_min": ("coverage_mean", "min"),
+    "coverage_vs_baseline_min": ("coverage_vs_baseline_mean", "min"),
+    "rcm_p95_mm_max": ("rcm_p95_mm", "max"),
+    "rcm_max_mm_max": ("rcm_max_mm", "max"),
+    "scleral_force_max_mN_max": ("scleral_force_max_mN", "max"),
+    "faults_max": ("faults_total", "max"),
+}
+
+
+class SuiteError(ValueError):
+    """A suite file that cannot be run (one line, naming the file and the cell)."""
+
+
+@dataclass
+class Cell:
+    name: str
+    env: str
+    family: str
+    action_mode: str | None = None
+    obs: str = "state"
+    seeds: list[int] = field(default_factory=lambda: list(DEFAULT_SEEDS))
+    demos: dict = field(default_factory=dict)
+    train: dict = field(default_factory=dict)
+    eval: dict = field(default_factory=dict)
+    target: dict = field(default_factory=dict)
+    cpus: float = 1
+    gpus: float = 0
+    note: str = ""
+
+
+@dataclass
+class Suite:
+    path: str
+    cells: list[Cell]
+    text: str = ""
+
+
+# --------------------------------------------------------------------------------------------- the suite
+def shipped_suite(name: str) -> Path:
+    """The path of a suite shipped with vitreo (``default`` or ``quick``)."""
+    return Path(str(resources.files("vitreo.eval") / "suites" / f"{name}.toml"))
+
+
+def _env_class(env_id: str):
+    import importlib
+
+    import vitreo.envs as venvs
+
+    module, _, cls = venvs.ENV_IDS[env_id].partition(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def _train_config_class(family: str):
+    from vitreo.train.config import BCConfig, DAggerConfig, LeRobotTrainConfig, SB3Config
+
+    return {"bc": BCConfig, "dagger": DAggerConfig, "act": LeRobotTrainConfig, "diffusion": LeRobotTrainConfig,
+            "ppo": SB3Config, "sac": SB3Config, "residual": SB3Config}.get(family)
+
+
+def load_suite(path: str | Path) -> Suite:
+    """Read and check a suite file; :class:`SuiteError` names the first problem."""
+    import vitreo.envs as venvs
+
+    path = Path(path)
+    where = f"suite {path}"
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SuiteError(f"{where}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(f"{where}: not valid TOML ({exc})") from None
+    unknown = sorted(set(doc) - {"defaults", "cells"})
+    if unknown:
+        raise SuiteError(f"{where}: unknown top-level entries {unknown} (expected [defaults] and [[cells]])")
+    defaults = doc.get("defaults", {})
+    raw = doc.get("cells")
+    if not isinstance(defaults, dict) or not isinstance(raw, list) or not raw:
+        raise SuiteError(f"{where}: no [[cells]] entries")
+    cells, names = [], set()
+    for i, entry in enumerate(raw):
+        merged = copy.deepcopy(defaults)
+        for k, v in entry.items():
+            merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+        label = f"{where}: cell {entry.get('name', f'#{i + 1}')!r}"
+        bad = sorted(set(merged) - set(CELL_FIELDS))
+        if bad:
+            raise SuiteError(f"{label}: unknown field(s) {bad}; known: {', '.join(CELL_FIELDS)}")
+        for req in ("name", "env", "family"):
+            if req not in entry and req not in defaults:
+                raise SuiteError(f"{label}: missing field {req!r}")
+        name = merged["name"]
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise SuiteError(f"{label}: a name is letters, digits, '.', '_' and '-'")
+        if name in names:
+            raise SuiteError(f"{label}: a second cell of that name")
+        names.add(name)
+        if merged["env"] not in venvs.ENV_IDS:
+            raise SuiteError(f"{label}: unknown environment id {merged['env']!r}; known: "
+                             f"{', '.join(sorted(venvs.ENV_IDS))}")
+        if merged["family"] not in FAMILIES:
+            raise SuiteError(f"{label}: unknown policy family {merged['family']!r}; known: {', '.join(FAMILIES)}")
+        if merged["family"] == "analytic" and "seeds" not in entry:
+            merged["seeds"] = [0]  # the expert has no training seed: one evaluation
+        try:
+            cell = Cell(**merged)
+        except TypeError as exc:
+            raise SuiteError(f"{label}: {exc}") from None
+        _check_cell(cell, label)
+        cells.append(cell)
+    return Suite(str(path.resolve()), cells, text)
+
+
+def _check_cell(c: Cell, label: str) -> None:
+    for key, kind in (("demos", dict), ("train", dict), ("eval", dict), ("target", dict), ("seeds", list),
+                      ("note", str), ("obs", str)):
+        if not isinstance(getattr(c, key), kind):
+            raise SuiteError(f"{label}: {key} must be a {'table' if kind is dict else kind.__name__}")
+    if not c.seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in c.seeds) \
+            or len(set(c.seeds)) != len(c.seeds):
+        raise SuiteError(f"{label}: seeds must be distinct integers >= 0, got {c.seeds}")
+    for key in ("cpus", "gpus"):
+        v = getattr(c, key)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0 or (key == "cpus" and v <= 0):
+            raise SuiteError(f"{label}: {key} must be a number {'> 0' if key == 'cpus' else '>= 0'}, got {v!r}")
+    if c.obs not in ("state", "pixels"):
+        raise SuiteError(f"{label}: obs must be 'state' or 'pixels', got {c.obs!r}")
+    if c.obs == "pixels" and c.family not in DEMO_FAMILIES:
+        raise SuiteError(f"{label}: obs 'pixels' is for families trained on demonstrations ({', '.join(DEMO_FAMILIES)})")
+    cls = _env_class(c.env)
+    if c.action_mode is not None:
+        if c.action_mode not in cls.ACTION_NAMES:
+            raise SuiteError(f"{label}: {c.env} has no action mode {c.action_mode!r}; its modes: "
+                             f"{', '.join(cls.ACTION_NAMES)}")
+        if c.family in ("dagger", *RL_FAMILIES) and c.action_mode != cls.DEFAULT_ACTION_MODE:
+            raise SuiteError(f"{label}: {c.family} trains on the environment's default action mode "
+                             f"({cls.DEFAULT_ACTION_MODE}) only")
+    bad = sorted(set(c.eval) - set(EVAL_FIELDS))
+    if bad:
+        raise SuiteError(f"{label}: unknown eval field(s) {bad}; known: {', '.join(EVAL_FIELDS)}")
+    if c.eval.get("targets", "random") not in ("random", "grid"):
+        raise SuiteError(f"{label}: eval targets must be 'random' or 'grid', got {c.eval['targets']!r}")
+    if c.eval.get("targets") == "grid" and not getattr(cls, "GRID_TARGETS", True):
+        raise SuiteError(f"{label}: {c.env} has no task on the grid of visible retinal targets; use random targets")
+    for key in ("episodes", "max_episode_steps"):
+        v = c.eval.get(key)
+        if v is not None and (not isinstance(v, int) or v < 1):
+            raise SuiteError(f"{label}: eval {key} must be an integer >= 1, got {v!r}")
+    bad = sorted(set(c.target) - set(TARGETS))
+    if bad:
+        raise SuiteError(f"{label}: unknown target(s) {bad}; known: {', '.join(TARGETS)}")
+    for k, v in c.target.items():
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise SuiteError(f"{label}: target {k} must be a number, got {v!r}")
+    if c.family in DEMO_FAMILIES:
+        if not c.demos:
+            raise SuiteError(f"{label}: {c.family} trains from demonstrations: give a demos table "
+                             "(at least episodes)")
+        bad = sorted(set(c.demos) - set(DEMOS_FIELDS))
+        if bad:
+            raise SuiteError(f"{label}: unknown demos field(s) {bad}; known: {', '.join(DEMOS_FIELDS)}")
+        if not isinstance(c.demos.get("episodes"), int) or c.demos["episodes"] < 1:
+            raise SuiteError(f"{label}: demos episodes must be an integer >= 1")
+        if c.demos.get("target_region", "patch") not in ("patch", "visible"):
+            raise SuiteError(f"{label}: demos target_region must be 'patch' or 'visible'")
+    elif c.demos:
+        raise SuiteError(f"{label}: {c.family} takes no demos table (only {', '.join(DEMO_FAMILIES)} do)")
+    cfg_cls = _train_config_class(c.family)
+    if cfg_cls is None:
+        if c.train:
+            raise SuiteError(f"{label}: the analytic expert is not trained: no train table")
+        return
+    known = [f.name for f in dataclasses.fields(cfg_cls) if f.name not in _OWN_TRAIN_FIELDS]
+    bad = sorted(set(c.train) - set(known))
+    if bad:
+        raise SuiteError(f"{label}: unknown train field(s) {bad} for {c.family} ({cfg_cls.__name__}); known: "
+                         f"{', '.join(known)}")
+
+
+def select(suite: Suite, only: str | None) -> list[Cell]:
+    """The cells whose name matches one of the comma-separated glob patterns of ``only`` (all if None)."""
+    if not only:
+        return list(suite.cells)
+    pats = [p.strip() for p in only.split(",") if p.strip()]
+    for p in pats:
+        if not any(fnmatch.fnmatchcase(c.name, p) for c in suite.cells):
+            raise ValueError(f"--only {p!r} matches no cell of {suite.path}; its cells: "
+                             f"{', '.join(c.name for c in suite.cells)}")
+    return [c for c in suite.cells if any(fnmatch.fnmatchcase(c.name, p) for p in pats)]
+
+
+# ------------------------------------------------------------------------------------- demonstrations
+def demos_spec(cell: Cell, seed: int) -> dict | None:
+    """What identifies a cell's demonstrations (None for the families that need none)."""
+    if cell.family not in DEMO_FAMILIES:
+        return None
+    env_kwargs = {"action_mode": cell.action_mode} if cell.action_mode else {}
+    return {"env_id": cell.env, "obs": cell.obs, "episodes": int(cell.demos["episodes"]),
+            "target_region": cell.demos.get("target_region", "patch"),
+            "keep_failures": bool(cell.demos.get("keep_failures", False)),
+            "commit_every": int(cell.demos.get("commit_every", 10)),
+            "seed": DEMO_SEED_BASE * (1 + seed), "env_kwargs": env_kwargs}
+
+
+def demos_key(spec: dict) -> str:
+    """A folder name for ``spec``: readable, with a hash of every field."""
+    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:8]
+    env = spec["env_id"].split("/")[-1]
+    mode = f"_{spec['env_kwargs']['action_mode']}" if spec["env_kwargs"].get("action_mode") else ""
+    return f"{env}{mode}_{spec['obs']}_{spec['target_region']}_{spec['episodes']}ep_seed{spec['seed']}_{digest}"
+
+
+def demos_complete(root: Path, spec: dict) -> bool:
+    from vitreo.datasets.store import is_dataset, read_sidecar
+
+    return is_dataset(root) and len(read_sidecar(root).get("episodes", [])) >= spec["episodes"]
+
+
+def run_demos_job(spec: dict, root: str) -> dict:
+    """Record ``spec``'s demonstrations into ``root`` (resumes a partial folder). A Ray task's body too."""
+    from vitreo.datasets.config import DemosConfig
+    from vitreo.datasets.demos import run as run_demos
+
+    t0 = time.perf_counter()
+    try:
+        run_demos(DemosConfig(root=root, workers=1, progress=False, **spec))
+    except Exception as exc:  # noqa: BLE001 - recorded, the cells that need it fail with it
+        return {"status": "failed", "root": root, "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc()}
+    return {"status": "finished", "root": root, "seconds": time.perf_counter() - t0}
+
+
+# --------------------------------------------------------------------------------------------- a cell
+@contextlib.contextmanager
+def _threads(cpus: float):
+    """OMP / MKL threads of the subprocesses a cell starts (``lerobot-train``) set to its CPUs, whatever
+    the backend (Ray sets them in its workers, a local run would not): the same arithmetic, the same figures."""
+    n = str(max(1, int(cpus)))
+    keys = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    old = {k: os.environ.get(k) for k in keys}
+    os.environ.update({k: n for k in keys})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _seed_all(seed: int) -> None:
+    import random
+
+    import numpy as np
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _train(cell: Cell, seed: int, run_dir: Path, dataset: str | None) -> dict:
+    cls = _train_config_class(cell.family)
+    kw = dict(cell.train, out=str(run_dir), progress=False)
+    if cell.family == "bc":
+        from vitreo.train.bc import train
+
+        return train(cls(dataset=dataset, seed=seed, **kw))
+    if cell.family == "dagger":
+        from vitreo.train.dagger import train
+
+        return train(cls(env_id=cell.env, seed=seed, **kw))
+    if cell.family in ("act", "diffusion"):
+        from vitreo.train.lerobot_train import train
+
+        return train(cls(policy=cell.family, dataset=dataset, seed=seed, **kw))
+    from vitreo.train.sb3 import train
+
+    n_envs = int(kw.get("n_envs", cls.n_envs))
+    return train(cls(algo="sac" if cell.family == "sac" else "ppo", residual=cell.family == "residual",
+                     env_id=cell.env, seed=DEMO_SEED_BASE * (1 + seed),
+                     workers=max(1, min(int(cell.cpus), n_envs)), **kw))
+
+
+def _eval_config(cell: Cell, policy: str, out: Path):
+    from vitreo.eval.config import EvalConfig
+
+    env_kwargs = {}
+    if cell.action_mode:
+        env_kwargs["action_mode"] = cell.action_mode
+    if cell.eval.get("max_episode_steps"):
+        env_kwargs["max_episode_steps"] = int(cell.eval["max_episode_steps"])
+    return EvalConfig(env_id=cell.env, policy=policy, baseline=None if cell.family == "analytic" else "analytic",
+                      episodes=int(cell.eval.get("episodes", EvalConfig.episodes)),
+                      seed=int(cell.eval.get("seed", DEFAULT_EVAL_SEED)), targets=cell.eval.get("targets", "random"),
+                      out=str(out), env_kwargs=env_kwargs, workers=1, progress=False)
+
+
+def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = None) -> dict:
+    """One (cell, training seed): train (unless analytic), evaluate against the analytic baseline, and write
+    the completion marker. Never raises: a failure is recorded in ``error.txt`` / ``error.json`` and returned.
+    The body of a Ray task, and what the local backend calls."""
+    start = time.time()
+    cell = Cell(**cell_dict)
+    d = Path(seed_dir)
+    if d.exists():  # an earlier attempt that did not finish (killed, failed): start afresh
+        shutil.rmtree(d)
+    d.mkdir(parents=True)
+    fileio.write_json(d / "cell.json", {"cell": cell_dict, "seed": seed, "dataset": dataset})
+    timings: dict = {}
+    try:
+        with _threads(cell.cpus):
+            train_result = None
+            policy = "analytic"
+            if cell.family != "analytic":
+                if cell.family in DEMO_FAMILIES and not dataset:
+                    raise RuntimeError("no demonstrations for this cell")
+                _seed_all(seed)
+                t = time.perf_counter()
+                train_result = _train(cell, seed, d / "run", dataset)
+                timings["train_s"] = time.perf_counter() - t
+                policy = str(d / "run")
+            from vitreo.eval.run import run as run_eval
+
+            _seed_all(seed)  # a policy that samples (Diffusion) draws from torch's global generator
+            t = time.perf_counter()
+            run_eval(_eval_config(cell, policy, d / "eval"))
+            timings["eval_s"] = time.perf_counter() - t
+    except Exception as exc:  # noqa: BLE001 - a failed cell is recorded and the suite goes on
+        msg = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        tb = traceback.format_exc()
+        fileio.atomic_write(d / "error.txt", f"{msg}\n\n{tb}")
+        fileio.write_json(d / "error.json", {"status": "failed", "error": msg, "started": start, "ended": time.time()})
+        return {"status": "failed", "cell": cell.name, "seed": seed, "error": msg, "started": start,
+                "ended": time.time()}
+    marker = {"status": "finished", "cell": cell.name, "seed": seed, "started": start, "ended": time.time(),
+              **timings, "wall_s": time.time() - start, "train_result": train_result, "dataset": dataset}
+    fileio.write_json(d / DONE, marker, default=str)  # last: everything above is complete
+    return marker
+
+
+# ------------------------------------------------------------------------------------------ the runner
+def seed_dir(out: Path, cell: Cell, seed: int) -> Path:
+    return out / "cells" / cell.name / f"seed-{seed}"
+
+
+def read_done(path: Path) -> dict | None:
+    try:
+        rec = json.loads((path / DONE).read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and rec.get("status") == "finished" else None
+
+
+def resolve_suite(cfg: BenchmarkConfig) -> Path:
+    if cfg.quick and cfg.suite:
+        raise ValueError("--quick runs the shipped quick suite: give --quick or --suite FILE, not both")
+    if cfg.suite:
+        return Path(cfg.suite)
+    return shipped_suite("quick" if cfg.quick else "default")
+
+
+def check_config(cfg: BenchmarkConfig) -> tuple[Suite, list[Cell]]:
+    """The suite and the selected cells, or a clear error, before anything is written."""
+    from vitreo.options import check
+
+    check(cfg)
+    if cfg.ray_address and cfg.backend != "ray":
+        raise ValueError("--ray-address needs --backend ray")
+    if cfg.backend == "local" and cfg.workers > 1:
+        raise ValueError("--workers K > 1 needs --backend ray (the local backend runs one cell at a time in "
+                         "this process)")
+    suite = load_suite(resolve_suite(cfg))
+    cells = select(suite, cfg.only)
+    out = Path(cfg.out)
+    if out.is_file():
+        raise NotADirectoryError(f"--out {out} is a file")
+    if out.is_dir() and any(out.iterdir()) and not (out / "config.json").is_file():
+        raise ValueError(f"--out {out} exists and does not hold a benchmark (no config.json); choose another "
+                         "folder")
+    return suite, cells
+
+
+def run(cfg: BenchmarkConfig) -> dict:
+    """Run (or resume) the suite into ``cfg.out`` and write ``benchmark.json``, ``benchmark.md`` and the
+    plots; returns the contents of ``benchmark.json``."""
+    suite, cells = check_config(cfg)
+    from vitreo.locks import folder_lock
+
+    with folder_lock(cfg.out, "vitreo benchmark"):  # one writer of the benchmark folder
+        return _run(cfg, suite, cells)
+
+
+class _Progress:
+    """One tqdm bar over the (cell, seed) jobs; a line per job that starts, finishes or fails."""
+
+    def __init__(self, total: int, cached: int, enabled: bool) -> None:
+        from tqdm import tqdm
+
+        self.tqdm = tqdm
+        self.bar = tqdm(total=total, initial=cached, desc="benchmark", unit="cell", disable=not enabled)
+        self.enabled = enabled
+        self.running: set[str] = set()
+        self.failed = 0
+
+    def say(self, text: str) -> None:
+        if self.enabled:
+            self.tqdm.write(text)
+
+    def start(self, label: str) -> None:
+        self.running.add(label)
+        self.say(f"  running   {label}")
+        self._post()
+
+    def end(self, label: str, rec: dict) -> None:
+        self.running.discard(label)
+        if rec.get("status") == "finished":
+            self.say(f"  finished  {label} ({rec.get('wall_s', 0.0):.1f} s)")
+        else:
+            self.failed += 1
+            self.say(f"  FAILED    {label}: {rec.get('error')}")
+        self.bar.update(1)
+        self._post()
+
+    def _post(self) -> None:
+        self.bar.set_postfix(running=len(self.running), failed=self.failed)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fileio.write_json(out / "config.json", {**asdict(cfg), "suite_path": suite.path})
+    fileio.atomic_write(out / "suite.toml", suite.text)
+    jobs = [(c, s) for c in cells for s in c.seeds]
+    pending = [(c, s) for c, s in jobs if read_done(seed_dir(out, c, s)) is None]
+    demo_specs: dict[str, dict] = {}
+    for c, s in pending:
+        spec = demos_spec(c, s)
+        if spec is not None:
+            demo_specs[demos_key(spec)] = spec
+    demo_jobs = {k: sp for k, sp in demo_specs.items() if not demos_complete(out / "demos" / k, sp)}
+    t0 = time.perf_counter()
+    progress = _Progress(len(jobs), len(jobs) - len(pending), cfg.progress)
+    timing: dict = {"backend": cfg.backend, "workers": cfg.workers, "cells_run": len(pending),
+                    "cells_cached": len(jobs) - len(pending), "demos_run": len(demo_jobs)}
+    try:
+        if cfg.backend == "ray":
+            results, demo_results = _run_ray(cfg, out, pending, demo_jobs, progress, timing)
+        else:
+            results, demo_results = _run_local(out, pending, demo_jobs, progress)
+    finally:
+        progress.close()
+    timing["wall_s"] = time.perf_counter() - t0
+    timing["demos"] = demo_results
+    timing["cells"] = results
+    fileio.write_json(out / "timing.json", timing, default=str)
+    from vitreo.eval import benchmark_report
+
+    return benchmark_report.write(out, suite, cells, cfg, timing)
+
+
+def _dataset_for(out: Path, cell: Cell, seed: int, demo_results: dict) -> tuple[str | None, str | None]:
+    """(dataset folder, error) of a cell's demonstrations."""
+    spec = demos_spec(cell, seed)
+    if spec is None:
+        return None, None
+    key = demos_key(spec)
+    if key in demo_results and demo_results[key]["status"] != "finished":
+        return None, f"its demonstrations {key} failed: {demo_results[key]['error']}"
+    return str((out / "demos" / key).resolve()), None
+
+
+def _failed_without_running(out: Path, cell: Cell, seed: int, error: str) -> dict:
+    d = seed_dir(out, cell, seed)
+    if d.exists():
+        shutil.rmtree(d)
+    d.mkdir(parents=True)
+    fileio.atomic_write(d / "error.txt", error + "\n")
+    rec = {"status": "failed", "cell": cell.name, "seed": seed, "error": error}
+    fileio.write_json(d / "error.json", rec)
+    return rec
+
+
+def _run_local(out: Path, pending, demo_jobs: dict, progress: _Progress) -> tuple[list, dict]:
+    demo_results = {}
+    for key, spec in demo_jobs.items():
+        progress.say(f"  demos     {key}")
+        demo_results[key] = run_demos_job(spec, str(out / "demos" / key))
+        if demo_results[key]["status"] != "finished":
+            progress.say(f"  FAILED    demos {key}: {demo_results[key]['error']}")
+    results = []
+    for cell, seed in pending:
+        label = f"{cell.name} seed {seed}"
+        progress.start(label)
+        dataset, err = _dataset_for(out, cell, seed, demo_results)
+        if err:
+            rec = _failed_without_running(out, cell, seed, err)
+        else:
+            rec = run_cell(asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset)
+        progress.end(label, rec)
+        results.append(rec)
+    return results, demo_results
+
+
+def _ray_env_vars() -> dict:
+    keys = ("MUJOCO_GL", "HF_HUB_OFFLINE", "HF_DATASETS_OFFLINE", "PYOPENGL_PLATFORM")
+    return {k: os.environ[k] for k in keys if k in os.environ}
+
+
+def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress: _Progress,
+             timing: dict) -> tuple[list, dict]:
+    import ray
+
+    started = False
+    t0 = time.perf_counter()
+    if not ray.is_initialized():
+        kw = dict(include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": _ray_env_vars()})
+        if cfg.ray_address:
+            ray.init(address=cfg.ray_address, **kw)
+        else:
+            # the local cluster's CPUs: the workers cap, or the largest request of a cell (the number of cells
+            # in flight is capped at `workers` below, whatever their requests)
+            need = max([cfg.workers] + [math.ceil(c.cpus) for c, _ in pending])
+            ray.init(num_cpus=need, **kw)
+        started = True
+    timing["ray_init_s"] = time.perf_counter() - t0
+    try:
+        gpus = ray.cluster_resources().get("GPU", 0)
+        for c, _ in pending:
+            if c.gpus > gpus:
+                raise ValueError(f"cell {c.name!r} asks for {c.gpus:g} GPU(s); the Ray cluster has {gpus:g}")
+        demo_task = ray.remote(max_retries=0)(run_demos_job)
+        cell_task = ray.remote(max_retries=0)(run_cell)
+        demo_results = {}
+        items = [(key, demo_task.options(num_cpus=1), (spec, str(out / "demos" / key)), f"demos {key}")
+                 for key, spec in demo_jobs.items()]
+        for key, rec in _ray_pool(ray, items, cfg.workers, progress, count=False):
+            demo_results[key] = rec
+        items = []
+        results = []
+        for cell, seed in pending:
+            dataset, err = _dataset_for(out, cell, seed, demo_results)
+            if err:
+                results.append(_failed_without_running(out, cell, seed, err))
+                progress.end(f"{cell.name} seed {seed}", results[-1])
+                continue
+            opts = cell_task.options(num_cpus=cell.cpus, num_gpus=cell.gpus)
+            items.append(((cell, seed), opts, (asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset),
+                          f"{cell.name} seed {seed}"))
+        for (cell, seed), rec in _ray_pool(ray, items, cfg.workers, progress, count=True):
+            if rec.get("status") != "finished" and not (seed_dir(out, cell, seed) / "error.txt").is_file():
+                rec = _failed_without_running(out, cell, seed, rec["error"])  # the worker itself died
+            results.append(rec)
+    finally:
+        if started:
+            ray.shutdown()
+    return results, demo_results
+
+
+def _ray_pool(ray, items, workers: int, progress: _Progress, count: bool):
+    """Run ``items`` (key, remote function, args, label) with at most ``workers`` in flight; yields (key,
+    result) as they finish. Each result gets ``submitted`` and ``returned`` (driver wall clock), beside the
+    ``started`` / ``ended`` the task records, for the scheduling overhead."""
+    queue = list(items)
+    flight: dict = {}
+    while queue or flight:
+        while queue and len(flight) < workers:
+            key, fn, args, label = queue.pop(0)
+            ref = fn.remote(*args)
+            flight[ref] = (key, label, time.time())
+            if count:
+                progress.start(label)
+            else:
+                progress.say(f"  {label}")
+        ready, _ = ray.wait(list(flight), num_returns=1)
+        for ref in ready:
+            key, label, submitted = flight.pop(ref)
+            try:
+                rec = ray.get(ref)
+            except Exception as exc:  # noqa: BLE001 - a worker that died, a task that could not run
+                rec = {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())[:500]}"}
+            rec = dict(rec, submitted=submitted, returned=time.time())
+            if count:
+                progress.end(label, rec)
+            elif rec.get("status") != "finished":
+                progress.say(f"  FAILED    {label}: {rec.get('error')}")
+            yield key, rec

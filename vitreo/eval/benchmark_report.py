@@ -1,0 +1,392 @@
+"""The results of ``vitreo benchmark``: ``benchmark.json`` (every figure of every cell and seed),
+``benchmark.md`` (one row per cell: its figures over the training seeds, the analytic baseline's beside
+them, the target and whether it is met) and the plots in ``plots/``.
+
+A cell's figures over its training seeds: success as mean ± sample standard deviation over the seeds and
+the Wilson 95 % interval of all its episodes pooled; coverage (grid targets) and coverage relative to the
+analytic baseline as means; RCM error p95 as the mean of the seeds' and max as the largest; scleral force
+max as the largest; faults summed over the seeds; training wall time as the mean.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from vitreo import fileio
+from vitreo.eval.metrics import wilson_interval
+
+PER_EPISODE_KEYS = ("per_episode", "baseline_per_episode")
+# RCM-error plots draw each episode's largest RCM error (tool inside) on a log axis; errors below this floor
+# (a mechanical RCM holds it to float precision) are drawn at it
+RCM_PLOT_FLOOR_MM = 1e-5
+
+
+def _num(x):
+    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+
+def _seed_figures(metrics: dict) -> dict:
+    """The figures of one evaluation (metrics.json without its per-episode lists)."""
+    return {k: v for k, v in metrics.items() if k not in PER_EPISODE_KEYS}
+
+
+def _successes(summary: dict) -> int:
+    return int(round(summary["success_rate"] * summary["episodes"]))
+
+
+def _aggregate(figs: list[dict], train_s: list[float]) -> dict:
+    """A cell's figures over its finished seeds (see the module docstring)."""
+    if not figs:
+        return {}
+    succ = [f["success_rate"] for f in figs]
+    k = sum(_successes(f) for f in figs)
+    n = sum(f["episodes"] for f in figs)
+    cov = [f["coverage"] for f in figs if f.get("coverage") is not None]
+    cvb = [f["coverage_vs_baseline"] for f in figs if f.get("coverage_vs_baseline") is not None]
+    p95 = [f["rcm_error_mm"]["p95"] for f in figs if _num(f["rcm_error_mm"]["p95"]) is not None]
+    mx = [f["rcm_error_mm"]["max"] for f in figs if _num(f["rcm_error_mm"]["max"]) is not None]
+    force = [f["scleral_force_mN"]["max"] for f in figs if _num(f["scleral_force_mN"]["max"]) is not None]
+    faults: dict[str, int] = {}
+    for f in figs:
+        for kind, c in f["faults"].items():
+            faults[kind] = faults.get(kind, 0) + c
+    return {
+        "seeds": len(figs),
+        "success_mean": float(np.mean(succ)),
+        "success_std": float(np.std(succ, ddof=1)) if len(succ) > 1 else None,
+        "successes": k, "episodes": n,
+        "success_ci95_pooled": list(wilson_interval(k, n)),
+        "coverage_mean": float(np.mean(cov)) if cov else None,
+        "coverage_vs_baseline_mean": float(np.mean(cvb)) if cvb else None,
+        "rcm_p95_mm": float(np.mean(p95)) if p95 else None,
+        "rcm_max_mm": float(np.max(mx)) if mx else None,
+        "scleral_force_max_mN": float(np.max(force)) if force else None,
+        "faults": dict(sorted(faults.items())),
+        "faults_total": int(sum(faults.values())),
+        "train_wall_s_mean": float(np.mean(train_s)) if train_s else None,
+    }
+
+
+def _baseline(metrics: dict) -> dict | None:
+    """The analytic baseline's figures in a cell's evaluation (the policy's own for an analytic cell)."""
+    b = metrics.get("baseline_summary")
+    if b is None and metrics.get("policy") == "analytic":
+        b = metrics
+    if b is None:
+        return None
+    return {"success_rate": b["success_rate"], "success_ci95": b["success_ci95"], "episodes": b["episodes"],
+            "coverage": b.get("coverage"), "rcm_p95_mm": b["rcm_error_mm"]["p95"],
+            "rcm_max_mm": b["rcm_error_mm"]["max"], "scleral_force_max_mN": b["scleral_force_mN"]["max"],
+            "faults": b["faults"]}
+
+
+def target_status(target: dict, agg: dict) -> dict:
+    """``{"met": bool | None, "checks": {key: {"bound", "value", "met"}}}``; None where nothing was measured."""
+    from vitreo.eval.benchmark import TARGETS
+
+    checks = {}
+    for key, bound in target.items():
+        fig, kind = TARGETS[key]
+        v = agg.get(fig) if agg else None
+        ok = None if v is None else (v >= bound if kind == "min" else v <= bound)
+        checks[key] = {"bound": bound, "figure": fig, "value": v, "met": ok}
+    if not target or not agg:
+        return {"met": None, "checks": checks}
+    vals = [c["met"] for c in checks.values()]
+    return {"met": None if any(v is None for v in vals) else all(vals), "checks": checks}
+
+
+def collect(out: Path, cells, timing: dict) -> list[dict]:
+    """Every cell's per-seed figures and aggregate, read back from the cell folders."""
+    from vitreo.eval.benchmark import read_done, seed_dir
+
+    rows = []
+    for cell in cells:
+        seeds, figs, train_s, base = {}, [], [], None
+        for s in cell.seeds:
+            d = seed_dir(out, cell, s)
+            done = read_done(d)
+            entry: dict = {"folder": str(d)}
+            if done is not None:
+                metrics = json.loads((d / "eval" / "metrics.json").read_text())
+                entry.update(status="finished", figures=_seed_figures(metrics),
+                             train_wall_s=done.get("train_s"), eval_wall_s=done.get("eval_s"),
+                             wall_s=done.get("wall_s"), train_result=done.get("train_result"))
+                figs.append(entry["figures"])
+                if done.get("train_s") is not None:
+                    train_s.append(done["train_s"])
+                base = base or _baseline(metrics)
+            else:
+                err = {}
+                try:
+                    err = json.loads((d / "error.json").read_text())
+                except (OSError, ValueError):
+                    pass
+                entry.update(status="failed" if err else "not run", error=err.get("error"),
+                             error_file=str(d / "error.txt") if err else None)
+            seeds[str(s)] = entry
+        agg = _aggregate(figs, train_s)
+        rows.append({"name": cell.name, "env": cell.env, "family": cell.family, "action_mode": cell.action_mode,
+                     "obs": cell.obs, "note": cell.note, "spec": {k: getattr(cell, k) for k in
+                                                                  ("demos", "train", "eval", "cpus", "gpus")},
+                     "target": cell.target, "seeds": seeds, "aggregate": agg, "baseline": base,
+                     "target_status": target_status(cell.target, agg)})
+    return rows
+
+
+def write(out: Path, suite, cells, cfg, timing: dict) -> dict:
+    """Write ``benchmark.json``, ``benchmark.md`` and ``plots/*.png``; return the JSON's contents."""
+    from dataclasses import asdict
+
+    rows = collect(out, cells, timing)
+    plots = write_plots(out, rows)
+    result = {"suite": suite.path, "config": asdict(cfg), "backend": cfg.backend, "workers": cfg.workers,
+              "wall_s": timing.get("wall_s"), "cells_run": timing.get("cells_run"),
+              "cells_cached": timing.get("cells_cached"),
+              "finished": sum(e["status"] == "finished" for r in rows for e in r["seeds"].values()),
+              "failed": sum(e["status"] == "failed" for r in rows for e in r["seeds"].values()),
+              "cells": rows, "plots": [str(p.relative_to(out)) for p in plots]}
+    fileio.write_json(out / "benchmark.json", result, default=str)
+    fileio.atomic_write(out / "benchmark.md", render_markdown(result))
+    return result
+
+
+# ------------------------------------------------------------------------------------------- markdown
+def _f(x, digits: int = 3) -> str:
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}f}"
+
+
+def _faults(d: dict | None) -> str:
+    if not d:
+        return "none"
+    return ", ".join(f"{k}: {v}" for k, v in d.items())
+
+
+def _target_text(row: dict) -> str:
+    st = row["target_status"]
+    if not row["target"]:
+        return "none set"
+    parts = []
+    for key, c in st["checks"].items():
+        op = "≥" if key.endswith("_min") else "≤"
+        parts.append(f"{c['figure']} {op} {c['bound']:g}")
+    verdict = {True: "**met**", False: "**not met**", None: "not measured"}[st["met"]]
+    return f"{'; '.join(parts)}: {verdict}"
+
+
+def render_markdown(result: dict) -> str:
+    lines = [f"# vitreo benchmark: `{Path(result['suite']).name}`", "",
+             f"Backend {result['backend']} ({result['workers']} worker(s)); {result['finished']} (cell, seed) runs "
+             f"finished, {result['failed']} failed; this invocation ran {result['cells_run']} and reused "
+             f"{result['cells_cached']} finished ones in {_f(result['wall_s'], 1)} s.", "",
+             "Success: mean ± std over the training seeds, [pooled Wilson 95 % interval of all their episodes]; "
+             "RCM error over the steps with the tool inside (p95: mean over seeds, max: largest); the analytic "
+             "expert on the same seeds and targets in the next column.", "",
+             "| cell | env (action mode, obs) | policy | seeds | episodes / seed | success | coverage (of the "
+             "analytic's) | RCM error p95 / max [mm] | scleral force max [mN] | faults | train wall time [s] | "
+             "analytic baseline: success, coverage, RCM p95 / max [mm], force max [mN] | target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["cells"]:
+        a, b = r["aggregate"], r["baseline"]
+        done = [s for s, e in r["seeds"].items() if e["status"] == "finished"]
+        seeds = f"{len(done)}/{len(r['seeds'])}"
+        env = f"`{r['env'].split('/')[-1]}` ({r['action_mode'] or 'default'}, {r['obs']})"
+        if not a:
+            errs = "; ".join(f"seed {s}: {e['status']}" + (f" ({e['error'][:120]})" if e.get("error") else "")
+                             for s, e in r["seeds"].items())
+            lines.append(f"| {r['name']} | {env} | {r['family']} | {seeds} | – | {errs} | – | – | – | – | – | – | "
+                         f"{_target_text(r)} |")
+            continue
+        lo, hi = a["success_ci95_pooled"]
+        std = f" ± {a['success_std']:.3f}" if a["success_std"] is not None else ""
+        succ = f"{a['success_mean']:.3f}{std} [{lo:.3f}, {hi:.3f}]"
+        cov = "–" if a["coverage_mean"] is None else (
+            f"{a['coverage_mean']:.3f}" + (f" ({a['coverage_vs_baseline_mean']:.3f})"
+                                           if a["coverage_vs_baseline_mean"] is not None else ""))
+        per_seed = a["episodes"] // max(a["seeds"], 1)
+        base = "–"
+        if b is not None:
+            base = (f"{b['success_rate']:.3f}, {_f(b.get('coverage'))}, {_f(b['rcm_p95_mm'], 4)} / "
+                    f"{_f(b['rcm_max_mm'], 4)}, {_f(b['scleral_force_max_mN'], 2)}")
+        failed = [s for s, e in r["seeds"].items() if e["status"] != "finished"]
+        name = r["name"] + (f" (seed(s) {', '.join(failed)} not finished)" if failed else "")
+        lines.append(f"| {name} | {env} | {r['family']} | {seeds} | {per_seed} | {succ} | {cov} | "
+                     f"{_f(a['rcm_p95_mm'], 4)} / {_f(a['rcm_max_mm'], 4)} | {_f(a['scleral_force_max_mN'], 2)} | "
+                     f"{_faults(a['faults'])} | {_f(a['train_wall_s_mean'], 1)} | {base} | {_target_text(r)} |")
+    notes = [f"- **{r['name']}**: {r['note']}" for r in result["cells"] if r["note"]]
+    errors = [f"- **{r['name']}** seed {s}: {e['error']} (`{e['error_file']}`)"
+              for r in result["cells"] for s, e in r["seeds"].items() if e["status"] == "failed"]
+    if notes:
+        lines += ["", "Notes:", *notes]
+    if errors:
+        lines += ["", "Failed:", *errors]
+    if result["plots"]:
+        lines += ["", "Plots: " + ", ".join(f"`{p}`" for p in result["plots"])]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------- plots
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def _label(r: dict) -> str:
+    return f"{r['name']}\n({r['env'].split('/')[-1]})"
+
+
+def write_plots(out: Path, rows: list[dict]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    done = [r for r in rows if r["aggregate"]]
+    if not done:
+        return []
+    paths = [_bar_chart(out / "plots" / "success_coverage.png", done),
+             _rcm_distributions(out / "plots" / "rcm_error.png", done)]
+    lc = _learning_curves(out / "plots" / "learning_curves.png", done)
+    if lc is not None:
+        paths.append(lc)
+    return paths
+
+
+def _bar_chart(path: Path, rows: list[dict]) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(max(8, 0.9 * len(rows) + 3), 4.6), sharey=True)
+    x = np.arange(len(rows))
+    for ax, key, base_key, title in ((axes[0], "success_mean", "success_rate", "success (mean over seeds)"),
+                                     (axes[1], "coverage_mean", "coverage", "coverage of the visible grid")):
+        vals = [r["aggregate"].get(key) for r in rows]
+        err = [r["aggregate"].get("success_std") or 0.0 if key == "success_mean" else 0.0 for r in rows]
+        ax.bar(x, [v if v is not None else 0.0 for v in vals], yerr=err, color=[f"C{i % 10}" for i in range(len(rows))],
+               alpha=0.8, capsize=3)
+        for i, v in enumerate(vals):
+            if v is None:
+                ax.text(i, 0.02, "n/a", ha="center", fontsize=7, rotation=90)
+        bx = [i for i, r in enumerate(rows) if r["baseline"] and r["baseline"].get(base_key) is not None]
+        ax.scatter(bx, [rows[i]["baseline"][base_key] for i in bx], marker="_", s=300, color="k", zorder=3,
+                   label="analytic baseline")
+        ax.set_xticks(x, [_label(r) for r in rows], rotation=60, ha="right", fontsize=6)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(title, fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _episode_rcm_max(out_rows: list[dict], key: str) -> dict[str, list[float]]:
+    """Each cell's per-episode largest RCM error, pooled over its finished seeds (from eval/metrics.json)."""
+    got = {}
+    for r in out_rows:
+        vals = []
+        for e in r["seeds"].values():
+            if e["status"] != "finished":
+                continue
+            m = json.loads((Path(e["folder"]) / "eval" / "metrics.json").read_text())
+            vals += [ep["rcm_error_mm"]["max"] for ep in m.get(key) or [] if _num(ep["rcm_error_mm"]["max"]) is not None]
+        got[r["name"]] = vals
+    return got
+
+
+def _rcm_distributions(path: Path, rows: list[dict]) -> Path:
+    import matplotlib.pyplot as plt
+
+    pol = _episode_rcm_max(rows, "per_episode")
+    base = _episode_rcm_max(rows, "baseline_per_episode")
+    fig, ax = plt.subplots(figsize=(max(8, 0.9 * len(rows) + 3), 4.6))
+    data, labels, colours = [], [], []
+    for r in rows:
+        for who, src, col in (("", pol, "C0"), (" · analytic", base, "0.6")):
+            v = src.get(r["name"]) or []
+            if v:
+                data.append(np.maximum(v, RCM_PLOT_FLOOR_MM))
+                labels.append(f"{r['name']}{who}")
+                colours.append(col)
+    if data:
+        bp = ax.boxplot(data, patch_artist=True, widths=0.6)
+        for patch, col in zip(bp["boxes"], colours):
+            patch.set_facecolor(col)
+            patch.set_alpha(0.6)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=60, ha="right", fontsize=6)
+    ax.set_yscale("log")
+    ax.axhline(0.05, color="g", ls="--", lw=0.8, label="0.05 mm (target of the reach rows)")
+    ax.axhline(1.0, color="r", ls="--", lw=0.8, label="1 mm (rcm_error fault)")
+    ax.set_ylabel("largest RCM error per episode [mm]")
+    ax.set_title("RCM error (tool inside) per episode, policy and its analytic baseline", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _read_csv(path: Path) -> list[dict]:
+    def num(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return math.nan
+
+    with open(path, newline="") as f:
+        return [{k: num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+# what to draw from a run's log.csv: the first of these (x, y) columns that it has
+CURVE_COLUMNS = (("frames", "eval_success"), ("step", "mean_return"), ("step", "loss"))
+
+
+def _learning_curves(path: Path, rows: list[dict]) -> Path | None:
+    import matplotlib.pyplot as plt
+
+    curves = []
+    for r in rows:
+        per_seed = []
+        for s, e in r["seeds"].items():
+            log = Path(e["folder"]) / "run" / "log.csv"
+            if e["status"] != "finished" or not log.is_file():
+                continue
+            data = _read_csv(log)
+            if not data:
+                continue
+            for xk, yk in CURVE_COLUMNS:
+                if xk in data[0] and yk in data[0]:
+                    pts = [(d[xk], d[yk]) for d in data if math.isfinite(d[xk]) and math.isfinite(d[yk])]
+                    if pts:
+                        per_seed.append((s, xk, yk, pts))
+                    break
+        if per_seed:
+            curves.append((r["name"], per_seed))
+    if not curves:
+        return None
+    n = len(curves)
+    cols = min(4, n)
+    nrows = math.ceil(n / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(3.2 * cols, 2.6 * nrows), squeeze=False)
+    for ax, (name, per_seed) in zip(axes.flat, curves):
+        for s, xk, yk, pts in per_seed:
+            xs, ys = zip(*pts)
+            ax.plot(xs, ys, marker="o", ms=2, lw=1, label=f"seed {s}")
+        ax.set_title(name, fontsize=8)
+        ax.set_xlabel(per_seed[0][1], fontsize=7)
+        ax.set_ylabel(per_seed[0][2], fontsize=7)
+        if per_seed[0][2] == "loss":
+            ax.set_yscale("log")
+        ax.tick_params(labelsize=6)
+        ax.legend(fontsize=6)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.tight_layout()
+    return _save(fig, path)
