@@ -85,3 +85,42 @@ def test_bad_arguments_exit_2_with_one_line(fault_ds, bc_run, launcher, tmp_path
     assert not (tmp_path / "new").exists(), "a refused command wrote its output folder"
     leftovers = sorted(p.name for p in tmp_path.iterdir())
     assert leftovers == ["a_file.txt"], leftovers
+
+
+def test_bad_benchmark_arguments_exit_2_with_one_line(launcher, tmp_path):
+    """`vitreo benchmark` with a bad suite file or bad options: one line, no traceback, no --out written."""
+    suites = tmp_path / "suites"
+    suites.mkdir()
+    cell = '[[cells]]\nname = "a"\nenv = "{env}"\nfamily = "{family}"\n'
+    files = {"env": cell.format(env="vitreo/Nope-v0", family="analytic"),
+             "family": cell.format(env="vitreo/RetinalReach-iORBIS-v0", family="dqn"),
+             "missing": '[[cells]]\nname = "a"\nfamily = "analytic"\n',
+             "ok": cell.format(env="vitreo/RetinalReach-iORBIS-v0", family="analytic")}
+    for name, text in files.items():
+        (suites / f"{name}.toml").write_text(text)
+    new = str(tmp_path / "new")
+    table = [
+        ("unknown environment id 'vitreo/Nope-v0'", ["benchmark", "--suite", suites / "env.toml", "--out", new]),
+        ("unknown policy family 'dqn'", ["benchmark", "--suite", suites / "family.toml", "--out", new]),
+        ("missing field 'env'", ["benchmark", "--suite", suites / "missing.toml", "--out", new]),
+        ("cannot read it", ["benchmark", "--suite", suites / "absent.toml", "--out", new]),
+        ("--only 'nope*' matches no cell", ["benchmark", "--quick", "--only", "nope*", "--out", new]),
+        ("--ray-address needs --backend ray", ["benchmark", "--quick", "--ray-address", "10.0.0.1:6379",
+                                               "--out", new]),
+        ("not both", ["benchmark", "--quick", "--suite", suites / "ok.toml", "--out", new]),
+        ("needs --backend ray", ["benchmark", "--quick", "--workers", "2", "--out", new]),
+        ("workers must be at least 1", ["benchmark", "--quick", "--backend", "ray", "--workers", "0", "--out", new]),
+        ("invalid choice", ["benchmark", "--quick", "--backend", "slurm", "--out", new]),
+        ("required", ["benchmark", "--quick"]),
+        ("does not hold a benchmark", ["benchmark", "--suite", suites / "ok.toml", "--out", suites]),
+    ]
+    bad = []
+    for expect, argv in table:
+        child = launcher.run(argv, cwd=tmp_path)
+        rc = child.wait(timeout=60)
+        err = lines(child.stderr)
+        if not (rc == 2 and len(err) == 1 and "Traceback" not in child.stderr + child.stdout and expect in err[0]):
+            bad.append(f"rc={rc} vitreo {' '.join(map(str, argv))}\n      stderr: {' | '.join(err)[:400]}")
+    assert not bad, "benchmark commands that did not exit 2 with one line naming the problem:\n" + "\n".join(bad)
+    assert not (tmp_path / "new").exists(), "a refused benchmark wrote its output folder"
+    assert sorted(p.name for p in suites.iterdir()) == sorted(f"{n}.toml" for n in files)

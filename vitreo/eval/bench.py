@@ -433,15 +433,20 @@ GOAL_RAY_OVERHEAD = 0.02  # issue #18: Ray's scheduling time per cell (submit ->
 
 
 def same_figures(a: Path, b: Path) -> list[str]:
-    """The (cell, seed) folders whose ``eval/metrics.json`` differ between two benchmark folders (every
-    figure, per-episode entries included; ``out`` and timings are not in metrics.json)."""
+    """The (cell, seed) folders whose ``eval/metrics.json`` differ between two benchmark folders: every
+    figure, per-episode entries included (timings are not in metrics.json; the folders' own paths are
+    ignored)."""
     import json
+
+    def figures(path: Path, root: Path) -> dict:
+        # the policy's run folder (and where its training region was read from) name the benchmark folder
+        return json.loads(path.read_text().replace(str(root.resolve()), "<out>"))
 
     diff = []
     for m in sorted((a / "cells").glob("*/seed-*/eval/metrics.json")):
         rel = m.relative_to(a)
         other = b / rel
-        if not other.is_file() or json.loads(m.read_text()) != json.loads(other.read_text()):
+        if not other.is_file() or figures(m, a) != figures(other, b):
             diff.append(str(rel.parent.parent))
     return diff
 

@@ -81,6 +81,11 @@ DEMOS_FIELDS = ("episodes", "target_region", "keep_failures", "commit_every")
 _OWN_TRAIN_FIELDS = ("dataset", "out", "seed", "env_id", "progress", "policy", "algo", "residual", "workers")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 DONE = "done.json"  # the completion marker of a (cell, seed)
+# The Ray backend submits the families that take longest first (longest-processing-time-first keeps the
+# workers busy to the end; the local backend keeps the suite's order -- the figures do not depend on it).
+# Rank 0 first: ACT / Diffusion start `lerobot-train` (~40 s of start-up alone on 2 loaded cores), DAgger
+# runs several BC trainings and rollouts, the rest are single trainings.
+SUBMIT_RANK = {"act": 0, "diffusion": 0, "dagger": 1, "bc": 2, "ppo": 2, "sac": 2, "residual": 2, "analytic": 3}
 
 # target key -> (figure of the cell's aggregate it bounds, "min" | "max")
 TARGETS = {
@@ -610,7 +615,7 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
         if cfg.ray_address:
             ray.init(address=cfg.ray_address, **kw)
         else:
-            # the local cluster's CPUs: the workers cap, or the largest request of a cell (the number of cells
+            # the local cluster's CPUs: the workers cap, or the largest request of a cell (the number of tasks
             # in flight is capped at `workers` below, whatever their requests)
             need = max([cfg.workers] + [math.ceil(c.cpus) for c, _ in pending])
             ray.init(num_cpus=need, **kw)
@@ -623,25 +628,26 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
                 raise ValueError(f"cell {c.name!r} asks for {c.gpus:g} GPU(s); the Ray cluster has {gpus:g}")
         demo_task = ray.remote(max_retries=0)(run_demos_job)
         cell_task = ray.remote(max_retries=0)(run_cell)
-        demo_results = {}
-        items = [(key, demo_task.options(num_cpus=1), (spec, str(out / "demos" / key)), f"demos {key}")
-                 for key, spec in demo_jobs.items()]
-        for key, rec in _ray_pool(ray, items, cfg.workers, progress, count=False):
-            demo_results[key] = rec
-        items = []
-        results = []
-        for cell, seed in pending:
-            dataset, err = _dataset_for(out, cell, seed, demo_results)
-            if err:
-                results.append(_failed_without_running(out, cell, seed, err))
-                progress.end(f"{cell.name} seed {seed}", results[-1])
+        # one queue: the demonstrations first, then the cells, slowest families first; a cell is submitted
+        # once its demonstrations are done, so the cells that need none run beside them
+        items = [_RayItem(("demos", key), demo_task.options(num_cpus=1), (spec, str(out / "demos" / key)),
+                          f"demos {key}") for key, spec in demo_jobs.items()]
+        for cell, seed in sorted(pending, key=lambda cs: SUBMIT_RANK[cs[0].family]):
+            spec = demos_spec(cell, seed)
+            need = ("demos", demos_key(spec)) if spec is not None and demos_key(spec) in demo_jobs else None
+            dataset = str((out / "demos" / demos_key(spec)).resolve()) if spec is not None else None
+            items.append(_RayItem(("cell", cell.name, seed), cell_task.options(num_cpus=cell.cpus, num_gpus=cell.gpus),
+                                  (asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset),
+                                  f"{cell.name} seed {seed}", need, counted=True, cell=cell))
+        demo_results, results = {}, []
+        for item, rec in _ray_pool(ray, items, cfg.workers, progress):
+            if item.key[0] == "demos":
+                demo_results[item.key[1]] = rec
                 continue
-            opts = cell_task.options(num_cpus=cell.cpus, num_gpus=cell.gpus)
-            items.append(((cell, seed), opts, (asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset),
-                          f"{cell.name} seed {seed}"))
-        for (cell, seed), rec in _ray_pool(ray, items, cfg.workers, progress, count=True):
+            cell, seed = item.cell, item.key[2]
             if rec.get("status") != "finished" and not (seed_dir(out, cell, seed) / "error.txt").is_file():
-                rec = _failed_without_running(out, cell, seed, rec["error"])  # the worker itself died
+                rec = dict(_failed_without_running(out, cell, seed, rec["error"]),  # its demos failed, or
+                           **{k: rec[k] for k in ("submitted", "returned") if k in rec})  # the worker died
             results.append(rec)
     finally:
         if started:
@@ -649,31 +655,59 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
     return results, demo_results
 
 
-def _ray_pool(ray, items, workers: int, progress: _Progress, count: bool):
-    """Run ``items`` (key, remote function, args, label) with at most ``workers`` in flight; yields (key,
-    result) as they finish. Each result gets ``submitted`` and ``returned`` (driver wall clock), beside the
-    ``started`` / ``ended`` the task records, for the scheduling overhead."""
+@dataclass
+class _RayItem:
+    key: tuple
+    fn: object
+    args: tuple
+    label: str
+    need: tuple | None = None  # the key of the item that must have finished first
+    counted: bool = False  # a (cell, seed) of the progress bar
+    cell: Cell | None = None
+
+
+def _ray_pool(ray, items: list[_RayItem], workers: int, progress: _Progress):
+    """Run ``items`` with at most ``workers`` in flight, each once what it needs has finished; yields (item,
+    result) as they end. An item whose need failed is not submitted (its result says why). Each result gets
+    ``submitted`` and ``returned`` (driver wall clock), beside the ``started`` / ``ended`` the task records,
+    for the scheduling overhead."""
     queue = list(items)
+    status: dict = {}
     flight: dict = {}
     while queue or flight:
-        while queue and len(flight) < workers:
-            key, fn, args, label = queue.pop(0)
-            ref = fn.remote(*args)
-            flight[ref] = (key, label, time.time())
-            if count:
-                progress.start(label)
+        for item in [it for it in queue if it.need is not None and status.get(it.need, {}).get("status") == "failed"]:
+            queue.remove(item)
+            rec = {"status": "failed", "error": f"its {item.need[0]} {item.need[1]} failed: {status[item.need]['error']}"}
+            if item.counted:
+                progress.end(item.label, rec)
+            yield item, rec
+        while len(flight) < workers:
+            ready = [it for it in queue if it.need is None or it.need in status]
+            if not ready:
+                break
+            item = ready[0]
+            queue.remove(item)
+            ref = item.fn.remote(*item.args)
+            flight[ref] = (item, time.time())
+            if item.counted:
+                progress.start(item.label)
             else:
-                progress.say(f"  {label}")
-        ready, _ = ray.wait(list(flight), num_returns=1)
-        for ref in ready:
-            key, label, submitted = flight.pop(ref)
+                progress.say(f"  {item.label}")
+        if not flight:
+            if queue:  # cannot happen: a need is always an earlier item of the queue
+                raise RuntimeError(f"benchmark: {queue[0].label} waits for {queue[0].need}, which never ran")
+            continue
+        done, _ = ray.wait(list(flight), num_returns=1)
+        for ref in done:
+            item, submitted = flight.pop(ref)
             try:
                 rec = ray.get(ref)
             except Exception as exc:  # noqa: BLE001 - a worker that died, a task that could not run
                 rec = {"status": "failed", "error": f"{type(exc).__name__}: {' '.join(str(exc).split())[:500]}"}
             rec = dict(rec, submitted=submitted, returned=time.time())
-            if count:
-                progress.end(label, rec)
+            status[item.key] = rec
+            if item.counted:
+                progress.end(item.label, rec)
             elif rec.get("status") != "finished":
-                progress.say(f"  FAILED    {label}: {rec.get('error')}")
-            yield key, rec
+                progress.say(f"  FAILED    {item.label}: {rec.get('error')}")
+            yield item, rec

@@ -1,0 +1,225 @@
+"""`vitreo benchmark`: the quick suite runs every policy family on Ray; the local backend gives the same
+figures; finished cells are not run again (also after a SIGKILL); a failed cell is recorded and the others
+go on; `--only` filters; bad suites are clear errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from vitreo.eval.bench import same_figures
+from vitreo.eval.benchmark import DONE, FAMILIES, SuiteError, load_suite, run, shipped_suite
+from vitreo.eval.config import BenchmarkConfig
+
+# the quick suite's cells that train in this process (no lerobot-train start-up): the local run of the
+# comparison, so that the test stays within a few minutes on 2 loaded cores
+CHEAP = "analytic-*,bc-*,dagger-*,ppo-*,sac-*,residual-*"
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def quick_ray(tmp_path_factory):
+    out = tmp_path_factory.mktemp("benchmark") / "ray"
+    r = run(BenchmarkConfig(quick=True, out=str(out), backend="ray", workers=2, progress=False))
+    return out, r
+
+
+def test_quick_suite_on_ray_runs_every_family(quick_ray):
+    out, r = quick_ray
+    suite = load_suite(shipped_suite("quick"))
+    assert {c.family for c in suite.cells} == set(FAMILIES)  # every family that exists is exercised
+    assert r["failed"] == 0, [e.get("error") for row in r["cells"] for e in row["seeds"].values()]
+    assert r["finished"] == sum(len(c.seeds) for c in suite.cells)
+    written = json.loads((out / "benchmark.json").read_text())
+    assert [row["name"] for row in written["cells"]] == [c.name for c in suite.cells]
+    for row in written["cells"]:
+        for s, e in row["seeds"].items():
+            assert e["status"] == "finished", (row["name"], s)
+            d = Path(e["folder"])
+            assert (d / DONE).is_file() and (d / "eval" / "metrics.json").is_file()
+            f = e["figures"]
+            assert f["env_id"] == row["env"] and f["episodes"] >= 1 and 0.0 <= f["success_rate"] <= 1.0
+            assert f["rcm_error_mm"]["max"] is not None
+            if row["family"] != "analytic":
+                assert (d / "run").is_dir() and e["train_wall_s"] > 0
+                assert f["baseline"] == "analytic" and f["baseline_summary"]["episodes"] == f["episodes"]
+        agg = row["aggregate"]
+        assert agg["seeds"] == len(row["seeds"]) and agg["episodes"] == sum(
+            e["figures"]["episodes"] for e in row["seeds"].values())
+        lo, hi = agg["success_ci95_pooled"]
+        assert lo <= agg["success_mean"] <= hi
+        assert row["baseline"] is not None
+    bc = next(row for row in written["cells"] if row["name"] == "bc-iorbis")
+    assert len(bc["seeds"]) == 2 and bc["aggregate"]["success_std"] is not None
+    assert bc["target_status"]["met"] in (True, False)  # a target, judged
+    # the residual policy adds at most 30 % to the expert: on these two seeds it succeeds where the expert does
+    res = next(row for row in written["cells"] if row["name"] == "residual-iorbis")
+    assert res["aggregate"]["success_mean"] == res["baseline"]["success_rate"] == 1.0
+    md = (out / "benchmark.md").read_text()
+    for c in suite.cells:
+        assert f"| {c.name} |" in md
+    assert len(written["plots"]) == 3
+    for p in written["plots"]:
+        assert (out / p).read_bytes()[:8] == PNG
+    # the demonstrations were shared: bc seed 0, act and diffusion use one folder, bc seed 1 another
+    assert len(list((out / "demos").iterdir())) == 2
+    timing = json.loads((out / "timing.json").read_text())
+    assert all(c["submitted"] <= c["started"] <= c["ended"] <= c["returned"] for c in timing["cells"])
+
+
+def test_local_backend_gives_the_same_figures_filters_and_resumes(quick_ray, tmp_path):
+    ray_out, _ = quick_ray
+    local = tmp_path / "local"
+    cfg = BenchmarkConfig(quick=True, out=str(local), only=CHEAP, progress=False)
+    r = run(cfg)
+    names = [row["name"] for row in r["cells"]]
+    assert names and not any(n.startswith(("act", "diffusion")) for n in names)  # --only filtered
+    assert r["failed"] == 0 and not (local / "cells" / "act-iorbis-state").exists()
+    assert same_figures(local, ray_out) == []  # every figure of every episode, local == Ray
+    # ... and the comparison does see a difference
+    m = local / "cells" / "bc-iorbis" / "seed-1" / "eval" / "metrics.json"
+    text = m.read_text()
+    d = json.loads(text)
+    d["per_episode"][0]["final_tip_error_mm"] += 1e-9
+    m.write_text(json.dumps(d))
+    assert same_figures(local, ray_out) == ["cells/bc-iorbis/seed-1"]
+    m.write_text(text)
+    # a second invocation runs nothing again
+    marks = {p: p.stat().st_mtime_ns for p in local.glob(f"cells/*/seed-*/{DONE}")}
+    assert len(marks) == r["finished"]
+    r2 = run(cfg)
+    assert r2["cells_run"] == 0 and r2["cells_cached"] == r["finished"]
+    assert {p: p.stat().st_mtime_ns for p in local.glob(f"cells/*/seed-*/{DONE}")} == marks
+    assert json.loads((local / "benchmark.json").read_text())["finished"] == r["finished"]
+
+
+SUITE_WITH_A_FAILURE = """
+[defaults]
+seeds = [0]
+eval = { episodes = 1, max_episode_steps = 60 }
+
+[[cells]]
+name = "analytic-first"
+env = "vitreo/RetinalReach-iORBIS-v0"
+family = "analytic"
+
+[[cells]]
+name = "ppo-broken"
+env = "vitreo/RetinalReach-iORBIS-v0"
+family = "ppo"
+train = { steps = 64, n_envs = 1, save_every = 0 }   # refused by vitreo train ppo when it runs
+
+[[cells]]
+name = "analytic-after"
+env = "vitreo/RetinalReach-TUM-v0"
+family = "analytic"
+"""
+
+
+def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path):
+    suite = tmp_path / "suite.toml"
+    suite.write_text(SUITE_WITH_A_FAILURE)
+    out = tmp_path / "out"
+    cfg = BenchmarkConfig(suite=str(suite), out=str(out), progress=False)
+    r = run(cfg)
+    assert (r["finished"], r["failed"]) == (2, 1)
+    bad = out / "cells" / "ppo-broken" / "seed-0"
+    text = (bad / "error.txt").read_text()
+    assert "save-every must be at least 1" in text.splitlines()[0] and "Traceback" in text
+    assert not (bad / DONE).exists()
+    assert (out / "cells" / "analytic-after" / "seed-0" / DONE).is_file()
+    row = next(row for row in r["cells"] if row["name"] == "ppo-broken")
+    assert row["seeds"]["0"]["status"] == "failed" and "save-every" in row["seeds"]["0"]["error"]
+    md = (out / "benchmark.md").read_text()
+    assert "Failed:" in md and "ppo-broken" in md.split("Failed:")[1]
+    # again: the failed cell is tried again, the finished ones are not
+    marks = {p: p.stat().st_mtime_ns for p in out.glob(f"cells/*/seed-*/{DONE}")}
+    err_before = (bad / "error.json").stat().st_mtime_ns
+    r2 = run(cfg)
+    assert r2["cells_run"] == 1 and (r2["finished"], r2["failed"]) == (2, 1)
+    assert {p: p.stat().st_mtime_ns for p in out.glob(f"cells/*/seed-*/{DONE}")} == marks
+    assert (bad / "error.json").stat().st_mtime_ns != err_before
+
+
+SUITE_TO_KILL = """
+[defaults]
+seeds = [0]
+
+[[cells]]
+name = "short"
+env = "vitreo/RetinalReach-iORBIS-v0"
+family = "analytic"
+eval = { episodes = 1, max_episode_steps = 40 }
+
+[[cells]]
+name = "long"
+env = "vitreo/EyeRotation-TwoArm-v0"
+family = "analytic"
+eval = { episodes = 6 }
+"""
+
+
+def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
+    suite = tmp_path / "suite.toml"
+    suite.write_text(SUITE_TO_KILL)
+    out = tmp_path / "out"
+    env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "vitreo.cli", "benchmark", "--suite", str(suite), "--out",
+                             str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    short, long_ = out / "cells" / "short" / "seed-0", out / "cells" / "long" / "seed-0"
+    t0 = time.monotonic()
+    while not (long_ / "cell.json").is_file():  # the long cell has started
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        assert time.monotonic() - t0 < 120, "the benchmark did not reach its second cell"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    proc.stderr.close()
+    assert (short / DONE).is_file() and not (long_ / DONE).exists()  # killed mid-cell
+    mark = (short / DONE).stat().st_mtime_ns
+    r = run(BenchmarkConfig(suite=str(suite), out=str(out), progress=False))
+    assert r["cells_run"] == 1 and (r["finished"], r["failed"]) == (2, 0)
+    assert (short / DONE).stat().st_mtime_ns == mark
+    assert json.loads((long_ / "eval" / "metrics.json").read_text())["episodes"] == 6
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[[cells]]\nname = "a"\nenv = "vitreo/Nope-v0"\nfamily = "bc"\n', "unknown environment id"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "dqn"\n', "unknown policy family"),
+    ('[[cells]]\nname = "a"\nfamily = "analytic"\n', "missing field 'env'"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "bc"\n', "give a demos table"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "ppo"\ntrain = { stepz = 3 }\n',
+     "unknown train field(s) ['stepz']"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/ToolChange-iORBIS-v0"\nfamily = "analytic"\neval = { targets = "grid" }\n',
+     "no task on the grid"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-TUM-v0"\nfamily = "dagger"\naction_mode = "tip"\n',
+     "default action mode"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "analytic"\ntarget = { succes_min = 1 }\n',
+     "unknown target(s)"),
+    ("[[cells]\n", "not valid TOML"),
+])
+def test_bad_suites_are_one_line_errors(tmp_path, body, message):
+    p = tmp_path / "s.toml"
+    p.write_text(body)
+    with pytest.raises(SuiteError) as exc:
+        load_suite(p)
+    assert message in str(exc.value) and "\n" not in str(exc.value) and str(p) in str(exc.value)
+
+
+def test_shipped_default_suite_holds_the_readme_rows():
+    suite = load_suite(shipped_suite("default"))
+    by_name = {c.name: c for c in suite.cells}
+    assert {c.family for c in suite.cells} == set(FAMILIES)
+    import vitreo.envs as venvs
+
+    assert {c.env for c in suite.cells if c.family == "analytic"} == set(venvs.ENV_IDS)  # every env's baseline
+    assert all(c.seeds == [0, 1, 2] for c in suite.cells if c.family != "analytic")
+    assert by_name["bc-iorbis-visible"].demos == {"episodes": 100, "target_region": "visible"}
+    assert by_name["dagger-tum-joint"].target == {"coverage_min": 0.95, "rcm_p95_mm_max": 0.05, "rcm_max_mm_max": 0.2}
