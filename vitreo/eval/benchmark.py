@@ -62,6 +62,8 @@ from importlib import resources
 from pathlib import Path
 
 from vitreo import fileio
+from vitreo.eval import benchmark_report
+from vitreo.eval.benchmark_report import DONE, TARGETS, read_done, seed_dir  # noqa: F401  (the folder layout)
 from vitreo.eval.config import BenchmarkConfig  # noqa: F401  (the configuration of this entry point)
 
 FAMILIES = ("analytic", "bc", "dagger", "act", "diffusion", "ppo", "sac", "residual")
@@ -80,24 +82,11 @@ DEMOS_FIELDS = ("episodes", "target_region", "keep_failures", "commit_every")
 # the fields of a family's run configuration that the benchmark sets itself (not from the suite's `train`)
 _OWN_TRAIN_FIELDS = ("dataset", "out", "seed", "env_id", "progress", "policy", "algo", "residual", "workers")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-DONE = "done.json"  # the completion marker of a (cell, seed)
 # The Ray backend submits the families that take longest first (longest-processing-time-first keeps the
 # workers busy to the end; the local backend keeps the suite's order -- the figures do not depend on it).
 # Rank 0 first: ACT / Diffusion start `lerobot-train` (~40 s of start-up alone on 2 loaded cores), DAgger
 # runs several BC trainings and rollouts, the rest are single trainings.
 SUBMIT_RANK = {"act": 0, "diffusion": 0, "dagger": 1, "bc": 2, "ppo": 2, "sac": 2, "residual": 2, "analytic": 3}
-
-# target key -> (figure of the cell's aggregate it bounds, "min" | "max")
-TARGETS = {
-    "success_min": ("success_mean", "min"),
-    "coverage_min": ("coverage_mean", "min"),
-    "coverage_vs_baseline_min": ("coverage_vs_baseline_mean", "min"),
-    "rcm_p95_mm_max": ("rcm_p95_mm", "max"),
-    "rcm_max_mm_max": ("rcm_max_mm", "max"),
-    "scleral_force_max_mN_max": ("scleral_force_max_mN", "max"),
-    "faults_max": ("faults_total", "max"),
-}
-
 
 class SuiteError(ValueError):
     """A suite file that cannot be run (one line, naming the file and the cell)."""
@@ -434,18 +423,6 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
 
 
 # ------------------------------------------------------------------------------------------ the runner
-def seed_dir(out: Path, cell: Cell, seed: int) -> Path:
-    return out / "cells" / cell.name / f"seed-{seed}"
-
-
-def read_done(path: Path) -> dict | None:
-    try:
-        rec = json.loads((path / DONE).read_text())
-    except (OSError, ValueError):
-        return None
-    return rec if isinstance(rec, dict) and rec.get("status") == "finished" else None
-
-
 def resolve_suite(cfg: BenchmarkConfig) -> Path:
     if cfg.quick and cfg.suite:
         raise ValueError("--quick runs the shipped quick suite: give --quick or --suite FILE, not both")
@@ -551,8 +528,6 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
     timing["demos"] = demo_results
     timing["cells"] = results
     fileio.write_json(out / "timing.json", timing, default=str)
-    from vitreo.eval import benchmark_report
-
     return benchmark_report.write(out, suite, cells, cfg, timing)
 
 

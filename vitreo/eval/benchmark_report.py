@@ -20,10 +20,34 @@ import numpy as np
 from vitreo import fileio
 from vitreo.eval.metrics import wilson_interval
 
+DONE = "done.json"  # the completion marker of a (cell, seed), written last
+# target key -> (figure of the cell's aggregate it bounds, "min" | "max")
+TARGETS = {
+    "success_min": ("success_mean", "min"),
+    "coverage_min": ("coverage_mean", "min"),
+    "coverage_vs_baseline_min": ("coverage_vs_baseline_mean", "min"),
+    "rcm_p95_mm_max": ("rcm_p95_mm", "max"),
+    "rcm_max_mm_max": ("rcm_max_mm", "max"),
+    "scleral_force_max_mN_max": ("scleral_force_max_mN", "max"),
+    "faults_max": ("faults_total", "max"),
+}
+
 PER_EPISODE_KEYS = ("per_episode", "baseline_per_episode")
 # RCM-error plots draw each episode's largest RCM error (tool inside) on a log axis; errors below this floor
 # (a mechanical RCM holds it to float precision) are drawn at it
 RCM_PLOT_FLOOR_MM = 1e-5
+
+
+def seed_dir(out: Path, cell, seed: int) -> Path:
+    return out / "cells" / cell.name / f"seed-{seed}"
+
+
+def read_done(path: Path) -> dict | None:
+    try:
+        rec = json.loads((path / DONE).read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and rec.get("status") == "finished" else None
 
 
 def _num(x):
@@ -87,8 +111,6 @@ def _baseline(metrics: dict) -> dict | None:
 
 def target_status(target: dict, agg: dict) -> dict:
     """``{"met": bool | None, "checks": {key: {"bound", "value", "met"}}}``; None where nothing was measured."""
-    from vitreo.eval.benchmark import TARGETS
-
     checks = {}
     for key, bound in target.items():
         fig, kind = TARGETS[key]
@@ -103,8 +125,6 @@ def target_status(target: dict, agg: dict) -> dict:
 
 def collect(out: Path, cells, timing: dict) -> list[dict]:
     """Every cell's per-seed figures and aggregate, read back from the cell folders."""
-    from vitreo.eval.benchmark import read_done, seed_dir
-
     rows = []
     for cell in cells:
         seeds, figs, train_s, base = {}, [], [], None
