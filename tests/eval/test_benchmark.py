@@ -20,7 +20,7 @@ from vitreo.eval.config import BenchmarkConfig
 
 # the quick suite's cells that train in this process (no lerobot-train start-up): the local run of the
 # comparison, so that the test stays within a few minutes on 2 loaded cores
-CHEAP = "analytic-*,bc-*,dagger-*,ppo-*,sac-*,residual-*"
+CHEAP = "analytic-iorbis-reach,analytic-tum-*,bc-*,dagger-*,ppo-*,sac-*,residual-*"
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

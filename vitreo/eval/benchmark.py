@@ -603,13 +603,15 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
                 raise ValueError(f"cell {c.name!r} asks for {c.gpus:g} GPU(s); the Ray cluster has {gpus:g}")
         demo_task = ray.remote(max_retries=0)(run_demos_job)
         cell_task = ray.remote(max_retries=0)(run_cell)
-        # one queue: the demonstrations first, then the cells, slowest families first; a cell is submitted
-        # once its demonstrations are done, so the cells that need none run beside them
-        items = [_RayItem(("demos", key), demo_task.options(num_cpus=1), (spec, str(out / "demos" / key)),
-                          f"demos {key}") for key, spec in demo_jobs.items()]
+        # one queue, slowest families first, each set of demonstrations just before the first cell that needs
+        # it; a cell is submitted once its demonstrations are done, the next ready item runs meanwhile
+        items: list[_RayItem] = []
         for cell, seed in sorted(pending, key=lambda cs: SUBMIT_RANK[cs[0].family]):
             spec = demos_spec(cell, seed)
             need = ("demos", demos_key(spec)) if spec is not None and demos_key(spec) in demo_jobs else None
+            if need is not None and all(it.key != need for it in items):
+                items.append(_RayItem(need, demo_task.options(num_cpus=1),
+                                      (demo_jobs[need[1]], str(out / "demos" / need[1])), f"demos {need[1]}"))
             dataset = str((out / "demos" / demos_key(spec)).resolve()) if spec is not None else None
             items.append(_RayItem(("cell", cell.name, seed), cell_task.options(num_cpus=cell.cpus, num_gpus=cell.gpus),
                                   (asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset),
