@@ -77,8 +77,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     out = args.out
     print(open(f"{out}/benchmark.md").read())
     print(f"wrote {out}/benchmark.json, {out}/benchmark.md and {out}/plots/ ({r['finished']} finished, "
-          f"{r['failed']} failed)")
-    return 1 if r["failed"] else 0
+          f"{r['failed']} failed, {r['not_run']} not run)")
+    return 1 if r["failed_now"] else 0  # a cell of this invocation failed (its error.txt says why)
 
 
 def _cmd_demos(args: argparse.Namespace) -> int:

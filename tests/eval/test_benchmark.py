@@ -79,8 +79,12 @@ def test_local_backend_gives_the_same_figures_filters_and_resumes(quick_ray, tmp
     local = tmp_path / "local"
     cfg = BenchmarkConfig(quick=True, out=str(local), only=CHEAP, progress=False)
     r = run(cfg)
-    names = [row["name"] for row in r["cells"]]
-    assert names and not any(n.startswith(("act", "diffusion")) for n in names)  # --only filtered
+    ran = [row["name"] for row in r["cells"] if row["aggregate"]]
+    assert ran and not any(n.startswith(("act", "diffusion", "analytic-two", "analytic-eye")) for n in ran)
+    skipped = [row for row in r["cells"] if not row["aggregate"]]  # --only filtered; the table lists them
+    assert {row["name"] for row in skipped} == {"act-iorbis-state", "diffusion-iorbis-state", "analytic-two-arm-reach",
+                                                "analytic-eye-rotation", "analytic-tool-change"}
+    assert all(e["status"] == "not run" for row in skipped for e in row["seeds"].values())
     assert r["failed"] == 0 and not (local / "cells" / "act-iorbis-state").exists()
     assert same_figures(local, ray_out) == []  # every figure of every episode, local == Ray
     # ... and the comparison does see a difference
@@ -146,6 +150,16 @@ def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path):
     assert r2["cells_run"] == 1 and (r2["finished"], r2["failed"]) == (2, 1)
     assert {p: p.stat().st_mtime_ns for p in out.glob(f"cells/*/seed-*/{DONE}")} == marks
     assert (bad / "error.json").stat().st_mtime_ns != err_before
+    # a cell whose entry in the suite changed is run again, with its new spec
+    suite.write_text(SUITE_WITH_A_FAILURE.replace('env = "vitreo/RetinalReach-TUM-v0"\nfamily = "analytic"',
+                                                  'env = "vitreo/RetinalReach-TUM-v0"\nfamily = "analytic"\n'
+                                                  'eval = { episodes = 2 }'))
+    r3 = run(cfg)
+    assert r3["cells_run"] == 2  # ppo-broken again, analytic-after with 2 episodes
+    after = out / "cells" / "analytic-after" / "seed-0"
+    assert json.loads((after / "eval" / "metrics.json").read_text())["episodes"] == 2
+    first = out / "cells" / "analytic-first" / "seed-0" / DONE
+    assert first.stat().st_mtime_ns == marks[first]
 
 
 SUITE_TO_KILL = """

@@ -453,7 +453,10 @@ def same_figures(a: Path, b: Path) -> list[str]:
 
 def run_benchmark(cfg: BenchBenchmarkConfig) -> dict:
     """Wall time of a suite (default: the quick one) on Ray with ``ray_workers`` workers against the local
-    backend, each in a fresh temporary folder, and Ray's scheduling overhead per cell."""
+    backend, each in a fresh temporary folder, and Ray's scheduling overhead per task (each (cell, seed) and
+    each set of demonstrations): the time from submitting it to its function starting plus from its end to
+    the driver having its result, over the task's own time. A worker's first task includes the start of
+    the worker process (and its imports up to the task's module)."""
     import json
     import shutil
     import tempfile
@@ -475,12 +478,14 @@ def run_benchmark(cfg: BenchBenchmarkConfig) -> dict:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     per_cell = []
-    for c in timing["cells"]:
-        if c.get("status") != "finished" or "submitted" not in c:
+    tasks = [dict(c, task=f"{c['cell']} seed {c['seed']}") for c in timing["cells"]]
+    tasks += [dict(d, task=f"demos {k}") for k, d in timing["demos"].items()]
+    for c in tasks:
+        if c.get("status") != "finished" or "submitted" not in c or "started" not in c:
             continue
         work = c["ended"] - c["started"]
         sched = (c["started"] - c["submitted"]) + (c["returned"] - c["ended"])
-        per_cell.append({"cell": c["cell"], "seed": c["seed"], "cell_s": work, "scheduling_s": sched,
+        per_cell.append({"task": c["task"], "cell_s": work, "scheduling_s": sched,
                          "overhead": sched / work if work > 0 else float("nan")})
     over = [p["overhead"] for p in per_cell]
     r = {"bench": "benchmark", "config": asdict(cfg), "cpu_count": os.cpu_count(),

@@ -63,7 +63,7 @@ from pathlib import Path
 
 from vitreo import fileio
 from vitreo.eval import benchmark_report
-from vitreo.eval.benchmark_report import DONE, TARGETS, read_done, seed_dir  # noqa: F401  (the folder layout)
+from vitreo.eval.benchmark_report import DONE, TARGETS, finished, read_done, seed_dir  # noqa: F401  (the layout)
 from vitreo.eval.config import BenchmarkConfig  # noqa: F401  (the configuration of this entry point)
 
 FAMILIES = ("analytic", "bc", "dagger", "act", "diffusion", "ppo", "sac", "residual")
@@ -303,13 +303,15 @@ def run_demos_job(spec: dict, root: str) -> dict:
     from vitreo.datasets.config import DemosConfig
     from vitreo.datasets.demos import run as run_demos
 
+    start = time.time()
     t0 = time.perf_counter()
     try:
         run_demos(DemosConfig(root=root, workers=1, progress=False, **spec))
     except Exception as exc:  # noqa: BLE001 - recorded, the cells that need it fail with it
         return {"status": "failed", "root": root, "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc()}
-    return {"status": "finished", "root": root, "seconds": time.perf_counter() - t0}
+                "traceback": traceback.format_exc(), "started": start, "ended": time.time()}
+    return {"status": "finished", "root": root, "seconds": time.perf_counter() - t0, "started": start,
+            "ended": time.time()}
 
 
 # --------------------------------------------------------------------------------------------- a cell
@@ -506,7 +508,7 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
     fileio.write_json(out / "config.json", {**asdict(cfg), "suite_path": suite.path})
     fileio.atomic_write(out / "suite.toml", suite.text)
     jobs = [(c, s) for c in cells for s in c.seeds]
-    pending = [(c, s) for c, s in jobs if read_done(seed_dir(out, c, s)) is None]
+    pending = [(c, s) for c, s in jobs if finished(seed_dir(out, c, s), c) is None]
     demo_specs: dict[str, dict] = {}
     for c, s in pending:
         spec = demos_spec(c, s)
@@ -528,7 +530,7 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
     timing["demos"] = demo_results
     timing["cells"] = results
     fileio.write_json(out / "timing.json", timing, default=str)
-    return benchmark_report.write(out, suite, cells, cfg, timing)
+    return benchmark_report.write(out, suite, suite.cells, cfg, timing)  # every cell: --only runs a part of it
 
 
 def _dataset_for(out: Path, cell: Cell, seed: int, demo_results: dict) -> tuple[str | None, str | None]:
@@ -581,6 +583,12 @@ def _ray_env_vars() -> dict:
 
 def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress: _Progress,
              timing: dict) -> tuple[list, dict]:
+    if not cfg.ray_address:
+        # A local Ray's workers run this interpreter and this environment. Under `uv run` Ray would by default
+        # start each worker through `uv run` in a packaged copy of the working folder instead (its uv hook),
+        # measured here at ~17 s before a worker's first task on the loaded 2-core machine. (Read when ray is
+        # first imported; a cluster keeps Ray's default, where the hook carries the environment to other hosts.)
+        os.environ.setdefault("RAY_ENABLE_UV_RUN_RUNTIME_ENV", "0")
     import ray
 
     started = False

@@ -43,11 +43,30 @@ def seed_dir(out: Path, cell, seed: int) -> Path:
 
 
 def read_done(path: Path) -> dict | None:
+    """The completion marker of a (cell, seed) folder, or None where it is missing or unreadable."""
     try:
         rec = json.loads((path / DONE).read_text())
     except (OSError, ValueError):
         return None
     return rec if isinstance(rec, dict) and rec.get("status") == "finished" else None
+
+
+def same_spec(path: Path, cell) -> bool:
+    """Whether the (cell, seed) folder was run with ``cell``'s present spec (``cell.json``): a cell whose suite
+    entry has changed since is run again, not reported with the old figures."""
+    from dataclasses import asdict
+
+    try:
+        ran = json.loads((path / "cell.json").read_text())["cell"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return ran == json.loads(fileio.json_text(asdict(cell)))
+
+
+def finished(path: Path, cell) -> dict | None:
+    """The marker of a (cell, seed) that finished with the cell's present spec, else None."""
+    rec = read_done(path)
+    return rec if rec is not None and same_spec(path, cell) else None
 
 
 def _num(x):
@@ -130,7 +149,7 @@ def collect(out: Path, cells, timing: dict) -> list[dict]:
         seeds, figs, train_s, base = {}, [], [], None
         for s in cell.seeds:
             d = seed_dir(out, cell, s)
-            done = read_done(d)
+            done = finished(d, cell)
             entry: dict = {"folder": str(d)}
             if done is not None:
                 metrics = json.loads((d / "eval" / "metrics.json").read_text())
@@ -147,7 +166,8 @@ def collect(out: Path, cells, timing: dict) -> list[dict]:
                     err = json.loads((d / "error.json").read_text())
                 except (OSError, ValueError):
                     pass
-                entry.update(status="failed" if err else "not run", error=err.get("error"),
+                stale = read_done(d) is not None  # finished, but with another spec of the cell
+                entry.update(status="failed" if err else ("stale" if stale else "not run"), error=err.get("error"),
                              error_file=str(d / "error.txt") if err else None)
             seeds[str(s)] = entry
         agg = _aggregate(figs, train_s)
@@ -170,6 +190,8 @@ def write(out: Path, suite, cells, cfg, timing: dict) -> dict:
               "cells_cached": timing.get("cells_cached"),
               "finished": sum(e["status"] == "finished" for r in rows for e in r["seeds"].values()),
               "failed": sum(e["status"] == "failed" for r in rows for e in r["seeds"].values()),
+              "not_run": sum(e["status"] in ("not run", "stale") for r in rows for e in r["seeds"].values()),
+              "failed_now": sum(c.get("status") != "finished" for c in timing.get("cells", [])),
               "cells": rows, "plots": [str(p.relative_to(out)) for p in plots]}
     fileio.write_json(out / "benchmark.json", result, default=str)
     fileio.atomic_write(out / "benchmark.md", render_markdown(result))
@@ -202,7 +224,8 @@ def _target_text(row: dict) -> str:
 def render_markdown(result: dict) -> str:
     lines = [f"# vitreo benchmark: `{Path(result['suite']).name}`", "",
              f"Backend {result['backend']} ({result['workers']} worker(s)); {result['finished']} (cell, seed) runs "
-             f"finished, {result['failed']} failed; this invocation ran {result['cells_run']} and reused "
+             f"finished, {result['failed']} failed, {result['not_run']} not run; this invocation ran "
+             f"{result['cells_run']} and reused "
              f"{result['cells_cached']} finished ones in {_f(result['wall_s'], 1)} s.", "",
              "Success: mean ± std over the training seeds, [pooled Wilson 95 % interval of all their episodes]; "
              "RCM error over the steps with the tool inside (p95: mean over seeds, max: largest); the analytic "
