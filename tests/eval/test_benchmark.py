@@ -217,6 +217,10 @@ def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
      "default action mode"),
     ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "analytic"\ntarget = { succes_min = 1 }\n',
      "unknown target(s)"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "ppo"\ntrain = { steps = "many" }\n',
+     "train steps must be of type int"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "dagger"\ntrain = { rounds = -1 }\n',
+     "train rounds must be at least 0"),
     ("[[cells]\n", "not valid TOML"),
 ])
 def test_bad_suites_are_one_line_errors(tmp_path, body, message):

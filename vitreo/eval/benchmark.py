@@ -257,6 +257,19 @@ def _check_cell(c: Cell, label: str) -> None:
     if bad:
         raise SuiteError(f"{label}: unknown train field(s) {bad} for {c.family} ({cfg_cls.__name__}); known: "
                          f"{', '.join(known)}")
+    from vitreo.options import check
+
+    for f in dataclasses.fields(cfg_cls):
+        if f.name not in c.train or f.default is None or f.default is dataclasses.MISSING:
+            continue
+        want = type(f.default)
+        v = c.train[f.name]
+        if not (isinstance(v, want) or (want is float and isinstance(v, int))) or (want is int and isinstance(v, bool)):
+            raise SuiteError(f"{label}: train {f.name} must be of type {want.__name__}, got {v!r}")
+    try:
+        check(cfg_cls(**c.train))  # the bounds and choices the command line enforces (e.g. steps >= 1)
+    except ValueError as exc:
+        raise SuiteError(f"{label}: train {exc}") from None
 
 
 def select(suite: Suite, only: str | None) -> list[Cell]:
