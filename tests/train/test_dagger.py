@@ -229,3 +229,37 @@ def test_an_oracle_with_memory_is_refused_before_anything_is_written(tmp_path, m
     err = capsys.readouterr().err
     assert rc == 2 and "DAgger does not apply to vitreo/ToolChange-iORBIS-v0" in err and "state machine" in err
     assert not (tmp_path / "tc").exists()
+
+
+def test_dagger_on_the_tool_change_runs_behind_the_stage_interlock(tmp_path):
+    """The tool change's oracle is the expert's feedback-law twin; `--safety-filter` puts the learner behind
+    the stage interlock in the rollouts and in `vitreo eval` of the run. A barely trained policy moves the
+    stage with the tool in the eye (a fault within steps); the same policy behind the filter of its run
+    does not."""
+    from vitreo.policies.wrappers import SafetyFilterWrapper
+
+    tc_id = "vitreo/ToolChange-iORBIS-v0"
+    out = tmp_path / "tc"
+    train(_small(out, env_id=tc_id, rounds=1, initial_episodes=1, episodes_per_round=1, bc_steps=20,
+                 eval_episodes=0, max_episode_steps=60, safety_filter=True))
+    assert json.loads((out / "config.json").read_text())["safety_filter"] is True
+    pol = load_policy(str(out))
+    assert pol.wrap_env is SafetyFilterWrapper
+
+    def faults(env):
+        found = []
+        for seed in range(3):
+            obs, _ = env.reset(seed=seed)
+            pol.reset(seed)
+            for _ in range(60):
+                obs, _, term, trunc, info = env.step(pol.act(obs))
+                if term or trunc:
+                    break
+            found.append(info.get("fault"))
+        return found
+
+    assert "stage_moved_with_tool_inserted" in faults(venvs.make(tc_id))
+    assert "stage_moved_with_tool_inserted" not in faults(pol.wrap_env(venvs.make(tc_id)))
+    with pytest.raises(ValueError, match="safety_filter"):  # resuming it without the filter is refused
+        train(_small(out, env_id=tc_id, rounds=2, initial_episodes=1, episodes_per_round=1, bc_steps=20,
+                     eval_episodes=0, max_episode_steps=60), resume=True)
