@@ -144,9 +144,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{', '.join(dagger_only)}: only for dagger")
     if algo != "bc" and args.drop_velocities:
         raise ValueError("--drop-velocities: only for bc (dagger always leaves the velocities out)")
-    bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder", "batch_size") if getattr(args, n) is not None]
+    bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder") if getattr(args, n) is not None]
     if algo != "bc" and bc_only:
         raise ValueError(f"{', '.join(bc_only)}: only for bc")
+    if algo not in ("bc", "act", "diffusion") and args.batch_size is not None:
+        raise ValueError("--batch-size: only for bc, act and diffusion")
+    if algo not in ("act", "diffusion") and args.policy_options:
+        raise ValueError("--policy-option: only for act and diffusion (LeRobot's policy configuration)")
     if algo not in ("bc", "dagger") and args.action_std_floor is not None:
         raise ValueError("--action-std-floor: only for bc and dagger")
     if algo not in ("ppo", "sac") and args.residual:
@@ -332,11 +336,13 @@ def build_parser() -> argparse.ArgumentParser:
         "default": None, "help": f"bc, dagger: the smallest action standard deviation the loss normalizes by "
                                  f"(full-scale units; default {BCConfig.action_std_floor})"})
     add_options(t, BCConfig, ["state_input", "image_encoder", "batch_size"], batch_size={
-        "default": None, "help": f"bc: samples per gradient step (default {BCConfig.batch_size})"}, state_input={
+        "default": None, "help": f"bc, act, diffusion: samples per gradient step (default: bc {BCConfig.batch_size}, "
+                                 f"act/diffusion {LeRobotTrainConfig.batch_size})"}, state_input={
         "default": None, "help": "bc: the state entries the policy sees: all (default), or robot (no tip / goal "
                                  "/ RCM / eye entries: the target must come from the image; see BCConfig)"},
         image_encoder={"default": None, "help": "bc: the CNN over the microscope image: avgpool (default) or "
                                                 "keypoints (spatial soft-argmax; see BCConfig)"})
+    add_options(t, LeRobotTrainConfig, ["policy_options"], policy_options={"metavar": "NAME=VALUE"})
     # dagger's own options: no default here (None), so that another algorithm given one is refused
     add_options(t, DAggerConfig, list(_DAGGER_OPTIONS), **{n: {"default": None} for n in _DAGGER_OPTIONS})
     t.set_defaults(func=_cmd_train)

@@ -42,6 +42,13 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("workers must be at least 1", ["train", "ppo", "--out", new, "--workers", "0"]),
         ("between 1 and the number of environments (4)", ["train", "sac", "--out", new, "--workers", "5"]),
         ("only for ppo and sac", ["train", "bc", "--dataset", str(ds), "--out", new, "--workers", "2"]),
+        ("only for act and diffusion", ["train", "bc", "--dataset", str(ds), "--out", new, "--policy-option",
+                                        "dim_model=128"]),
+        ("expected NAME=VALUE", ["train", "act", "--dataset", str(ds), "--out", new, "--policy-option", "128"]),
+        ("--batch-size: only for bc, act and diffusion", ["train", "ppo", "--out", new, "--batch-size", "8"]),
+        ("--action-std-floor: only for bc and dagger", ["train", "ppo", "--out", new, "--action-std-floor", "0.1"]),
+        ("--safety-filter: only for ppo, sac and dagger", ["train", "bc", "--dataset", str(ds), "--out", new,
+                                                           "--safety-filter"]),
         ("incomplete", ["train", "ppo", "--out", str(bc), "--resume", "--steps", "10"]),  # a BC run as PPO's
         ("needs --dataset", ["train", "act", "--dataset", str(tmp / "missing"), "--out", new]),
         ("invalid choice", ["train", "dqn", "--out", new]),

@@ -77,6 +77,12 @@ class LeRobotTrainConfig:
     save_every: int = 500
     progress: bool = True
     extra_args: list[str] = field(default_factory=list)  # passed to lerobot-train as they are
+    # fields of LeRobot's policy configuration (ACTConfig, DiffusionConfig), each "name=value", passed as
+    # --policy.name=value: e.g. a smaller ACT for the CPU (LeRobot's default ACT has 40 M parameters; one
+    # step at batch 8 took 3-5 s on one loaded CPU core here)
+    policy_options: list[str] = option(default_factory=list, help="act, diffusion: a field of LeRobot's policy "
+                                       "configuration as NAME=VALUE, e.g. dim_model=128 (repeatable)",
+                                       flag="policy-option", repeat=True)
 
 
 @dataclass

@@ -29,6 +29,21 @@ def _parse_step(tok: str) -> int:
     return int(float(tok[:-1] if mult > 1 else tok) * mult)
 
 
+_OPTION_NAME = re.compile(r"[a-z_][a-z0-9_]*")
+
+
+def policy_options(options: list[str]) -> list[tuple[str, str]]:
+    """``NAME=VALUE`` pairs of ``--policy-option`` (checked: LeRobot would otherwise fail deep in draccus)."""
+    out = []
+    for opt in options or []:
+        name, sep, value = opt.partition("=")
+        if not sep or not _OPTION_NAME.fullmatch(name) or value == "":
+            raise ValueError(f"--policy-option {opt!r}: expected NAME=VALUE with a field name of LeRobot's "
+                             "policy configuration, e.g. dim_model=128")
+        out.append((name, value))
+    return out
+
+
 def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
     exe = str(Path(sys.executable).with_name("lerobot-train"))
     if resume:
@@ -42,6 +57,7 @@ def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
            f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}", f"--output_dir={Path(cfg.out).resolve()}",
            f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={max(1, min(10, cfg.steps))}", "--wandb.enable=false",
            "--num_workers=0", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
+    cmd += [f"--policy.{name}={value}" for name, value in policy_options(cfg.policy_options)]
     cmd += list(cfg.extra_args)
     info = Path(cfg.dataset) / "meta" / "info.json"
     if info.is_file() and '"video"' in info.read_text():
@@ -56,6 +72,7 @@ def train(cfg: LeRobotTrainConfig, resume: bool = False) -> dict:
         raise ValueError(f"unknown LeRobot policy {cfg.policy!r}; use one of {POLICIES}")
     if cfg.steps < 1:
         raise ValueError("--steps must be at least 1")
+    policy_options(cfg.policy_options)
     if cfg.dataset and (Path(cfg.dataset) / "meta" / "info.json").is_file():
         from vitreo.datasets.check import require_intact
 
