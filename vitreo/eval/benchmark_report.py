@@ -10,7 +10,6 @@ max as the largest; faults summed over the seeds; training wall time as the mean
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from pathlib import Path
@@ -376,14 +375,9 @@ def _rcm_distributions(path: Path, rows: list[dict]) -> Path:
 
 
 def _read_csv(path: Path) -> list[dict]:
-    def num(v):
-        try:
-            return float(v)
-        except (TypeError, ValueError):
-            return math.nan
+    from vitreo.train.curves import read_csv_numbers
 
-    with open(path, newline="") as f:
-        return [{k: num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    return read_csv_numbers(path)
 
 
 # what to draw from a run's log.csv: the first of these (x, y) columns that it has

@@ -11,14 +11,8 @@ import math
 from pathlib import Path
 
 
-def read_log(path: Path) -> list[dict]:
-    """The rows of a DAgger ``log.csv`` (numbers as floats; an empty or missing entry is NaN)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "log.csv"
-    if not path.is_file():
-        raise ValueError(f"{path} is missing: not a DAgger run folder")
-
+def read_csv_numbers(path: Path) -> list[dict]:
+    """The rows of a run's ``log.csv``, every entry as a float (an empty or non-numeric one as NaN)."""
     def num(v):
         try:
             return float(v)
@@ -26,7 +20,17 @@ def read_log(path: Path) -> list[dict]:
             return math.nan
 
     with open(path, newline="") as f:
-        rows = [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        return [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def read_log(path: Path) -> list[dict]:
+    """The rows of a DAgger ``log.csv`` (numbers as floats; an empty or missing entry is NaN)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "log.csv"
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: not a DAgger run folder")
+    rows = read_csv_numbers(path)
     if rows and "frames" not in rows[0]:
         raise ValueError(f"{path} is not a DAgger log (no 'frames' column)")
     return rows
