@@ -514,7 +514,7 @@ def format_benchmark(r: dict) -> str:
         f"  suite, local 1 worker / ray {w} workers : {r['local_workers_1_seconds']:.1f} s / "
         f"{r[f'ray_workers_{w}_seconds']:.1f} s (Ray start-up {r['ray_init_seconds'] or 0:.1f} s) -> speed-up "
         f"{r['speedup_ray_over_local']:.2f} (goal >= {r['speedup_goal']})",
-        f"  Ray scheduling per cell, median / mean / max : "
+        "  Ray scheduling per cell, median / mean / max : "
         + (f"{med:.3f} / {r['ray_overhead_per_cell_mean']:.3f} / {r['ray_overhead_per_cell_max']:.3f} of the "
            f"cell's time (all cells: {r['ray_overhead_total']:.3f}; goal <= {r['ray_overhead_goal']})"
            if med is not None else "n/a"),

@@ -40,7 +40,6 @@ import numpy as np
 from vitreo.envs.retinal_reach import TUM_S_ACTUATORS, TUM_S_EYE_ROT, TUM_S_TIP_TO_GOAL
 from vitreo.robots.tum import control as ctl
 from vitreo.robots.tum import kinematics as kin
-from vitreo.spatial import rotvec_to_matrix
 
 APPROACH_FRACTION = 0.2  # fraction of the remaining distance per control step (as for iORBIS, chosen)
 MAX_STEP_M = 0.1e-3  # largest tip waypoint step per control step (5 mm/s at 50 Hz, chosen)
