@@ -13,7 +13,7 @@ ENV_ID = "vitreo/ToolChange-iORBIS-v0"
 
 
 def _finish(env, obs, policy, steps_done=0):
-    """Run ``policy`` from ``obs`` to the end of the episode: (info, steps, faults seen)."""
+    """Run ``policy`` from ``obs`` to the end of the episode: (its last info, the episode's steps)."""
     n = steps_done
     while True:
         obs, _, term, trunc, info = env.step(policy.act(obs))

@@ -264,8 +264,8 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
     The procedure, the poses and the speed limits are the state machine's; what differs is that nothing is
     remembered. The phase follows from what the observation holds — which instrument is on the end effector
     and which is requested, whether the tool is in the eye, where the stage and the joints are — and every
-    command is a proportional move from the *measured* position toward the phase's target (the servo lag
-    compensated, Table 4's speeds as limits, straight lines in the 7-axis space). So DAgger can ask it for
+    command is a proportional move from the *measured* position toward the phase's target (Table 4's speeds
+    as limits, straight lines in the 7-axis space; no velocity is read). So DAgger can ask it for
     its action at any state a learner drove to, and the answer is the way on from there:
 
     ==========================================  ===========================================================
@@ -291,25 +291,28 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
     stateless = True
     stateless_reason = ""
 
+    def __init__(self, env) -> None:
+        super().__init__(env)
+        self._length = float(np.linalg.norm(self.approach))  # the docking corridor, seat to start
+        self._u = self.approach / self._length
+
     def reset(self, seed: int | None = None) -> None:
         """Nothing to reset: the expert is a function of the observation (``seed`` is for the interface)."""
         self.phase = "retract"
 
     def _corridor(self, stage: np.ndarray, holder: int) -> tuple[float, float]:
         """(distance along the docking corridor from the seat toward its start, distance off its line)."""
-        length = float(np.linalg.norm(self.approach))
-        u = self.approach / length
         rel = stage - self.shelf[holder]
-        along = float(rel @ u)
-        return along, float(np.linalg.norm(rel - along * u))
+        along = float(rel @ self._u)
+        return along, float(np.linalg.norm(rel - along * self._u))
 
     def _in_zone(self, stage: np.ndarray, holder: int) -> bool:
         along, off = self._corridor(stage, holder)
-        return off < ZONE_RADIUS_M and -ZONE_RADIUS_M < along < float(np.linalg.norm(self.approach)) - ZONE_EXIT_M
+        return off < ZONE_RADIUS_M and -ZONE_RADIUS_M < along < self._length - ZONE_EXIT_M
 
     def _in_corridor(self, stage: np.ndarray, holder: int) -> bool:
         along, off = self._corridor(stage, holder)
-        return off < CORRIDOR_RADIUS_M and -CORRIDOR_RADIUS_M < along < float(np.linalg.norm(self.approach)) + CORRIDOR_ENTRY_M
+        return off < CORRIDOR_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + CORRIDOR_ENTRY_M
 
     def _toward(self, pos, target) -> np.ndarray:
         """Velocity (7 axes, SI) of the proportional move toward ``target`` along a straight line."""
@@ -330,10 +333,9 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
                 return v, clamp_cmd, "release" if clamp_cmd < 0 else "grip"
             return v, 0.0, "dock"
         along, off = self._corridor(stage, holder)
-        length = float(np.linalg.norm(self.approach))
-        if off < ZONE_RADIUS_M and -CORRIDOR_RADIUS_M < along < length + CORRIDOR_ENTRY_M:
+        if off < ZONE_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + CORRIDOR_ENTRY_M:
             # beside the corridor (a learner drifted off it): straight back onto its line, where it stands
-            line = self.shelf[holder] + along * self.approach / length
+            line = self.shelf[holder] + along * self._u
             return self._toward(pos, np.concatenate([line, self.dock_joints])), 0.0, "align"
         for k in range(len(self.shelf)):
             if k != holder and self._in_zone(stage, k):
