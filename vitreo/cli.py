@@ -27,6 +27,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from vitreo.eval.run import run
 
     kwargs = {"action_mode": args.action_mode} if args.action_mode else {}
+    if args.obs_set:
+        kwargs["obs_set"] = args.obs_set
+    if args.assembly_errors is not None:
+        from vitreo.options import float_pair
+
+        kwargs["assembly_error_range"] = float_pair(args.assembly_errors, "--assembly-errors")
     cfg = from_args(EvalConfig, args, env_kwargs=kwargs)
     if cfg.baseline == "none":
         cfg.baseline = None
@@ -159,6 +165,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--safety-filter: only for ppo, sac and dagger (their rollouts run behind it)")
     if algo not in ("ppo", "sac") and args.workers is not None:
         raise ValueError("--workers: only for ppo and sac (their environment processes)")
+    if algo not in ("ppo", "sac") and args.assembly_errors is not None:
+        raise ValueError("--assembly-errors: only for ppo and sac")
+    env_only = [f"--{n.replace('_', '-')}" for n in ("obs_set", "action_mode") if getattr(args, n) is not None]
+    if algo in ("bc", "act", "diffusion") and env_only:
+        raise ValueError(f"{', '.join(env_only)}: only for ppo, sac and dagger ({algo} takes its dataset's; "
+                         "record it with `vitreo demos --obs-set`)")
     if algo in ("bc", "act", "diffusion") and args.env_id:
         raise ValueError(f"{algo} trains from demonstrations: pass --dataset DIR, not --env")
     if algo == "bc":
@@ -267,6 +279,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--action-mode", choices=["joint", "tip", "task", "joint_stage"], default=None,
                    help="the environment's action mode (default: the environment's own; which modes an "
                         "environment has: its class docstring)")
+    e.add_argument("--obs-set", choices=["privileged", "sensors"], default=None,
+                   help="what the state holds (default: what the policy was trained on; the analytic expert: "
+                        "privileged); a policy trained on the other set is refused")
+    e.add_argument("--assembly-errors", default=None, metavar="PHI_MAX_DEG,OFFSET_MAX_MM",
+                   help="iORBIS: assembly errors drawn per episode from its seed within these bounds, the same "
+                        "robot for the policy and the baseline (default: the policy's training range, else "
+                        "none; 0,0: none)")
     e.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
@@ -290,7 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
     add_options(d, DemosConfig, ["env_id", "episodes", "root", "obs", "workers", "seed", "keep_failures", "backend",
-                                 "ray_address", "commit_every", "target_region"],
+                                 "ray_address", "commit_every", "target_region", "obs_set"],
                 env_id={"action": "append", "default": None, "type": str,
                         "help": f"environment id (default {DEFAULT_ENV}); repeat it for one combined dataset of "
                                 "several environments (--episodes of each, a common state/action layout; see "
@@ -329,6 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--save-every", type=_positive_int, default=None, metavar="N",
                    help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
     add_options(t, SB3Config, ["residual", "safety_filter", "workers"])
+    # no default here (None): bc / act / diffusion take the observation set of their dataset
+    add_options(t, SB3Config, ["obs_set", "action_mode", "assembly_errors"], obs_set={"default": None},
+                action_mode={"default": None}, assembly_errors={"metavar": "PHI_MAX_DEG,OFFSET_MAX_MM"})
     add_options(t, BCConfig, ["drop_velocities"], drop_velocities={
         "default": None, "help": "bc: leave the state's velocity entries out of the policy's input (dagger always "
                                  "does; see BCConfig)"})

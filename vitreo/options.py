@@ -108,3 +108,15 @@ def from_args(cls, args: argparse.Namespace, **fixed):
     cfg = cls(**given)
     check(cfg)
     return cfg
+
+
+def float_pair(text: str, what: str) -> tuple[float, float]:
+    """``"A,B"`` as two floats, or a ``ValueError`` naming ``what`` (e.g. ``--assembly-errors PHI_DEG,OFFSET_MM``)."""
+    parts = str(text).split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"{what}: expected two numbers separated by a comma, got {text!r}") from None
+

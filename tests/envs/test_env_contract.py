@@ -23,6 +23,15 @@ def test_gymnasium_and_sb3_check_env(env_id, kwargs):
     env.close()
 
 
+@pytest.mark.parametrize("env_id", ["vitreo/RetinalReach-iORBIS-v0", "vitreo/RetinalReach-TUM-v0"])
+@pytest.mark.parametrize("kwargs", [{}, {"action_mode": "tip"}, {"obs_mode": "pixels", "image_size": 64}])
+def test_the_sensors_observation_set_passes_the_checkers(env_id, kwargs):
+    env = gym.make(env_id, obs_set="sensors", **kwargs)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=False)
+    env.close()
+
+
 @pytest.mark.parametrize("env_id", ALL_IDS)
 def test_same_seed_gives_identical_rollouts(env_id):
     def rollout(seed):

@@ -27,6 +27,10 @@ class DemosConfig:
     # the reach tasks' target region (recorded in meta/vitreo.json); only "patch" on the other tasks
     target_region: str = option("patch", "where the reach tasks draw their targets: the ±20° patch or the whole "
                                          "region the microscope sees", choices=("patch", "visible"))
+    # what the recorded state holds (vitreo.envs.base, "Observation sets"; recorded in meta/vitreo.json)
+    obs_set: str = option("privileged", "what the state holds: privileged (the simulator's truth) or sensors "
+                                        "(what a real system measures; iORBIS and TUM reach)",
+                          choices=("privileged", "sensors"))
     image_size: int = 128
     repo_id: str | None = None
     progress: bool = True

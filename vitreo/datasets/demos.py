@@ -78,7 +78,7 @@ def takes_target_region(env_id: str) -> bool:
 
 
 def _env_kwargs(cfg: DemosConfig) -> dict:
-    kw = dict(cfg.env_kwargs, obs_mode=cfg.obs)
+    kw = dict(cfg.env_kwargs, obs_mode=cfg.obs, obs_set=cfg.obs_set)
     if cfg.obs == "pixels":
         kw["image_size"] = cfg.image_size
     region = kw.pop("target_region", cfg.target_region)
@@ -91,9 +91,13 @@ def _env_kwargs(cfg: DemosConfig) -> dict:
 
 
 def _dataset_meta(env) -> dict:
-    """The dataset-wide facts recorded in ``meta/vitreo.json``: the target region of a reach task."""
+    """The dataset-wide facts recorded in ``meta/vitreo.json``: the observation set and the target region of
+    a reach task."""
     base = env.unwrapped
-    return {"target_region": base.target_region_spec()} if isinstance(base, RetinalReachTask) else {}
+    meta = {"obs_set": base.obs_set}
+    if isinstance(base, RetinalReachTask):
+        meta["target_region"] = base.target_region_spec()
+    return meta
 
 
 def _region_text(spec: dict | None) -> str:
@@ -103,6 +107,14 @@ def _region_text(spec: dict | None) -> str:
         return "the whole region of the retina the microscope sees through the pupil (`target_region` visible)"
     return (f"the ±{spec['half_angle_deg']:g}° patch around retinal angles {spec['center_angles_rad']} rad "
             "(`target_region` patch)")
+
+
+_OBS_SET_TEXT = {
+    "privileged": "the simulator's truth: true tip, RCM error vector and eye rotation, which no surgical robot "
+                  "measures; results on it are an upper bound",
+    "sensors": "what a real system measures: encoders, the robot's kinematic model of tip and tool axis, the "
+               "goal as the microscope sees it, the scleral force of a force-sensing instrument",
+}
 
 
 def dataset_card(sidecar: dict, root: Path) -> str:
@@ -129,6 +141,7 @@ ds = LeRobotDataset("{sidecar['repo_id']}", root="<this folder>")
   {info['fps']} frames per second (the control rate)
 - task per episode: {", ".join(sorted({e['task'] for e in eps}))!s}
 - targets drawn in: {_region_text(sidecar.get('target_region'))}
+- observation set: `{sidecar.get('obs_set', 'privileged')}` ({_OBS_SET_TEXT[sidecar.get('obs_set', 'privileged')]})
 - `action` is the commanded, normalized action (the environment's action space), not the next state
 - per-frame diagnostics: `rcm_error_mm` (trocar to tool axis), `tip_error_mm` (tip to goal),
   `scleral_force_mN`; `next.reward`, `next.done`, `next.success` are the outcome of the frame's action
@@ -308,6 +321,9 @@ def _run(cfg: DemosConfig) -> dict:
             and cfg.target_region != DEFAULT_TARGET_REGION):  # recorded before the option: the patch
         raise ValueError(f"{root} holds demonstrations drawn in the {DEFAULT_TARGET_REGION} region, not "
                          f"{cfg.target_region!r}; use another --root")
+    if is_dataset(root) and read_sidecar(root).get("obs_set", "privileged") != cfg.obs_set:
+        raise ValueError(f"{root} holds demonstrations recorded with obs_set "
+                         f"{read_sidecar(root).get('obs_set', 'privileged')!r}, not {cfg.obs_set!r}; use another --root")
     done = read_sidecar(root).get("episodes", []) if is_dataset(root) else []
     have = {e["slot"] for e in done}
     missing = [s for s in range(cfg.episodes) if s not in have]

@@ -9,7 +9,8 @@ through these members of the unwrapped environment:
 - ``STATE_LABELS`` (names of the state vector; its **last 12 entries** are, in the eye frame, the goal
   [mm], goal − tip [mm], the RCM error vector [mm] and the eye's rotation vector [rad] — the
   ``observation.environment_state`` of the datasets) and ``ACTION_NAMES`` (``{action_mode: names}``);
-- ``obs_mode`` (``"state"`` | ``"pixels"``: ``{"state", "pixels"}`` dict), ``action_mode``, ``image_size``,
+- ``obs_mode`` (``"state"`` | ``"pixels"``: ``{"state", "pixels"}`` dict), ``obs_set`` (what the state vector
+  holds: ``"privileged"``, the default, or ``"sensors"``, see below), ``action_mode``, ``image_size``,
   ``control_dt`` [s], ``n_substeps``, ``model``, ``data``, ``model_hash()``, ``eye`` (:class:`EyeParams`),
   ``robot`` (``"iorbis"`` | ``"tum"`` | ``"two_arm"``);
 - ``target_eye`` (the episode's retinal target, eye frame, m), ``_tip_eye`` (tool tip, eye frame, m),
@@ -22,6 +23,23 @@ through these members of the unwrapped environment:
   during an episode also reports ``trocar_depth_mm`` (≤ 0 while outside: those steps carry no RCM error);
 - optionally ``task_string``: the episode's task in words, set by ``reset`` (e.g. "change to instrument 2");
   the datasets write it as the LeRobot ``task`` of the episode's frames ("reach the retinal target" if absent).
+
+Observation sets (``obs_set``)
+------------------------------
+``"privileged"`` (the default, and the only set before it had a name): the state holds what the simulator
+knows — the true tip, the true RCM error vector and the true eye rotation, none of which a surgical robot
+can measure during surgery. A result on it is an upper bound.
+
+``"sensors"`` (where a task supports it: ``SENSOR_LABELS`` is not None): only what a real system has —
+joint / actuator positions and velocities (encoders), the tip and the tool axis as the **robot's own
+kinematic model** computes them from those (a wrong model is a wrong belief), the goal as the microscope
+sees it, and the scleral force read by a force-sensing instrument (:class:`ForceSensor`: noise and bias
+of the published FBG instruments). Vectors are in the microscope (world) axes with the origin at the
+incision as registered at set-up. Its last 12 entries take the place of the protocol's: goal [mm],
+goal − tip (model) [mm], the measured scleral force on the tool [mN] and the model's tool axis (unit),
+so ``observation.environment_state`` holds the same kind of thing (what the task is and how the tool
+stands) in both sets. ``STATE_LABELS`` is then the instance's sensor labels; datasets and runs record the
+set (``obs_set``) and ``vitreo eval`` refuses a policy on the set it was not trained on.
 
 The templates
 -------------
@@ -75,6 +93,19 @@ SCLERAL_FORCE_LIMIT_MN = 200.0
 INCISION_CHANNEL_MM = 1.5
 
 CONTROL_HZ = 50  # policy rate of every task (20 substeps of 1 kHz physics; 40 of the two-arm's 2 kHz)
+
+OBS_SETS = ("privileged", "sensors")  # see "Observation sets" above
+DEFAULT_OBS_SET = "privileged"
+
+# The simulated force-sensing instrument of obs_set="sensors": the 2-DOF transverse force on the shaft at the
+# sclera, as the fiber-Bragg-grating (FBG) instruments of the Johns Hopkins group measure it. Per-step noise:
+# He et al., "A submillimetric 3-DOF force sensing instrument with integrated fiber Bragg grating for
+# retinal microsurgery", IEEE TBME 61(2):522-534, 2014 -- "a quarter millinewton" resolution for transverse
+# forces (taken as the noise's standard deviation). Bias: He et al., "A new 3-DOF force sensing instrument
+# for retinal microsurgery" (PMC4276342, 2014) -- transverse forces measured with 0.5 mN accuracy (taken as a
+# per-episode offset drawn uniformly within +-0.5 mN on each axis, as a calibration that drifts between uses).
+FORCE_NOISE_STD_MN = 0.25
+FORCE_BIAS_MAX_MN = 0.5
 
 
 @dataclass(frozen=True)
@@ -271,6 +302,15 @@ class TrocarProbe:
         vx, vy = d.qvel[lv:lv + 2].tolist()
         return math.hypot(self.k * lx + self.c * vx, self.k * ly + self.c * vy) * 1e3
 
+    def force_vector_tool(self, d: mujoco.MjData) -> tuple[float, float]:
+        """The sclera's force on the tool [mN] along the tool's x and y axes (the follower's lateral slides
+        are those axes): towards the incision, the direction of the RCM error vector; its norm is
+        :meth:`force_mN`."""
+        lq, lv = self.lat_qpos, self.lat_dof
+        lx, ly = d.qpos[lq:lq + 2].tolist()
+        vx, vy = d.qvel[lv:lv + 2].tolist()
+        return (self.k * lx + self.c * vx) * 1e3, (self.k * ly + self.c * vy) * 1e3
+
     def depth_mm(self, d: mujoco.MjData) -> float:
         return float(d.qpos[self.axial_qpos]) * 1e3
 
@@ -279,6 +319,29 @@ def site_speed_mm_s(model: mujoco.MjModel, data: mujoco.MjData, site: int, buf: 
     """Linear speed of a site [mm/s] (after :func:`sync_derived`); ``buf`` is a scratch (6,) array."""
     mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, site, buf, 0)
     return math.hypot(float(buf[3]), float(buf[4]), float(buf[5])) * 1e3
+
+
+class ForceSensor:
+    """The force-sensing instrument of ``obs_set="sensors"``: the sclera's transverse force on the shaft
+    (:meth:`TrocarProbe.force_vector_tool`, tool x / y axes) plus a per-episode bias and per-reading
+    Gaussian noise (:data:`FORCE_BIAS_MAX_MN`, :data:`FORCE_NOISE_STD_MN`, with their sources), both
+    drawn from its own generator, seeded from the episode's seed, so that the env's ``np_random`` (the
+    targets) is untouched."""
+
+    def __init__(self, noise_std_mN: float = FORCE_NOISE_STD_MN, bias_max_mN: float = FORCE_BIAS_MAX_MN) -> None:
+        self.noise_std_mN, self.bias_max_mN = float(noise_std_mN), float(bias_max_mN)
+        self._rng = np.random.default_rng(0)
+        self.bias = (0.0, 0.0)
+
+    def reset(self, seed_source: np.random.Generator) -> None:
+        self._rng = np.random.default_rng(int(seed_source.integers(2**63)))
+        b = self._rng.uniform(-self.bias_max_mN, self.bias_max_mN, 2).tolist()
+        self.bias = (b[0], b[1])
+
+    def read(self, fx: float, fy: float) -> tuple[float, float]:
+        """One reading [mN] of the true transverse force ``(fx, fy)`` [mN]."""
+        n = self._rng.normal(0.0, self.noise_std_mN, 2).tolist()
+        return fx + self.bias[0] + n[0], fy + self.bias[1] + n[1]
 
 
 def choose_target(eye: eyemod.EyeParams, rng: np.random.Generator, options: dict, patch_half_angle_rad: float,
@@ -311,6 +374,9 @@ class VitreoEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
     STATE_LABELS: tuple[str, ...] = ()
+    # the labels of obs_set="sensors" (None: the task has only the privileged set); a task that has them
+    # implements _sensor_vector
+    SENSOR_LABELS: tuple[str, ...] | None = None
     ACTION_NAMES: dict[str, tuple[str, ...]] = {}
     DEFAULT_ACTION_MODE = "joint"
     MAX_EPISODE_STEPS = 400  # 8 s of simulated time at 50 Hz
@@ -321,13 +387,23 @@ class VitreoEnv(gym.Env):
     # ------------------------------------------------------------------ construction
     def _init_common(self, obs_mode: str = "state", action_mode: str | None = None, render_mode: str | None = None,
                      image_size: int = 128, max_episode_steps: int | None = None, randomize_start: bool = True,
-                     reward_weights: RewardWeights | dict | None = None) -> None:
+                     reward_weights: RewardWeights | dict | None = None, obs_set: str = DEFAULT_OBS_SET) -> None:
         """The arguments every task takes (see each task's docstring): ``obs_mode`` ("state" | "pixels"),
         ``action_mode`` (None: the task's default), ``render_mode`` (None | "rgb_array"), ``image_size``
-        (128 px), ``max_episode_steps`` (None: the task's), ``randomize_start``, ``reward_weights``."""
+        (128 px), ``max_episode_steps`` (None: the task's), ``randomize_start``, ``reward_weights``,
+        ``obs_set`` ("privileged" | "sensors", see the module docstring)."""
         action_mode = action_mode or self.DEFAULT_ACTION_MODE
         if obs_mode not in ("state", "pixels"):
             raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
+        if obs_set not in OBS_SETS:
+            raise ValueError(f"obs_set must be one of {', '.join(map(repr, OBS_SETS))}, got {obs_set!r}")
+        if obs_set == "sensors" and self.SENSOR_LABELS is None:
+            raise ValueError(f"obs_set='sensors' is not available for {type(self).__name__} yet (it is for the "
+                             "iORBIS and TUM reach tasks); use obs_set='privileged'")
+        self.obs_set = obs_set
+        if obs_set == "sensors":
+            self.STATE_LABELS = self.SENSOR_LABELS  # the instance's labels: datasets and dashboards read them
+            self._force_sensor = ForceSensor()
         if action_mode not in self.ACTION_NAMES:
             modes = " | ".join(repr(m) for m in self.ACTION_NAMES)
             raise ValueError(f"action_mode must be one of {modes}, got {action_mode!r}")
@@ -383,7 +459,8 @@ class VitreoEnv(gym.Env):
         """The common arguments this env was made with (to make another like it)."""
         return {"obs_mode": self.obs_mode, "action_mode": self.action_mode, "render_mode": self.render_mode,
                 "image_size": self.image_size, "max_episode_steps": self.max_episode_steps,
-                "randomize_start": self.randomize_start, "reward_weights": self.reward_weights}
+                "randomize_start": self.randomize_start, "reward_weights": self.reward_weights,
+                "obs_set": self.obs_set}
 
     def _tool_metrics(self, probe: TrocarProbe, tip_eye, rcm_mm: float) -> dict[str, float]:
         """The metrics of one tool inside the eye: tip error, RCM error, scleral force, tip speed, eye
@@ -417,6 +494,8 @@ class VitreoEnv(gym.Env):
         super().reset(seed=seed)
         mujoco.mj_resetDataKeyframe(self.model, self.data, self._key_home)
         self._reset_episode(dict(options or {}))  # leaves MjData consistent (mj_forward)
+        if self.obs_set == "sensors":
+            self._force_sensor.reset(self.np_random)
         self._steps = 0
         self._warn0 = warning_count(self.data)
         self._update_metrics()
@@ -470,6 +549,13 @@ class VitreoEnv(gym.Env):
 
     def _state_vector(self) -> np.ndarray:
         raise NotImplementedError
+
+    def _sensor_vector(self) -> np.ndarray:
+        """The state of ``obs_set="sensors"`` (``SENSOR_LABELS``), for a task that has one."""
+        raise NotImplementedError
+
+    def _observed_state(self) -> np.ndarray:
+        return self._sensor_vector() if self.obs_set == "sensors" else self._state_vector()
 
     def _progress_value(self) -> float:
         """The quantity whose decrease the progress reward pays (default: tip error [mm])."""
@@ -531,7 +617,7 @@ class VitreoEnv(gym.Env):
             self._renderer = None
 
     def _observation(self):
-        state = self._state_vector()
+        state = self._observed_state()
         if self.obs_mode == "state":
             return state
         return {"state": state, "pixels": self._render_microscope()}
@@ -540,7 +626,7 @@ class VitreoEnv(gym.Env):
         """Observation after a numerical fault: zeros where the state is not finite (all zeros where it
         cannot even be computed)."""
         try:
-            state = np.nan_to_num(self._state_vector(), nan=0.0, posinf=0.0, neginf=0.0)
+            state = np.nan_to_num(self._observed_state(), nan=0.0, posinf=0.0, neginf=0.0)
         except (np.linalg.LinAlgError, ValueError):
             state = np.zeros(len(self.STATE_LABELS), np.float32)
         if self.obs_mode == "state":

@@ -10,6 +10,7 @@ documents its robot's observation and action tables.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -18,6 +19,7 @@ import numpy as np
 from vitreo import eye as eyemod
 from vitreo.envs import base
 from vitreo.envs import two_arm as ta
+from vitreo.robots.iorbis import calibration as calib
 from vitreo.robots.iorbis import control as iorbis_control
 from vitreo.robots.iorbis import kinematics as ikin
 from vitreo.robots.iorbis import model as im
@@ -146,6 +148,58 @@ IORBIS_S_GOAL, IORBIS_S_TIP_TO_GOAL = slice(11, 14), slice(14, 17)
 IORBIS_S_RCM, IORBIS_S_EYE_ROT = slice(17, 20), slice(20, 23)
 
 
+# The last 12 entries of every reach task's obs_set="sensors" state (see vitreo.envs.base, "Observation sets"):
+# in the microscope (world) axes with the origin at the incision as registered at set-up.
+SENSOR_TASK_LABELS = (
+    "goal_w_x_mm", "goal_w_y_mm", "goal_w_z_mm",
+    "tip_to_goal_w_x_mm", "tip_to_goal_w_y_mm", "tip_to_goal_w_z_mm",
+    "force_w_x_mN", "force_w_y_mN", "force_w_z_mN",
+    "model_axis_w_x", "model_axis_w_y", "model_axis_w_z",
+)
+MODEL_TIP_LABELS = ("model_tip_w_x_mm", "model_tip_w_y_mm", "model_tip_w_z_mm")
+IORBIS_SENSOR_LABELS = (*IORBIS_STATE_LABELS[:8], "stage_dx_mm", "stage_dy_mm", "stage_dz_mm",
+                        *MODEL_TIP_LABELS, *SENSOR_TASK_LABELS)
+# named slices of the sensors state (iORBIS)
+IORBIS_SS_JOINTS, IORBIS_SS_STAGE, IORBIS_SS_TIP = slice(0, 4), slice(8, 11), slice(11, 14)
+SS_GOAL, SS_TIP_TO_GOAL, SS_FORCE, SS_AXIS = slice(-12, -9), slice(-9, -6), slice(-6, -3), slice(-3, None)
+
+
+def sensor_task_entries(env, tip_rel_m, axis_w) -> list[float]:
+    """The last 12 sensor entries of a reach task: goal and goal − ``tip_rel_m`` [mm] (world axes, origin
+    ``env.rcm_world``, the incision as registered), the force instrument's reading rotated into world
+    axes with the tool's orientation [mN], ``axis_w`` (the model's tool axis). The goal is where the
+    microscope sees it: the stand-off point of the target on the eye as it stands now."""
+    d = env.data
+    r = d.xmat[env._eye_body].tolist()
+    gx, gy, gz = env.goal_eye.tolist()
+    ex, ey, ez = d.xpos[env._eye_body].tolist()
+    ox, oy, oz = env.rcm_world.tolist()
+    g = (r[0] * gx + r[1] * gy + r[2] * gz + ex - ox, r[3] * gx + r[4] * gy + r[5] * gz + ey - oy,
+         r[6] * gx + r[7] * gy + r[8] * gz + ez - oz)
+    fx, fy = env._force_sensor.read(*env._probe.force_vector_tool(d))
+    t = d.xmat[env._tool_body].tolist()  # the tool's x / y axes: the instrument's sensing axes
+    f = (t[0] * fx + t[1] * fy, t[3] * fx + t[4] * fy, t[6] * fx + t[7] * fy)
+    gm = [x * 1e3 for x in g]
+    tm_ = [x * 1e3 for x in tip_rel_m]
+    return [*gm, gm[0] - tm_[0], gm[1] - tm_[1], gm[2] - tm_[2], *f, *axis_w]
+
+
+def check_assembly_error_range(r) -> tuple[float, float] | None:
+    """``(phi_max_deg, offset_max_mm)`` of the iORBIS's per-episode assembly errors (None: none drawn), checked."""
+    if r is None:
+        return None
+    try:
+        phi, off = (float(x) for x in r)
+    except (TypeError, ValueError):
+        raise ValueError(f"assembly_error_range must be (phi_max_deg, offset_max_mm), got {r!r}") from None
+    if not (math.isfinite(phi) and math.isfinite(off) and phi >= 0 and off >= 0):
+        raise ValueError(f"assembly_error_range must be two finite, non-negative bounds, got {r!r}")
+    if phi > calib.PHI_MAX_DEG or off > calib.OFFSET_MAX_MM:
+        raise ValueError(f"assembly_error_range {r!r} is beyond the range of Table 2 of Chen et al. 2021 "
+                         f"(phi <= {calib.PHI_MAX_DEG} deg, offsets <= {calib.OFFSET_MAX_MM} mm)")
+    return None if phi == 0 and off == 0 else (phi, off)
+
+
 class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     """Reach a retinal target with the iORBIS manipulator while the tool pivots in the scleral trocar.
 
@@ -186,6 +240,29 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     20-22    eye orientation in the orbit, rotation vector         rad
     =======  ====================================================  =========
 
+    **Observation** (``obs_set="sensors"``): only what the real robot measures, ``float32`` vector of 26
+    (``SENSOR_LABELS``); world (microscope) axes, origin at the RCM as set up (the nominal RCM on the
+    trocar):
+
+    =======  ====================================================  =========
+    index    quantity                                              unit
+    =======  ====================================================  =========
+    0-7      joint positions and velocities (encoders), as above   rad, mm, /s
+    8-10     stage displacement from its set-up position (0 while  mm
+             the stage is locked, outside ``joint_stage`` mode)
+    11-13    tool tip by the robot's kinematic model (eqs. 2-4 with mm
+             ``model_errors``; nominal by default) plus the stage
+    14-16    goal as the microscope sees it                        mm
+    17-19    goal − model tip                                      mm
+    20-22    scleral force from the force-sensing instrument (its  mN
+             x / y reading, bias ±0.5 mN, noise 0.25 mN:
+             ``base.ForceSensor``), in world axes
+    23-25    tool axis by the model (eq. 1), towards the tip       unit
+    =======  ====================================================  =========
+
+    With assembly errors the model's tip is not the true tip: the belief is wrong, and nothing but the
+    scleral force tells how far the tool line is from the incision.
+
     With ``obs_mode="pixels"`` the observation is a dict ``{"state": <the vector>, "pixels": uint8
     (H, W, 3)}`` holding the microscope image (``image_size`` square, 128 by default, rendered
     off-screen on the CPU).
@@ -218,17 +295,33 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``assembly_errors``
     (:class:`~vitreo.robots.iorbis.kinematics.AssemblyErrors`, none by default), ``eye``
     (:class:`~vitreo.eye.EyeParams`), ``randomize_start`` (True), ``reward_weights``
-    (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change).
+    (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change), ``obs_set``
+    ("privileged" | "sensors"), ``model_errors`` (the robot's kinematic model of ``obs_set="sensors"``:
+    None, the nominal mechanism, or estimated / true :class:`~vitreo.robots.iorbis.kinematics.AssemblyErrors`),
+    ``assembly_error_range`` (``(phi_max_deg, offset_max_mm)``: assembly errors drawn anew at every reset,
+    uniformly within ±phi and ±offset as ``vitreo analyze assembly-errors`` samples them (Table 2's ranges
+    at most), from the episode's seed, so that every policy evaluated on a seed meets the same robot; the
+    episode's errors are ``env.unwrapped.config.errors``).
     """
 
     STATE_LABELS = IORBIS_STATE_LABELS
+    SENSOR_LABELS = IORBIS_SENSOR_LABELS
     ACTION_NAMES = IORBIS_ACTION_NAMES
     robot = "iorbis"
     tip_speed_max = IORBIS_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 
     def __init__(self, assembly_errors: ikin.AssemblyErrors = ikin.NO_ERRORS, eye: eyemod.EyeParams | None = None,
-                 **common) -> None:
+                 model_errors: ikin.AssemblyErrors | None = None,
+                 assembly_error_range: tuple[float, float] | None = None, **common) -> None:
         self._init_common(**common)
+        self.assembly_error_range = check_assembly_error_range(assembly_error_range)
+        if self.assembly_error_range is not None and not assembly_errors.is_zero:
+            raise ValueError("give assembly_errors (fixed) or assembly_error_range (drawn per episode), not both")
+        if model_errors is not None and self.obs_set != "sensors":
+            raise ValueError("model_errors (the robot's kinematic model) is what obs_set='sensors' observes; "
+                             "the privileged state holds the true tip")
+        self.model_errors = model_errors
+        self._kin_model = iorbis_control.ControllerModel(model_errors)  # raises on a bad model
         # reaching keeps the tool in the eye: the stage is locked (Chen et al., section 3.3) and gravity,
         # which changes nothing in this scene, is left out (see IorbisConfig)
         self.config = im.IorbisConfig(errors=assembly_errors, offscreen_size=self.offscreen_size,
@@ -254,10 +347,28 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
             self._stage_ctrl = [m.actuator(n).id for n in ikin.STAGE_NAMES]
             self._stage_qpos = [m.joint(n).qposadr[0] for n in ikin.STAGE_NAMES]
         self._tip_eye_t = self._rcm_eye_t = (0.0, 0.0, 0.0)
+        self._pitch_body, self._insertion_body = m.body("pitch_link").id, m.body("insertion").id
+
+    def set_assembly_errors(self, errors: ikin.AssemblyErrors) -> None:
+        """Give the simulated robot other assembly errors (the two body offsets through which eqs. (2)-(4)'s
+        errors enter the model, ``vitreo.robots.iorbis.model.build_spec``); takes effect at the next reset."""
+        m = self.model
+        m.body_pos[self._pitch_body] = [ikin.L_X_M * (math.cos(errors.phi) - 1.0), -errors.epsilon,
+                                        -ikin.L_X_M * math.sin(errors.phi)]
+        m.body_pos[self._insertion_body] = [errors.delta, 0.0, -ikin.L_P_M]
+        self.config = dataclasses.replace(self.config, errors=errors)
 
     def _reset_episode(self, options: dict) -> None:
         m, d = self.model, self.data
         self._choose_goal(options)
+        if self.assembly_error_range is not None:
+            # drawn after the target from a generator seeded by the episode: the same seed gives the same
+            # target (as without errors) and the same robot, for every policy evaluated on it
+            rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+            e = calib.random_errors(rng, 1, *self.assembly_error_range)
+            self.set_assembly_errors(ikin.AssemblyErrors(phi=math.radians(float(e["phi"][0])),
+                                                         delta=float(e["delta"][0]) * 1e-3,
+                                                         epsilon=float(e["epsilon"][0]) * 1e-3))
         q = d.qpos[self._jnt_qpos].copy()
         if self.randomize_start:
             q[0] += self.np_random.uniform(-START_ANGLE_NOISE_RAD, START_ANGLE_NOISE_RAD)
@@ -315,9 +426,25 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
         return np.array([q[0], q[1], q[2] * 1e3, q[3], qd[0], qd[1], qd[2] * 1e3, qd[3],
                          *self._protocol_entries(self._tip_eye_t, self._rcm_eye_t)], dtype=np.float32)
 
+    def _sensor_vector(self) -> np.ndarray:
+        d = self.data
+        q = d.qpos[self._jnt_qpos].tolist()
+        qd = d.qvel[self._jnt_dof].tolist()
+        if self.action_mode == "joint_stage":
+            home = self.config.stage_home_m
+            st = [d.qpos[a] - h for a, h in zip(self._stage_qpos, home)]
+        else:
+            st = [0.0, 0.0, 0.0]
+        tip = (self._kin_model.tip(q[0], q[1], q[2]) + np.array(st)).tolist()  # model tip, world axes from the RCM
+        s1, c1, s2, c2 = math.sin(q[0]), math.cos(q[0]), math.sin(q[1]), math.cos(q[1])
+        axis = (-s2, c2 * s1, -c1 * c2)  # kinematics.tool_axis (eq. 1), in plain floats
+        return np.array([q[0], q[1], q[2] * 1e3, q[3], qd[0], qd[1], qd[2] * 1e3, qd[3], *[x * 1e3 for x in st],
+                         *[x * 1e3 for x in tip], *sensor_task_entries(self, tip, axis)], dtype=np.float32)
+
     def with_errors(self, errors: ikin.AssemblyErrors) -> "RetinalReachIORBISEnv":
         """A new environment identical to this one but with other assembly errors."""
-        return RetinalReachIORBISEnv(assembly_errors=errors, eye=self.eye, **self._common_kwargs())
+        return RetinalReachIORBISEnv(assembly_errors=errors, eye=self.eye, model_errors=self.model_errors,
+                                     target_region=self.target_region, **self._common_kwargs())
 
 
 # ==================================================================================================== TUM
@@ -343,6 +470,7 @@ TUM_ACTION_NAMES = {
 }
 
 
+TUM_SENSOR_LABELS = (*TUM_STATE_LABELS[:10], *MODEL_TIP_LABELS, *SENSOR_TASK_LABELS)
 TUM_S_ACTUATORS, TUM_S_ACTUATOR_VEL, TUM_S_TIP = slice(0, 5), slice(5, 10), slice(10, 13)
 TUM_S_GOAL, TUM_S_TIP_TO_GOAL, TUM_S_RCM, TUM_S_EYE_ROT = slice(13, 16), slice(16, 19), slice(19, 22), slice(22, 25)
 
@@ -386,6 +514,26 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     22-24    eye rotation in the orbit (from rest), rot. vector    rad
     =======  ====================================================  =========
 
+    **Observation** (``obs_set="sensors"``): only what the real robot measures, ``float32`` vector of 25
+    (``SENSOR_LABELS``); world (microscope) axes, origin at the trocar as registered at set-up (the
+    incision with the eye at rest; the real incision moves when the eye turns, and nothing measures that):
+
+    =======  ====================================================  =========
+    index    quantity                                              unit
+    =======  ====================================================  =========
+    0-9      actuator positions and velocities, as above           mm, mm/s
+    10-12    tool tip by the robot's kinematic model               mm
+    13-15    goal as the microscope sees it                        mm
+    16-18    goal − model tip                                      mm
+    19-21    scleral force from the force-sensing instrument (its  mN
+             x / y reading, bias ±0.5 mN, noise 0.25 mN:
+             ``base.ForceSensor``), in world axes
+    22-24    tool axis by the model, towards the tip               unit
+    =======  ====================================================  =========
+
+    The TUM robot's model here is its true geometry; what the sensors set takes away is the incision's
+    and the eye's motion, which only the scleral force reveals.
+
     With ``obs_mode="pixels"`` the observation is ``{"state": <the vector>, "pixels": uint8 (H, W, 3)}``,
     the microscope image (``image_size`` square, 128 by default, rendered off-screen on the CPU).
 
@@ -420,11 +568,13 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     in the base frame; None: the default placement), ``home_target_angles`` (retinal (θ, φ) the home
     axis aims at; None: the posterior pole), ``home_depth_m`` (tip depth past the trocar at home, 6 mm),
     ``randomize_start`` (True), ``reward_weights``
-    (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change). A placement whose home pose is
-    beyond the actuators' travel is a ``ValueError``.
+    (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change), ``obs_set``
+    ("privileged" | "sensors"). A placement whose home pose is beyond the actuators' travel is a
+    ``ValueError``.
     """
 
     STATE_LABELS = TUM_STATE_LABELS
+    SENSOR_LABELS = TUM_SENSOR_LABELS
     ACTION_NAMES = TUM_ACTION_NAMES
     robot = "tum"
     tip_speed_max = TUM_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
@@ -524,6 +674,19 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
         s = [x * 1e3 for x in (self._j2q @ d.qpos[self._jnt_qpos]).tolist()]
         s += [x * 1e3 for x in (self._j2q @ d.qvel[self._jnt_dof]).tolist()]
         s += self._protocol_entries(self._tip_eye_t, self._rcm_eye_t)
+        return np.array(s, dtype=np.float32)
+
+    def _sensor_vector(self) -> np.ndarray:
+        d = self.data
+        q = (self._j2q @ d.qpos[self._jnt_qpos]).tolist()
+        s = [x * 1e3 for x in q]
+        s += [x * 1e3 for x in (self._j2q @ d.qvel[self._jnt_dof]).tolist()]
+        pl = self.placement
+        qa = np.array(q)
+        tip = (pl.r_wb @ tkin.tip(qa, self.geom) + pl.base_pos_w - self.rcm_world).tolist()  # model tip, world axes
+        axis = (pl.r_wb @ tkin.tool_axis(qa, self.geom)).tolist()
+        s += [x * 1e3 for x in tip]
+        s += sensor_task_entries(self, tip, axis)
         return np.array(s, dtype=np.float32)
 
 

@@ -12,6 +12,7 @@ target are fixed by its index, so results do not depend on the number of workers
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict
 from pathlib import Path
@@ -137,6 +138,45 @@ def evaluate(cfg: EvalConfig, spec: str, plan: list, desc: str) -> list[EpisodeR
     return out
 
 
+def policy_env_kwargs(spec: str) -> dict:
+    """The environment arguments a learned policy was trained with and must be evaluated with: its
+    observation set (``obs_set``: from the run's config for ppo / sac / dagger, from the dataset's
+    ``meta/vitreo.json`` for bc / act / diffusion; ``"privileged"`` for what was recorded before the option)
+    and, where the run chose one, its action mode."""
+    p = Path(spec)
+    rc = run_config(p)
+    if not rc:  # a LeRobot run folder or checkpoint: vitreo's own record is vitreo_config.json above it
+        for folder in (p, *p.parents[:4]):
+            f = folder / "vitreo_config.json"
+            if f.is_file():
+                try:
+                    rc = json.loads(f.read_text())
+                except json.JSONDecodeError:
+                    rc = {}
+                break
+    kw = {}
+    if rc.get("kind") in ("SB3Config", "DAggerConfig"):
+        kw["obs_set"] = rc.get("obs_set", "privileged")
+        if rc.get("action_mode"):
+            kw["action_mode"] = rc["action_mode"]
+        return kw
+    ds = rc.get("dataset")
+    if isinstance(ds, str) and ds and is_dataset(Path(ds)):
+        kw["obs_set"] = read_sidecar(Path(ds)).get("obs_set", "privileged")
+    return kw
+
+
+def policy_env_defaults(spec: str) -> dict:
+    """Environment arguments a run was trained with that its evaluation takes unless told otherwise: the
+    iORBIS's per-episode assembly-error range of an SB3 run (``--assembly-errors``)."""
+    rc = run_config(Path(spec))
+    if rc.get("kind") == "SB3Config" and rc.get("assembly_errors"):
+        from vitreo.options import float_pair
+
+        return {"assembly_error_range": list(float_pair(rc["assembly_errors"], "assembly_errors"))}
+    return {}
+
+
 def training_region(cfg: EvalConfig) -> dict | None:
     """The target region the policy was trained on, for a reach task (None for other tasks):
     ``{"spec": <region spec>, "source": ...}``. Read from the metadata (``meta/vitreo.json``) of the dataset
@@ -187,6 +227,23 @@ def run(cfg: EvalConfig) -> dict:
         raise ValueError(f"--baseline must be 'analytic' (or omitted), got {cfg.baseline!r}")
     if cfg.policy != "analytic":
         load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
+        trained = policy_env_kwargs(cfg.policy)
+        for key, value in trained.items():
+            asked = cfg.env_kwargs.get(key)
+            if asked is not None and asked != value:
+                raise ValueError(f"{cfg.policy} was trained with {key}={value!r}; it cannot be evaluated with "
+                                 f"{key}={asked!r} (its observations or actions would mean something else)")
+        # the baseline meets the same environment as the policy; by default the robots it was trained on
+        cfg.env_kwargs = {**policy_env_defaults(cfg.policy), **cfg.env_kwargs, **trained}
+    if cfg.env_kwargs.get("assembly_error_range") is not None:
+        from vitreo.envs.retinal_reach import check_assembly_error_range
+
+        r = check_assembly_error_range(cfg.env_kwargs["assembly_error_range"])
+        cfg.env_kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "assembly_error_range"}
+        if r is not None:
+            if cfg.env_id != "vitreo/RetinalReach-iORBIS-v0":
+                raise ValueError(f"--assembly-errors: {cfg.env_id} has no assembly-error model (the iORBIS reach has)")
+            cfg.env_kwargs["assembly_error_range"] = list(r)
     from vitreo.locks import folder_lock
 
     with folder_lock(cfg.out, "vitreo eval"):  # a second evaluation into the same --out is refused at once
@@ -204,7 +261,8 @@ def _run(cfg: EvalConfig) -> dict:
     grid = cfg.targets == "grid"
     summ = summarize(recs)
     metrics = {"env_id": cfg.env_id, "policy": cfg.policy, "baseline": cfg.baseline, "targets": cfg.targets,
-               "seed": cfg.seed, **summ}
+               "seed": cfg.seed, "obs_set": cfg.env_kwargs.get("obs_set", "privileged"),
+               "assembly_error_range": cfg.env_kwargs.get("assembly_error_range"), **summ}
     metrics["coverage"] = summ["reached"] / len(recs) if grid else None
     metrics["training_region"] = region
     if region is not None:
@@ -304,7 +362,12 @@ def render_report(m: dict) -> str:
     """The Markdown report: the policy's metrics, side by side with the baseline's when there is one."""
     pol = _rows(m)
     head = [f"# Evaluation: `{m['policy']}` on `{m['env_id']}`", "",
-            f"{m['episodes']} episodes, {m['targets']} targets, seeds from {m['seed']}."]
+            f"{m['episodes']} episodes, {m['targets']} targets, seeds from {m['seed']}; observations: the "
+            f"{m.get('obs_set', 'privileged')} set."]
+    if m.get("assembly_error_range"):
+        phi, off = m["assembly_error_range"]
+        head.append(f"Robots: assembly errors drawn per episode from its seed within ±{phi:g}° and ±{off:g} mm "
+                    "(the same robot for the policy and the baseline).")
     if m.get("training_region"):
         head.append(f"Training region: {_region_label(m['training_region']['spec'])} "
                     f"(from {m['training_region']['source']}).")

@@ -29,6 +29,12 @@ model is right. At setup (:meth:`reset_options`, ``stage_offset_m``) the stage s
 pose; at every step the expert drives it to ``-e`` of the next joint set-point (a model-based RCM
 correction). With the nominal model the stage stays at home, as in ``joint`` mode. The expert never reads the environment's measured
 RCM error: a real system cannot measure it during surgery, so the correction is only as good as the model.
+
+**Observation sets.** On ``obs_set="sensors"`` the expert reads goal − tip in the microscope's axes
+(the goal the microscope sees, the tip its own model computes: no eye rotation is needed, none is
+measured) and, in ``joint_stage`` mode, the stage's measured displacement instead of integrating its own
+commands — which makes it a function of the observation there too. In ``tip`` mode it turns the
+microscope-axes move into the eye frame as if the eye were at rest (the robot cannot know better).
 """
 
 from __future__ import annotations
@@ -37,7 +43,8 @@ import math
 
 import numpy as np
 
-from vitreo.envs.retinal_reach import IORBIS_S_EYE_ROT, IORBIS_S_JOINTS, IORBIS_S_TIP_TO_GOAL
+from vitreo.envs.retinal_reach import (IORBIS_S_EYE_ROT, IORBIS_S_JOINTS, IORBIS_S_TIP_TO_GOAL, IORBIS_SS_STAGE,
+                                       SS_TIP_TO_GOAL)
 from vitreo.robots.iorbis import kinematics as kin
 from vitreo.robots.iorbis.control import ControllerModel
 from vitreo.spatial import rotate_by_rotvec
@@ -72,10 +79,12 @@ class IORBISReachExpert:
         else:
             self._setup_offset = np.zeros(3)
         self._stage_cmd = self._setup_offset.copy()  # stage displacement from home, as commanded
+        self._sensors = getattr(base, "obs_set", "privileged") == "sensors"
         # DAgger asks an expert for its action at states the learner visited: in joint and tip mode this
-        # expert is a function of the observation alone; in joint_stage mode it integrates its own past stage
-        # commands (the stage position is not observed), so its answer at a state it did not drive to is wrong
-        self.stateless = not self._with_stage
+        # expert is a function of the observation alone; in joint_stage mode on the privileged state it
+        # integrates its own past stage commands (the stage position is not observed there), so its answer at a
+        # state it did not drive to is wrong; the sensors state holds the stage's position
+        self.stateless = not self._with_stage or self._sensors
         self.stateless_reason = ("" if self.stateless else
                                  "in action_mode='joint_stage' the iORBIS expert integrates its own past stage "
                                  "commands (the stage is not in the observation), so it cannot label a state "
@@ -96,10 +105,16 @@ class IORBISReachExpert:
     def act(self, observation) -> np.ndarray:
         s = observation["state"] if isinstance(observation, dict) else observation
         s = s.tolist() if isinstance(s, np.ndarray) else list(s)
-        rv = s[IORBIS_S_EYE_ROT]
-        g = s[IORBIS_S_TIP_TO_GOAL]
-        # goal - tip, from the eye frame to the world (= RCM frame) axes [m]
-        dx, dy, dz = rotate_by_rotvec(rv, (g[0] * 1e-3, g[1] * 1e-3, g[2] * 1e-3))
+        if self._sensors:  # goal - model tip, already in the world (= RCM frame) axes; the eye taken at rest
+            rv = (0.0, 0.0, 0.0)
+            dx, dy, dz = (x * 1e-3 for x in s[SS_TIP_TO_GOAL])
+            if self._with_stage:
+                self._stage_cmd = np.array(s[IORBIS_SS_STAGE]) * 1e-3  # measured, not integrated
+        else:
+            rv = s[IORBIS_S_EYE_ROT]
+            g = s[IORBIS_S_TIP_TO_GOAL]
+            # goal - tip, from the eye frame to the world (= RCM frame) axes [m]
+            dx, dy, dz = rotate_by_rotvec(rv, (g[0] * 1e-3, g[1] * 1e-3, g[2] * 1e-3))
         dist = math.sqrt(dx * dx + dy * dy + dz * dz)
         f = min(APPROACH_FRACTION, MAX_STEP_M / dist) if dist > 0 else 0.0
         mx, my, mz = dx * f, dy * f, dz * f  # this control step's move of the tip

@@ -29,6 +29,10 @@ paper states for its choice of ``phi, psi``); task-priority's ``J_tip N`` where 
 The smallest singular value of the unit-scaled matrix is watched: below ``control.SINGULAR_TOL`` the controller
 raises :class:`~vitreo.robots.tum.kinematics.AlgorithmicSingularityError` (``on_singularity="raise"``) or
 stops the robot, a zero command, and records it in ``last_singular`` (``"stop"``, the default).
+
+Observation sets: on the privileged state the trocar is where the eye's measured rotation has carried
+it; on ``obs_set="sensors"`` no eye rotation is measured, and the expert holds the RCM at the trocar as
+registered at set-up (the eye at rest), with goal − tip read in the microscope's axes.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ import math
 
 import numpy as np
 
-from vitreo.envs.retinal_reach import TUM_S_ACTUATORS, TUM_S_EYE_ROT, TUM_S_TIP_TO_GOAL
+from vitreo.envs.retinal_reach import SS_TIP_TO_GOAL, TUM_S_ACTUATORS, TUM_S_EYE_ROT, TUM_S_TIP_TO_GOAL
 from vitreo.robots.tum import control as ctl
 from vitreo.robots.tum import kinematics as kin
 
@@ -80,6 +84,8 @@ class TUMReachExpert:
         self._base_b = (self.r_wb.T @ self.base_pos).tolist()
         self._trocar_eye = self.trocar_eye.tolist()
         self._vmax = self.vmax.tolist()
+        self._sensors = getattr(base, "obs_set", "privileged") == "sensors"
+        self._trocar_b_rest = pl.trocar_b.tolist()  # the incision as registered (eye at rest), base frame
 
     # a function of the observation alone (last_singular only reports the last call): DAgger may query it at
     # any state
@@ -115,6 +121,10 @@ class TUMReachExpert:
         s = observation["state"] if isinstance(observation, dict) else observation
         s = np.asarray(s, dtype=float).tolist()
         q = [x * 1e-3 for x in s[TUM_S_ACTUATORS]]
+        if self._sensors:  # the eye taken at rest: world -> eye frame at rest by R_rest^T, then to the base
+            g_eye = (self.r_rest.T @ (np.array(s[SS_TIP_TO_GOAL]) * 1e-3)).tolist()
+            a = self._rest_to_b
+            return self._act_on(q, self._trocar_b_rest, (a[0:3], a[3:6], a[6:9]), g_eye)
         # the eye's orientation now (Rodrigues), then eye frame -> base axes: to_b = R_WB^T R_rest R(v)
         vx, vy, vz = s[TUM_S_EYE_ROT]
         th = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -134,7 +144,12 @@ class TUMReachExpert:
         ex, ey, ez = self._trocar_eye
         base_b = self._base_b
         trocar_b = [row[0] * ex + row[1] * ey + row[2] * ez - b for row, b in zip(m, base_b)]
-        gx, gy, gz = (x * 1e-3 for x in s[TUM_S_TIP_TO_GOAL])  # goal - tip, eye frame
+        return self._act_on(q, trocar_b, m, [x * 1e-3 for x in s[TUM_S_TIP_TO_GOAL]])  # goal - tip, eye frame
+
+    def _act_on(self, q: list[float], trocar_b, m, g) -> np.ndarray:
+        """The command for actuators ``q`` [m], the trocar ``trocar_b`` (base frame, m) and goal − tip ``g``
+        [m] in the axes that the rows ``m`` turn into the base's."""
+        gx, gy, gz = g
         d_b = [row[0] * gx + row[1] * gy + row[2] * gz for row in m]
         dist = math.sqrt(d_b[0] * d_b[0] + d_b[1] * d_b[1] + d_b[2] * d_b[2])
         f = min(APPROACH_FRACTION, MAX_STEP_M / dist) if dist > 0 else 0.0

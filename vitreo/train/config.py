@@ -9,6 +9,11 @@ from vitreo.envs import DEFAULT_ENV_ID
 from vitreo.options import option
 
 _OUT = "run folder, e.g. runs/NAME"
+# the environments' observation sets (vitreo.envs.base.OBS_SETS; repeated here so that this module stays light)
+_OBS_SETS = ("privileged", "sensors")
+_OBS_SET_HELP = ("what the state holds: privileged (the simulator's truth: tip, RCM error, eye rotation) or "
+                 "sensors (encoders, the robot's kinematic model, the microscope's goal, a force-sensing "
+                 "instrument; iORBIS and TUM reach)")
 _SEED = "seed of the run (weights, data order, environments)"
 
 
@@ -94,6 +99,16 @@ class SB3Config:
     seed: int = option(0, _SEED, minimum=0)
     n_envs: int = 4
     residual: bool = option(False, "learn a residual on the analytic expert's action")
+    obs_set: str = option("privileged", "ppo/sac/dagger: " + _OBS_SET_HELP, choices=_OBS_SETS)
+    # the environment's action mode (None: its default), e.g. joint_stage on the iORBIS (the stage can move the RCM)
+    action_mode: str | None = option(None, "ppo/sac/dagger: the environment's action mode (default: its own; "
+                                     "which modes an environment has: its class docstring)",
+                                     choices=("joint", "tip", "task", "joint_stage"))
+    # the iORBIS with assembly errors drawn anew every episode (RetinalReachIORBISEnv's assembly_error_range),
+    # "PHI_MAX_DEG,OFFSET_MAX_MM"; None: the nominal robot
+    assembly_errors: str | None = option(None, "ppo/sac, iORBIS: assembly errors drawn per episode within "
+                                         "PHI_MAX_DEG,OFFSET_MAX_MM (as `vitreo analyze assembly-errors` samples "
+                                         "them)")
     safety_filter: bool = option(False, "project commands so the tool keeps the RCM and clears the retina")
     save_every: int = 10_000
     max_episode_steps: int = 400
@@ -118,6 +133,8 @@ class DAggerConfig:
 
     env_id: str = option(DEFAULT_ENV_ID, "environment id (see `vitreo envs`)", flag="env")
     out: str = option("runs/dagger", _OUT)
+    obs_set: str = option("privileged", _OBS_SET_HELP, choices=_OBS_SETS)
+    action_mode: str | None = None  # the environment's action mode (None: its default)
     dataset: str = option("", "LeRobotDataset of demonstrations for round 0 (default: expert rollouts)")
     # rounds and BC steps per round (chosen: 8 and 6000, the defaults that meet issue #14's TUM joint-mode row;
     # measured there, 2000 steps per round left the policy at 0.6-0.9 success on 10 seeds after 7 rounds, and

@@ -87,7 +87,9 @@ def env_kwargs(cfg: DAggerConfig) -> dict:
 
     env_cls = getattr(importlib.import_module(module), cls)
     reach = issubclass(env_cls, RetinalReachTask)
-    kw: dict = {}
+    kw: dict = {"obs_set": cfg.obs_set}
+    if cfg.action_mode:
+        kw["action_mode"] = cfg.action_mode
     if reach:
         kw["target_region"] = cfg.target_region or env_cls.EXPERT_TARGET_REGION
     elif cfg.target_region not in (None, "patch"):
@@ -119,6 +121,9 @@ def _check(cfg: DAggerConfig) -> None:
         raise ValueError(f"beta_decay must be in [0, 1], got {cfg.beta_decay}")
     if cfg.dataset and not is_dataset(Path(cfg.dataset)):
         raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
+    if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("obs_set", "privileged") != cfg.obs_set:
+        raise ValueError(f"--dataset {cfg.dataset} was recorded with obs_set "
+                         f"{read_sidecar(Path(cfg.dataset)).get('obs_set', 'privileged')!r}, not {cfg.obs_set!r}")
     if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("env_id") not in (None, cfg.env_id):
         raise ValueError(f"--dataset {cfg.dataset} holds episodes of {read_sidecar(Path(cfg.dataset))['env_id']!r}, "
                          f"not {cfg.env_id!r}")
@@ -130,9 +135,10 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
         rc = run_config(out)
         if rc.get("kind") != "DAggerConfig":
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
+        older = {"safety_filter": False, "obs_set": "privileged", "action_mode": None}  # older runs: the defaults
         for k in ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round", "target_region",
-                  "safety_filter"):
-            if rc.get(k, False if k == "safety_filter" else None) != getattr(cfg, k):  # older runs: no filter
+                  "safety_filter", "obs_set", "action_mode"):
+            if rc.get(k, older.get(k)) != getattr(cfg, k):
                 raise ValueError(f"--resume: the run in {out} has {k} {rc.get(k)!r}, not {getattr(cfg, k)!r}")
         return out
     if out.exists() and any(out.iterdir()):
@@ -158,6 +164,7 @@ def _write_round(cfg: DAggerConfig, env, prev: Path | None, final: Path, episode
                          features=features_for(env, "state"), env_id=cfg.env_id, model_hash=base.model_hash(),
                          robot_type=base.robot, commit_every=10**9)
     store.sidecar["dagger"] = meta["dagger"]  # the newest round's facts (an initial dataset keeps its own)
+    store.sidecar["obs_set"] = base.obs_set
     try:
         for ep, extra in episodes:
             store.add(ep, extra=extra)

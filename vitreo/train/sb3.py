@@ -28,11 +28,24 @@ ALGOS = ("ppo", "sac")
 
 
 
+def env_kwargs(cfg: SB3Config) -> dict:
+    """The environment arguments of a run (and of its evaluation): episode length, observation set and,
+    where given, the action mode. Older runs' configurations lack the last two: privileged, the default mode."""
+    kw = {"max_episode_steps": cfg.max_episode_steps, "obs_set": getattr(cfg, "obs_set", "privileged")}
+    if getattr(cfg, "action_mode", None):
+        kw["action_mode"] = cfg.action_mode
+    if getattr(cfg, "assembly_errors", None):
+        from vitreo.options import float_pair
+
+        kw["assembly_error_range"] = float_pair(cfg.assembly_errors, "--assembly-errors")
+    return kw
+
+
 def make_env_fn(cfg: SB3Config, rank: int):
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        env = wrap_for_training(venvs.make(cfg.env_id, max_episode_steps=cfg.max_episode_steps),
+        env = wrap_for_training(venvs.make(cfg.env_id, **env_kwargs(cfg)),
                                 residual=cfg.residual, safety_filter=cfg.safety_filter)
         env = Monitor(env, info_keywords=("is_success",))
         env.reset(seed=cfg.seed + rank)
@@ -63,6 +76,17 @@ def make_vec_env(cfg: SB3Config, workers: int | None = None):
     k = resolved_workers(cfg) if workers is None else workers
     fns = [make_env_fn(cfg, i) for i in range(cfg.n_envs)]
     return DummyVecEnv(fns) if k == 1 else grouped_subproc_vec_env(fns, k)
+
+
+def count_episode_ends(infos, dones, counters: dict) -> None:
+    """Count the episodes that ended in this vectorized step (``counters["episodes_done"]``) and their faults
+    by kind (``counters["faults"]``), from the step's ``infos`` and ``dones``."""
+    faults = counters.setdefault("faults", {})
+    for info, done in zip(infos, dones):
+        if done:
+            counters["episodes_done"] = counters.get("episodes_done", 0) + 1
+            if info.get("fault"):
+                faults[info["fault"]] = faults.get(info["fault"], 0) + 1
 
 
 def _new_model(cfg: SB3Config, venv):
@@ -112,6 +136,16 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
 
     out = prepare_run_dir(cfg.out, resume, cfg)
     resume = resume and has_checkpoint(out)
+    if resume:  # the environment the checkpoint was trained on, or a clear error (not SB3's shape mismatch)
+        from vitreo.runs import run_config
+
+        rc = run_config(out)
+        older = {"obs_set": "privileged", "action_mode": None}  # runs from before these options
+        for k in () if rc.get("kind") != "SB3Config" else ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual", "safety_filter",
+                  "n_envs"):
+            if rc.get(k, older.get(k)) != getattr(cfg, k):
+                raise ValueError(f"--resume: the run in {out} has {k} {rc.get(k, older.get(k))!r}, "
+                                 f"not {getattr(cfg, k)!r}")
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     venv = make_vec_env(cfg)
@@ -129,8 +163,13 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
         venv = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0)
         model = _new_model(cfg, venv)
         counters = {"interventions": 0, "filtered_steps": 0, "correction_sum": 0.0}
+    # faults of the training episodes themselves, by kind (issue #15: a safety filter's worth is the faults it
+    # prevents while the policy explores); a checkpoint written before this count has none
+    faults: dict[str, int] = dict(counters.get("faults", {}))
+    counters["faults"] = faults
     log = CsvLog(out / "log.csv", ["step", "episodes", "mean_return", "success_rate", "intervention_rate",
-                                   "steps_per_s"], keep_until=model.num_timesteps)
+                                   "training_episodes", "training_faults", "steps_per_s"],
+                 keep_until=model.num_timesteps)
 
     def write_ck(folder: Path) -> None:
         model.save(folder / "model.zip")
@@ -150,7 +189,9 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
         def _on_step(self) -> bool:
             nonlocal next_save
             bar.update(self.training_env.num_envs)
-            for info in self.locals.get("infos", []):
+            infos = self.locals.get("infos", [])
+            count_episode_ends(infos, self.locals.get("dones", []), counters)
+            for info in infos:
                 if "safety_intervened" in info:
                     counters["filtered_steps"] += 1
                     counters["interventions"] += int(info["safety_intervened"])
@@ -170,6 +211,7 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
         rate = counters["interventions"] / max(counters["filtered_steps"], 1)
         log.write(step=model.num_timesteps, episodes=len(buf), mean_return=np.mean(rets) if rets else "",
                   success_rate=np.mean(succ) if succ else "", intervention_rate=rate if cfg.safety_filter else "",
+                  training_episodes=counters.get("episodes_done", 0), training_faults=sum(faults.values()),
                   steps_per_s=(model.num_timesteps - start_steps) / max(time.perf_counter() - t0, 1e-9))
         if rets:
             bar.set_postfix(ret=f"{np.mean(rets):.1f}", succ=f"{np.mean(succ):.2f}")
@@ -185,7 +227,10 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
     log.close()
     venv.close()
     result = {"run": str(out), "steps": int(model.num_timesteps), "workers": resolved_workers(cfg),
-              "steps_per_s": (model.num_timesteps - start_steps) / max(time.perf_counter() - t0, 1e-9)}
+              "steps_per_s": (model.num_timesteps - start_steps) / max(time.perf_counter() - t0, 1e-9),
+              "training_episodes": counters.get("episodes_done", 0), "training_faults": dict(sorted(faults.items()))}
+    write_json(out / "training_faults.json", {"episodes": counters.get("episodes_done", 0),
+                                              "faults": dict(sorted(faults.items()))})
     if cfg.safety_filter:
         result["safety_filter"] = {
             "steps": counters["filtered_steps"], "interventions": counters["interventions"],

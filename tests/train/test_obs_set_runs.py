@@ -1,0 +1,140 @@
+"""The observation set travels with the data and the runs (issue #15): recorded by `vitreo demos` and the
+trainers, taken by `vitreo eval`, and a policy is refused on the set it was not trained on."""
+
+import json
+
+import pytest
+
+from vitreo.cli import main
+from vitreo.datasets.demos import DemosConfig, run as run_demos
+from vitreo.datasets.store import read_sidecar
+from vitreo.train.bc import train as train_bc
+from vitreo.train.config import BCConfig, SB3Config
+from vitreo.train.sb3 import train as train_sb3
+
+
+@pytest.fixture(scope="module")
+def sensors_demos(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sensors") / "demos"
+    run_demos(DemosConfig(root=str(root), episodes=3, obs_set="sensors", progress=False))
+    return root
+
+
+def test_demos_record_the_observation_set(sensors_demos, tmp_path):
+    side = read_sidecar(sensors_demos)
+    assert side["obs_set"] == "sensors"
+    info = json.loads((sensors_demos / "meta" / "info.json").read_text())
+    names = info["features"]["observation.state"]["names"]
+    assert "model_tip_w_x_mm" in names and not any(n.startswith("rcm_err") for n in names)
+    assert info["features"]["observation.environment_state"]["names"][-3:] == ["model_axis_w_x", "model_axis_w_y",
+                                                                               "model_axis_w_z"]
+    assert "observation set: `sensors`" in (sensors_demos / "README.md").read_text()
+    # resuming the folder with the other set is refused before anything is written
+    with pytest.raises(ValueError, match="recorded with obs_set 'sensors', not 'privileged'"):
+        run_demos(DemosConfig(root=str(sensors_demos), episodes=4, progress=False))
+    assert len(read_sidecar(sensors_demos)["episodes"]) == 3
+
+
+def test_a_bc_policy_is_evaluated_on_its_dataset_s_set_and_refused_on_the_other(sensors_demos, tmp_path, capsys):
+    run = tmp_path / "bc"
+    train_bc(BCConfig(dataset=str(sensors_demos), out=str(run), steps=30, batch_size=32, progress=False))
+    out = tmp_path / "eval"
+    assert main(["eval", "--policy", str(run), "--baseline", "analytic", "--episodes", "2", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["obs_set"] == "sensors" and m["baseline_summary"]["episodes"] == 2
+    assert "observations: the sensors set" in (out / "report.md").read_text()
+    capsys.readouterr()
+    rc = main(["eval", "--policy", str(run), "--obs-set", "privileged", "--episodes", "1",
+               "--out", str(tmp_path / "eval2")])
+    err = capsys.readouterr().err
+    assert rc != 0 and "trained with obs_set='sensors'" in err and "obs_set='privileged'" in err
+    assert not (tmp_path / "eval2" / "metrics.json").exists()
+
+
+def test_an_sb3_run_records_its_set_and_action_mode(tmp_path, capsys):
+    run = tmp_path / "ppo"
+    train_sb3(SB3Config(algo="ppo", out=str(run), steps=256, n_envs=1, workers=1, obs_set="sensors",
+                        action_mode="joint_stage", progress=False))
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["obs_set"] == "sensors" and cfg["action_mode"] == "joint_stage"
+    out = tmp_path / "eval"
+    assert main(["eval", "--policy", str(run), "--episodes", "1", "--out", str(out)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["obs_set"] == "sensors"
+    capsys.readouterr()
+    assert main(["eval", "--policy", str(run), "--action-mode", "joint", "--episodes", "1",
+                 "--out", str(tmp_path / "e2")]) != 0
+    assert "trained with action_mode='joint_stage'" in capsys.readouterr().err
+    # resuming on another observation set is refused by name, not by a shape error inside SB3
+    with pytest.raises(ValueError, match="has obs_set 'sensors', not 'privileged'"):
+        train_sb3(SB3Config(algo="ppo", out=str(run), steps=512, n_envs=1, workers=1, action_mode="joint_stage",
+                            progress=False), resume=True)
+
+
+def test_train_options_that_belong_to_the_dataset_are_refused(sensors_demos, tmp_path, capsys):
+    rc = main(["train", "bc", "--dataset", str(sensors_demos), "--out", str(tmp_path / "r"), "--obs-set", "sensors"])
+    assert rc != 0 and "--obs-set: only for ppo, sac and dagger" in capsys.readouterr().err
+
+
+def test_eval_draws_the_same_miscalibrated_robots_for_policy_and_baseline(tmp_path):
+    out = tmp_path / "eval"
+    assert main(["eval", "--policy", "analytic", "--baseline", "analytic", "--assembly-errors", "1,1",
+                 "--episodes", "3", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["assembly_error_range"] == [1.0, 1.0]
+    assert "assembly errors drawn per episode" in (out / "report.md").read_text()
+    # the same seeds, the same robots: the nominal expert does exactly the same on both sides
+    pol = [(e["success"], e["rcm_error_mm"]["max"]) for e in m["per_episode"]]
+    bas = [(e["success"], e["rcm_error_mm"]["max"]) for e in m["baseline_per_episode"]]
+    assert pol == bas
+    plain = json.loads((tmp_path / "p" / "metrics.json").read_text()) if main(
+        ["eval", "--policy", "analytic", "--episodes", "3", "--out", str(tmp_path / "p")]) == 0 else None
+    assert [e["rcm_error_mm"]["max"] for e in plain["per_episode"]] != [x for _, x in pol]  # the errors act
+
+
+def test_assembly_errors_on_another_robot_are_refused(tmp_path, capsys):
+    rc = main(["eval", "--env", "vitreo/RetinalReach-TUM-v0", "--assembly-errors", "1,1", "--episodes", "1",
+               "--out", str(tmp_path / "e")])
+    assert rc != 0 and "has no assembly-error model" in capsys.readouterr().err
+    assert main(["eval", "--assembly-errors", "1", "--episodes", "1", "--out", str(tmp_path / "f")]) != 0
+    assert "expected two numbers" in capsys.readouterr().err
+
+
+def test_training_faults_are_counted_by_kind(tmp_path):
+    """Every training episode's end is counted, and its fault by kind (log.csv and training_faults.json)."""
+    r = train_sb3(SB3Config(algo="ppo", out=str(tmp_path / "ppo"), steps=2048, n_envs=2, workers=1,
+                            max_episode_steps=60, progress=False))
+    tf = json.loads((tmp_path / "ppo" / "training_faults.json").read_text())
+    assert tf["episodes"] == r["training_episodes"]
+    assert 2048 // 60 <= tf["episodes"] <= 2048  # at least every truncation, at most one per step
+    assert tf["faults"] == r["training_faults"] and set(tf["faults"]) <= {
+        "retina_contact", "rcm_error", "scleral_force", "instability", "non_finite_state", "tool_left_eye"}
+    import csv
+
+    last = list(csv.DictReader(open(tmp_path / "ppo" / "log.csv")))[-1]
+    assert int(last["training_episodes"]) == tf["episodes"] and int(last["training_faults"]) == sum(tf["faults"].values())
+
+
+def test_a_faulting_episode_is_counted_under_its_kind():
+    """The count of :func:`count_episode_ends` on real step results: the TUM robot driven by one actuator
+    alone breaks its software RCM (an rcm_error fault); a truncated episode counts without a fault."""
+    import numpy as np
+
+    import vitreo.envs as venvs
+    from vitreo.train.sb3 import count_episode_ends
+
+    env = venvs.make("vitreo/RetinalReach-TUM-v0", max_episode_steps=400)
+    counters: dict = {}
+    env.reset(seed=0)
+    for _ in range(400):
+        _, _, term, trunc, info = env.step(np.array([1.0, 0, 0, 0, 0], np.float32))
+        count_episode_ends([info], [term or trunc], counters)
+        if term or trunc:
+            break
+    assert info.get("fault") in ("rcm_error", "scleral_force")
+    env.reset(seed=1)
+    short = venvs.make("vitreo/RetinalReach-TUM-v0", max_episode_steps=3)
+    short.reset(seed=1)
+    for _ in range(3):
+        _, _, term, trunc, info2 = short.step(np.zeros(5, np.float32))
+        count_episode_ends([info2], [term or trunc], counters)
+    assert counters["episodes_done"] == 2 and counters["faults"] == {info["fault"]: 1}
