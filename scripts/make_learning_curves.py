@@ -1,8 +1,9 @@
-"""Draw the README's DAgger learning curves: ``python scripts/make_learning_curves.py OUT.png LABEL=RUN ...``.
+"""Draw the README's learning curves: ``python scripts/make_learning_curves.py OUT.png LABEL=RUN ...``.
 
-Each ``RUN`` is a `vitreo train dagger` run folder; its ``log.csv`` gives each round's success on fixed seeds
-and coverage of the coarse target grid against the expert labels aggregated so far (see
-``vitreo.train.curves``).
+Each ``RUN`` is a `vitreo train dagger` run folder — its ``log.csv`` gives each round's success on fixed seeds
+and coverage of the coarse target grid against the expert labels aggregated so far — or, all of them, a
+`vitreo train ppo|sac` run folder: success and return of the training episodes and the training faults
+against environment steps (see ``vitreo.train.curves``).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vitreo.train.curves import learning_curve_png
+from vitreo.train.curves import learning_curve_png, read_csv_numbers, rl_curve_png
 
 
 def main(argv: list[str]) -> int:
@@ -25,7 +26,13 @@ def main(argv: list[str]) -> int:
             title = v
         else:
             runs[k] = Path(v)
-    print(learning_curve_png(runs, Path(argv[0]), title=title))
+    def is_sb3(p: Path) -> bool:
+        log = p / "log.csv" if p.is_dir() else p
+        rows = read_csv_numbers(log) if log.is_file() else []
+        return bool(rows) and "mean_return" in rows[0]
+
+    draw = rl_curve_png if runs and all(is_sb3(p) for p in runs.values()) else learning_curve_png
+    print(draw(runs, Path(argv[0]), title=title))
     return 0
 
 

@@ -112,6 +112,14 @@ def test_training_faults_are_counted_by_kind(tmp_path):
 
     last = list(csv.DictReader(open(tmp_path / "ppo" / "log.csv")))[-1]
     assert int(last["training_episodes"]) == tf["episodes"] and int(last["training_faults"]) == sum(tf["faults"].values())
+    # the learning-curve figure of SB3 runs reads the same log
+    from vitreo.train.curves import read_sb3_log, rl_curve_png
+
+    png = rl_curve_png({"ppo": tmp_path / "ppo"}, tmp_path / "curve.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert read_sb3_log(tmp_path / "ppo")[-1]["training_episodes"] == tf["episodes"]
+    with pytest.raises(ValueError, match="no log.csv"):
+        read_sb3_log(tmp_path)
 
 
 def test_a_faulting_episode_is_counted_under_its_kind():

@@ -69,3 +69,52 @@ def learning_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Pat
     plt.close(fig)
     tmp.replace(out)
     return out
+
+
+def read_sb3_log(path: Path) -> list[dict]:
+    """The rows of a `vitreo train ppo|sac` ``log.csv`` (numbers as floats)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "log.csv"
+    if not path.is_file():
+        raise ValueError(f"{path}: no log.csv (is it a `vitreo train ppo|sac` run folder?)")
+    rows = read_csv_numbers(path)
+    if rows and "mean_return" not in rows[0]:
+        raise ValueError(f"{path} is not an SB3 log (no 'mean_return' column)")
+    return rows
+
+
+def rl_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Path:
+    """Draw the training episodes' success rate and mean return (SB3's last 100 episodes) and the cumulative
+    training faults of each `vitreo train ppo|sac` run against its environment steps into ``out`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4), sharex=True)
+    for i, (label, path) in enumerate(runs.items()):
+        rows = read_sb3_log(path)
+        x = [r["step"] for r in rows]
+        for ax, key in zip(axes, ("success_rate", "mean_return", "training_faults")):
+            y = [r.get(key, math.nan) for r in rows]
+            if any(not math.isnan(v) for v in y):
+                ax.plot(x, y, label=label, color=f"C{i % 10}")
+    for ax, name in zip(axes, ("success (last 100 training episodes)", "mean return (last 100)",
+                               "training faults (cumulative)")):
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylim(-0.03, 1.03)
+    for ax in axes:
+        if ax.get_lines():
+            ax.legend(fontsize=7, loc="best")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.tmp")
+    fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
