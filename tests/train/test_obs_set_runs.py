@@ -146,3 +146,24 @@ def test_a_faulting_episode_is_counted_under_its_kind():
         _, _, term, trunc, info2 = short.step(np.zeros(5, np.float32))
         count_episode_ends([info2], [term or trunc], counters)
     assert counters["episodes_done"] == 2 and counters["faults"] == {info["fault"]: 1}
+
+
+def test_the_dataset_view_draws_a_sensors_dataset_as_the_robot_believed_it(sensors_demos):
+    """The sensors state has no eye-frame tip: the dataset view draws the model's tip and the microscope's
+    goal from the registered incision (where, on the nominal robot with the eye nearly still, they are)."""
+    import numpy as np
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from vitreo.eval.dataset_view import _camera, episode_trace
+
+    ds = LeRobotDataset("vitreo/demos", root=sensors_demos, episodes=[0])
+    names = ds.meta.features["observation.state"]["names"]
+    frames = {k: np.stack([np.asarray(ds[i][k]) for i in range(len(ds))]) for k in ("observation.state", "action")}
+    camera = _camera("vitreo/RetinalReach-iORBIS-v0")
+    tr = episode_trace(frames, names, camera[-1], 50.0, camera)
+    tip, goal = np.array(tr["tip_mm"]), np.array(tr["target_mm"])
+    # an expert episode ends at the goal: the drawn tip ends where the drawn goal is (the stand-off point),
+    # both inside the eye, millimetres from the start
+    assert np.linalg.norm(tip[-1] - goal) < 0.1
+    assert np.linalg.norm(tip[0] - tip[-1]) > 1.0 and np.linalg.norm(tip[-1]) < 12.1

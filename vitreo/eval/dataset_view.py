@@ -31,6 +31,14 @@ def _cols(names: list[str], prefix: str) -> list[int] | None:
         return None
 
 
+def _sensor_cols(names: list[str], prefix: str) -> list[int] | None:
+    """Columns of an ``obs_set="sensors"`` vector entry (``goal_w_x_mm``, ``model_tip_w_x_mm``)."""
+    try:
+        return [names.index(f"{prefix}_w_{c}_mm") for c in "xyz"]
+    except ValueError:
+        return None
+
+
 def _camera(env_id: str):
     """Microscope camera pose, fovy and the eye centre of the environment's home scene (the camera is
     fixed in the world)."""
@@ -59,6 +67,13 @@ def episode_trace(frames: dict, names: list[str], meta: dashboard.EnvMeta, fps: 
     i_tg = _cols(names, "tip_to_goal")
     goal = state[:, i_goal] if i_goal else np.zeros((n, 3))
     tip = state[:, i_tip] if i_tip else (goal - state[:, i_tg] if i_tg else np.zeros((n, 3)))
+    s_tip, s_goal = _sensor_cols(names, "model_tip"), _sensor_cols(names, "goal")
+    if i_tip is None and s_tip and s_goal:
+        # a dataset of obs_set="sensors": what the robot believed (its model's tip, the microscope's goal, both
+        # from the registered incision in the microscope's axes), drawn with the eye at rest, which is all the
+        # recorded state knows of it
+        trocar = np.asarray(meta.trocars_mm[0], dtype=float)
+        tip, goal = state[:, s_tip] + trocar, state[:, s_goal] + trocar
     rots = np.stack([rotvec_to_matrix(r) for r in (state[:, i_rot] if i_rot else np.zeros((n, 3)))])
     tips = [tip] + ([state[:, i_tip2]] if i_tip2 and len(meta.trocars_mm) > 1 else [])
     tools = []
