@@ -118,7 +118,7 @@ def test_training_faults_are_counted_by_kind(tmp_path):
     png = rl_curve_png({"ppo": tmp_path / "ppo"}, tmp_path / "curve.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert read_sb3_log(tmp_path / "ppo")[-1]["training_episodes"] == tf["episodes"]
-    with pytest.raises(ValueError, match="no log.csv"):
+    with pytest.raises(ValueError, match="is missing"):
         read_sb3_log(tmp_path)
 
 

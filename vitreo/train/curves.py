@@ -23,17 +23,42 @@ def read_csv_numbers(path: Path) -> list[dict]:
         return [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def read_log(path: Path) -> list[dict]:
-    """The rows of a DAgger ``log.csv`` (numbers as floats; an empty or missing entry is NaN)."""
+def _read_run_log(path: Path, column: str, kind: str) -> list[dict]:
+    """The rows of a run's ``log.csv`` (``path``: the file or its run folder), checked to be a ``kind`` log
+    by its ``column``."""
     path = Path(path)
     if path.is_dir():
         path = path / "log.csv"
     if not path.is_file():
-        raise ValueError(f"{path} is missing: not a DAgger run folder")
+        raise ValueError(f"{path} is missing: not a {kind} run folder")
     rows = read_csv_numbers(path)
-    if rows and "frames" not in rows[0]:
-        raise ValueError(f"{path} is not a DAgger log (no 'frames' column)")
+    if rows and column not in rows[0]:
+        raise ValueError(f"{path} is not a {kind} log (no {column!r} column)")
     return rows
+
+
+def _save_png(fig, axes, out: Path, title: str, legend_loc: str) -> Path:
+    """Legends on the panels that have lines, the title, then ``fig`` written to ``out`` atomically (a
+    temporary file renamed into place) and closed."""
+    import matplotlib.pyplot as plt
+
+    for ax in axes:
+        if ax.get_lines():
+            ax.legend(fontsize=7, loc=legend_loc)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.tmp")
+    fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
+
+
+def read_log(path: Path) -> list[dict]:
+    """The rows of a DAgger ``log.csv`` (numbers as floats; an empty or missing entry is NaN)."""
+    return _read_run_log(path, "frames", "DAgger")
 
 
 def learning_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Path:
@@ -57,31 +82,12 @@ def learning_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Pat
         ax.set_ylabel(name)
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
-    for ax in axes:
-        if ax.get_lines():
-            ax.legend(fontsize=7, loc="lower right")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp")
-    fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    tmp.replace(out)
-    return out
+    return _save_png(fig, axes, out, title, "lower right")
 
 
 def read_sb3_log(path: Path) -> list[dict]:
     """The rows of a `vitreo train ppo|sac` ``log.csv`` (numbers as floats)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "log.csv"
-    if not path.is_file():
-        raise ValueError(f"{path}: no log.csv (is it a `vitreo train ppo|sac` run folder?)")
-    rows = read_csv_numbers(path)
-    if rows and "mean_return" not in rows[0]:
-        raise ValueError(f"{path} is not an SB3 log (no 'mean_return' column)")
-    return rows
+    return _read_run_log(path, "mean_return", "`vitreo train ppo|sac`")
 
 
 def rl_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Path:
@@ -106,15 +112,4 @@ def rl_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Path:
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].set_ylim(-0.03, 1.03)
-    for ax in axes:
-        if ax.get_lines():
-            ax.legend(fontsize=7, loc="best")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp")
-    fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    tmp.replace(out)
-    return out
+    return _save_png(fig, axes, out, title, "best")
