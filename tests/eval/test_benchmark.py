@@ -213,8 +213,10 @@ def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
      "unknown train field(s) ['stepz']"),
     ('[[cells]]\nname = "a"\nenv = "vitreo/ToolChange-iORBIS-v0"\nfamily = "analytic"\neval = { targets = "grid" }\n',
      "no task on the grid"),
-    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-TUM-v0"\nfamily = "dagger"\naction_mode = "tip"\n',
-     "default action mode"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-TUM-v0"\nfamily = "dagger"\naction_mode = "joint_stage"\n',
+     "has no action mode 'joint_stage'"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "ppo"\ntrain = { obs_set = "truth" }\n',
+     "train obs-set must be one of privileged, sensors"),
     ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "analytic"\ntarget = { succes_min = 1 }\n',
      "unknown target(s)"),
     ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "ppo"\ntrain = { steps = "many" }\n',
@@ -241,3 +243,7 @@ def test_shipped_default_suite_holds_the_readme_rows():
     assert all(c.seeds == [0, 1, 2] for c in suite.cells if c.family != "analytic")
     assert by_name["bc-iorbis-visible"].demos == {"episodes": 100, "target_region": "visible"}
     assert by_name["dagger-tum-joint"].target == {"coverage_min": 0.95, "rcm_p95_mm_max": 0.05, "rcm_max_mm_max": 0.2}
+    # issue #15's rows: the sensors set, the filter, the residual on miscalibrated robots
+    assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors"}
+    res = by_name["residual-iorbis-miscalibrated"]
+    assert res.action_mode == "joint_stage" and res.train == {"obs_set": "sensors", "assembly_errors": "3,3"}

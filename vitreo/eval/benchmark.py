@@ -9,8 +9,9 @@ inherits (tables are merged key by key); each ``[[cells]]`` entry is one cell:
 ``env``       a registered environment id (``vitreo envs``)
 ``family``    ``analytic`` | ``bc`` | ``dagger`` | ``act`` | ``diffusion`` | ``ppo`` | ``sac`` | ``residual``
               (``vitreo train ppo --residual``)
-``action_mode``  the environment's action mode (default: its own); ``dagger`` and the RL families train
-              on the environment's default mode only
+``action_mode``  the environment's action mode (default: its own), for training (dagger, the RL families)
+              and evaluation; ``train = { obs_set = "sensors" }`` chooses the observation set of those
+              families (bc / act / diffusion: ``demos = { obs_set = ... }``)
 ``obs``       ``state`` (default) or ``pixels`` (bc / act / diffusion: the demonstrations' observations)
 ``seeds``     training seeds (default ``[0, 1, 2]``; ``analytic`` has none: one evaluation)
 ``demos``     bc / act / diffusion: fields of :class:`~vitreo.datasets.config.DemosConfig` (``episodes``,
@@ -214,9 +215,6 @@ def _check_cell(c: Cell, label: str) -> None:
         if c.action_mode not in cls.ACTION_NAMES:
             raise SuiteError(f"{label}: {c.env} has no action mode {c.action_mode!r}; its modes: "
                              f"{', '.join(cls.ACTION_NAMES)}")
-        if c.family in ("dagger", *RL_FAMILIES) and c.action_mode != cls.DEFAULT_ACTION_MODE:
-            raise SuiteError(f"{label}: {c.family} trains on the environment's default action mode "
-                             f"({cls.DEFAULT_ACTION_MODE}) only")
     bad = sorted(set(c.eval) - set(EVAL_FIELDS))
     if bad:
         raise SuiteError(f"{label}: unknown eval field(s) {bad}; known: {', '.join(EVAL_FIELDS)}")
@@ -367,7 +365,7 @@ def _train(cell: Cell, seed: int, run_dir: Path, dataset: str | None) -> dict:
     if cell.family == "dagger":
         from vitreo.train.dagger import train
 
-        return train(cls(env_id=cell.env, seed=seed, **kw))
+        return train(cls(env_id=cell.env, seed=seed, action_mode=cell.action_mode, **kw))
     if cell.family in ("act", "diffusion"):
         from vitreo.train.lerobot_train import train
 
@@ -376,7 +374,7 @@ def _train(cell: Cell, seed: int, run_dir: Path, dataset: str | None) -> dict:
 
     n_envs = int(kw.get("n_envs", cls.n_envs))
     return train(cls(algo="sac" if cell.family == "sac" else "ppo", residual=cell.family == "residual",
-                     env_id=cell.env, seed=DEMO_SEED_BASE * (1 + seed),
+                     env_id=cell.env, seed=DEMO_SEED_BASE * (1 + seed), action_mode=cell.action_mode,
                      workers=max(1, min(int(cell.cpus), n_envs)), **kw))
 
 
