@@ -60,6 +60,10 @@ def test_an_sb3_run_records_its_set_and_action_mode(tmp_path, capsys):
     out = tmp_path / "eval"
     assert main(["eval", "--policy", str(run), "--episodes", "1", "--out", str(out)]) == 0
     assert json.loads((out / "metrics.json").read_text())["obs_set"] == "sensors"
+    # one checkpoint of the run (here the untrained policy of step 0) evaluates with the run's settings
+    first = run / "checkpoints" / "step-000000000"
+    assert main(["eval", "--policy", str(first), "--episodes", "1", "--out", str(tmp_path / "e0")]) == 0
+    assert json.loads((tmp_path / "e0" / "metrics.json").read_text())["obs_set"] == "sensors"
     capsys.readouterr()
     assert main(["eval", "--policy", str(run), "--action-mode", "joint", "--episodes", "1",
                  "--out", str(tmp_path / "e2")]) != 0

@@ -145,15 +145,8 @@ def policy_env_kwargs(spec: str) -> dict:
     and, where the run chose one, its action mode."""
     p = Path(spec)
     rc = run_config(p)
-    if not rc:  # a LeRobot run folder or checkpoint: vitreo's own record is vitreo_config.json above it
-        for folder in (p, *p.parents[:4]):
-            f = folder / "vitreo_config.json"
-            if f.is_file():
-                try:
-                    rc = json.loads(f.read_text())
-                except json.JSONDecodeError:
-                    rc = {}
-                break
+    if not rc:  # a checkpoint inside a run: the run's config.json (LeRobot runs: vitreo_config.json) above it
+        rc = _config_above(p)
     kw = {}
     if rc.get("kind") in ("SB3Config", "DAggerConfig"):
         kw["obs_set"] = rc.get("obs_set", "privileged")
@@ -166,10 +159,25 @@ def policy_env_kwargs(spec: str) -> dict:
     return kw
 
 
+def _config_above(p: Path) -> dict:
+    """The vitreo run configuration of the run that holds the checkpoint ``p`` (``{}`` if none)."""
+    for folder in p.parents[:4]:
+        for name in ("config.json", "vitreo_config.json"):
+            f = folder / name
+            if f.is_file():
+                try:
+                    rc = json.loads(f.read_text())
+                except json.JSONDecodeError:
+                    continue
+                if isinstance(rc, dict) and "kind" in rc:
+                    return rc
+    return {}
+
+
 def policy_env_defaults(spec: str) -> dict:
     """Environment arguments a run was trained with that its evaluation takes unless told otherwise: the
     iORBIS's per-episode assembly-error range of an SB3 run (``--assembly-errors``)."""
-    rc = run_config(Path(spec))
+    rc = run_config(Path(spec)) or _config_above(Path(spec))
     if rc.get("kind") == "SB3Config" and rc.get("assembly_errors"):
         from vitreo.options import float_pair
 
@@ -192,7 +200,7 @@ def training_region(cfg: EvalConfig) -> dict | None:
     finally:
         env.close()
     if cfg.policy != "analytic":
-        rc = run_config(cfg.policy)
+        rc = run_config(cfg.policy) or _config_above(Path(cfg.policy))
         ds = rc.get("dataset")
         if rc.get("target_region") in TARGET_REGIONS:  # a run that drew its own targets (DAgger)
             return {"spec": region_spec(rc["target_region"], center), "source": f"the run config of {cfg.policy}"}

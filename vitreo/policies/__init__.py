@@ -14,8 +14,9 @@ from vitreo.runs import latest_checkpoint, run_config
 
 
 def load_policy(spec: str):
-    """A learned policy from a path: a ``vitreo train`` run folder (bc, dagger, ppo, sac, act, diffusion) or a
-    LeRobot checkpoint (``.../pretrained_model`` or a run folder holding ``checkpoints/last``).
+    """A learned policy from a path: a ``vitreo train`` run folder (bc, dagger, ppo, sac, act, diffusion; its
+    latest checkpoint), one checkpoint of a ppo / sac run (``runs/NAME/checkpoints/step-N``) or a LeRobot
+    checkpoint (``.../pretrained_model`` or a run folder holding ``checkpoints/last``).
 
     The returned policy has ``reset``/``act``, ``obs_mode`` (the observations it needs) and, for SB3
     runs, ``wrap_env`` (the residual / safety-filter wrappers it was trained with). The learned-policy
@@ -23,6 +24,10 @@ def load_policy(spec: str):
     p = Path(spec)
     if not p.exists():
         raise ValueError(f"policy {spec!r} is neither 'analytic' nor an existing run folder or checkpoint")
+    if p.parent.name == "checkpoints" and run_config(p.parent.parent).get("kind") == "SB3Config":
+        from vitreo.policies.sb3 import SB3Policy  # one checkpoint of an SB3 run: runs/NAME/checkpoints/step-N
+
+        return SB3Policy.load(p.parent.parent, checkpoint=p)
     kind = run_config(p).get("kind")
     if kind in ("BCConfig", "DAggerConfig"):  # a DAgger run's checkpoints are its rounds' BC policies
         from vitreo.policies.bc import BCPolicy
