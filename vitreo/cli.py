@@ -167,6 +167,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--workers: only for ppo and sac (their environment processes)")
     if algo not in ("ppo", "sac") and args.assembly_errors is not None:
         raise ValueError("--assembly-errors: only for ppo and sac")
+    if algo not in ("ppo", "sac") and args.lr_schedule is not None:
+        raise ValueError("--lr-schedule: only for ppo and sac")
     env_only = [f"--{n.replace('_', '-')}" for n in ("obs_set", "action_mode") if getattr(args, n) is not None]
     if algo in ("bc", "act", "diffusion") and env_only:
         raise ValueError(f"{', '.join(env_only)}: only for ppo, sac and dagger ({algo} takes its dataset's; "
@@ -349,6 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
     add_options(t, SB3Config, ["residual", "safety_filter", "workers"])
     # no default here (None): bc / act / diffusion take the observation set of their dataset
+    add_options(t, SB3Config, ["lr_schedule"], lr_schedule={"default": None})
     add_options(t, SB3Config, ["obs_set", "action_mode", "assembly_errors"], obs_set={"default": None},
                 action_mode={"default": None}, assembly_errors={"metavar": "PHI_MAX_DEG,OFFSET_MAX_MM"})
     add_options(t, BCConfig, ["drop_velocities"], drop_velocities={

@@ -171,3 +171,19 @@ def test_the_dataset_view_draws_a_sensors_dataset_as_the_robot_believed_it(senso
     # both inside the eye, millimetres from the start
     assert np.linalg.norm(tip[-1] - goal) < 0.1
     assert np.linalg.norm(tip[0] - tip[-1]) > 1.0 and np.linalg.norm(tip[-1]) < 12.1
+
+
+def test_a_linear_learning_rate_decays_to_zero_at_the_run_s_steps(tmp_path, capsys):
+    run = tmp_path / "ppo"
+    train_sb3(SB3Config(algo="ppo", out=str(run), steps=1024, n_envs=2, workers=1, lr_schedule="linear",
+                        save_every=512, progress=False))
+    from vitreo.policies.sb3 import SB3Policy
+
+    model = SB3Policy.load(run).model
+    assert model.lr_schedule(1.0) == pytest.approx(3e-4) and model.lr_schedule(0.25) == pytest.approx(7.5e-5)
+    assert model.policy.optimizer.param_groups[0]["lr"] < 3e-5  # at the end of the run: nearly 0
+    assert json.loads((run / "config.json").read_text())["lr_schedule"] == "linear"
+    with pytest.raises(ValueError, match="has lr_schedule 'linear', not 'constant'"):
+        train_sb3(SB3Config(algo="ppo", out=str(run), steps=2048, n_envs=2, workers=1, progress=False), resume=True)
+    assert main(["train", "bc", "--dataset", str(run), "--out", str(tmp_path / "b"), "--lr-schedule", "linear"]) != 0
+    assert "--lr-schedule: only for ppo and sac" in capsys.readouterr().err

@@ -89,16 +89,28 @@ def count_episode_ends(infos, dones, counters: dict) -> None:
                 faults[info["fault"]] = faults.get(info["fault"], 0) + 1
 
 
+LEARNING_RATE = 3e-4  # PPO and SAC (SB3's defaults)
+
+
+def learning_rate(cfg: SB3Config):
+    """The run's learning rate: a constant, or SB3's schedule of the remaining progress (1 at the start, 0 at
+    ``cfg.steps``; a resumed run continues it, SB3 computing the progress from ``num_timesteps / steps``)."""
+    if getattr(cfg, "lr_schedule", "constant") == "linear":
+        return lambda progress_remaining: LEARNING_RATE * progress_remaining
+    return LEARNING_RATE
+
+
 def _new_model(cfg: SB3Config, venv):
     from stable_baselines3 import PPO, SAC
 
     if cfg.algo == "ppo":
         # 256 steps x n_envs per rollout, 4 epochs of minibatches of 256: a fast-updating setting for
         # short CPU budgets (chosen)
-        return PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=4, learning_rate=3e-4, gamma=0.99,
-                   gae_lambda=0.95, ent_coef=0.0, seed=cfg.seed, verbose=0, device="cpu")
-    return SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000, learning_rate=3e-4,
-               train_freq=1, gradient_steps=1, gamma=0.99, seed=cfg.seed, verbose=0, device="cpu")
+        return PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=4, learning_rate=learning_rate(cfg),
+                   gamma=0.99, gae_lambda=0.95, ent_coef=0.0, seed=cfg.seed, verbose=0, device="cpu")
+    return SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000,
+               learning_rate=learning_rate(cfg), train_freq=1, gradient_steps=1, gamma=0.99, seed=cfg.seed, verbose=0,
+               device="cpu")
 
 
 def _load_model(cfg: SB3Config, folder: Path, venv):
@@ -141,8 +153,10 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
 
         rc = run_config(out)
         older = {"obs_set": "privileged", "action_mode": None}  # runs from before these options
-        for k in () if rc.get("kind") != "SB3Config" else ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual", "safety_filter",
-                  "n_envs"):
+        keys = ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual", "safety_filter", "n_envs",
+                "lr_schedule")
+        older["lr_schedule"] = "constant"
+        for k in () if rc.get("kind") != "SB3Config" else keys:
             if rc.get(k, older.get(k)) != getattr(cfg, k):
                 raise ValueError(f"--resume: the run in {out} has {k} {rc.get(k, older.get(k))!r}, "
                                  f"not {getattr(cfg, k)!r}")
