@@ -143,10 +143,7 @@ def policy_env_kwargs(spec: str) -> dict:
     observation set (``obs_set``: from the run's config for ppo / sac / dagger, from the dataset's
     ``meta/vitreo.json`` for bc / act / diffusion; ``"privileged"`` for what was recorded before the option)
     and, where the run chose one, its action mode."""
-    p = Path(spec)
-    rc = run_config(p)
-    if not rc:  # a checkpoint inside a run: the run's config.json (LeRobot runs: vitreo_config.json) above it
-        rc = _config_above(p)
+    rc = _policy_run_config(spec)
     kw = {}
     if rc.get("kind") in ("SB3Config", "DAggerConfig"):
         kw["obs_set"] = rc.get("obs_set", "privileged")
@@ -159,8 +156,13 @@ def policy_env_kwargs(spec: str) -> dict:
     return kw
 
 
-def _config_above(p: Path) -> dict:
-    """The vitreo run configuration of the run that holds the checkpoint ``p`` (``{}`` if none)."""
+def _policy_run_config(spec: str) -> dict:
+    """The vitreo run configuration of a policy path: the run folder's ``config.json``, or for a checkpoint
+    inside a run the one above it (LeRobot runs: ``vitreo_config.json``); ``{}`` if none."""
+    p = Path(spec)
+    rc = run_config(p)
+    if rc:
+        return rc
     for folder in p.parents[:4]:
         for name in ("config.json", "vitreo_config.json"):
             f = folder / name
@@ -177,7 +179,7 @@ def _config_above(p: Path) -> dict:
 def policy_env_defaults(spec: str) -> dict:
     """Environment arguments a run was trained with that its evaluation takes unless told otherwise: the
     iORBIS's per-episode assembly-error range of an SB3 run (``--assembly-errors``)."""
-    rc = run_config(Path(spec)) or _config_above(Path(spec))
+    rc = _policy_run_config(spec)
     if rc.get("kind") == "SB3Config" and rc.get("assembly_errors"):
         from vitreo.options import float_pair
 
@@ -200,7 +202,7 @@ def training_region(cfg: EvalConfig) -> dict | None:
     finally:
         env.close()
     if cfg.policy != "analytic":
-        rc = run_config(cfg.policy) or _config_above(Path(cfg.policy))
+        rc = _policy_run_config(cfg.policy)
         ds = rc.get("dataset")
         if rc.get("target_region") in TARGET_REGIONS:  # a run that drew its own targets (DAgger)
             return {"spec": region_spec(rc["target_region"], center), "source": f"the run config of {cfg.policy}"}

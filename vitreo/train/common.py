@@ -35,6 +35,16 @@ def prepare_run_dir(out: str | Path, resume: bool, config) -> Path:
     return out
 
 
+def check_resumed_config(out: Path, saved: dict, cfg, keys: tuple[str, ...], older: dict | None = None) -> None:
+    """``--resume``: a ``ValueError`` naming the first of ``keys`` whose value in the run's saved configuration
+    (``saved``; a key it lacks, written before that option, counts as ``older[key]``) differs from ``cfg``'s."""
+    older = older or {}
+    for k in keys:
+        was = saved.get(k, older.get(k))
+        if was != getattr(cfg, k):
+            raise ValueError(f"--resume: the run in {out} has {k} {was!r}, not {getattr(cfg, k)!r}")
+
+
 def has_checkpoint(run_dir: str | Path) -> bool:
     """Whether the run has a latest checkpoint to resume from."""
     return (Path(run_dir) / "checkpoints" / LAST).is_file()

@@ -57,7 +57,7 @@ from vitreo.policies.wrappers import SafetyFilterWrapper
 from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
 from vitreo.train.bc import is_velocity, train as train_bc
 from vitreo.locks import folder_lock
-from vitreo.train.common import CsvLog, save_checkpoint, write_json
+from vitreo.train.common import CsvLog, check_resumed_config, save_checkpoint, write_json
 from vitreo.train.curves import learning_curve_png
 from vitreo.train.config import BCConfig, DAggerConfig  # noqa: F401  (DAggerConfig: this entry point's)
 
@@ -135,11 +135,9 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
         rc = run_config(out)
         if rc.get("kind") != "DAggerConfig":
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
-        older = {"safety_filter": False, "obs_set": "privileged", "action_mode": None}  # older runs: the defaults
-        for k in ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round", "target_region",
-                  "safety_filter", "obs_set", "action_mode"):
-            if rc.get(k, older.get(k)) != getattr(cfg, k):
-                raise ValueError(f"--resume: the run in {out} has {k} {rc.get(k)!r}, not {getattr(cfg, k)!r}")
+        check_resumed_config(out, rc, cfg, ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round",
+                                            "target_region", "safety_filter", "obs_set", "action_mode"),
+                             older={"safety_filter": False, "obs_set": "privileged"})  # older runs: the defaults
         return out
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")

@@ -20,8 +20,9 @@ import vitreo.envs as venvs
 from vitreo.locks import folder_lock
 from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
 from vitreo.policies.wrappers import wrap_for_training
-from vitreo.train.common import (CheckpointError, CsvLog, has_checkpoint, latest_checkpoint, prepare_run_dir,
-                                 rng_state, save_checkpoint, seed_everything, set_rng_state, write_json)
+from vitreo.runs import run_config
+from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, latest_checkpoint,
+                                 prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state, write_json)
 
 ALGOS = ("ppo", "sac")
 
@@ -29,12 +30,12 @@ ALGOS = ("ppo", "sac")
 
 
 def env_kwargs(cfg: SB3Config) -> dict:
-    """The environment arguments of a run (and of its evaluation): episode length, observation set and,
-    where given, the action mode. Older runs' configurations lack the last two: privileged, the default mode."""
-    kw = {"max_episode_steps": cfg.max_episode_steps, "obs_set": getattr(cfg, "obs_set", "privileged")}
-    if getattr(cfg, "action_mode", None):
+    """The environment arguments of a run: episode length, observation set and, where given, the action
+    mode and the per-episode assembly-error range."""
+    kw = {"max_episode_steps": cfg.max_episode_steps, "obs_set": cfg.obs_set}
+    if cfg.action_mode:
         kw["action_mode"] = cfg.action_mode
-    if getattr(cfg, "assembly_errors", None):
+    if cfg.assembly_errors:
         from vitreo.options import float_pair
 
         kw["assembly_error_range"] = float_pair(cfg.assembly_errors, "--assembly-errors")
@@ -95,7 +96,7 @@ LEARNING_RATE = 3e-4  # PPO and SAC (SB3's defaults)
 def learning_rate(cfg: SB3Config):
     """The run's learning rate: a constant, or SB3's schedule of the remaining progress (1 at the start, 0 at
     ``cfg.steps``; a resumed run continues it, SB3 computing the progress from ``num_timesteps / steps``)."""
-    if getattr(cfg, "lr_schedule", "constant") == "linear":
+    if cfg.lr_schedule == "linear":
         return lambda progress_remaining: LEARNING_RATE * progress_remaining
     return LEARNING_RATE
 
@@ -148,18 +149,11 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
 
     out = prepare_run_dir(cfg.out, resume, cfg)
     resume = resume and has_checkpoint(out)
-    if resume:  # the environment the checkpoint was trained on, or a clear error (not SB3's shape mismatch)
-        from vitreo.runs import run_config
-
-        rc = run_config(out)
-        older = {"obs_set": "privileged", "action_mode": None}  # runs from before these options
-        keys = ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual", "safety_filter", "n_envs",
-                "lr_schedule")
-        older["lr_schedule"] = "constant"
-        for k in () if rc.get("kind") != "SB3Config" else keys:
-            if rc.get(k, older.get(k)) != getattr(cfg, k):
-                raise ValueError(f"--resume: the run in {out} has {k} {rc.get(k, older.get(k))!r}, "
-                                 f"not {getattr(cfg, k)!r}")
+    rc = run_config(out)
+    if resume and rc.get("kind") == "SB3Config":  # the checkpoint's environment, or a clear error (not SB3's)
+        check_resumed_config(out, rc, cfg, ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual",
+                                            "safety_filter", "n_envs", "lr_schedule"),
+                             older={"obs_set": "privileged", "lr_schedule": "constant"})  # runs before the options
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     venv = make_vec_env(cfg)
@@ -179,8 +173,7 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
         counters = {"interventions": 0, "filtered_steps": 0, "correction_sum": 0.0}
     # faults of the training episodes themselves, by kind (issue #15: a safety filter's worth is the faults it
     # prevents while the policy explores); a checkpoint written before this count has none
-    faults: dict[str, int] = dict(counters.get("faults", {}))
-    counters["faults"] = faults
+    faults: dict[str, int] = counters.setdefault("faults", {})
     log = CsvLog(out / "log.csv", ["step", "episodes", "mean_return", "success_rate", "intervention_rate",
                                    "training_episodes", "training_faults", "steps_per_s"],
                  keep_until=model.num_timesteps)
