@@ -351,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
     add_options(t, SB3Config, ["residual", "safety_filter", "workers"])
     # no default here (None): bc / act / diffusion take the observation set of their dataset
-    add_options(t, SB3Config, ["lr_schedule"], lr_schedule={"default": None})
+    add_options(t, SB3Config, ["lr_schedule"])
     add_options(t, SB3Config, ["obs_set", "action_mode", "assembly_errors"], obs_set={"default": None},
                 action_mode={"default": None}, assembly_errors={"metavar": "PHI_MAX_DEG,OFFSET_MAX_MM"})
     add_options(t, BCConfig, ["drop_velocities"], drop_velocities={

@@ -174,16 +174,32 @@ def test_the_dataset_view_draws_a_sensors_dataset_as_the_robot_believed_it(senso
 
 
 def test_a_linear_learning_rate_decays_to_zero_at_the_run_s_steps(tmp_path, capsys):
-    run = tmp_path / "ppo"
-    train_sb3(SB3Config(algo="ppo", out=str(run), steps=1024, n_envs=2, workers=1, lr_schedule="linear",
-                        save_every=512, progress=False))
     from vitreo.policies.sb3 import SB3Policy
 
+    run = tmp_path / "ppo"
+    # PPO's default schedule is the linear one (SB3Config.lr_schedule None)
+    train_sb3(SB3Config(algo="ppo", out=str(run), steps=1024, n_envs=2, workers=1, save_every=512, progress=False))
     model = SB3Policy.load(run).model
     assert model.lr_schedule(1.0) == pytest.approx(3e-4) and model.lr_schedule(0.25) == pytest.approx(7.5e-5)
     assert model.policy.optimizer.param_groups[0]["lr"] < 3e-5  # at the end of the run: nearly 0
     assert json.loads((run / "config.json").read_text())["lr_schedule"] == "linear"
     with pytest.raises(ValueError, match="has lr_schedule 'linear', not 'constant'"):
-        train_sb3(SB3Config(algo="ppo", out=str(run), steps=2048, n_envs=2, workers=1, progress=False), resume=True)
+        train_sb3(SB3Config(algo="ppo", out=str(run), steps=2048, n_envs=2, workers=1, lr_schedule="constant",
+                            progress=False), resume=True)
+    # a resume that names no schedule keeps the run's: the rate goes on down to 0 at the new --steps
+    train_sb3(SB3Config(algo="ppo", out=str(run), steps=2048, n_envs=2, workers=1, progress=False), resume=True)
+    model = SB3Policy.load(run).model
+    assert model.num_timesteps == 2048 and model.policy.optimizer.param_groups[0]["lr"] < 3e-5
+    # a constant-rate run (PPO's former default) resumes as one
+    const = tmp_path / "ppo_const"
+    train_sb3(SB3Config(algo="ppo", out=str(const), steps=512, n_envs=2, workers=1, lr_schedule="constant",
+                        progress=False))
+    train_sb3(SB3Config(algo="ppo", out=str(const), steps=1024, n_envs=2, workers=1, progress=False), resume=True)
+    assert SB3Policy.load(const).model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(3e-4)
+    assert json.loads((const / "config.json").read_text())["lr_schedule"] == "constant"
+    # SAC's default stays constant
+    sac = tmp_path / "sac"
+    train_sb3(SB3Config(algo="sac", out=str(sac), steps=64, n_envs=1, workers=1, progress=False))
+    assert json.loads((sac / "config.json").read_text())["lr_schedule"] == "constant"
     assert main(["train", "bc", "--dataset", str(run), "--out", str(tmp_path / "b"), "--lr-schedule", "linear"]) != 0
     assert "--lr-schedule: only for ppo and sac" in capsys.readouterr().err

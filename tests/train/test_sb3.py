@@ -25,7 +25,10 @@ def mean_return(policy, seeds):
 @pytest.mark.slow
 def test_ppo_improves_the_return_within_a_short_budget(tmp_path):
     out = tmp_path / "ppo"
-    train(SB3Config(algo="ppo", out=str(out), steps=30_000, save_every=15_000, progress=False))
+    # the constant rate: over so short a run PPO's default linear schedule (3e-4 -> 0) gives half the mean step
+    # size (measured: +14.0 instead of the margin's 15 here); the schedule's own test is in test_obs_set_runs.py
+    train(SB3Config(algo="ppo", out=str(out), steps=30_000, save_every=15_000, lr_schedule="constant",
+                    progress=False))
     seeds = range(500, 510)
     initial = mean_return(SB3Policy.load(out, out / "checkpoints" / "step-000000000"), seeds)
     final = mean_return(SB3Policy.load(out), seeds)

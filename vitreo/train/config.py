@@ -104,11 +104,14 @@ class SB3Config:
     action_mode: str | None = option(None, "ppo/sac/dagger: the environment's action mode (default: its own; "
                                      "which modes an environment has: its class docstring)",
                                      choices=("joint", "tip", "task", "joint_stage"))
-    # PPO / SAC learning rate: "constant" (3e-4, the behaviour before the option) or "linear" (from 3e-4 down to
-    # 0 at --steps). Measured here (issue #15): with the constant rate PPO found the precise reach after ~1M
-    # steps and lost it again (training success swinging 0.1-0.73 between 100k-step log rows)
-    lr_schedule: str = option("constant", "ppo/sac: learning rate 3e-4 constant, or linear down to 0 at --steps",
-                              choices=("constant", "linear"))
+    # PPO / SAC learning rate: "constant" (3e-4) or "linear" (from 3e-4 down to 0 at --steps); None: the
+    # algorithm's default, DEFAULT_LR_SCHEDULE (a resumed run keeps its own). Measured here (issue #15, README):
+    # with the constant rate PPO found the precise reach after ~1M steps and lost it again (training success
+    # swinging 0.1-0.73 between 100k-step log rows; 0.335 success at 3M steps), with the linear one it reached
+    # 200/200 at 2M steps -- so linear is PPO's default; SAC keeps the constant rate (linear not measured on it)
+    lr_schedule: str | None = option(None, "ppo/sac: learning rate 3e-4 constant, or linear down to 0 at --steps "
+                                     "(default: ppo linear, sac constant; --resume: the run's own)",
+                                     choices=("constant", "linear"))
     # the iORBIS with assembly errors drawn anew every episode (RetinalReachIORBISEnv's assembly_error_range),
     # "PHI_MAX_DEG,OFFSET_MAX_MM"; None: the nominal robot
     assembly_errors: str | None = option(None, "ppo/sac, iORBIS: assembly errors drawn per episode within "

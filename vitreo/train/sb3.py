@@ -9,6 +9,7 @@ the run reports how often and how much it intervened.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -91,12 +92,25 @@ def count_episode_ends(infos, dones, counters: dict) -> None:
 
 
 LEARNING_RATE = 3e-4  # PPO and SAC (SB3's defaults)
+# the schedule of a run that names none (SB3Config.lr_schedule, with the measurements behind it)
+DEFAULT_LR_SCHEDULE = {"ppo": "linear", "sac": "constant"}
+
+
+def resolved_lr_schedule(cfg: SB3Config, resume: bool) -> str:
+    """``cfg.lr_schedule``, or where it is None the resumed run's own (``"constant"`` for a run saved before
+    the option) or the algorithm's default."""
+    if cfg.lr_schedule is not None:
+        return cfg.lr_schedule
+    saved = run_config(Path(cfg.out)) if resume and has_checkpoint(cfg.out) else {}
+    if saved.get("kind") == "SB3Config":
+        return saved.get("lr_schedule", "constant")
+    return DEFAULT_LR_SCHEDULE[cfg.algo]
 
 
 def learning_rate(cfg: SB3Config):
     """The run's learning rate: a constant, or SB3's schedule of the remaining progress (1 at the start, 0 at
     ``cfg.steps``; a resumed run continues it, SB3 computing the progress from ``num_timesteps / steps``)."""
-    if cfg.lr_schedule == "linear":
+    if (cfg.lr_schedule or DEFAULT_LR_SCHEDULE.get(cfg.algo)) == "linear":
         return lambda progress_remaining: LEARNING_RATE * progress_remaining
     return LEARNING_RATE
 
@@ -139,6 +153,7 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
     if cfg.save_every < 1:
         raise ValueError("--save-every must be at least 1")
     resolved_workers(cfg)  # a bad --workers is refused before anything is written
+    cfg = replace(cfg, lr_schedule=resolved_lr_schedule(cfg, resume))
     with folder_lock(cfg.out, f"vitreo train {cfg.algo}"):
         return _train(cfg, resume)
 
