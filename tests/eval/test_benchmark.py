@@ -244,6 +244,8 @@ def test_shipped_default_suite_holds_the_readme_rows():
     assert by_name["bc-iorbis-visible"].demos == {"episodes": 100, "target_region": "visible"}
     assert by_name["dagger-tum-joint"].target == {"coverage_min": 0.95, "rcm_p95_mm_max": 0.05, "rcm_max_mm_max": 0.2}
     # issue #15's rows: the sensors set, the filter, the residual on miscalibrated robots
-    assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors"}
+    assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors", "steps": 2_000_000}
+    assert by_name["ppo-iorbis"].train == {"steps": 2_000_000}  # the README's PPO budget
     res = by_name["residual-iorbis-miscalibrated"]
-    assert res.action_mode == "joint_stage" and res.train == {"obs_set": "sensors", "assembly_errors": "3,3"}
+    assert res.action_mode == "joint_stage" and res.train == {"obs_set": "sensors", "assembly_errors": "3,3",
+                                                              "steps": 2_000_000}
