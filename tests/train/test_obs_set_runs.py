@@ -203,3 +203,26 @@ def test_a_linear_learning_rate_decays_to_zero_at_the_run_s_steps(tmp_path, caps
     assert json.loads((sac / "config.json").read_text())["lr_schedule"] == "constant"
     assert main(["train", "bc", "--dataset", str(run), "--out", str(tmp_path / "b"), "--lr-schedule", "linear"]) != 0
     assert "--lr-schedule: only for ppo and sac" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_safety_filter_prevents_the_training_faults_of_the_same_run(tmp_path):
+    """Issue #15's filter row in small: the same seed and budget, with and without ``--safety-filter``; the
+    exploring policy hits the retina or takes the tool out of the eye without the filter, and with it no
+    training episode ends in a ``retina_contact``, ``rcm_error`` or ``tool_left_eye`` fault."""
+    runs = {}
+    for name, filt in (("plain", False), ("filtered", True)):
+        # 20k steps: the unfiltered run's first faults came after ~12k steps (8 by 20k, measured), once the
+        # policy had learned to push the tool in
+        train_sb3(SB3Config(algo="ppo", out=str(tmp_path / name), steps=20480, n_envs=4, workers=1,
+                            safety_filter=filt, save_every=20480, progress=False))
+        runs[name] = json.loads((tmp_path / name / "training_faults.json").read_text())
+    plain, filtered = runs["plain"], runs["filtered"]
+    full = 4 * (20480 // 4 // 400)  # every env's completed 400-step episodes, at least
+    assert plain["episodes"] >= full and filtered["episodes"] >= full
+    # what the filter guards: the RCM, the retina and the trocar (the tool kept >= 1 mm inside it)
+    guarded = ("retina_contact", "rcm_error", "tool_left_eye")
+    assert sum(plain["faults"].get(k, 0) for k in guarded) >= 3, plain
+    assert sum(filtered["faults"].get(k, 0) for k in guarded) == 0, filtered
+    stats = json.loads((tmp_path / "filtered" / "safety_filter.json").read_text())
+    assert stats["interventions"] > 0
