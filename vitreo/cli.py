@@ -163,6 +163,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--residual: only for ppo and sac (a residual on the analytic expert's action)")
     if algo not in ("ppo", "sac", "dagger") and args.safety_filter:
         raise ValueError("--safety-filter: only for ppo, sac and dagger (their rollouts run behind it)")
+    if algo not in ("ppo", "sac") and args.safety_penalty is not None:
+        raise ValueError("--safety-penalty: only for ppo and sac (with --safety-filter)")
     if algo not in ("ppo", "sac") and args.workers is not None:
         raise ValueError("--workers: only for ppo and sac (their environment processes)")
     if algo not in ("ppo", "sac") and args.assembly_errors is not None:
@@ -349,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--save-every", type=_positive_int, default=None, metavar="N",
                    help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
-    add_options(t, SB3Config, ["residual", "safety_filter", "workers"])
+    add_options(t, SB3Config, ["residual", "safety_filter", "safety_penalty", "workers"])
     # no default here (None): bc / act / diffusion take the observation set of their dataset
     add_options(t, SB3Config, ["lr_schedule"])
     add_options(t, SB3Config, ["obs_set", "action_mode", "assembly_errors"], obs_set={"default": None},

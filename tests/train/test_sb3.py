@@ -1,5 +1,7 @@
 """stable-baselines3 PPO / SAC on the reach task: learning, wrappers, save/load and resume."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -96,6 +98,37 @@ def test_safety_filter_keeps_the_tool_off_the_retina():
         _, _, term, _, info = env.step(np.array([0.0, 0.0, 1.0, 0.0]))
         assert info.get("fault") is None
     assert info["trocar_depth_mm"] >= 0.9
+
+
+def test_the_safety_filter_prices_its_corrections_in_the_reward(tmp_path):
+    """`--safety-penalty` (default 0.1 with --safety-filter): each step's reward loses the penalty times
+    the correction |a - a_safe|, so a policy cannot lean on the filter for free."""
+    from vitreo.policies.wrappers import SAFETY_CORRECTION_PENALTY
+
+    push = np.array([0.0, 0.0, -1.0, 0.0])  # full-speed insertion: the filter stops it before the retina
+    plain, priced = SafetyFilterWrapper(gym.make(ENV_ID)), SafetyFilterWrapper(gym.make(ENV_ID), 0.5)
+    plain.reset(seed=0)
+    priced.reset(seed=0)
+    corrected = 0
+    for _ in range(200):
+        _, r0, *_, i0 = plain.step(push)
+        _, r1, *_, i1 = priced.step(push)
+        assert i0["safety_correction"] == i1["safety_correction"]  # the same commands reach the robot
+        assert r1 == pytest.approx(r0 - 0.5 * i1["safety_correction"])
+        corrected += i1["safety_correction"] > 0
+    assert corrected > 0 and "reward_safety_correction" not in i0
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        SafetyFilterWrapper(gym.make(ENV_ID), -1.0)
+    # the run's configuration: the default with the filter, recorded; refused without it
+    run = tmp_path / "ppo"
+    train(SB3Config(algo="ppo", out=str(run), steps=256, n_envs=1, workers=1, safety_filter=True, progress=False))
+    assert json.loads((run / "config.json").read_text())["safety_penalty"] == SAFETY_CORRECTION_PENALTY
+    assert SB3Policy.load(run).wrap_env(gym.make(ENV_ID)).correction_penalty == SAFETY_CORRECTION_PENALTY
+    with pytest.raises(ValueError, match="has safety_penalty 0.1, not 0.0"):
+        train(SB3Config(algo="ppo", out=str(run), steps=512, n_envs=1, workers=1, safety_filter=True,
+                        safety_penalty=0.0, progress=False), resume=True)
+    with pytest.raises(ValueError, match="only with --safety-filter"):
+        train(SB3Config(algo="ppo", out=str(tmp_path / "x"), steps=256, safety_penalty=0.1, progress=False))
 
 
 def test_residual_with_zero_action_is_the_expert():

@@ -41,7 +41,8 @@ class SB3Policy:
     def wrap_env(self, env: gym.Env) -> gym.Env:
         """The wrappers the policy was trained with (residual / safety filter), around an evaluation env."""
         return wrap_for_training(env, residual=bool(self.cfg.get("residual")),
-                                 safety_filter=bool(self.cfg.get("safety_filter")))
+                                 safety_filter=bool(self.cfg.get("safety_filter")),
+                                 safety_penalty=float(self.cfg.get("safety_penalty") or 0.0))
 
     def reset(self, seed: int | None = None) -> None:
         pass

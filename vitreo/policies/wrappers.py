@@ -3,6 +3,8 @@ filter that projects commands before they reach the robot."""
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 
@@ -18,6 +20,13 @@ RESIDUAL_SCALE = 0.3  # the learned residual spans ±30 % of full speed around t
 RETINA_MARGIN_M = 0.3e-3
 MIN_DEPTH_M = 1.0e-3
 MAX_RCM_ERROR_M = 0.1e-3
+# The reward's price of a correction, per step and per unit of |a - a_safe| (full-scale units) -- a shield
+# that also punishes the command it replaced (as in "post-posed" shielding, Alshiekh et al., "Safe
+# Reinforcement Learning via Shielding", AAAI 2018). Without it the filter costs the policy nothing, and PPO
+# learned to push the tool at full speed into the retina margin and let the filter stop it there, 0.2 mm past
+# the goal (0/200 success, measured here, issue #15). 0.1 (chosen): ten correction-steps at full scale cost
+# about one crash-free millimetre of progress, far less than a fault's 20 and the bonus's 10.
+SAFETY_CORRECTION_PENALTY = 0.1
 
 
 def _iorbis_one_step_safe(b, q: np.ndarray, a: np.ndarray) -> bool:
@@ -75,8 +84,11 @@ class SafetyFilterWrapper(gym.Wrapper):
     :meth:`stats` sums them up.
     """
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, correction_penalty: float = 0.0) -> None:
         super().__init__(env)
+        if not (math.isfinite(correction_penalty) and correction_penalty >= 0):
+            raise ValueError(f"the safety filter's correction penalty must be finite and >= 0, got {correction_penalty!r}")
+        self.correction_penalty = float(correction_penalty)
         base = env.unwrapped
         self.base = base
         self.steps = 0
@@ -125,6 +137,9 @@ class SafetyFilterWrapper(gym.Wrapper):
         obs, r, term, trunc, info = self.env.step(safe.astype(np.float32))
         info["safety_intervened"] = delta > 0
         info["safety_correction"] = delta
+        if self.correction_penalty:
+            info["reward_safety_correction"] = -self.correction_penalty * delta
+            r = float(r) - self.correction_penalty * delta
         return obs, r, term, trunc, info
 
     def stats(self) -> dict:
@@ -133,11 +148,12 @@ class SafetyFilterWrapper(gym.Wrapper):
                 "mean_correction": self.correction_sum / max(self.interventions, 1)}
 
 
-def wrap_for_training(env: gym.Env, residual: bool = False, safety_filter: bool = False) -> gym.Env:
-    """The wrappers of ``vitreo train ppo|sac --residual / --safety-filter``, in the order training and
-    evaluation both use: the filter next to the robot, the residual on top."""
+def wrap_for_training(env: gym.Env, residual: bool = False, safety_filter: bool = False,
+                      safety_penalty: float = 0.0) -> gym.Env:
+    """The wrappers of ``vitreo train ppo|sac --residual / --safety-filter [--safety-penalty W]``, in the
+    order training and evaluation both use: the filter next to the robot, the residual on top."""
     if safety_filter:
-        env = SafetyFilterWrapper(env)
+        env = SafetyFilterWrapper(env, correction_penalty=safety_penalty)
     if residual:
         env = ResidualWrapper(env)
     return env

@@ -118,6 +118,10 @@ class SB3Config:
                                          "PHI_MAX_DEG,OFFSET_MAX_MM (as `vitreo analyze assembly-errors` samples "
                                          "them)")
     safety_filter: bool = option(False, "project commands so the tool keeps the RCM and clears the retina")
+    # the reward's price of each correction the filter makes (vitreo.policies.wrappers.SAFETY_CORRECTION_PENALTY,
+    # with its reason); None: that default with --safety-filter; 0: the filter alone (runs before the option)
+    safety_penalty: float | None = option(None, "ppo/sac with --safety-filter: reward penalty per step and per "
+                                                "unit of the filter's correction |a - a_safe| (default 0.1; 0: none)")
     save_every: int = 10_000
     max_episode_steps: int = 400
     progress: bool = True

@@ -20,7 +20,7 @@ from vitreo.train.config import SB3Config  # noqa: F401  (the configuration of t
 import vitreo.envs as venvs
 from vitreo.locks import folder_lock
 from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
-from vitreo.policies.wrappers import wrap_for_training
+from vitreo.policies.wrappers import SAFETY_CORRECTION_PENALTY, wrap_for_training
 from vitreo.runs import run_config
 from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, latest_checkpoint,
                                  prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state, write_json)
@@ -47,8 +47,8 @@ def make_env_fn(cfg: SB3Config, rank: int):
     def thunk():
         from stable_baselines3.common.monitor import Monitor
 
-        env = wrap_for_training(venvs.make(cfg.env_id, **env_kwargs(cfg)),
-                                residual=cfg.residual, safety_filter=cfg.safety_filter)
+        env = wrap_for_training(venvs.make(cfg.env_id, **env_kwargs(cfg)), residual=cfg.residual,
+                                safety_filter=cfg.safety_filter, safety_penalty=cfg.safety_penalty or 0.0)
         env = Monitor(env, info_keywords=("is_success",))
         env.reset(seed=cfg.seed + rank)
         return env
@@ -107,6 +107,22 @@ def resolved_lr_schedule(cfg: SB3Config, resume: bool) -> str:
     return DEFAULT_LR_SCHEDULE[cfg.algo]
 
 
+def resolved_safety_penalty(cfg: SB3Config, resume: bool) -> float:
+    """``cfg.safety_penalty``, or where it is None the resumed run's own (0 for a run saved before the
+    option) or, with ``--safety-filter``, :data:`SAFETY_CORRECTION_PENALTY`; a clear error for a penalty
+    without the filter or a negative one."""
+    if cfg.safety_penalty is not None:
+        if not cfg.safety_filter:
+            raise ValueError("--safety-penalty: only with --safety-filter (it prices the filter's corrections)")
+        if not (np.isfinite(cfg.safety_penalty) and cfg.safety_penalty >= 0):
+            raise ValueError(f"--safety-penalty must be finite and >= 0, got {cfg.safety_penalty!r}")
+        return float(cfg.safety_penalty)
+    saved = run_config(Path(cfg.out)) if resume and has_checkpoint(cfg.out) else {}
+    if saved.get("kind") == "SB3Config":
+        return float(saved.get("safety_penalty") or 0.0)
+    return SAFETY_CORRECTION_PENALTY if cfg.safety_filter else 0.0
+
+
 def learning_rate(cfg: SB3Config):
     """The run's learning rate: a constant, or SB3's schedule of the remaining progress (1 at the start, 0 at
     ``cfg.steps``; a resumed run continues it, SB3 computing the progress from ``num_timesteps / steps``)."""
@@ -153,7 +169,8 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
     if cfg.save_every < 1:
         raise ValueError("--save-every must be at least 1")
     resolved_workers(cfg)  # a bad --workers is refused before anything is written
-    cfg = replace(cfg, lr_schedule=resolved_lr_schedule(cfg, resume))
+    cfg = replace(cfg, lr_schedule=resolved_lr_schedule(cfg, resume),
+                  safety_penalty=resolved_safety_penalty(cfg, resume))
     with folder_lock(cfg.out, f"vitreo train {cfg.algo}"):
         return _train(cfg, resume)
 
@@ -167,8 +184,9 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
     rc = run_config(out)
     if resume and rc.get("kind") == "SB3Config":  # the checkpoint's environment, or a clear error (not SB3's)
         check_resumed_config(out, rc, cfg, ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual",
-                                            "safety_filter", "n_envs", "lr_schedule"),
-                             older={"obs_set": "privileged", "lr_schedule": "constant"})  # runs before the options
+                                            "safety_filter", "safety_penalty", "n_envs", "lr_schedule"),
+                             older={"obs_set": "privileged", "lr_schedule": "constant",
+                                    "safety_penalty": 0.0})  # runs before the options
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     venv = make_vec_env(cfg)
