@@ -49,6 +49,11 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("--action-std-floor: only for bc and dagger", ["train", "ppo", "--out", new, "--action-std-floor", "0.1"]),
         ("--safety-filter: only for ppo, sac and dagger", ["train", "bc", "--dataset", str(ds), "--out", new,
                                                            "--safety-filter"]),
+        ("--safety-penalty: only with --safety-filter", ["train", "ppo", "--out", new, "--safety-penalty", "0.1"]),
+        ("--safety-penalty must be finite and >= 0", ["train", "ppo", "--out", new, "--safety-filter",
+                                                      "--safety-penalty", "-1"]),
+        ("--safety-penalty: only for ppo and sac", ["train", "bc", "--dataset", str(ds), "--out", new,
+                                                    "--safety-penalty", "0.1"]),
         ("incomplete", ["train", "ppo", "--out", str(bc), "--resume", "--steps", "10"]),  # a BC run as PPO's
         ("needs --dataset", ["train", "act", "--dataset", str(tmp / "missing"), "--out", new]),
         ("invalid choice", ["train", "dqn", "--out", new]),
