@@ -24,9 +24,16 @@ MAX_RCM_ERROR_M = 0.1e-3
 # that also punishes the command it replaced (as in "post-posed" shielding, Alshiekh et al., "Safe
 # Reinforcement Learning via Shielding", AAAI 2018). Without it the filter costs the policy nothing, and PPO
 # learned to push the tool at full speed into the retina margin and let the filter stop it there, 0.2 mm past
-# the goal (0/200 success, measured here, issue #15). 0.1 (chosen): ten correction-steps at full scale cost
-# about one crash-free millimetre of progress, far less than a fault's 20 and the bonus's 10.
+# the goal (0/200 success, measured here, issue #15). 0.1 (chosen): ten steps corrected by one full-scale unit
+# cost as much as one millimetre of progress earns, far less than a fault's 20 and the success bonus's 10.
 SAFETY_CORRECTION_PENALTY = 0.1
+
+
+def check_correction_penalty(value: float, what: str = "the safety filter's correction penalty") -> float:
+    """``value`` as a float, or a ``ValueError`` naming ``what`` unless it is finite and >= 0."""
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{what} must be finite and >= 0, got {value!r}")
+    return float(value)
 
 
 def _iorbis_one_step_safe(b, q: np.ndarray, a: np.ndarray) -> bool:
@@ -86,9 +93,7 @@ class SafetyFilterWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, correction_penalty: float = 0.0) -> None:
         super().__init__(env)
-        if not (math.isfinite(correction_penalty) and correction_penalty >= 0):
-            raise ValueError(f"the safety filter's correction penalty must be finite and >= 0, got {correction_penalty!r}")
-        self.correction_penalty = float(correction_penalty)
+        self.correction_penalty = check_correction_penalty(correction_penalty)
         base = env.unwrapped
         self.base = base
         self.steps = 0

@@ -20,7 +20,7 @@ from vitreo.train.config import SB3Config  # noqa: F401  (the configuration of t
 import vitreo.envs as venvs
 from vitreo.locks import folder_lock
 from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
-from vitreo.policies.wrappers import SAFETY_CORRECTION_PENALTY, wrap_for_training
+from vitreo.policies.wrappers import SAFETY_CORRECTION_PENALTY, check_correction_penalty, wrap_for_training
 from vitreo.runs import run_config
 from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, latest_checkpoint,
                                  prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state, write_json)
@@ -96,37 +96,29 @@ LEARNING_RATE = 3e-4  # PPO and SAC (SB3's defaults)
 DEFAULT_LR_SCHEDULE = {"ppo": "linear", "sac": "constant"}
 
 
-def resolved_lr_schedule(cfg: SB3Config, resume: bool) -> str:
-    """``cfg.lr_schedule``, or where it is None the resumed run's own (``"constant"`` for a run saved before
-    the option) or the algorithm's default."""
-    if cfg.lr_schedule is not None:
-        return cfg.lr_schedule
-    saved = run_config(Path(cfg.out)) if resume and has_checkpoint(cfg.out) else {}
-    if saved.get("kind") == "SB3Config":
-        return saved.get("lr_schedule", "constant")
-    return DEFAULT_LR_SCHEDULE[cfg.algo]
-
-
-def resolved_safety_penalty(cfg: SB3Config, resume: bool) -> float:
-    """``cfg.safety_penalty``, or where it is None the resumed run's own (0 for a run saved before the
-    option) or, with ``--safety-filter``, :data:`SAFETY_CORRECTION_PENALTY`; a clear error for a penalty
-    without the filter or a negative one."""
+def resolved_config(cfg: SB3Config, resume: bool = False) -> SB3Config:
+    """``cfg`` with the options it leaves at None filled in: each from the resumed run's saved configuration
+    (runs saved before an option: the constant rate, no penalty), else its default (the learning-rate
+    schedule: :data:`DEFAULT_LR_SCHEDULE`; the safety penalty: :data:`SAFETY_CORRECTION_PENALTY` with
+    ``--safety-filter``, else 0). A clear error for a penalty without the filter or a negative one."""
     if cfg.safety_penalty is not None:
         if not cfg.safety_filter:
             raise ValueError("--safety-penalty: only with --safety-filter (it prices the filter's corrections)")
-        if not (np.isfinite(cfg.safety_penalty) and cfg.safety_penalty >= 0):
-            raise ValueError(f"--safety-penalty must be finite and >= 0, got {cfg.safety_penalty!r}")
-        return float(cfg.safety_penalty)
+        check_correction_penalty(cfg.safety_penalty, "--safety-penalty")
     saved = run_config(Path(cfg.out)) if resume and has_checkpoint(cfg.out) else {}
     if saved.get("kind") == "SB3Config":
-        return float(saved.get("safety_penalty") or 0.0)
-    return SAFETY_CORRECTION_PENALTY if cfg.safety_filter else 0.0
+        defaults = {"lr_schedule": saved.get("lr_schedule", "constant"),
+                    "safety_penalty": float(saved.get("safety_penalty") or 0.0)}
+    else:
+        defaults = {"lr_schedule": DEFAULT_LR_SCHEDULE[cfg.algo],
+                    "safety_penalty": SAFETY_CORRECTION_PENALTY if cfg.safety_filter else 0.0}
+    return replace(cfg, **{k: v if getattr(cfg, k) is None else getattr(cfg, k) for k, v in defaults.items()})
 
 
 def learning_rate(cfg: SB3Config):
     """The run's learning rate: a constant, or SB3's schedule of the remaining progress (1 at the start, 0 at
     ``cfg.steps``; a resumed run continues it, SB3 computing the progress from ``num_timesteps / steps``)."""
-    if (cfg.lr_schedule or DEFAULT_LR_SCHEDULE.get(cfg.algo)) == "linear":
+    if (cfg.lr_schedule or DEFAULT_LR_SCHEDULE[cfg.algo]) == "linear":  # a configuration not resolved: its default
         return lambda progress_remaining: LEARNING_RATE * progress_remaining
     return LEARNING_RATE
 
@@ -169,8 +161,7 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
     if cfg.save_every < 1:
         raise ValueError("--save-every must be at least 1")
     resolved_workers(cfg)  # a bad --workers is refused before anything is written
-    cfg = replace(cfg, lr_schedule=resolved_lr_schedule(cfg, resume),
-                  safety_penalty=resolved_safety_penalty(cfg, resume))
+    cfg = resolved_config(cfg, resume)
     with folder_lock(cfg.out, f"vitreo train {cfg.algo}"):
         return _train(cfg, resume)
 
