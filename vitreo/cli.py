@@ -155,6 +155,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{', '.join(bc_only)}: only for bc")
     if algo not in ("bc", "act", "diffusion") and args.batch_size is not None:
         raise ValueError("--batch-size: only for bc, act and diffusion")
+    if algo not in ("act", "diffusion") and args.input_features is not None:
+        raise ValueError("--input-features: only for act and diffusion (LeRobot's policy inputs)")
     if algo not in ("act", "diffusion") and args.policy_options:
         raise ValueError("--policy-option: only for act and diffusion (LeRobot's policy configuration)")
     if algo not in ("bc", "dagger") and args.action_std_floor is not None:
@@ -370,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
         image_encoder={"default": None, "help": "bc: the CNN over the microscope image: avgpool (default) or "
                                                 "keypoints (spatial soft-argmax; see BCConfig)"})
     add_options(t, LeRobotTrainConfig, ["policy_options"], policy_options={"metavar": "NAME=VALUE"})
+    add_options(t, LeRobotTrainConfig, ["input_features"], input_features={"default": None})
     # dagger's own options: no default here (None), so that another algorithm given one is refused
     add_options(t, DAggerConfig, list(_DAGGER_OPTIONS), **{n: {"default": None} for n in _DAGGER_OPTIONS})
     t.set_defaults(func=_cmd_train)

@@ -46,6 +46,36 @@ def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
     assert (out / "checkpoints" / "000006").is_dir()
 
 
+@pytest.mark.slow
+def test_act_on_the_environment_state_alone_ignores_the_joint_state(demos_small, tmp_path):
+    """``input_features="environment_state"``: the checkpoint's inputs are observation.environment_state
+    alone, and the policy's action does not change when the joint positions and velocities do."""
+    import json
+
+    out = tmp_path / "act_env"
+    train(LeRobotTrainConfig(policy="act", dataset=str(demos_small), out=str(out), steps=2, save_every=2,
+                             batch_size=4, progress=False, input_features="environment_state",
+                             policy_options=["dim_model=64", "dim_feedforward=128", "n_encoder_layers=1"]))
+    cfg = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert set(cfg["input_features"]) == {"observation.environment_state"}
+    env = gym.make(ENV_ID, max_episode_steps=12)
+    labels = env.unwrapped.STATE_LABELS
+    robot = [i for i, n in enumerate(labels) if n.startswith(("theta", "d3"))]  # joint positions, velocities
+    assert len(robot) == 8
+    obs, _ = env.reset(seed=3)
+    pol = load_policy(str(out))
+    pol.reset()
+    a = pol.act(obs)
+    moved = obs.copy()
+    moved[robot] += 0.5
+    pol.reset()
+    np.testing.assert_array_equal(pol.act(moved), a)
+    moved[-12:-9] += 2.0  # the goal (observation.environment_state's first entries) does change it
+    pol.reset()
+    assert np.abs(pol.act(moved) - a).max() > 1e-6
+    assert rollout(env, pol, 0).steps >= 1
+
+
 def _lerobot_eval(run_dir, tmp_path):
     """LeRobot's own evaluation script runs the checkpoint on a vitreo env (EnvConfig type `vitreo`, from
     the plugin lerobot_env_vitreo)."""
@@ -63,3 +93,14 @@ def _lerobot_eval(run_dir, tmp_path):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     info = json.loads((tmp_path / "lerobot_eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
+
+
+def test_log_steps_past_a_thousand_are_exact():
+    """LeRobot logs step 1010 as "1K"; log.csv counts on from the previous row where that fits."""
+    from vitreo.train.lerobot_train import _parse_step
+
+    assert _parse_step("990") == 990
+    assert _parse_step("1K", expected=1000) == 1000
+    assert _parse_step("1K", expected=1010) == 1010
+    assert _parse_step("1.2K", expected=1210) == 1210
+    assert _parse_step("2K", expected=1010) == 2000  # not within the abbreviation: LeRobot's figure

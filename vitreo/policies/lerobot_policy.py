@@ -54,6 +54,8 @@ class LeRobotPolicy:
             if not isinstance(observation, dict):
                 raise ValueError(f"{self.path} needs the microscope image: make the env with obs_mode='pixels'")
             batch[IMAGE_KEY] = torch.as_tensor(observation["pixels"]).permute(2, 0, 1)[None].float() / 255.0
-        batch = {k: v for k, v in batch.items() if k in self.input_features or k == "task"}
+        # observation.state stays in the batch even where the policy does not read it (an ACT trained with
+        # --input-features environment_state): LeRobot's ACT takes the device of its zero latent from it
+        batch = {k: v for k, v in batch.items() if k in self.input_features or k in ("task", STATE_KEY)}
         action = self.post(self.policy.select_action(self.pre(batch)))
         return np.clip(action[0].cpu().numpy(), -1.0, 1.0).astype(np.float32)

@@ -88,6 +88,15 @@ class LeRobotTrainConfig:
     policy_options: list[str] = option(default_factory=list, help="act, diffusion: a field of LeRobot's policy "
                                        "configuration as NAME=VALUE, e.g. dim_model=128 (repeatable)",
                                        flag="policy-option", repeat=True)
+    # Which of the dataset's observation features the policy reads. "dataset" (default): all of them, as
+    # lerobot-train infers them (observation.state, observation.environment_state, the microscope image).
+    # "environment_state": observation.environment_state (goal, goal - tip, RCM error, eye rotation) and the
+    # image if the dataset has one, not observation.state -- so none of the joint velocities, the copycat
+    # cue that BCConfig.drop_velocities removes from our BC (the tip follows from goal and goal - tip, so
+    # the reach's joint configuration is still determined on an RCM robot).
+    input_features: str = option("dataset", "act, diffusion: the observation features the policy reads: dataset "
+                                 "(all of them) or environment_state (not observation.state: no joint "
+                                 "velocities)", choices=("dataset", "environment_state"))
 
 
 @dataclass

@@ -7,6 +7,7 @@ is LeRobot's usual layout (``checkpoints/<step>/pretrained_model``, ``checkpoint
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -15,6 +16,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from vitreo.train.config import LeRobotTrainConfig  # noqa: F401  (the configuration of this entry point)
+from vitreo.keys import ENV_STATE_KEY
 from vitreo.train.common import CheckpointError, CsvLog, write_json
 
 POLICIES = ("act", "diffusion")
@@ -23,10 +25,18 @@ _STEP_LINE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
 
 
 
-def _parse_step(tok: str) -> int:
+def _parse_step(tok: str, expected: int | None = None) -> int:
+    """The step of a LeRobot log line. LeRobot abbreviates it ("1K" for steps 1000-1999): where
+    ``expected`` (the last row's step + the log frequency) lies within the abbreviation, it is the step."""
     tok = tok.upper()
     mult = {"K": 1_000, "M": 1_000_000}.get(tok[-1:], 1)
-    return int(float(tok[:-1] if mult > 1 else tok) * mult)
+    number = tok[:-1] if mult > 1 else tok
+    step = int(float(number) * mult)
+    if mult > 1 and expected is not None:
+        unit = mult // 10 ** (len(number.partition(".")[2]))  # "1K": 1000, "1.2K": 100
+        if step <= expected < step + unit:
+            return expected
+    return step
 
 
 _OPTION_NAME = re.compile(r"[a-z_][a-z0-9_]*")
@@ -44,6 +54,27 @@ def policy_options(options: list[str]) -> list[tuple[str, str]]:
     return out
 
 
+def input_features(cfg: LeRobotTrainConfig) -> dict:
+    """The policy's input features for ``cfg.input_features`` other than "dataset", as LeRobot's
+    ``PolicyFeature`` fields (type, shape) from the dataset's ``meta/info.json``."""
+    if cfg.input_features != "environment_state":
+        raise ValueError(f"--input-features {cfg.input_features!r}: use dataset or environment_state")
+    info = json.loads((Path(cfg.dataset) / "meta" / "info.json").read_text())
+    feats = info.get("features", {})
+    if ENV_STATE_KEY not in feats:
+        raise ValueError(f"--input-features environment_state: {cfg.dataset} has no {ENV_STATE_KEY} feature")
+    out = {ENV_STATE_KEY: {"type": "ENV", "shape": list(feats[ENV_STATE_KEY]["shape"])}}
+    for key, ft in feats.items():
+        if key.startswith("observation.images.") and ft.get("dtype") in ("video", "image"):
+            shape = ft["shape"]  # LeRobot's policy features are channel-first; datasets store (h, w, c)
+            out[key] = {"type": "VISUAL", "shape": [shape[2], shape[0], shape[1]]}
+    return out
+
+
+def _log_freq(cfg: LeRobotTrainConfig) -> int:
+    return max(1, min(10, cfg.steps))
+
+
 def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
     exe = str(Path(sys.executable).with_name("lerobot-train"))
     if resume:
@@ -55,11 +86,13 @@ def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
     cmd = [exe, f"--dataset.repo_id={repo_id}", f"--dataset.root={Path(cfg.dataset).resolve()}",
            f"--policy.type={cfg.policy}", "--policy.device=cpu", "--policy.push_to_hub=false",
            f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}", f"--output_dir={Path(cfg.out).resolve()}",
-           f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={max(1, min(10, cfg.steps))}", "--wandb.enable=false",
+           f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={_log_freq(cfg)}", "--wandb.enable=false",
            "--num_workers=0", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
     cmd += [f"--policy.{name}={value}" for name, value in policy_options(cfg.policy_options)]
-    cmd += list(cfg.extra_args)
     info = Path(cfg.dataset) / "meta" / "info.json"
+    if cfg.input_features != "dataset":
+        cmd.append("--policy.input_features=" + json.dumps(input_features(cfg)))
+    cmd += list(cfg.extra_args)
     if info.is_file() and '"video"' in info.read_text():
         # offline: ImageNet weights cannot be downloaded; the ResNet backbone trains from scratch
         cmd.append("--policy.pretrained_backbone_weights=null")
@@ -73,6 +106,11 @@ def train(cfg: LeRobotTrainConfig, resume: bool = False) -> dict:
     if cfg.steps < 1:
         raise ValueError("--steps must be at least 1")
     policy_options(cfg.policy_options)
+    if cfg.input_features not in ("dataset", "environment_state"):
+        raise ValueError(f"--input-features {cfg.input_features!r}: use dataset or environment_state")
+    if cfg.input_features == "environment_state" and cfg.policy != "act":
+        raise ValueError(f"--input-features environment_state: only for act (LeRobot's {cfg.policy} conditions "
+                         "on observation.state)")
     if cfg.dataset and (Path(cfg.dataset) / "meta" / "info.json").is_file():
         from vitreo.datasets.check import require_intact
 
@@ -103,6 +141,7 @@ def _train(cfg: LeRobotTrainConfig, resume: bool) -> dict:
     log = None
     pending: list[dict] = []  # LeRobot creates the run folder at its first checkpoint; rows wait for it
     last_loss = float("nan")
+    last_step, log_freq = None, _log_freq(cfg)
     for line in proc.stdout:
         tail = (tail + [line])[-60:]
         if cfg.progress:
@@ -110,7 +149,9 @@ def _train(cfg: LeRobotTrainConfig, resume: bool) -> dict:
         m = _STEP_LINE.search(line)
         if m:
             last_loss = float(m.group(2))
-            pending.append({"step": _parse_step(m.group(1)), "loss": last_loss})
+            expected = last_step + log_freq if last_step is not None else None
+            last_step = _parse_step(m.group(1), expected)
+            pending.append({"step": last_step, "loss": last_loss})
         if pending and (log is not None or out.is_dir()):
             log = log or CsvLog(out / "log.csv", ["step", "loss"])
             for row in pending:
