@@ -30,10 +30,15 @@ speed at which no axis exceeds Table 4's maximum (48 °/s, 100 °/s, 8.62 mm/s, 
 a docking or insertion pose waits until the measured positions have settled on the target; via points are
 passed as soon as the set-point reaches them. The stage is commanded only while the task reports the tool
 outside the eye.
+
+Both experts compute in plain Python floats on 7-element lists (issue #16: a control step's numpy
+operations on such short vectors cost more than the arithmetic); the operations and their order are the
+numpy formulation's, so the actions are the same (``tests/policies/test_tool_change_expert_actions.py``).
 """
 
 from __future__ import annotations
 
+import math
 
 import numpy as np
 
@@ -71,6 +76,14 @@ class ToolChangeExpert:
         self.rcm_world = base.rcm_world.copy()
         self.eye_center = base.eye_center.copy()
         self.tip_speed_max = base.tip_speed_max
+        # the same as plain floats (the per-step arithmetic)
+        self._vmax = self.vmax.tolist()
+        self._dock = [np.concatenate([h, self.dock_joints]).tolist() for h in self.shelf]
+        self._predock = [np.concatenate([h + self.approach, self.dock_joints]).tolist() for h in self.shelf]
+        self._home = self.stage_home.tolist()
+        self._dock_d3 = float(self.dock_joints[2])
+        self._goal_offset = (self.eye_center - self.rcm_world).tolist()
+        self._eye_center, self._rcm = self.eye_center.tolist(), self.rcm_world.tolist()
         self.reset()
 
     # DAgger asks an expert for its action at states the learner visited. This one cannot answer there: its
@@ -93,59 +106,66 @@ class ToolChangeExpert:
 
     # -------------------------------------------------------------- helpers
     @staticmethod
-    def _parse(s):
-        j, jv = s[tc.S_JOINTS], s[tc.S_JOINT_VEL]
-        pos = np.concatenate([s[tc.S_STAGE] * 1e-3, [j[0], j[1], j[2] * 1e-3, j[3]]])
-        vel = np.concatenate([s[tc.S_STAGE_VEL], jv])  # mm/s and rad/s (d3 mm/s)
-        holds = s[tc.S_EE_HOLDS]
-        held = int(np.argmax(holds)) if max(holds) > 0.5 else -1
-        req = int(np.argmax(s[tc.S_REQUESTED]))
+    def _state(observation) -> list[float]:
+        s = observation["state"] if isinstance(observation, dict) else observation
+        return np.asarray(s, dtype=float).tolist()
+
+    @staticmethod
+    def _parse(s: list[float]):
+        """7-axis positions (SI) and velocities (mm/s, rad/s; d3 mm/s), held / requested instrument, inserted."""
+        pos = [s[8] * 1e-3, s[9] * 1e-3, s[10] * 1e-3, s[0], s[1], s[2] * 1e-3, s[3]]
+        vel = [s[11], s[12], s[13], s[4], s[5], s[6], s[7]]
+        holds, requested = s[14:17], s[17:20]
+        held = holds.index(max(holds)) if max(holds) > 0.5 else -1  # the first largest, as np.argmax
+        req = requested.index(max(requested))
         inserted = s[tc.I_INSERTED] > 0.5
         return pos, vel, held, req, inserted
 
-    def _goal_joints(self, s) -> np.ndarray:
-        goal_w = np.array(s[tc.S_GOAL], dtype=float) * 1e-3 + self.eye_center - self.rcm_world
-        return np.array(kin.inverse_kinematics(goal_w))
+    def _goal_joints(self, s: list[float]) -> tuple[float, float, float]:
+        ec, rcm = self._eye_center, self._rcm
+        return kin.inverse_kinematics_scalar(*(s[27 + i] * 1e-3 + ec[i] - rcm[i] for i in range(3)))
 
     def _settled(self, pos, vel, target) -> bool:
-        err = np.abs(pos - target)
-        if np.any(err[:3] > STAGE_SETTLE_M) or np.any(err[3:] > np.asarray(JOINT_SETTLE)):
-            return False
-        return bool(np.all(np.abs(vel[:3]) < STAGE_SPEED_SETTLE_MM_S) and np.all(np.abs(vel[3:]) < JOINT_SPEED_SETTLE))
+        for i in range(7):
+            if abs(pos[i] - target[i]) > (STAGE_SETTLE_M if i < 3 else JOINT_SETTLE[i - 3]):
+                return False
+        return all(abs(vel[i]) < (STAGE_SPEED_SETTLE_MM_S if i < 3 else JOINT_SPEED_SETTLE) for i in range(7))
 
-    def _enter(self, phase: str, waypoints: list[tuple[np.ndarray, bool]]) -> None:
+    def _enter(self, phase: str, waypoints) -> None:
         """Start ``phase`` with its targets: (7-axis target, wait until settled there)."""
         self.phase = phase
-        self._waypoints = list(waypoints)
+        self._waypoints = [(list(target), settle) for target, settle in waypoints]
         self._hold = 0
         self.phase_log.append((phase, self._t))
 
-    def _move(self, pos, vel) -> tuple[np.ndarray, bool]:
+    def _move(self, pos, vel) -> tuple[list[float], bool]:
         """Velocity (7 axes, SI) toward the current waypoint; True when the last waypoint is reached."""
+        dt, vmax = self.control_dt, self._vmax
         while self._waypoints:
             target, settle = self._waypoints[0]
-            delta = target - self._sp
-            t_need = float(np.max(np.abs(delta) / self.vmax))
+            sp = self._sp
+            delta = [target[i] - sp[i] for i in range(7)]
+            t_need = max(abs(delta[i]) / vmax[i] for i in range(7))
             if t_need > 1e-12:
-                v = delta / max(t_need, self.control_dt)
-                self._sp = self._sp + v * self.control_dt
+                t = max(t_need, dt)
+                v = [x / t for x in delta]
+                self._sp = [sp[i] + v[i] * dt for i in range(7)]
                 return v, False
             if settle and not self._settled(pos, vel, target):
-                return np.zeros(7), False
+                return [0.0] * 7, False
             self._waypoints.pop(0)
-        return np.zeros(7), True
+        return [0.0] * 7, True
 
     # -------------------------------------------------------------- policy
     def act(self, observation) -> np.ndarray:
-        s = observation["state"] if isinstance(observation, dict) else observation
-        s = np.asarray(s, dtype=float)
+        s = self._state(observation)
         pos, vel, held, req, inserted = self._parse(s)
         if self._sp is None:
-            self._sp = pos.copy()
+            self._sp = list(pos)
             start = held
             self._start = start
-            retract = pos.copy()
-            retract[5] = self.dock_joints[2]
+            retract = list(pos)
+            retract[5] = self._dock_d3
             self._enter("retract", [(retract, False)])
         clamp = 0.0
         v, done = self._move(pos, vel)
@@ -174,50 +194,49 @@ class ToolChangeExpert:
                 self._enter("undock_pick", [(self._predock_target(req), False)])
         elif ph == "undock_pick" and done:
             q = self._goal_joints(s)
-            entry = np.concatenate([self.stage_home, [q[0], q[1], self.dock_joints[2], 0.0]])
-            self._enter("to_entry", [(entry, True)])
+            self._enter("to_entry", [([*self._home, q[0], q[1], self._dock_d3, 0.0], True)])
         elif ph == "to_entry" and done:
             q = self._goal_joints(s)
-            self._enter("insert", [(np.concatenate([self.stage_home, [q[0], q[1], q[2], 0.0]]), False)])
+            self._enter("insert", [([*self._home, q[0], q[1], q[2], 0.0], False)])
         self._t += 1
         if inserted and self.phase not in ("to_entry", "insert"):
-            v[:3] = 0.0  # never move the stage with the tool in the eye
+            v[0] = v[1] = v[2] = 0.0  # never move the stage with the tool in the eye
         return self._action(v, clamp, s)
 
-    def _dock_target(self, holder: int) -> np.ndarray:
-        return np.concatenate([self.shelf[holder], self.dock_joints])
+    def _dock_target(self, holder: int) -> list[float]:
+        return self._dock[holder]
 
-    def _predock_target(self, holder: int) -> np.ndarray:
-        return np.concatenate([self.shelf[holder] + self.approach, self.dock_joints])
+    def _predock_target(self, holder: int) -> list[float]:
+        return self._predock[holder]
 
     def _to_holder(self, phase: str, holder: int, pos) -> None:
         self._enter(phase, [(self._predock_target(holder), False)])
 
-    def _command(self, v: np.ndarray, clamp: float, s) -> tuple[np.ndarray, float]:
+    def _command(self, v: list[float], clamp: float, s: list[float]) -> tuple[np.ndarray, float]:
         """The action of the 7-axis velocity ``v`` (SI) and clamp command, and the factor its motion part was
         divided by to fit the action box (1: it fitted)."""
-        a = np.zeros(8)
-        a[0:3] = v[0:3] / self.vmax[0:3]
+        vmax = self._vmax
         if self.action_mode == "joint":
-            a[3:7] = v[3:7] / self.vmax[3:7]
+            a = [v[i] / vmax[i] for i in range(7)]
         else:
-            j = s[tc.S_JOINTS]
-            v_world = kin.jacobian(np.array([j[0], j[1], j[2] * 1e-3])) @ v[3:6]
-            rv = s[tc.S_EYE_ROT]
-            a[3:6] = np.array(rotate_by_rotvec(rv, v_world, inverse=True)) / self.tip_speed_max
-            a[6] = v[6] / self.vmax[6]
-        a[7] = clamp
-        n = float(np.max(np.abs(a[:7])))
+            a = [v[0] / vmax[0], v[1] / vmax[1], v[2] / vmax[2]]
+            v_world = kin.jacobian(np.array([s[0], s[1], s[2] * 1e-3])) @ np.array(v[3:6])
+            rv = np.array(s[36:39])
+            tip = np.array(rotate_by_rotvec(rv, v_world, inverse=True)) / self.tip_speed_max
+            a += [*tip.tolist(), v[6] / vmax[6]]
+        n = max(abs(x) for x in a)
         if n > 1.0 + 1e-9:
-            a[:7] /= n
+            a = [x / n for x in a]
         else:
             n = 1.0
-        return np.clip(a, -1.0, 1.0).astype(np.float32), n
+        a.append(clamp)
+        return np.array([min(1.0, max(-1.0, x)) for x in a], dtype=np.float32), n
 
-    def _action(self, v: np.ndarray, clamp: float, s) -> np.ndarray:
+    def _action(self, v: list[float], clamp: float, s) -> np.ndarray:
         a, n = self._command(v, clamp, s)
         if n > 1.0:  # keep the set-point copy honest when the action had to be scaled (tip mode)
-            self._sp = self._sp - v * self.control_dt * (1.0 - 1.0 / n)
+            f, dt = 1.0 - 1.0 / n, self.control_dt
+            self._sp = [self._sp[i] - v[i] * dt * f for i in range(7)]
         return a
 
 
@@ -295,16 +314,20 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
         super().__init__(env)
         self._length = float(np.linalg.norm(self.approach))  # the docking corridor, seat to start
         self._u = self.approach / self._length
+        self._u_list, self._shelf = self._u.tolist(), self.shelf.tolist()
+        self._clamp_tol = [CLAMP_STAGE_TOL_M] * 3 + list(CLAMP_JOINT_TOL)
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to reset: the expert is a function of the observation (``seed`` is for the interface)."""
         self.phase = "retract"
 
-    def _corridor(self, stage: np.ndarray, holder: int) -> tuple[float, float]:
+    def _corridor(self, stage, holder: int) -> tuple[float, float]:
         """(distance along the docking corridor from the seat toward its start, distance off its line)."""
-        rel = stage - self.shelf[holder]
-        along = float(rel @ self._u)
-        return along, float(np.linalg.norm(rel - along * self._u))
+        h, u = self._shelf[holder], self._u_list
+        r0, r1, r2 = stage[0] - h[0], stage[1] - h[1], stage[2] - h[2]
+        along = r0 * u[0] + r1 * u[1] + r2 * u[2]
+        o0, o1, o2 = r0 - along * u[0], r1 - along * u[1], r2 - along * u[2]
+        return along, math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
 
     def _in_zone(self, stage: np.ndarray, holder: int) -> bool:
         along, off = self._corridor(stage, holder)
@@ -314,15 +337,16 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
         along, off = self._corridor(stage, holder)
         return off < CORRIDOR_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + CORRIDOR_ENTRY_M
 
-    def _toward(self, pos, target) -> np.ndarray:
+    def _toward(self, pos, target) -> list[float]:
         """Velocity (7 axes, SI) of the proportional move toward ``target`` along a straight line."""
-        delta = target - pos
-        t_need = float(np.max(np.abs(delta) / self.vmax))
-        return delta / max(t_need, APPROACH_TIME_S)
+        vmax = self._vmax
+        delta = [target[i] - pos[i] for i in range(7)]
+        t = max(max(abs(delta[i]) / vmax[i] for i in range(7)), APPROACH_TIME_S)
+        return [x / t for x in delta]
 
     def _at_dock(self, pos, holder: int) -> bool:
-        err = np.abs(pos - self._dock_target(holder))
-        return bool(np.all(err[:3] <= CLAMP_STAGE_TOL_M) and np.all(err[3:] <= np.asarray(CLAMP_JOINT_TOL)))
+        dock, tol = self._dock[holder], self._clamp_tol
+        return all(abs(pos[i] - dock[i]) <= tol[i] for i in range(7))
 
     def _to_holder_law(self, pos, holder: int, clamp_cmd: float) -> tuple[np.ndarray, float, str]:
         """Dock at ``holder`` (and close the clips there with ``clamp_cmd``), leaving other zones first."""
@@ -335,45 +359,47 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
         along, off = self._corridor(stage, holder)
         if off < ZONE_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + CORRIDOR_ENTRY_M:
             # beside the corridor (a learner drifted off it): straight back onto its line, where it stands
-            line = self.shelf[holder] + along * self._u
-            return self._toward(pos, np.concatenate([line, self.dock_joints])), 0.0, "align"
+            h, u = self._shelf[holder], self._u_list
+            line = [h[0] + along * u[0], h[1] + along * u[1], h[2] + along * u[2]]
+            return self._toward(pos, [*line, *self._dock[holder][3:]]), 0.0, "align"
         for k in range(len(self.shelf)):
             if k != holder and self._in_zone(stage, k):
                 return self._toward(pos, self._predock_target(k)), 0.0, "undock"
         return self._toward(pos, self._predock_target(holder)), 0.0, "to_holder"
 
     def act(self, observation) -> np.ndarray:
-        s = observation["state"] if isinstance(observation, dict) else observation
-        s = np.asarray(s, dtype=float)
+        s = self._state(observation)
         pos, _, held, req, inserted = self._parse(s)  # the velocities are not used
         stage = pos[:3]
-        near_home = float(np.linalg.norm(stage - self.stage_home)) < NEAR_HOME_M
-        retracted = pos[5] >= self.dock_joints[2] - RETRACTED_TOL_M
+        home = self._home
+        d0, d1, d2 = stage[0] - home[0], stage[1] - home[1], stage[2] - home[2]
+        near_home = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) < NEAR_HOME_M
+        retracted = pos[5] >= self._dock_d3 - RETRACTED_TOL_M
         clamp = 0.0
         if held != req:
             if inserted or (near_home and not retracted):
-                target = pos.copy()              # hold every axis where it is ...
-                target[5] = self.dock_joints[2]  # ... and withdraw the tip
+                target = list(pos)            # hold every axis where it is ...
+                target[5] = self._dock_d3     # ... and withdraw the tip
                 v, phase = self._toward(pos, target), "retract"
-                v[:3] = 0.0
+                v[0] = v[1] = v[2] = 0.0
             elif held >= 0:
                 v, clamp, phase = self._to_holder_law(pos, held, -1.0)
             else:
                 v, clamp, phase = self._to_holder_law(pos, req, +1.0)
         else:
             q = self._goal_joints(s)
-            entry = np.concatenate([self.stage_home, [q[0], q[1], self.dock_joints[2], 0.0]])
-            final = np.concatenate([self.stage_home, [q[0], q[1], q[2], 0.0]])
-            zones = [k for k in range(len(self.shelf)) if self._in_zone(stage, k)]
+            entry = [*home, q[0], q[1], self._dock_d3, 0.0]
+            final = [*home, q[0], q[1], q[2], 0.0]
+            zones = [k for k in range(len(self._shelf)) if self._in_zone(stage, k)]
             if inserted:
                 v, phase = self._toward(pos, final), "insert"
-                v[:3] = 0.0  # never move the stage with the tool in the eye
+                v[0] = v[1] = v[2] = 0.0  # never move the stage with the tool in the eye
             elif zones:
                 v, phase = self._toward(pos, self._predock_target(zones[0])), "undock"
             else:
-                err = np.abs(pos - entry)
-                ang = np.max(err[[3, 4, 6]])
-                if np.all(err[:3] <= ENTRY_STAGE_TOL_M) and ang <= ENTRY_JOINT_TOL:
+                err = [abs(pos[i] - entry[i]) for i in range(7)]
+                ang = max(err[3], err[4], err[6])
+                if max(err[:3]) <= ENTRY_STAGE_TOL_M and ang <= ENTRY_JOINT_TOL:
                     v, phase = self._toward(pos, final), "insert"
                 else:
                     v, phase = self._toward(pos, entry), "to_entry"
