@@ -38,6 +38,12 @@ def test_visible_demos_record_their_region_and_eval_reads_it(tmp_path):
     train(BCConfig(dataset=str(root), out=str(out), steps=5, progress=False))
     r = training_region(EvalConfig(policy=str(out)))
     assert r["spec"] == {"name": "visible"} and str(root) in r["source"]
+    # a LeRobot run folder (its vitreo_config.json names the dataset) and a checkpoint inside it: the same
+    lerobot_run = tmp_path / "act"
+    (lerobot_run / "checkpoints" / "last" / "pretrained_model").mkdir(parents=True)
+    (lerobot_run / "vitreo_config.json").write_text(json.dumps({"kind": "LeRobotTrainConfig", "dataset": str(root)}))
+    for spec in (lerobot_run, lerobot_run / "checkpoints" / "last" / "pretrained_model"):
+        assert training_region(EvalConfig(policy=str(spec)))["spec"] == {"name": "visible"}, spec
     assert training_region(EvalConfig(policy="analytic"))["spec"]["name"] == "patch"
     assert training_region(EvalConfig(env_id="vitreo/ToolChange-iORBIS-v0")) is None
 

@@ -163,7 +163,7 @@ def _policy_run_config(spec: str) -> dict:
     rc = run_config(p)
     if rc:
         return rc
-    for folder in p.parents[:4]:
+    for folder in (p, *p.parents[:4]):  # a LeRobot run folder itself holds vitreo_config.json
         for name in ("config.json", "vitreo_config.json"):
             f = folder / name
             if f.is_file():
