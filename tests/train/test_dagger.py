@@ -77,6 +77,13 @@ def test_rounds_are_relabelled_lerobot_datasets(small_run):
     from vitreo.eval.run import training_region
 
     assert training_region(EvalConfig(policy=str(out)))["spec"] == {"name": "visible"}
+    # a policy trained on a round's aggregate (e.g. `vitreo train act --dataset runs/NAME/data/round-RR`):
+    # the region of the rollouts, from the aggregate's metadata
+    other = out.parent / "act_on_aggregate"
+    other.mkdir()
+    (other / "vitreo_config.json").write_text(json.dumps({"kind": "LeRobotTrainConfig",
+                                                          "dataset": str(out / "data" / "round-02")}))
+    assert training_region(EvalConfig(policy=str(other)))["spec"] == {"name": "visible"}
 
 
 def test_logged_coverage_counts_the_grid_targets_reached():

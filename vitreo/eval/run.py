@@ -207,8 +207,11 @@ def training_region(cfg: EvalConfig) -> dict | None:
         if rc.get("target_region") in TARGET_REGIONS:  # a run that drew its own targets (DAgger)
             return {"spec": region_spec(rc["target_region"], center), "source": f"the run config of {cfg.policy}"}
         if isinstance(ds, str) and ds and is_dataset(Path(ds)):
-            # a dataset recorded before the option has no entry: it was drawn in the default patch
-            return {"spec": read_sidecar(Path(ds)).get("target_region", default), "source": f"dataset {ds}"}
+            # a dataset recorded before the option has no entry: it was drawn in the default patch; a DAgger
+            # aggregate names the region of its rollouts in its "dagger" entry
+            side = read_sidecar(Path(ds))
+            spec = side.get("target_region") or (side.get("dagger") or {}).get("target_region") or default
+            return {"spec": spec, "source": f"dataset {ds}"}
     return {"spec": default, "source": "the task's default"}
 
 
