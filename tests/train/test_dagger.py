@@ -56,7 +56,7 @@ def test_rounds_are_relabelled_lerobot_datasets(small_run):
     ds = LeRobotDataset("vitreo/dagger", root=out / "data" / "round-02", video_backend="pyav")
     assert ds.num_episodes == 6 and ds.num_frames == r["frames"] == int(rows[2]["frames"])
     side = json.loads((out / "data" / "round-02" / "meta" / "vitreo.json").read_text())
-    assert side["dagger"]["target_region"] == {"name": "visible"}
+    assert side["dagger"]["target_region"] == {"name": "visible"} and side["repo_id"] == "vitreo/dagger-round-02"
     assert [e["dagger_round"] for e in side["episodes"]] == [0, 0, 1, 1, 2, 2]
     assert {e["executed"] for e in side["episodes"][2:]} == {"learner"}
     # every recorded action of a learner episode is the expert's action at that recorded state

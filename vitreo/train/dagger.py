@@ -162,6 +162,7 @@ def _write_round(cfg: DAggerConfig, env, prev: Path | None, final: Path, episode
                          features=features_for(env, "state"), env_id=cfg.env_id, model_hash=base.model_hash(),
                          robot_type=base.robot, commit_every=10**9)
     store.sidecar["dagger"] = meta["dagger"]  # the newest round's facts (an initial dataset keeps its own)
+    store.sidecar["repo_id"] = store.repo_id  # this round's name, not the one of the round it extends
     store.sidecar["obs_set"] = base.obs_set
     try:
         for ep, extra in episodes:
