@@ -82,7 +82,6 @@ class ToolChangeExpert:
         self._predock = [np.concatenate([h + self.approach, self.dock_joints]).tolist() for h in self.shelf]
         self._home = self.stage_home.tolist()
         self._dock_d3 = float(self.dock_joints[2])
-        self._goal_offset = (self.eye_center - self.rcm_world).tolist()
         self._eye_center, self._rcm = self.eye_center.tolist(), self.rcm_world.tolist()
         self.reset()
 

@@ -55,10 +55,8 @@ def policy_options(options: list[str]) -> list[tuple[str, str]]:
 
 
 def input_features(cfg: LeRobotTrainConfig) -> dict:
-    """The policy's input features for ``cfg.input_features`` other than "dataset", as LeRobot's
+    """The policy's input features for ``cfg.input_features="environment_state"``, as LeRobot's
     ``PolicyFeature`` fields (type, shape) from the dataset's ``meta/info.json``."""
-    if cfg.input_features != "environment_state":
-        raise ValueError(f"--input-features {cfg.input_features!r}: use dataset or environment_state")
     info = json.loads((Path(cfg.dataset) / "meta" / "info.json").read_text())
     feats = info.get("features", {})
     if ENV_STATE_KEY not in feats:
@@ -103,11 +101,10 @@ def train(cfg: LeRobotTrainConfig, resume: bool = False) -> dict:
     """Run ``lerobot-train``, holding the write lock of the run folder."""
     if cfg.policy not in POLICIES:
         raise ValueError(f"unknown LeRobot policy {cfg.policy!r}; use one of {POLICIES}")
-    if cfg.steps < 1:
-        raise ValueError("--steps must be at least 1")
+    from vitreo.options import check
+
+    check(cfg)  # the fields' minimums (--steps) and choices (--input-features), as the command line checks them
     policy_options(cfg.policy_options)
-    if cfg.input_features not in ("dataset", "environment_state"):
-        raise ValueError(f"--input-features {cfg.input_features!r}: use dataset or environment_state")
     if cfg.input_features == "environment_state" and cfg.policy != "act":
         raise ValueError(f"--input-features environment_state: only for act (LeRobot's {cfg.policy} conditions "
                          "on observation.state)")
