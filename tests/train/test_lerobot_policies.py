@@ -96,11 +96,19 @@ def _lerobot_eval(run_dir, tmp_path):
 
 
 def test_log_steps_past_a_thousand_are_exact():
-    """LeRobot logs step 1010 as "1K"; log.csv counts on from the previous row where that fits."""
+    """LeRobot logs step 1010 as "1K" and 1500 as "2K" (it rounds); log.csv counts on from the previous row
+    where that fits: read back from LeRobot's own formatting of every step of a run, the steps are exact."""
+    from lerobot.utils.utils import format_big_number
+
     from vitreo.train.lerobot_train import _parse_step
 
     assert _parse_step("990") == 990
     assert _parse_step("1K", expected=1000) == 1000
     assert _parse_step("1K", expected=1010) == 1010
+    assert _parse_step("2K", expected=1500) == 1500  # rounded up by LeRobot
     assert _parse_step("1.2K", expected=1210) == 1210
-    assert _parse_step("2K", expected=1010) == 2000  # not within the abbreviation: LeRobot's figure
+    assert _parse_step("2K", expected=1010) == 2000  # not what 1010 prints as: LeRobot's figure
+    last = None
+    for step in range(10, 20_001, 10):  # a 20k-step run logged every 10 steps
+        last = _parse_step(format_big_number(step), last + 10 if last is not None else None)
+        assert last == step
