@@ -27,7 +27,7 @@ _STEP_LINE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
 
 def _abbreviated(n: int, decimals: int) -> str:
     """``n`` as LeRobot's log lines print it: divided by 1000 per suffix until below 1000, then *rounded* to
-    ``decimals`` places ("2K" stands for steps 1500-2500, "1K" for 500-1499 past 999)."""
+    ``decimals`` places ("1K" stands for steps 1000-1499, "2K" for 1500-2500)."""
     num = float(n)
     for suffix in ("", "K", "M", "B", "T", "Q"):
         if abs(num) < 1000.0:
