@@ -19,6 +19,7 @@ tolerant oracle would buy. It changes nothing of the task or its success rule.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 
@@ -28,7 +29,6 @@ import numpy as np
 import vitreo.envs  # noqa: F401  (registers the environments)
 from vitreo.envs import tool_change as tc
 from vitreo.policies import tool_change_expert as tce
-from vitreo.robots.iorbis import kinematics as kin
 
 ENV_ID = "vitreo/ToolChange-iORBIS-v0"
 # the --loose tolerances (chosen, see the docstring): name in tool_change_expert -> value
@@ -42,12 +42,27 @@ LOOSE = {
 
 
 class TolerantOracle(tce.ToolChangeFeedbackExpert):
-    """The feedback law with its insertion solved about the RCM's actual position (stage offset included)."""
+    """The feedback law with its insertion solved about the RCM's actual position: the goal as seen from an
+    RCM that moved with the stage is the goal less the stage's offset from home."""
 
     def _goal_joints(self, s: list[float]) -> tuple[float, float, float]:
-        ec, rcm, home = self._eye_center, self._rcm, self._home
-        return kin.inverse_kinematics_scalar(
-            *(s[27 + i] * 1e-3 + ec[i] - rcm[i] - (s[8 + i] * 1e-3 - home[i]) for i in range(3)))
+        s = list(s)
+        for i in range(3):
+            s[27 + i] -= s[8 + i] - self._home[i] * 1e3  # mm
+        return super()._goal_joints(s)
+
+
+@contextlib.contextmanager
+def loose_tolerances():
+    """The oracle's tolerances widened to ``LOOSE`` inside the block, restored after it."""
+    saved = {name: getattr(tce, name) for name in LOOSE}
+    for name, value in LOOSE.items():
+        setattr(tce, name, value)
+    try:
+        yield TolerantOracle
+    finally:
+        for name, value in saved.items():
+            setattr(tce, name, value)
 
 
 def run(eps: float, episodes: int, oracle_class=tce.ToolChangeFeedbackExpert) -> dict:
@@ -95,9 +110,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1 or any(not (0.0 <= e < 1.0) for e in eps):
         p.error("--episodes must be >= 1 and every --eps in [0, 1)")
     if args.loose:
-        for name, value in LOOSE.items():
-            setattr(tce, name, value)
-    rows = [run(e, args.episodes, TolerantOracle if args.loose else tce.ToolChangeFeedbackExpert) for e in eps]
+        with loose_tolerances() as oracle:
+            rows = [run(e, args.episodes, oracle) for e in eps]
+    else:
+        rows = [run(e, args.episodes) for e in eps]
     print(f"oracle tolerances: {'loose' if args.loose else 'default'}")
     print("| ε (full scale) | success | failed episodes stopped in | median final tip error [mm] | faults |")
     print("|---|---|---|---|---|")

@@ -1,6 +1,6 @@
 """The README's account of why the tool change is not learned yet rests on scripts/tool_change_precision.py:
 the oracle DAgger queries succeeds with an exact command and stops at the first holder once every motion
-command errs by 0.003 of full scale (a learner's error), with its own tolerances or the widened ones."""
+command errs by 0.001-0.003 of full scale (a learner's error); with the widened tolerances 0.001 passes."""
 
 from __future__ import annotations
 
@@ -35,11 +35,9 @@ def test_a_small_command_error_stalls_the_change_at_the_dock(precision):
     assert row["final_tip_error_mm_median"] > 10.0  # the tool never came back to the eye
 
 
-def test_widened_tolerances_are_restored(precision, monkeypatch):
-    for name, value in precision.LOOSE.items():
-        monkeypatch.setattr(tce, name, value)
-    row = precision.run(0.001, 1, precision.TolerantOracle)
+def test_widened_tolerances_are_restored(precision):
+    with precision.loose_tolerances() as oracle:
+        row = precision.run(0.001, 1, oracle)
     assert row["successes"] == 1  # the widened oracle tolerates 0.001 of full scale ...
-    monkeypatch.undo()
     assert tce.CLAMP_STAGE_TOL_M == 0.05e-3  # ... and the module's own tolerances are back for other tests
     assert precision.run(0.001, 1)["successes"] == 0

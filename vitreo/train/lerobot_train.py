@@ -25,25 +25,16 @@ _STEP_LINE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
 
 
 
-def _abbreviated(n: int, decimals: int) -> str:
-    """``n`` as LeRobot's log lines print it: divided by 1000 per suffix until below 1000, then *rounded* to
-    ``decimals`` places ("1K" stands for steps 1000-1499, "2K" for 1500-2500)."""
-    num = float(n)
-    for suffix in ("", "K", "M", "B", "T", "Q"):
-        if abs(num) < 1000.0:
-            return f"{num:.{decimals}f}{suffix}"
-        num /= 1000.0
-    return str(num)
-
-
 def _parse_step(tok: str, expected: int | None = None) -> int:
     """The step of a LeRobot log line. LeRobot abbreviates it, rounding ("1K" for steps 1000-1499, "2K" for
     1500-2500): where ``expected`` (the last row's step + the log frequency) prints as ``tok``, it is the step;
     otherwise the abbreviation's own value."""
+    from lerobot.utils.utils import format_big_number  # what LeRobot prints the step with
+
     tok = tok.upper()
     mult = {"K": 1_000, "M": 1_000_000}.get(tok[-1:], 1)
     number = tok[:-1] if mult > 1 else tok
-    if expected is not None and _abbreviated(expected, len(number.partition(".")[2])) == tok:
+    if expected is not None and format_big_number(expected, len(number.partition(".")[2])) == tok:
         return expected
     return int(float(number) * mult)
 
