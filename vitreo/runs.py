@@ -42,3 +42,37 @@ def run_config(run_dir: str | Path) -> dict:
         return json.loads(p.read_text())
     except json.JSONDecodeError:
         return {}
+
+
+PROVENANCE_PACKAGES = ("mujoco", "torch", "lerobot", "stable-baselines3", "gymnasium", "numpy")
+
+
+def provenance() -> dict:
+    """Where a result was computed: vitreo's git commit (``None`` outside a git checkout) and whether tracked
+    files differed from it, the versions of the libraries that decide the figures, and the machine. A
+    benchmark that runs for hours across several invocations records it per cell, so a table assembled from
+    cells run at different commits says so."""
+    import os
+    import platform
+    import subprocess
+    from importlib import metadata
+
+    here = Path(__file__).resolve().parent
+    commit, dirty = None, None
+    try:
+        git = ["git", "-C", str(here)]
+        commit = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                                check=True).stdout.strip() or None
+        status = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no", "--", "."],
+                                capture_output=True, text=True, timeout=10, check=True).stdout
+        dirty = bool(status.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    versions = {}
+    for name in PROVENANCE_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {"commit": commit, "dirty": dirty, "versions": versions, "python": platform.python_version(),
+            "host": platform.node(), "machine": platform.machine(), "cpus": os.cpu_count()}

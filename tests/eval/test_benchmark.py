@@ -143,6 +143,12 @@ def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path):
     assert row["seeds"]["0"]["status"] == "failed" and "save-every" in row["seeds"]["0"]["error"]
     md = (out / "benchmark.md").read_text()
     assert "Failed:" in md and "ppo-broken" in md.split("Failed:")[1]
+    # each finished run records the code it ran, and the table names it
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                          cwd=Path(__file__).parent).stdout.strip()
+    prov = json.loads((out / "cells" / "analytic-after" / "seed-0" / DONE).read_text())["provenance"]
+    assert prov["commit"] == (head or None) and prov["versions"]["mujoco"] and prov["cpus"] == os.cpu_count()
+    assert f"at vitreo commit `{(head or 'unknown')[:12]}" in md
     # again: the failed cell is tried again, the finished ones are not
     marks = {p: p.stat().st_mtime_ns for p in out.glob(f"cells/*/seed-*/{DONE}")}
     err_before = (bad / "error.json").stat().st_mtime_ns
@@ -160,6 +166,13 @@ def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path):
     assert json.loads((after / "eval" / "metrics.json").read_text())["episodes"] == 2
     first = out / "cells" / "analytic-first" / "seed-0" / DONE
     assert first.stat().st_mtime_ns == marks[first]
+    # a run computed at another commit is told apart in the table
+    done = json.loads(first.read_text())
+    done["provenance"]["commit"] = "0123456789abcdef"
+    first.write_text(json.dumps(done))
+    run(cfg)
+    md = (out / "benchmark.md").read_text()
+    assert "more than one commit" in md and "- vitreo `0123456789ab`" in md and "analytic-first/0" in md
 
 
 SUITE_TO_KILL = """

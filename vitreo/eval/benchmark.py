@@ -62,7 +62,7 @@ from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from vitreo import fileio
+from vitreo import fileio, runs
 from vitreo.eval import benchmark_report
 from vitreo.eval.benchmark_report import DONE, TARGETS, finished, read_done, seed_dir  # noqa: F401  (the layout)
 from vitreo.eval.config import BenchmarkConfig  # noqa: F401  (the configuration of this entry point)
@@ -430,7 +430,8 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
         return {"status": "failed", "cell": cell.name, "seed": seed, "error": msg, "started": start,
                 "ended": time.time()}
     marker = {"status": "finished", "cell": cell.name, "seed": seed, "started": start, "ended": time.time(),
-              **timings, "wall_s": time.time() - start, "train_result": train_result, "dataset": dataset}
+              **timings, "wall_s": time.time() - start, "train_result": train_result, "dataset": dataset,
+              "provenance": runs.provenance()}
     fileio.write_json(d / DONE, marker, default=str)  # last: everything above is complete
     return marker
 

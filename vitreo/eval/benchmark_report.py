@@ -154,7 +154,8 @@ def collect(out: Path, cells, timing: dict) -> list[dict]:
                 metrics = json.loads((d / "eval" / "metrics.json").read_text())
                 entry.update(status="finished", figures=_seed_figures(metrics),
                              train_wall_s=done.get("train_s"), eval_wall_s=done.get("eval_s"),
-                             wall_s=done.get("wall_s"), train_result=done.get("train_result"))
+                             wall_s=done.get("wall_s"), train_result=done.get("train_result"),
+                             provenance=done.get("provenance"))
                 figs.append(entry["figures"])
                 if done.get("train_s") is not None:
                     train_s.append(done["train_s"])
@@ -263,6 +264,7 @@ def render_markdown(result: dict) -> str:
     notes = [f"- **{r['name']}**: {r['note']}" for r in result["cells"] if r["note"]]
     errors = [f"- **{r['name']}** seed {s}: {e['error']} (`{e['error_file']}`)"
               for r in result["cells"] for s, e in r["seeds"].items() if e["status"] == "failed"]
+    lines += ["", *_provenance_lines(result["cells"])]
     if notes:
         lines += ["", "Notes:", *notes]
     if errors:
@@ -270,6 +272,30 @@ def render_markdown(result: dict) -> str:
     if result["plots"]:
         lines += ["", "Plots: " + ", ".join(f"`{p}`" for p in result["plots"])]
     return "\n".join(lines) + "\n"
+
+
+def _provenance_lines(rows: list[dict]) -> list[str]:
+    """Which vitreo commit(s), libraries and machine(s) the finished runs were computed with: a suite that runs
+    for hours may be resumed at another commit, and its table then says which cells are from which."""
+    by_code: dict[tuple, list[str]] = {}
+    for r in rows:
+        for s, e in r["seeds"].items():
+            if e["status"] != "finished":
+                continue
+            p = e.get("provenance") or {}
+            commit = f"`{(p.get('commit') or 'unknown')[:12]}`" + (" with uncommitted changes" if p.get("dirty") else "")
+            versions = ", ".join(f"{k} {v}" for k, v in (p.get("versions") or {}).items() if v)
+            machine = f"{p.get('host', '?')}, {p.get('cpus', '?')} CPUs" if p else "unknown machine"
+            by_code.setdefault((commit, versions, machine), []).append(f"{r['name']}/{s}")
+    if not by_code:
+        return ["Code: no finished runs."]
+    if len(by_code) == 1:
+        (commit, versions, machine), _ = next(iter(by_code.items()))
+        return [f"Code: every finished run at vitreo commit {commit} ({versions}; {machine})."]
+    out = ["Code: the finished runs come from more than one commit, library set or machine:"]
+    for (commit, versions, machine), where in by_code.items():
+        out.append(f"- vitreo {commit} ({versions}; {machine}): {', '.join(where)}")
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- plots
