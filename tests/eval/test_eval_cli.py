@@ -154,6 +154,10 @@ def test_bench_demos_and_train_report_their_figures():
     s = run_train(BenchTrainConfig(ppo_steps=512, ppo_warmup=256, ppo_rounds=1, workers=2, scaling_only=True))
     assert s["ppo_workers"] == 2 and len(s["ppo_rounds_workers"]) == 1 and "bc_samples_per_s" not in s
     assert "worker scaling only" in format_train(s)
+    # Amdahl's bound from the share of one process's time spent stepping the environments
+    e = s["ppo_env_share_1_worker"]
+    assert 0.05 < e < 1 and s["ppo_workers_speedup_bound"] == pytest.approx(1 / ((1 - e) + e / 2))
+    assert t["ppo_workers_speedup_bound"] < 2 and "(Amdahl)" in format_train(s) and "(Amdahl)" in format_train(t)
     with pytest.raises(ValueError, match="between 1 and the number of environments"):
         run_train(BenchTrainConfig(workers=9, scaling_only=True))
 

@@ -254,7 +254,8 @@ def _with_substeps(env_fn, n_substeps: int):
     return thunk
 
 
-def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048, workers: int = 1) -> float:
+def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048, workers: int = 1,
+                     timing: dict | None = None) -> float:
     """SB3 PPO environment steps/s with vitreo's PPO settings (``vitreo train ppo``: VecNormalize, the same
     hyper-parameters and torch thread count; the environments in this process, DummyVecEnv, or in
     ``workers`` processes), timed after a warm-up."""
@@ -272,11 +273,30 @@ def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048, workers
     assert isinstance(model, PPO)
     model.learn(total_timesteps=warmup)  # warm-up (first rollouts, lazy initialisations)
     start = model.num_timesteps  # PPO collects whole rollouts: this may exceed ``warmup``
+    env_s = [0.0]
+    if timing is not None:  # the time spent stepping the environments (VecNormalize calls these two)
+        step_async, step_wait = vec.step_async, vec.step_wait
+
+        def timed_async(actions):
+            t0 = time.perf_counter()
+            step_async(actions)
+            env_s[0] += time.perf_counter() - t0
+
+        def timed_wait():
+            t0 = time.perf_counter()
+            out = step_wait()
+            env_s[0] += time.perf_counter() - t0
+            return out
+
+        vec.step_async, vec.step_wait = timed_async, timed_wait
     t = time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
     dt = time.perf_counter() - t
     n = model.num_timesteps - start
     venv.close()
+    if timing is not None:
+        timing.setdefault("env_s", []).append(env_s[0])
+        timing.setdefault("total_s", []).append(dt)
     return n / dt
 
 
@@ -321,11 +341,12 @@ def run_train(cfg: BenchTrainConfig) -> dict:
         return thunk
 
     ours_rounds, theirs_rounds, workers_rounds = [], [], []
+    timing: dict = {}
     sweep_rounds: dict[int, list[float]] = {int(n): [] for n in cfg.substeps_sweep}
     try:
         for _ in range(cfg.ppo_rounds):
             ours_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
-                                                cfg.ppo_steps, cfg.seed, cfg.ppo_warmup))
+                                                cfg.ppo_steps, cfg.seed, cfg.ppo_warmup, timing=timing))
             workers_rounds.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)],
                                                    cfg.ppo_steps, cfg.seed, cfg.ppo_warmup, workers=workers))
             for n, rounds in sweep_rounds.items():
@@ -355,7 +376,7 @@ def run_train(cfg: BenchTrainConfig) -> dict:
                         f"batch 256, 4 epochs, CPU, {SB3Config.torch_threads} torch thread(s); best of "
                         f"{cfg.ppo_rounds} alternating rounds of {cfg.ppo_steps} steps",
     }
-    r.update(_scaling_result(ours_rounds, workers_rounds, workers))
+    r.update(_scaling_result(ours_rounds, workers_rounds, workers, timing))
     if sweep_rounds:
         env = venvs.make(cfg.env_id)
         r["substeps_shipped"] = env.unwrapped.n_substeps
@@ -367,25 +388,34 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     return r
 
 
-def _scaling_rounds(cfg: BenchTrainConfig, workers: int) -> tuple[list[float], list[float]]:
+def _scaling_rounds(cfg: BenchTrainConfig, workers: int) -> tuple[list[float], list[float], dict]:
     """PPO steps/s on our task with the environments in one process and in ``workers`` processes, in
-    ``cfg.ppo_rounds`` alternating rounds."""
+    ``cfg.ppo_rounds`` alternating rounds, and the one-process runs' environment and total times."""
     from vitreo.train.sb3 import SB3Config, make_env_fn
 
     sb3cfg = SB3Config(algo="ppo", env_id=cfg.env_id, seed=cfg.seed)
     one, many = [], []
+    timing: dict = {}
     for _ in range(cfg.ppo_rounds):
         for k, out in ((1, one), (workers, many)):
             out.append(_ppo_steps_per_s([make_env_fn(sb3cfg, i) for i in range(sb3cfg.n_envs)], cfg.ppo_steps,
-                                        cfg.seed, cfg.ppo_warmup, workers=k))
-    return one, many
+                                        cfg.seed, cfg.ppo_warmup, workers=k, timing=timing if k == 1 else None))
+    return one, many, timing
 
 
-def _scaling_result(one: list[float], many: list[float], workers: int) -> dict:
-    return {"ppo_workers": workers, "ppo_steps_per_s_1_worker": max(one),
-            "ppo_steps_per_s_workers": max(many), "ppo_workers_speedup": max(many) / max(one),
-            "ppo_workers_speedup_goal": GOAL_PPO_WORKERS_SPEEDUP, "ppo_rounds_1_worker": one,
-            "ppo_rounds_workers": many, "cpu_count": os.cpu_count()}
+def _scaling_result(one: list[float], many: list[float], workers: int, timing: dict | None = None) -> dict:
+    """The scaling figures, with Amdahl's bound: where a share ``e`` of one process's time steps the
+    environments and the rest (the policy's forward passes, the rollout buffer, the updates) runs in the
+    training process, ``workers`` processes can at best divide ``e`` by ``workers``."""
+    r = {"ppo_workers": workers, "ppo_steps_per_s_1_worker": max(one),
+         "ppo_steps_per_s_workers": max(many), "ppo_workers_speedup": max(many) / max(one),
+         "ppo_workers_speedup_goal": GOAL_PPO_WORKERS_SPEEDUP, "ppo_rounds_1_worker": one,
+         "ppo_rounds_workers": many, "cpu_count": os.cpu_count()}
+    if timing and timing.get("total_s"):
+        e = sum(timing["env_s"]) / sum(timing["total_s"])
+        r["ppo_env_share_1_worker"] = e
+        r["ppo_workers_speedup_bound"] = 1.0 / ((1.0 - e) + e / workers)
+    return r
 
 
 def _run_scaling(cfg: BenchTrainConfig, workers: int) -> dict:
@@ -393,10 +423,10 @@ def _run_scaling(cfg: BenchTrainConfig, workers: int) -> dict:
 
     threads = torch.get_num_threads()
     try:
-        one, many = _scaling_rounds(cfg, workers)
+        one, many, timing = _scaling_rounds(cfg, workers)
     finally:
         torch.set_num_threads(threads)
-    r = {"bench": "train", "env_id": cfg.env_id, "config": asdict(cfg), **_scaling_result(one, many, workers)}
+    r = {"bench": "train", "env_id": cfg.env_id, "config": asdict(cfg), **_scaling_result(one, many, workers, timing)}
     r["goals_met"] = bool(r["ppo_workers_speedup"] >= GOAL_PPO_WORKERS_SPEEDUP)
     return r
 
@@ -404,7 +434,10 @@ def _run_scaling(cfg: BenchTrainConfig, workers: int) -> dict:
 def _format_scaling(r: dict) -> list[str]:
     return [f"  SB3 PPO steps/s, {r['ppo_workers']} env processes / 1 : {r['ppo_steps_per_s_workers']:,.0f} / "
             f"{r['ppo_steps_per_s_1_worker']:,.0f} = {r['ppo_workers_speedup']:.3f}   "
-            f"(goal >= {r['ppo_workers_speedup_goal']} on 2 cores; {r['cpu_count']} CPUs)"]
+            f"(goal >= {r['ppo_workers_speedup_goal']} on 2 cores; {r['cpu_count']} CPUs)",
+            *([f"  one process: {r['ppo_env_share_1_worker']:.2f} of the time steps the envs -> at most "
+               f"{r['ppo_workers_speedup_bound']:.2f} with {r['ppo_workers']} env processes (Amdahl)"]
+              if "ppo_workers_speedup_bound" in r else [])]
 
 
 def format_train(r: dict) -> str:

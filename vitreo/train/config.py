@@ -135,10 +135,11 @@ class SB3Config:
     max_episode_steps: int = 400
     progress: bool = True
     # environment worker processes (issue #16): None = one per core (at most n_envs); 1 = every environment in
-    # this process (SB3's DummyVecEnv); K > 1 = the n_envs environments split over K processes
-    # (vitreo.train.vec_env). The trajectories, and so the learning, do not depend on it.
-    workers: int | None = option(None, "ppo/sac: environment worker processes (default: one per core; 1: in "
-                                       "this process)", minimum=1)
+    # this process (SB3's DummyVecEnv); K > 1 = the n_envs environments split over K processes, the
+    # training process and K - 1 workers (vitreo.train.vec_env). The trajectories, and so the learning,
+    # do not depend on it.
+    workers: int | None = option(None, "ppo/sac: processes stepping the environments, this one and K - 1 "
+                                       "workers (default: one per core; 1: this process alone)", minimum=1)
     # torch threads for the policy and its updates (chosen: 1). SB3's MLPs are small, and on a CPU a second
     # torch thread mostly contends with the simulation running in the same process: measured here, SB3 PPO
     # on gymnasium's Reacher-v5 ran at 3,466 steps/s with 1 thread and 1,878 with 2 on a 2-core machine.

@@ -1,11 +1,17 @@
-"""Stable-baselines3 environments in worker processes, several environments per process.
+"""Stable-baselines3 environments over several processes, several environments per process.
 
-SB3's ``SubprocVecEnv`` runs one environment per process. ``vitreo train ppo|sac`` steps ``n_envs``
-environments (4, a hyper-parameter of the run) and wants one process per core (2 here), so
-:func:`grouped_subproc_vec_env` splits the environments into ``workers`` contiguous groups; each worker
-process steps its group with SB3's own ``DummyVecEnv`` (auto-reset, ``terminal_observation``, seeds and
-options exactly as in one process), and the main process concatenates their results in environment
-order. Each environment is built from the same thunk and sees the same actions as under a single
+SB3's ``SubprocVecEnv`` runs one environment per process, and the training process only waits while they
+step. ``vitreo train ppo|sac`` steps ``n_envs`` environments (4, a hyper-parameter of the run) and wants
+one process per core (2 here), so :func:`grouped_subproc_vec_env` splits the environments into ``workers``
+contiguous groups: the first group steps in the calling (training) process, each other group in a worker
+process, each with SB3's own ``DummyVecEnv`` (auto-reset, ``terminal_observation``, seeds and options
+exactly as in one process), and the results are concatenated in environment order. The training process
+sends the other groups their actions and steps its own group while they step theirs: with every group in
+a worker of its own (as before) it idled through every step, and a pipe round trip costs ~0.15 ms on this
+machine, close to one environment step (~0.2 ms). Measured with ``vitreo bench train --scaling-only`` on the
+idle 2-core machine, PPO with 2 groups over one process: 0.74-0.82 before, 0.99-1.05 with the first group
+at home, against Amdahl's bound of 1.33 (in one process half of PPO's time steps the environments).
+Each environment is built from the same thunk and sees the same actions as under a single
 ``DummyVecEnv``, so a run's trajectories — and, with the same seeds, its learning — do not depend on the
 number of workers (a test checks it).
 """
@@ -90,6 +96,7 @@ def _make_class():
     global _CLASS
     if _CLASS is not None:
         return _CLASS
+    from stable_baselines3.common.vec_env import DummyVecEnv
     from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper, VecEnv
 
     class _Grouped(VecEnv):
@@ -103,8 +110,8 @@ def _make_class():
                 start_method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
             ctx = mp.get_context(start_method)
             self.groups = split(n, workers)
-            self.remotes, self.processes = [], []
-            for g in self.groups:
+            self.remotes, self.processes = [None], [None]  # group 0: this process (self.local)
+            for g in self.groups[1:]:
                 remote, work_remote = ctx.Pipe()
                 p = ctx.Process(target=_worker, args=(work_remote, remote,
                                                       CloudpickleWrapper([env_fns[i] for i in g])), daemon=True)
@@ -112,25 +119,29 @@ def _make_class():
                 work_remote.close()
                 self.remotes.append(remote)
                 self.processes.append(p)
-            first = None
+            try:  # built while the workers build theirs
+                self.local = DummyVecEnv([env_fns[i] for i in self.groups[0]])
+            except BaseException:
+                self._terminate()
+                raise
             errors = []
-            for remote in self.remotes:
+            for remote in self.remotes[1:]:
                 status, payload = remote.recv()
                 if status == "error":
                     errors.append(payload)
-                elif first is None:
-                    first = payload
             if errors:
+                self.local.close()
                 self._terminate()
                 raise RuntimeError(f"an environment worker could not build its environments: {errors[0]}")
             self.closed = False
             self.waiting = False
-            obs_space, act_space, render_mode = first
+            obs_space, act_space, render_mode = (self.local.observation_space, self.local.action_space,
+                                                 self.local.render_mode)
             super().__init__(n, obs_space, act_space)
             self.render_mode = render_mode
 
         def _terminate(self) -> None:
-            for p in self.processes:
+            for p in self.processes[1:]:
                 if p.is_alive():
                     p.terminate()
                 p.join(timeout=5)
@@ -144,21 +155,30 @@ def _make_class():
             return out
 
         def step_async(self, actions: np.ndarray) -> None:
-            for remote, g in zip(self.remotes, self.groups):
+            for remote, g in zip(self.remotes[1:], self.groups[1:]):
                 remote.send(("step", actions[g.start:g.stop]))
+            self._actions = actions
             self.waiting = True
 
         def step_wait(self):
-            results = [remote.recv() for remote in self.remotes]
-            self.waiting = False
+            g = self.groups[0]
+            try:  # this process's group, while the workers step theirs
+                mine = self.local.step(self._actions[g.start:g.stop])
+            finally:  # the workers' answers are read even if this group failed: the pipes stay in step
+                results = [remote.recv() for remote in self.remotes[1:]]
+                self.waiting = False
+            results = [mine, *results]
             obs, rews, dones, infos = zip(*results)
             return (_obs_concat(list(obs)), np.concatenate(rews), np.concatenate(dones),
                     [i for part in infos for i in part])
 
         def reset(self):
-            for remote, g in zip(self.remotes, self.groups):
+            for remote, g in zip(self.remotes[1:], self.groups[1:]):
                 remote.send(("reset", ([self._seeds[i] for i in g], [self._options[i] for i in g])))
-            results = [remote.recv() for remote in self.remotes]
+            g = self.groups[0]
+            self.local._seeds, self.local._options = [self._seeds[i] for i in g], [self._options[i] for i in g]
+            obs = self.local.reset()
+            results = [(obs, self.local.reset_infos), *(remote.recv() for remote in self.remotes[1:])]
             obs, infos = zip(*results)
             self.reset_infos = [i for part in infos for i in part]
             self._reset_seeds()
@@ -169,14 +189,15 @@ def _make_class():
             if self.closed:
                 return
             if self.waiting:
-                for remote in self.remotes:
+                for remote in self.remotes[1:]:
                     remote.recv()
-            for remote in self.remotes:
+            for remote in self.remotes[1:]:
                 try:
                     remote.send(("close", None))
                 except (BrokenPipeError, EOFError):
                     pass
-            for p in self.processes:
+            self.local.close()
+            for p in self.processes[1:]:
                 p.join(timeout=30)
             self._terminate()
             self.closed = True
@@ -188,12 +209,21 @@ def _make_class():
             for w, j in where:
                 by.setdefault(w, []).append(j)
             for w, local in by.items():
-                self.remotes[w].send((cmd, make_args(local)))
-            answers = {w: self.remotes[w].recv() for w in by}
+                if w > 0:
+                    self.remotes[w].send((cmd, make_args(local)))
+            answers = {w: (self._ask_local(cmd, make_args(local)) if w == 0 else self.remotes[w].recv())
+                       for w in by}
             if cmd == "set_attr":
                 return []
             got = {w: dict(zip(local, answers[w])) for w, local in by.items()}
             return [got[w][j] for w, j in where]
+
+        def _ask_local(self, cmd: str, args):
+            """``cmd`` answered by this process's group, as a worker answers it (see :func:`_worker`)."""
+            if cmd == "env_method":
+                name, args_, kwargs, indices = args
+                return self.local.env_method(name, *args_, indices=indices, **kwargs)
+            return getattr(self.local, cmd)(*args)
 
         def get_attr(self, attr_name: str, indices=None) -> list:
             return self._ask("get_attr", lambda local: (attr_name, local), indices)
