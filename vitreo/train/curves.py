@@ -105,7 +105,7 @@ def rl_curve_png(runs: dict[str, Path], out: Path, title: str = "") -> Path:
         for ax, key in zip(axes, ("success_rate", "mean_return", "training_faults")):
             y = [r.get(key, math.nan) for r in rows]
             if any(not math.isnan(v) for v in y):
-                ax.plot(x, y, label=label, color=f"C{i % 10}")
+                ax.plot(x, y, label=label, color=f"C{i % 10}", linestyle=("-", "--", ":")[i // 10 % 3])
     for ax, name in zip(axes, ("success (last 100 training episodes)", "mean return (last 100)",
                                "training faults (cumulative)")):
         ax.set_xlabel("environment steps")
