@@ -182,6 +182,34 @@ def test_sigterm_commits_complete_episodes_and_the_same_command_resumes(tmp_path
 
 
 @pytest.mark.slow
+def test_commits_come_after_commit_every_episodes_or_commit_seconds(tmp_path):
+    """A commit after `commit_every` episodes or `commit_seconds` of recording, whichever comes first."""
+    from vitreo.datasets.features import features_for
+
+    env = gym.make(ENV_ID)
+    expert = make_expert(ENV_ID, env)
+    eps = [record_episode(env, expert, i, i) for i in range(3)]
+    feats = features_for(env, "state")
+    by_count = DatasetStore(tmp_path / "count", "vitreo/count", 50, feats, ENV_ID, "x", "iorbis", commit_every=2)
+    by_count.add(eps[0])
+    assert not (tmp_path / "count").exists()  # nothing committed after 1 of 2
+    by_count.add(eps[1])
+    assert len(read_sidecar(tmp_path / "count")["episodes"]) == 2
+    by_time = DatasetStore(tmp_path / "time", "vitreo/time", 50, feats, ENV_ID, "x", "iorbis", commit_every=100,
+                           commit_seconds=0.5)
+    by_time.add(eps[0])
+    assert not (tmp_path / "time").exists()  # well inside the 0.5 s
+    time.sleep(0.6)
+    by_time.add(eps[1])  # 0.6 s since the writer opened: committed though 2 < 100
+    assert len(read_sidecar(tmp_path / "time")["episodes"]) == 2
+    by_time.add(eps[2])  # the clock restarted at the commit
+    assert len(read_sidecar(tmp_path / "time")["episodes"]) == 2
+    by_time.close()
+    assert load(tmp_path / "time").num_episodes == 3
+    with pytest.raises(ValueError, match="--commit-seconds"):
+        run(DemosConfig(root=str(tmp_path / "bad"), episodes=1, commit_seconds=-1, progress=False))
+
+
 def test_sigkill_leaves_a_loadable_dataset_and_resumes(tmp_path):
     root = tmp_path / "kill"
     proc = _start(root, 40, commit_every=2)

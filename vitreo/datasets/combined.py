@@ -150,7 +150,7 @@ def _run(cfg: CombinedDemosConfig) -> dict:
         robots = sorted({e.unwrapped.robot for e in envs.values()})
         store = DatasetStore(root, cfg.resolved_repo_id(), fps=fps.pop(), features=_features(envs, layout, cfg.obs),
                              env_id="+".join(cfg.env_ids), model_hash=hashes, robot_type="+".join(robots),
-                             commit_every=cfg.commit_every)
+                             commit_every=cfg.commit_every, commit_seconds=cfg.commit_seconds)
         store.sidecar["layout"] = layout.as_json()
         store.card = dataset_card
         experts = {env_id: make_expert(env_id, env) for env_id, env in envs.items()}

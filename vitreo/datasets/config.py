@@ -22,8 +22,13 @@ class DemosConfig:
     keep_failures: bool = option(False, "also keep failed expert episodes (flagged)")
     backend: str = option("local", "where the shard jobs run", choices=("local", "ray"))
     ray_address: str | None = option(None, "address of a running Ray cluster (default: a local one)")
-    commit_every: int = option(10, "episodes per atomic commit (Ctrl-C/SIGTERM always commit what is complete)",
-                               minimum=1)
+    # A commit finalizes LeRobot's writer and reopens the dataset (~0.3 s here, ~25 episodes' worth of a
+    # state-only reach task's writing), so state-only recordings commit every 100 episodes; the time bound
+    # keeps slow recordings (pixels, long tasks) committing at least every 30 s of recording, so a SIGKILL
+    # or power cut loses at most that. Ctrl-C / SIGTERM always commit what is complete.
+    commit_every: int = option(100, "commit (atomically) after this many episodes at most", minimum=1)
+    commit_seconds: float = option(30.0, "... or after this many seconds of recording, whichever comes first "
+                                         "(0: no time bound)", minimum=0)
     # the reach tasks' target region (recorded in meta/vitreo.json); only "patch" on the other tasks
     target_region: str = option("patch", "where the reach tasks draw their targets: the ±20° patch or the whole "
                                          "region the microscope sees", choices=("patch", "visible"))
@@ -50,7 +55,8 @@ class CombinedDemosConfig:
     obs: str = "state"
     seed: int = 0
     keep_failures: bool = False
-    commit_every: int = 10
+    commit_every: int = 100  # as DemosConfig's
+    commit_seconds: float = 30.0
     image_size: int = 128
     repo_id: str | None = None
     progress: bool = True

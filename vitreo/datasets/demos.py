@@ -164,7 +164,8 @@ def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=No
     base = env.unwrapped
     store = DatasetStore(root, cfg.resolved_repo_id(), fps=base.metadata["render_fps"],
                          features=features_for(env, cfg.obs), env_id=cfg.env_id, model_hash=base.model_hash(),
-                         robot_type=base.robot, commit_every=cfg.commit_every, meta=_dataset_meta(env))
+                         robot_type=base.robot, commit_every=cfg.commit_every, commit_seconds=cfg.commit_seconds,
+                         meta=_dataset_meta(env))
     store.card = dataset_card
     written = 0
     own_stop = stop is None
@@ -306,6 +307,8 @@ def _check_config(cfg: DemosConfig) -> None:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
     if cfg.commit_every < 1:
         raise ValueError("--commit-every must be at least 1")
+    if not cfg.commit_seconds >= 0:  # NaN too
+        raise ValueError("--commit-seconds must be 0 (no time bound) or more")
     root = Path(cfg.root)
     if root.is_file() or (root.is_dir() and not is_dataset(root) and any(root.iterdir())):
         raise ValueError(f"{root} exists and is not a LeRobotDataset (no meta/info.json); choose another --root "

@@ -8,9 +8,10 @@ finalized ones) and copies of the small ``meta/`` files it rewrites — and *com
 staging dataset and atomically exchanging the two folders (``renameat2(RENAME_EXCHANGE)``).
 
 So the named folder always holds the last committed dataset, complete and loadable. A commit happens
-every ``commit_every`` episodes and when the writer is closed; Ctrl-C and SIGTERM close it, so only the
-episode in progress is lost. After SIGKILL (or a power cut) at most the episodes since the last commit
-are lost, and the leftover staging folder is discarded by the next run.
+after ``commit_every`` episodes or ``commit_seconds`` seconds since the last one, whichever comes first,
+and when the writer is closed; Ctrl-C and SIGTERM close it, so only the episode in progress is lost. After
+SIGKILL (or a power cut) at most the episodes since the last commit are lost, and the leftover staging
+folder is discarded by the next run.
 
 Alongside LeRobot's metadata, ``meta/vitreo.json`` (vitreo's own file) holds the environment id, the
 hash of the compiled model, the writer's dataset-wide facts (``meta=``: e.g. the reach task's
@@ -24,6 +25,7 @@ import contextlib
 import json
 import os
 import shutil
+import time
 from pathlib import Path
 
 from vitreo.datasets.features import IMAGE_KEY
@@ -161,7 +163,7 @@ class DatasetStore:
 
     def __init__(self, root: str | Path, repo_id: str, fps: int, features: dict, env_id: str, model_hash: str,
                  robot_type: str, commit_every: int = 10, image_writer_threads: int = 4,
-                 meta: dict | None = None) -> None:
+                 meta: dict | None = None, commit_seconds: float = 0.0) -> None:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy import, only when writing
 
         _quiet_hf_datasets()  # one progress bar (vitreo's), not one per episode
@@ -171,6 +173,8 @@ class DatasetStore:
         self.root = Path(root).resolve()
         self.repo_id, self.fps, self.features = repo_id, fps, features
         self.robot_type, self.commit_every = robot_type, max(1, int(commit_every))
+        self.commit_seconds = max(0.0, float(commit_seconds))
+        self._since = time.monotonic()  # when the episodes now pending began to be recorded
         self.image_writer_threads = image_writer_threads if IMAGE_KEY in features else 0
         self.stage = staging_path(self.root)
         self._ds = None
@@ -260,7 +264,8 @@ class DatasetStore:
             entry.update(extra)
         self._staged.append(entry)
         self._pending += 1
-        if self._pending >= self.commit_every:
+        if self._pending >= self.commit_every or (
+                self.commit_seconds and time.monotonic() - self._since >= self.commit_seconds):
             self.commit()
 
     def commit(self) -> None:
@@ -274,6 +279,7 @@ class DatasetStore:
             ds.finalize()
         if self._pending == 0:
             shutil.rmtree(self.stage, ignore_errors=True)
+            self._since = time.monotonic()
             return
         sidecar = dict(self.sidecar, episodes=self.committed_episodes + self._staged)
         (self.stage / SIDECAR).write_text(json.dumps(sidecar, indent=1))
@@ -287,6 +293,7 @@ class DatasetStore:
         self.sidecar = sidecar
         self._staged = []
         self._pending = 0
+        self._since = time.monotonic()
 
     def discard(self) -> None:
         """Drop everything not yet committed (the episode in progress and staged episodes)."""
