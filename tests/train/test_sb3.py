@@ -173,6 +173,27 @@ def test_env_worker_processes_give_the_same_learning_as_one_process():
     assert torch.equal(params[0], params[1])
 
 
+def test_a_failed_step_in_the_training_process_leaves_the_workers_in_step():
+    """The training process steps environment group 0 itself: a bad action there raises the environment's
+    own error, and the workers' answers to that step are read, so the next step gets this step's results."""
+    from vitreo.train.sb3 import make_vec_env
+
+    venv = make_vec_env(SB3Config(algo="ppo", n_envs=2), workers=2)
+    try:
+        venv.seed(0)
+        first = venv.reset()
+        bad = np.zeros((2, *venv.action_space.shape), np.float32)
+        bad[0, 0] = np.nan  # env 0: this process
+        with pytest.raises(ValueError, match="(?i)nan|finite"):
+            venv.step(bad)
+        obs, rew, done, info = venv.step(np.zeros_like(bad))
+        assert obs.shape == first.shape and rew.shape == (2,) and len(info) == 2
+        # env 1 (the worker) has taken two steps since the reset: its answers are not one step behind
+        assert venv.env_method("get_total_steps", indices=[1])[0] == 2  # SB3 Monitor counts steps
+    finally:
+        venv.close()
+
+
 def test_workers_are_checked():
     from vitreo.train.sb3 import resolved_workers
 

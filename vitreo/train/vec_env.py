@@ -164,10 +164,16 @@ def _make_class():
             g = self.groups[0]
             try:  # this process's group, while the workers step theirs
                 mine = self.local.step(self._actions[g.start:g.stop])
-            finally:  # the workers' answers are read even if this group failed: the pipes stay in step
-                results = [remote.recv() for remote in self.remotes[1:]]
+            except BaseException:  # (Ctrl-C included) read the workers' answers so the pipes stay in step;
+                for remote in self.remotes[1:]:  # a worker that stopped too (Ctrl-C reaches it) has none
+                    try:
+                        remote.recv()
+                    except (EOFError, OSError):
+                        pass
                 self.waiting = False
-            results = [mine, *results]
+                raise
+            results = [mine, *(remote.recv() for remote in self.remotes[1:])]
+            self.waiting = False
             obs, rews, dones, infos = zip(*results)
             return (_obs_concat(list(obs)), np.concatenate(rews), np.concatenate(dones),
                     [i for part in infos for i in part])
