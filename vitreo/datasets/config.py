@@ -22,8 +22,8 @@ class DemosConfig:
     keep_failures: bool = option(False, "also keep failed expert episodes (flagged)")
     backend: str = option("local", "where the shard jobs run", choices=("local", "ray"))
     ray_address: str | None = option(None, "address of a running Ray cluster (default: a local one)")
-    # A commit finalizes LeRobot's writer and reopens the dataset (~0.3 s here, ~25 episodes' worth of a
-    # state-only reach task's writing), so state-only recordings commit every 100 episodes; the time bound
+    # A commit finalizes LeRobot's writer and reopens the dataset (~0.3 s here, the writing of 4-5
+    # state-only reach episodes), so state-only recordings commit every 100 episodes; the time bound
     # keeps slow recordings (pixels, long tasks) committing at least every 30 s of recording, so a SIGKILL
     # or power cut loses at most that. Ctrl-C / SIGTERM always commit what is complete.
     commit_every: int = option(100, "commit (atomically) after this many episodes at most", minimum=1)
