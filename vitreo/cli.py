@@ -169,6 +169,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--safety-penalty: only for ppo and sac (with --safety-filter)")
     if algo not in ("ppo", "sac") and args.workers is not None:
         raise ValueError("--workers: only for ppo and sac (their environment processes)")
+    if algo not in ("act", "diffusion") and args.data_workers is not None:
+        raise ValueError("--data-workers: only for act and diffusion (lerobot-train's data loading)")
     if algo not in ("ppo", "sac") and args.assembly_errors is not None:
         raise ValueError("--assembly-errors: only for ppo and sac")
     if algo not in ("ppo", "sac") and args.lr_schedule is not None:
@@ -373,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "keypoints (spatial soft-argmax; see BCConfig)"})
     add_options(t, LeRobotTrainConfig, ["policy_options"], policy_options={"metavar": "NAME=VALUE"})
     add_options(t, LeRobotTrainConfig, ["input_features"], input_features={"default": None})
+    add_options(t, LeRobotTrainConfig, ["data_workers"])
     # dagger's own options: no default here (None), so that another algorithm given one is refused
     add_options(t, DAggerConfig, list(_DAGGER_OPTIONS), **{n: {"default": None} for n in _DAGGER_OPTIONS})
     t.set_defaults(func=_cmd_train)

@@ -53,11 +53,21 @@ def test_act_on_the_environment_state_alone_ignores_the_joint_state(demos_small,
     import json
 
     out = tmp_path / "act_env"
-    train(LeRobotTrainConfig(policy="act", dataset=str(demos_small), out=str(out), steps=2, save_every=2,
-                             batch_size=4, progress=False, input_features="environment_state",
-                             policy_options=["dim_model=64", "dim_feedforward=128", "n_encoder_layers=1"]))
+    small = dict(policy="act", dataset=str(demos_small), steps=3, save_every=3, batch_size=4, progress=False,
+                 input_features="environment_state",
+                 policy_options=["dim_model=64", "dim_feedforward=128", "n_encoder_layers=1"])
+    train(LeRobotTrainConfig(out=str(out), data_workers=0, **small))
     cfg = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert set(cfg["input_features"]) == {"observation.environment_state"}
+    # a data-loading process beside the training gives the same batches, so the same weights
+    loaded = tmp_path / "act_env_loader"
+    train(LeRobotTrainConfig(out=str(loaded), data_workers=1, **small))
+    tc = json.loads((loaded / "checkpoints" / "last" / "pretrained_model" / "train_config.json").read_text())
+    assert tc["num_workers"] == 1
+    from safetensors.torch import load_file
+
+    w0, w1 = (load_file(d / "checkpoints" / "last" / "pretrained_model" / "model.safetensors") for d in (out, loaded))
+    assert w0.keys() == w1.keys() and all(torch.equal(w0[k], w1[k]) for k in w0)
     env = gym.make(ENV_ID, max_episode_steps=12)
     labels = env.unwrapped.STATE_LABELS
     robot = [i for i, n in enumerate(labels) if n.startswith(("theta", "d3"))]  # joint positions, velocities

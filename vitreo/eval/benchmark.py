@@ -369,6 +369,7 @@ def _train(cell: Cell, seed: int, run_dir: Path, dataset: str | None) -> dict:
     if cell.family in ("act", "diffusion"):
         from vitreo.train.lerobot_train import train
 
+        kw.setdefault("data_workers", max(0, int(cell.cpus) - 1))  # the cell's CPUs: the training and its loaders
         return train(cls(policy=cell.family, dataset=dataset, seed=seed, **kw))
     from vitreo.train.sb3 import train
 

@@ -73,6 +73,21 @@ def _log_freq(cfg: LeRobotTrainConfig) -> int:
     return max(1, min(10, cfg.steps))
 
 
+MAX_DATA_WORKERS = 4  # LeRobot's own default number of data-loading processes
+
+
+def resolved_data_workers(cfg: LeRobotTrainConfig) -> int:
+    """lerobot-train's ``--num_workers``: ``cfg.data_workers``, or one per core beyond the training
+    process's, at most :data:`MAX_DATA_WORKERS` (see ``LeRobotTrainConfig.data_workers``)."""
+    if cfg.data_workers is not None:
+        return int(cfg.data_workers)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(0, min(MAX_DATA_WORKERS, cores - 1))
+
+
 def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
     exe = str(Path(sys.executable).with_name("lerobot-train"))
     if resume:
@@ -85,7 +100,7 @@ def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
            f"--policy.type={cfg.policy}", "--policy.device=cpu", "--policy.push_to_hub=false",
            f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}", f"--output_dir={Path(cfg.out).resolve()}",
            f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={_log_freq(cfg)}", "--wandb.enable=false",
-           "--num_workers=0", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
+           f"--num_workers={resolved_data_workers(cfg)}", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
     cmd += [f"--policy.{name}={value}" for name, value in policy_options(cfg.policy_options)]
     info = Path(cfg.dataset) / "meta" / "info.json"
     if cfg.input_features != "dataset":
