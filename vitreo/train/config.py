@@ -99,8 +99,9 @@ class LeRobotTrainConfig:
                                  "velocities)", choices=("dataset", "environment_state"))
     # lerobot-train's data-loading processes (its --num_workers). LeRobot reads a training sample as a row
     # query of a Hugging Face dataset, which copies the dataset's features each time: 2.8 ms a sample here,
-    # so at batch 32 a CPU-sized ACT spent 66 ms loading against 26 ms updating per step in the training
-    # process. None: one per core beyond the training process's, at most 4 (LeRobot's default); 0: in it.
+    # so at batch 32 a CPU-sized ACT spent 66-79 ms loading against 26-32 ms updating per step in the
+    # training process (on 2 cores one loader saves 7-8 %: a batch takes it longer than an update; README).
+    # None: one per core beyond the training process's, at most 4 (LeRobot's default); 0: in it.
     # The batches are the same either way (the sampler runs in the training process; the samples of a
     # state or video dataset are not randomized when read), and so is the training (a test compares).
     data_workers: int | None = option(None, "act, diffusion: data-loading processes beside the training "
