@@ -173,8 +173,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--data-workers: only for act and diffusion (lerobot-train's data loading)")
     if algo not in ("ppo", "sac") and args.assembly_errors is not None:
         raise ValueError("--assembly-errors: only for ppo and sac")
-    if algo not in ("ppo", "sac") and args.lr_schedule is not None:
-        raise ValueError("--lr-schedule: only for ppo and sac")
+    allowed = {"ppo": ("constant", "linear"), "sac": ("constant", "linear"), "act": ("constant", "cosine")}
+    if args.lr_schedule is not None and args.lr_schedule not in allowed.get(algo, ()):
+        raise ValueError(f"--lr-schedule {args.lr_schedule}: " + (
+            f"{algo} takes {' or '.join(allowed[algo])}" if algo in allowed else "only for ppo, sac and act"))
     env_only = [f"--{n.replace('_', '-')}" for n in ("obs_set", "action_mode") if getattr(args, n) is not None]
     if algo in ("bc", "act", "diffusion") and env_only:
         raise ValueError(f"{', '.join(env_only)}: only for ppo, sac and dagger ({algo} takes its dataset's; "
@@ -357,7 +359,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
     add_options(t, SB3Config, ["residual", "safety_filter", "safety_penalty", "workers"])
     # no default here (None): bc / act / diffusion take the observation set of their dataset
-    add_options(t, SB3Config, ["lr_schedule"])
+    add_options(t, SB3Config, ["lr_schedule"], lr_schedule={
+        "choices": ["constant", "linear", "cosine"],
+        "help": "learning rate: ppo/sac 3e-4 constant, or linear down to 0 at --steps (default: ppo linear, sac "
+                "constant); act constant (LeRobot's preset) or cosine down to 1 %% at --steps (default: cosine); "
+                "--resume: the run's own"})
     add_options(t, SB3Config, ["obs_set", "action_mode", "assembly_errors"], obs_set={"default": None},
                 action_mode={"default": None}, assembly_errors={"metavar": "PHI_MAX_DEG,OFFSET_MAX_MM"})
     add_options(t, BCConfig, ["drop_velocities"], drop_velocities={

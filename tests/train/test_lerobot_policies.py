@@ -86,6 +86,27 @@ def test_act_on_the_environment_state_alone_ignores_the_joint_state(demos_small,
     assert rollout(env, pol, 0).steps >= 1
 
 
+def test_act_learning_rate_schedules(demos_small):
+    """ACT's default schedule is the cosine decay (README, issue #14: 0.959 against 0.231 with the constant
+    rate); "constant" is LeRobot's preset; Diffusion keeps LeRobot's own."""
+    from vitreo.train.lerobot_train import lerobot_train_command
+
+    def cmd(**kw):
+        return lerobot_train_command(LeRobotTrainConfig(dataset=str(demos_small), out="runs/x", **kw), resume=False)
+
+    cos = cmd(policy="act", steps=13000, policy_options=["optimizer_lr=3e-4"])
+    for arg in ("--use_policy_training_preset=false", "--optimizer.type=adamw", "--optimizer.lr=0.0003",
+                "--optimizer.weight_decay=0.0001", "--scheduler.type=cosine_decay_with_warmup",
+                "--scheduler.num_warmup_steps=200", "--scheduler.num_decay_steps=13000", "--scheduler.peak_lr=0.0003",
+                "--scheduler.decay_lr=3e-06"):
+        assert arg in cos, arg
+    assert "--scheduler.num_warmup_steps=5" in cmd(policy="act", steps=50)  # at most a tenth of a short run
+    assert not any(a.startswith(("--scheduler", "--optimizer", "--use_policy"))
+                   for a in cmd(policy="act", lr_schedule="constant") + cmd(policy="diffusion"))
+    with pytest.raises(ValueError, match="only for act"):
+        train(LeRobotTrainConfig(policy="diffusion", dataset=str(demos_small), out="runs/x", lr_schedule="cosine"))
+
+
 def _lerobot_eval(run_dir, tmp_path):
     """LeRobot's own evaluation script runs the checkpoint on a vitreo env (EnvConfig type `vitreo`, from
     the plugin lerobot_env_vitreo)."""

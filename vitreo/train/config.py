@@ -104,6 +104,15 @@ class LeRobotTrainConfig:
     # None: one per core beyond the training process's, at most 4 (LeRobot's default); 0: in it.
     # The batches are the same either way (the sampler runs in the training process; the samples of a
     # state or video dataset are not randomized when read), and so is the training (a test compares).
+    # ACT's learning rate: "constant" (LeRobot's ACT preset: AdamW at optimizer_lr throughout) or "cosine"
+    # (from optimizer_lr down to 1 % of it at --steps, after COSINE_WARMUP_STEPS; the preset's AdamW
+    # otherwise). None: ACT_DEFAULT_LR_SCHEDULE; Diffusion keeps its preset (LeRobot's own cosine schedule).
+    # Measured here (issue #14, README): CPU-sized ACT on DAgger's iORBIS aggregate, 13,000 steps, covered
+    # 0.959 of the grid with the cosine schedule where the constant rate covered 0.231 (6,500 steps) -- its
+    # fit within 0.05 mm of the goal stayed as coarse as the commands there (scripts/action_fit_by_distance.py)
+    lr_schedule: str | None = option(None, "act: learning rate constant (LeRobot's preset) or cosine, down to 1 % "
+                                     "at --steps (default: cosine; --resume: the run's own)",
+                                     choices=("constant", "cosine"))
     data_workers: int | None = option(None, "act, diffusion: data-loading processes beside the training "
                                       "(default: one per core beyond the first, at most 4; 0: none)", minimum=0)
 

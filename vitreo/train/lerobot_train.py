@@ -74,6 +74,36 @@ def _log_freq(cfg: LeRobotTrainConfig) -> int:
 
 
 MAX_DATA_WORKERS = 4  # LeRobot's own default number of data-loading processes
+ACT_DEFAULT_LR_SCHEDULE = "cosine"  # see LeRobotTrainConfig.lr_schedule
+COSINE_WARMUP_STEPS = 200  # chosen: a short linear warm-up from 0 before the decay (at most a tenth of --steps)
+COSINE_FINAL_FRACTION = 0.01  # chosen: the rate at --steps, as a fraction of optimizer_lr
+
+
+def resolved_lr_schedule(cfg: LeRobotTrainConfig) -> str | None:
+    """``cfg.lr_schedule``, ACT's default where it is None; None for Diffusion (LeRobot's preset)."""
+    if cfg.policy != "act":
+        if cfg.lr_schedule is not None:
+            raise ValueError(f"--lr-schedule: only for act (LeRobot's {cfg.policy} has its own schedule)")
+        return None
+    return cfg.lr_schedule or ACT_DEFAULT_LR_SCHEDULE
+
+
+def lr_schedule_args(cfg: LeRobotTrainConfig) -> list[str]:
+    """lerobot-train arguments of the run's learning-rate schedule: none for LeRobot's preset (constant for
+    ACT), else AdamW as ACT's preset makes it (its lr and weight decay; LeRobot's AdamW defaults otherwise)
+    with LeRobot's cosine decay to COSINE_FINAL_FRACTION of the rate at ``cfg.steps``."""
+    if resolved_lr_schedule(cfg) != "cosine":
+        return []
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    opts = dict(policy_options(cfg.policy_options))
+    lr = float(opts.get("optimizer_lr", ACTConfig.optimizer_lr))
+    wd = float(opts.get("optimizer_weight_decay", ACTConfig.optimizer_weight_decay))
+    return ["--use_policy_training_preset=false", "--optimizer.type=adamw", f"--optimizer.lr={lr:g}",
+            f"--optimizer.weight_decay={wd:g}", "--scheduler.type=cosine_decay_with_warmup",
+            f"--scheduler.num_warmup_steps={min(COSINE_WARMUP_STEPS, cfg.steps // 10)}",
+            f"--scheduler.num_decay_steps={cfg.steps}",
+            f"--scheduler.peak_lr={lr:g}", f"--scheduler.decay_lr={lr * COSINE_FINAL_FRACTION:g}"]
 
 
 def resolved_data_workers(cfg: LeRobotTrainConfig) -> int:
@@ -102,6 +132,7 @@ def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
            f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={_log_freq(cfg)}", "--wandb.enable=false",
            f"--num_workers={resolved_data_workers(cfg)}", f"--seed={cfg.seed}", "--dataset.video_backend=pyav"]
     cmd += [f"--policy.{name}={value}" for name, value in policy_options(cfg.policy_options)]
+    cmd += lr_schedule_args(cfg)
     info = Path(cfg.dataset) / "meta" / "info.json"
     if cfg.input_features != "dataset":
         cmd.append("--policy.input_features=" + json.dumps(input_features(cfg)))
@@ -120,6 +151,7 @@ def train(cfg: LeRobotTrainConfig, resume: bool = False) -> dict:
 
     check(cfg)  # the fields' minimums (--steps) and choices (--input-features), as the command line checks them
     policy_options(cfg.policy_options)
+    resolved_lr_schedule(cfg)  # --lr-schedule on Diffusion is refused before anything runs
     if cfg.input_features == "environment_state" and cfg.policy != "act":
         raise ValueError(f"--input-features environment_state: only for act (LeRobot's {cfg.policy} conditions "
                          "on observation.state)")
@@ -178,6 +210,13 @@ def _train(cfg: LeRobotTrainConfig, resume: bool) -> dict:
         log.close()
     if rc != 0:
         raise RuntimeError(f"lerobot-train failed (exit {rc}); its last lines:\n{''.join(tail[-25:])}")
-    write_json(out / "vitreo_config.json", {"kind": "LeRobotTrainConfig", **asdict(cfg)})
+    rec = {"kind": "LeRobotTrainConfig", **asdict(cfg), "lr_schedule": resolved_lr_schedule(cfg),
+           "data_workers": resolved_data_workers(cfg)}
+    prev = out / "vitreo_config.json"
+    if resume and prev.is_file():  # a resumed run keeps the schedule and loaders it started with (its train_config)
+        old = json.loads(prev.read_text())
+        rec["lr_schedule"] = old.get("lr_schedule", "constant" if cfg.policy == "act" else None)  # (before the option)
+        rec["data_workers"] = old.get("data_workers", 0)
+    write_json(prev, rec)
     return {"run": str(out), "steps": cfg.steps, "final_loss": last_loss,
             "checkpoint": str(out / "checkpoints" / "last" / "pretrained_model")}
