@@ -1,4 +1,8 @@
+import importlib.util
 import os
+from pathlib import Path
+
+import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -23,3 +27,19 @@ def pytest_collection_modifyitems(config, items):
         return len(LONGEST_FIRST)
 
     items[:] = sorted(items, key=rank)  # stable: the rest keep their order
+
+
+SCRIPTS = Path(__file__).parents[1] / "scripts"
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    """Import one of ``scripts/*.py`` (not a package) as a module: ``load_script("name")``."""
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

@@ -4,9 +4,6 @@ no dataset is a clear error."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -15,16 +12,12 @@ import vitreo  # noqa: F401
 from vitreo.datasets.demos import DemosConfig, run
 from vitreo.policies import make_expert
 
-SCRIPT = Path(__file__).parents[2] / "scripts" / "action_fit_by_distance.py"
 ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
 
 
 @pytest.fixture(scope="module")
-def fitmod():
-    spec = importlib.util.spec_from_file_location("action_fit_by_distance", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def fitmod(load_script):
+    return load_script("action_fit_by_distance")
 
 
 class Still:

@@ -4,22 +4,14 @@ command errs by 0.001-0.003 of full scale (a learner's error); with the widened 
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 from vitreo.policies import tool_change_expert as tce
 
-SCRIPT = Path(__file__).parents[2] / "scripts" / "tool_change_precision.py"
-
 
 @pytest.fixture(scope="module")
-def precision():
-    spec = importlib.util.spec_from_file_location("tool_change_precision", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def precision(load_script):
+    return load_script("tool_change_precision")
 
 
 def test_exact_oracle_changes_the_instrument(precision):
