@@ -202,7 +202,7 @@ def test_a_linear_learning_rate_decays_to_zero_at_the_run_s_steps(tmp_path, caps
     train_sb3(SB3Config(algo="sac", out=str(sac), steps=64, n_envs=1, workers=1, progress=False))
     assert json.loads((sac / "config.json").read_text())["lr_schedule"] == "constant"
     assert main(["train", "bc", "--dataset", str(run), "--out", str(tmp_path / "b"), "--lr-schedule", "linear"]) != 0
-    assert "--lr-schedule: only for ppo and sac" in capsys.readouterr().err
+    assert "--lr-schedule linear: only for ppo, sac and act" in capsys.readouterr().err
 
 
 @pytest.mark.slow
