@@ -274,21 +274,17 @@ def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048, workers
     model.learn(total_timesteps=warmup)  # warm-up (first rollouts, lazy initialisations)
     start = model.num_timesteps  # PPO collects whole rollouts: this may exceed ``warmup``
     env_s = [0.0]
-    if timing is not None:  # the time spent stepping the environments (VecNormalize calls these two)
-        step_async, step_wait = vec.step_async, vec.step_wait
 
-        def timed_async(actions):
+    def timed(fn):
+        def call(*args):
             t0 = time.perf_counter()
-            step_async(actions)
-            env_s[0] += time.perf_counter() - t0
-
-        def timed_wait():
-            t0 = time.perf_counter()
-            out = step_wait()
+            out = fn(*args)
             env_s[0] += time.perf_counter() - t0
             return out
+        return call
 
-        vec.step_async, vec.step_wait = timed_async, timed_wait
+    if timing is not None:  # the time spent stepping the environments (VecNormalize calls these two)
+        vec.step_async, vec.step_wait = timed(vec.step_async), timed(vec.step_wait)
     t = time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
     dt = time.perf_counter() - t

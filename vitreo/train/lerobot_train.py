@@ -17,7 +17,7 @@ from pathlib import Path
 
 from vitreo.train.config import LeRobotTrainConfig  # noqa: F401  (the configuration of this entry point)
 from vitreo.keys import ENV_STATE_KEY
-from vitreo.train.common import CheckpointError, CsvLog, write_json
+from vitreo.train.common import CheckpointError, CsvLog, available_cores, write_json
 
 POLICIES = ("act", "diffusion")
 _STEP_LINE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
@@ -111,11 +111,7 @@ def resolved_data_workers(cfg: LeRobotTrainConfig) -> int:
     process's, at most :data:`MAX_DATA_WORKERS` (see ``LeRobotTrainConfig.data_workers``)."""
     if cfg.data_workers is not None:
         return int(cfg.data_workers)
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(0, min(MAX_DATA_WORKERS, cores - 1))
+    return max(0, min(MAX_DATA_WORKERS, available_cores() - 1))
 
 
 def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:

@@ -19,7 +19,6 @@ number of workers (a test checks it).
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -39,31 +38,30 @@ def _worker(remote, parent_remote, fns_wrapper) -> None:
     try:
         while True:
             cmd, data = remote.recv()
-            if cmd == "step":
-                venv.step_async(data)
-                remote.send(venv.step_wait())
-            elif cmd == "reset":
-                seeds, options = data
-                venv._seeds, venv._options = list(seeds), list(options)
-                obs = venv.reset()
-                remote.send((obs, venv.reset_infos))
-            elif cmd == "get_attr":
-                remote.send(venv.get_attr(*data))
-            elif cmd == "set_attr":
-                remote.send(venv.set_attr(*data))
-            elif cmd == "env_method":
-                name, args, kwargs, indices = data
-                remote.send(venv.env_method(name, *args, indices=indices, **kwargs))
-            elif cmd == "env_is_wrapped":
-                remote.send(venv.env_is_wrapped(*data))
-            elif cmd == "close":
+            if cmd == "close":
                 venv.close()
                 remote.close()
                 return
-            else:  # pragma: no cover - a programming error in this module
-                raise RuntimeError(f"unknown command {cmd!r}")
+            remote.send(_answer(venv, cmd, data))
     except (EOFError, KeyboardInterrupt):  # the main process went away or was interrupted
         venv.close()
+
+
+def _answer(venv, cmd: str, data):
+    """``cmd`` carried out on a group's ``DummyVecEnv``: in a worker for the message it received, and in the
+    training process for its own group, so both answer alike."""
+    if cmd == "step":
+        return venv.step(data)
+    if cmd == "reset":
+        seeds, options = data
+        venv._seeds, venv._options = list(seeds), list(options)
+        return venv.reset(), venv.reset_infos
+    if cmd == "env_method":
+        name, args, kwargs, indices = data
+        return venv.env_method(name, *args, indices=indices, **kwargs)
+    if cmd in ("get_attr", "set_attr", "env_is_wrapped"):
+        return getattr(venv, cmd)(*data)
+    raise RuntimeError(f"unknown command {cmd!r}")  # pragma: no cover - a programming error in this module
 
 
 def _obs_concat(parts: list) -> np.ndarray | dict:
@@ -163,7 +161,7 @@ def _make_class():
         def step_wait(self):
             g = self.groups[0]
             try:  # this process's group, while the workers step theirs
-                mine = self.local.step(self._actions[g.start:g.stop])
+                mine = _answer(self.local, "step", self._actions[g.start:g.stop])
             except BaseException:  # (Ctrl-C included) read the workers' answers so the pipes stay in step;
                 for remote in self.remotes[1:]:  # a worker that stopped too (Ctrl-C reaches it) has none
                     try:
@@ -182,9 +180,8 @@ def _make_class():
             for remote, g in zip(self.remotes[1:], self.groups[1:]):
                 remote.send(("reset", ([self._seeds[i] for i in g], [self._options[i] for i in g])))
             g = self.groups[0]
-            self.local._seeds, self.local._options = [self._seeds[i] for i in g], [self._options[i] for i in g]
-            obs = self.local.reset()
-            results = [(obs, self.local.reset_infos), *(remote.recv() for remote in self.remotes[1:])]
+            mine = _answer(self.local, "reset", ([self._seeds[i] for i in g], [self._options[i] for i in g]))
+            results = [mine, *(remote.recv() for remote in self.remotes[1:])]
             obs, infos = zip(*results)
             self.reset_infos = [i for part in infos for i in part]
             self._reset_seeds()
@@ -217,19 +214,12 @@ def _make_class():
             for w, local in by.items():
                 if w > 0:
                     self.remotes[w].send((cmd, make_args(local)))
-            answers = {w: (self._ask_local(cmd, make_args(local)) if w == 0 else self.remotes[w].recv())
+            answers = {w: (_answer(self.local, cmd, make_args(local)) if w == 0 else self.remotes[w].recv())
                        for w in by}
             if cmd == "set_attr":
                 return []
             got = {w: dict(zip(local, answers[w])) for w, local in by.items()}
             return [got[w][j] for w, j in where]
-
-        def _ask_local(self, cmd: str, args):
-            """``cmd`` answered by this process's group, as a worker answers it (see :func:`_worker`)."""
-            if cmd == "env_method":
-                name, args_, kwargs, indices = args
-                return self.local.env_method(name, *args_, indices=indices, **kwargs)
-            return getattr(self.local, cmd)(*args)
 
         def get_attr(self, attr_name: str, indices=None) -> list:
             return self._ask("get_attr", lambda local: (attr_name, local), indices)
@@ -252,8 +242,6 @@ def _make_class():
 
 def default_workers(n_envs: int) -> int:
     """One worker process per core this process may run on, at most one per environment."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, n_envs))
+    from vitreo.train.common import available_cores
+
+    return max(1, min(available_cores(), n_envs))
