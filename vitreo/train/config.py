@@ -107,9 +107,11 @@ class LeRobotTrainConfig:
     # ACT's learning rate: "constant" (LeRobot's ACT preset: AdamW at optimizer_lr throughout) or "cosine"
     # (from optimizer_lr down to 1 % of it at --steps, after COSINE_WARMUP_STEPS; the preset's AdamW
     # otherwise). None: ACT_DEFAULT_LR_SCHEDULE; Diffusion keeps its preset (LeRobot's own cosine schedule).
-    # Measured here (issue #14, README): CPU-sized ACT on DAgger's iORBIS aggregate, 13,000 steps, covered
-    # 0.959 of the grid with the cosine schedule where the constant rate covered 0.231 (6,500 steps) -- its
-    # fit within 0.05 mm of the goal stayed as coarse as the commands there (scripts/action_fit_by_distance.py)
+    # Measured here (issue #14, README): CPU-sized ACT on DAgger's iORBIS aggregate covered 0.959 / 0.914 /
+    # 0.867 of the grid over 3 training seeds with the cosine schedule (13,000 steps), 0.015-0.429 at the
+    # constant rate (6,500 steps; its loss flat at ~0.04 from step 3,900, its fit within 0.05 mm of the goal
+    # as coarse as the commands there: scripts/action_fit_by_distance.py). A constant-rate run of 13,000
+    # steps was not made, so the two differ in steps as well as in the schedule.
     lr_schedule: str | None = option(None, "act: learning rate constant (LeRobot's preset) or cosine, down to 1 % "
                                      "at --steps (default: cosine; --resume: the run's own)",
                                      choices=("constant", "cosine"))
