@@ -70,6 +70,11 @@ def test_quick_suite_on_ray_runs_every_family(quick_ray):
         assert (out / p).read_bytes()[:8] == PNG
     # the demonstrations were shared: bc seed 0, act and diffusion use one folder, bc seed 1 another
     assert len(list((out / "demos").iterdir())) == 2
+    # bc-dagger-data trained on dagger-iorbis's final aggregate, after that cell had finished
+    used = json.loads((out / "cells" / "bc-dagger-data" / "seed-0" / "cell.json").read_text())["dataset"]
+    assert Path(used) == (out / "cells" / "dagger-iorbis" / "seed-0" / "run" / "data" / "round-01").resolve()
+    src_done = json.loads((out / "cells" / "dagger-iorbis" / "seed-0" / DONE).read_text())
+    assert src_done["ended"] <= json.loads((out / "cells" / "bc-dagger-data" / "seed-0" / DONE).read_text())["started"]
     timing = json.loads((out / "timing.json").read_text())
     assert all(c["submitted"] <= c["started"] <= c["ended"] <= c["returned"] for c in timing["cells"])
 
@@ -217,6 +222,10 @@ def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
     assert json.loads((long_ / "eval" / "metrics.json").read_text())["episodes"] == 6
 
 
+_IORBIS_CELL = '[[cells]]\nname = "{}"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "{}"\n'
+_DAGGER_D = _IORBIS_CELL.format("d", "dagger")
+
+
 @pytest.mark.parametrize("body, message", [
     ('[[cells]]\nname = "a"\nenv = "vitreo/Nope-v0"\nfamily = "bc"\n', "unknown environment id"),
     ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "dqn"\n', "unknown policy family"),
@@ -236,6 +245,16 @@ def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
      "train steps must be of type int"),
     ('[[cells]]\nname = "a"\nenv = "vitreo/RetinalReach-iORBIS-v0"\nfamily = "dagger"\ntrain = { rounds = -1 }\n',
      "train rounds must be at least 0"),
+    (_IORBIS_CELL.format("a", "bc") + 'data_from = "d"\n', "data_from 'd' is not a cell earlier in the suite"),
+    (_IORBIS_CELL.format("b", "bc") + "demos = { episodes = 2 }\n" + _IORBIS_CELL.format("a", "act")
+     + 'data_from = "b"\n', "only a dagger cell's aggregate can be trained on"),
+    ('[[cells]]\nname = "d"\nenv = "vitreo/RetinalReach-TUM-v0"\nfamily = "dagger"\n' + _IORBIS_CELL.format("a", "bc")
+     + 'data_from = "d"\n', "train and evaluate on the environment the data came from"),
+    (_DAGGER_D + _IORBIS_CELL.format("a", "bc") + 'data_from = "d"\ndemos = { episodes = 2 }\n',
+     "give a demos table or data_from, not both"),
+    (_DAGGER_D + _IORBIS_CELL.format("a", "ppo") + 'data_from = "d"\n', "ppo takes no data_from"),
+    (_DAGGER_D + "seeds = [0]\n" + _IORBIS_CELL.format("a", "bc") + 'data_from = "d"\nseeds = [0, 1]\n',
+     "has no training seed(s) [1]"),
     ("[[cells]\n", "not valid TOML"),
 ])
 def test_bad_suites_are_one_line_errors(tmp_path, body, message):
@@ -244,6 +263,66 @@ def test_bad_suites_are_one_line_errors(tmp_path, body, message):
     with pytest.raises(SuiteError) as exc:
         load_suite(p)
     assert message in str(exc.value) and "\n" not in str(exc.value) and str(p) in str(exc.value)
+
+
+SUITE_DATA_FROM = """
+[defaults]
+seeds = [0]
+eval = { episodes = 1, max_episode_steps = 60 }
+
+[[cells]]
+name = "dagger-src"
+env = "vitreo/RetinalReach-iORBIS-v0"
+family = "dagger"
+train = { rounds = 1, initial_episodes = 2, episodes_per_round = 1, bc_steps = 10, eval_episodes = 0, coverage_spacing_deg = 0.0, max_episode_steps = 60 }
+
+[[cells]]
+name = "analytic-between"
+env = "vitreo/RetinalReach-iORBIS-v0"
+family = "analytic"
+
+[[cells]]
+name = "bc-from"
+env = "vitreo/RetinalReach-iORBIS-v0"
+family = "bc"
+data_from = "dagger-src"
+train = { steps = 10, batch_size = 16, save_every = 10 }
+"""
+
+
+def test_a_cell_trains_on_a_dagger_cells_aggregate(tmp_path):
+    from vitreo.datasets.store import read_sidecar
+
+    suite = tmp_path / "suite.toml"
+    suite.write_text(SUITE_DATA_FROM)
+    out = tmp_path / "out"
+    src, dst = out / "cells" / "dagger-src" / "seed-0", out / "cells" / "bc-from" / "seed-0"
+    cfg = BenchmarkConfig(suite=str(suite), out=str(out), only="bc-*", progress=False)
+    r = run(cfg)  # --only bc-* brings the cell it trains on, not the others
+    assert (r["cells_run"], r["finished"], r["failed"]) == (2, 2, 0)
+    assert not (out / "cells" / "analytic-between").exists()
+    agg = (src / "run" / "data" / "round-01").resolve()
+    assert json.loads((dst / "cell.json").read_text())["dataset"] == str(agg)
+    assert json.loads((dst / "run" / "config.json").read_text())["dataset"] == str(agg)
+    assert len(read_sidecar(agg)["episodes"]) == 3  # 2 expert episodes + 1 relabelled rollout
+    assert not (out / "demos").exists()  # no demonstrations recorded for it
+    # finished: not run again, also where a cell.json predates the data_from field (written without it)
+    spec = json.loads((src / "cell.json").read_text())
+    del spec["cell"]["data_from"]
+    (src / "cell.json").write_text(json.dumps(spec))
+    assert run(cfg)["cells_run"] == 0
+    # the source runs again: the cell trained on its older aggregate is stale and runs again after it
+    (src / DONE).unlink()
+    r = run(cfg)
+    assert r["cells_run"] == 2 and r["failed"] == 0
+    assert json.loads((src / DONE).read_text())["ended"] <= json.loads((dst / DONE).read_text())["started"]
+    # a source that fails: the cell is recorded as failed because of it, without running
+    suite.write_text(SUITE_DATA_FROM.replace("rounds = 1,", "rounds = 1, beta = 2.0,"))
+    r = run(cfg)
+    assert (r["cells_run"], r["finished"], r["failed"]) == (2, 0, 2)
+    err = (dst / "error.txt").read_text()
+    assert err.startswith("its data_from cell dagger-src seed 0 failed: ValueError: --beta must be in [0, 1]")
+    assert not (dst / "run").exists()
 
 
 def test_shipped_default_suite_holds_the_readme_rows():
@@ -256,6 +335,11 @@ def test_shipped_default_suite_holds_the_readme_rows():
     assert all(c.seeds == [0, 1, 2] for c in suite.cells if c.family != "analytic")
     assert by_name["bc-iorbis-visible"].demos == {"episodes": 100, "target_region": "visible"}
     assert by_name["dagger-tum-joint"].target == {"coverage_min": 0.95, "rcm_p95_mm_max": 0.05, "rcm_max_mm_max": 0.2}
+    # the ACT row that meets issue #14's target: the README's run, on dagger-iorbis's aggregate
+    act = by_name["act-iorbis-dagger-data"]
+    assert act.data_from == "dagger-iorbis" and not act.demos and act.target == {"success_min": 0.9}
+    assert act.train["steps"] == 13000 and act.train["lr_schedule"] == "cosine"
+    assert "chunk_size=1" in act.train["policy_options"] and act.eval == {"episodes": 200, "targets": "grid"}
     # issue #15's rows: the sensors set, the filter, the residual on miscalibrated robots
     assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors", "steps": 2_000_000}
     assert by_name["ppo-iorbis"].train == {"steps": 2_000_000}  # the README's PPO budget

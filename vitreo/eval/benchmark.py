@@ -16,6 +16,11 @@ inherits (tables are merged key by key); each ``[[cells]]`` entry is one cell:
 ``seeds``     training seeds (default ``[0, 1, 2]``; ``analytic`` has none: one evaluation)
 ``demos``     bc / act / diffusion: fields of :class:`~vitreo.datasets.config.DemosConfig` (``episodes``,
               ``target_region``, ``keep_failures``, ``commit_every``)
+``data_from`` bc / act / diffusion, instead of ``demos``: the name of a ``dagger`` cell earlier in the suite
+              (same environment, every seed of this cell among its seeds); training seed *s* trains on the
+              final aggregate of that cell's seed *s* (``run/data/round-RR``: the expert's labels at the DAgger
+              learners' states). It runs after that cell (``--only`` adds it), and again when that cell has
+              run again since.
 ``train``     fields of the family's run configuration (:class:`~vitreo.train.config.BCConfig`,
               ``DAggerConfig``, ``LeRobotTrainConfig``, ``SB3Config``), e.g. ``steps``
 ``eval``      ``episodes``, ``targets`` (``random`` | ``grid``), ``seed`` (of episode 0), ``max_episode_steps``
@@ -76,8 +81,8 @@ DEFAULT_SEEDS = (0, 1, 2)  # the protocol's >= 3 training seeds (DESIGN.md)
 # (The README's pixel row was recorded with --seed 100000, the same choice.)
 DEMO_SEED_BASE = 100_000
 DEFAULT_EVAL_SEED = 0
-CELL_FIELDS = ("name", "env", "family", "action_mode", "obs", "seeds", "demos", "train", "eval", "target", "cpus",
-               "gpus", "note")
+CELL_FIELDS = ("name", "env", "family", "action_mode", "obs", "seeds", "demos", "data_from", "train", "eval", "target",
+               "cpus", "gpus", "note")
 EVAL_FIELDS = ("episodes", "targets", "seed", "max_episode_steps")
 DEMOS_FIELDS = ("episodes", "target_region", "keep_failures", "commit_every")
 # the fields of a family's run configuration that the benchmark sets itself (not from the suite's `train`)
@@ -102,6 +107,7 @@ class Cell:
     obs: str = "state"
     seeds: list[int] = field(default_factory=lambda: list(DEFAULT_SEEDS))
     demos: dict = field(default_factory=dict)
+    data_from: str | None = None
     train: dict = field(default_factory=dict)
     eval: dict = field(default_factory=dict)
     target: dict = field(default_factory=dict)
@@ -190,8 +196,28 @@ def load_suite(path: str | Path) -> Suite:
         except TypeError as exc:
             raise SuiteError(f"{label}: {exc}") from None
         _check_cell(cell, label)
+        if cell.data_from is not None:
+            _check_data_from(cell, {c.name: c for c in cells}, label)
         cells.append(cell)
     return Suite(str(path.resolve()), cells, text)
+
+
+def _check_data_from(c: Cell, earlier: dict, label: str) -> None:
+    src = earlier.get(c.data_from)
+    if src is None:
+        raise SuiteError(f"{label}: data_from {c.data_from!r} is not a cell earlier in the suite"
+                         + (f" (earlier cells: {', '.join(earlier)})" if earlier else ""))
+    if src.family != "dagger":
+        raise SuiteError(f"{label}: data_from {c.data_from!r} is a {src.family} cell; only a dagger cell's "
+                         "aggregate can be trained on")
+    if src.env != c.env or src.action_mode != c.action_mode:
+        raise SuiteError(f"{label}: data_from {c.data_from!r} runs {src.env} ({src.action_mode or 'its own'} "
+                         f"actions), this cell {c.env} ({c.action_mode or 'its own'} actions): train and evaluate "
+                         "on the environment the data came from")
+    missing = sorted(set(c.seeds) - set(src.seeds))
+    if missing:
+        raise SuiteError(f"{label}: data_from {c.data_from!r} has no training seed(s) {missing} (its seeds: "
+                         f"{src.seeds}); training seed s trains on its seed s")
 
 
 def _check_cell(c: Cell, label: str) -> None:
@@ -232,10 +258,19 @@ def _check_cell(c: Cell, label: str) -> None:
     for k, v in c.target.items():
         if not isinstance(v, (int, float)) or isinstance(v, bool):
             raise SuiteError(f"{label}: target {k} must be a number, got {v!r}")
-    if c.family in DEMO_FAMILIES:
+    if c.data_from is not None:
+        if not isinstance(c.data_from, str) or not c.data_from:
+            raise SuiteError(f"{label}: data_from must be the name of a dagger cell")
+        if c.family not in DEMO_FAMILIES:
+            raise SuiteError(f"{label}: {c.family} takes no data_from (only {', '.join(DEMO_FAMILIES)} train on data)")
+        if c.demos:
+            raise SuiteError(f"{label}: give a demos table or data_from, not both")
+        if c.obs != "state":
+            raise SuiteError(f"{label}: a DAgger aggregate holds state observations; data_from needs obs 'state'")
+    elif c.family in DEMO_FAMILIES:
         if not c.demos:
             raise SuiteError(f"{label}: {c.family} trains from demonstrations: give a demos table "
-                             "(at least episodes)")
+                             "(at least episodes) or data_from (a dagger cell's aggregate)")
         bad = sorted(set(c.demos) - set(DEMOS_FIELDS))
         if bad:
             raise SuiteError(f"{label}: unknown demos field(s) {bad}; known: {', '.join(DEMOS_FIELDS)}")
@@ -271,7 +306,8 @@ def _check_cell(c: Cell, label: str) -> None:
 
 
 def select(suite: Suite, only: str | None) -> list[Cell]:
-    """The cells whose name matches one of the comma-separated glob patterns of ``only`` (all if None)."""
+    """The cells whose name matches one of the comma-separated glob patterns of ``only`` (all if None), and
+    the cells whose data they train on (``data_from``)."""
     if not only:
         return list(suite.cells)
     pats = [p.strip() for p in only.split(",") if p.strip()]
@@ -279,13 +315,17 @@ def select(suite: Suite, only: str | None) -> list[Cell]:
         if not any(fnmatch.fnmatchcase(c.name, p) for c in suite.cells):
             raise ValueError(f"--only {p!r} matches no cell of {suite.path}; its cells: "
                              f"{', '.join(c.name for c in suite.cells)}")
-    return [c for c in suite.cells if any(fnmatch.fnmatchcase(c.name, p) for p in pats)]
+    wanted = {c.name for c in suite.cells if any(fnmatch.fnmatchcase(c.name, p) for p in pats)}
+    for c in reversed(suite.cells):  # a source is earlier in the suite than the cells that use it
+        if c.name in wanted and c.data_from:
+            wanted.add(c.data_from)
+    return [c for c in suite.cells if c.name in wanted]
 
 
 # ------------------------------------------------------------------------------------- demonstrations
 def demos_spec(cell: Cell, seed: int) -> dict | None:
     """What identifies a cell's demonstrations (None for the families that need none)."""
-    if cell.family not in DEMO_FAMILIES:
+    if cell.family not in DEMO_FAMILIES or cell.data_from:
         return None
     env_kwargs = {"action_mode": cell.action_mode} if cell.action_mode else {}
     return {"env_id": cell.env, "obs": cell.obs, "episodes": int(cell.demos["episodes"]),
@@ -412,6 +452,12 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
             if cell.family != "analytic":
                 if cell.family in DEMO_FAMILIES and not dataset:
                     raise RuntimeError("no demonstrations for this cell")
+                if cell.data_from:
+                    from vitreo.datasets.store import is_dataset
+
+                    if not is_dataset(Path(dataset)):
+                        raise RuntimeError(f"the aggregate of cell {cell.data_from!r} seed {seed} is not at "
+                                           f"{dataset} (did that cell finish?)")
                 _seed_all(seed)
                 t = time.perf_counter()
                 train_result = _train(cell, seed, d / "run", dataset)
@@ -521,7 +567,8 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
     fileio.write_json(out / "config.json", {**asdict(cfg), "suite_path": suite.path})
     fileio.atomic_write(out / "suite.toml", suite.text)
     jobs = [(c, s) for c in cells for s in c.seeds]
-    pending = [(c, s) for c, s in jobs if finished(seed_dir(out, c, s), c) is None]
+    by_name = {c.name: c for c in suite.cells}
+    pending = [(c, s) for c, s in jobs if finished(out, c, s, by_name) is None]
     demo_specs: dict[str, dict] = {}
     for c, s in pending:
         spec = demos_spec(c, s)
@@ -534,9 +581,9 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
                     "cells_cached": len(jobs) - len(pending), "demos_run": len(demo_jobs)}
     try:
         if cfg.backend == "ray":
-            results, demo_results = _run_ray(cfg, out, pending, demo_jobs, progress, timing)
+            results, demo_results = _run_ray(cfg, out, pending, demo_jobs, progress, timing, by_name)
         else:
-            results, demo_results = _run_local(out, pending, demo_jobs, progress)
+            results, demo_results = _run_local(out, pending, demo_jobs, progress, by_name)
     finally:
         progress.close()
     timing["wall_s"] = time.perf_counter() - t0
@@ -546,8 +593,23 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
     return benchmark_report.write(out, suite, suite.cells, cfg, timing)  # every cell: --only runs a part of it
 
 
-def _dataset_for(out: Path, cell: Cell, seed: int, demo_results: dict) -> tuple[str | None, str | None]:
-    """(dataset folder, error) of a cell's demonstrations."""
+def aggregate_dir(out: Path, source: Cell, seed: int) -> Path:
+    """The final aggregate of a DAgger cell's training seed (``vitreo train dagger``'s ``data/round-RR``)."""
+    from vitreo.train.config import DAggerConfig
+
+    rounds = int(source.train.get("rounds", DAggerConfig.rounds))
+    return (seed_dir(out, source, seed) / "run" / "data" / f"round-{rounds:02d}").resolve()
+
+
+def _dataset_for(out: Path, cell: Cell, seed: int, demo_results: dict, by_name: dict,
+                 results: dict | None = None) -> tuple[str | None, str | None]:
+    """(dataset folder, error) of a cell's demonstrations or source aggregate (``results``: the (cell, seed)
+    records of this run so far, for a source that failed in it)."""
+    if cell.data_from:
+        rec = (results or {}).get((cell.data_from, seed))
+        if rec is not None and rec.get("status") != "finished":
+            return None, f"its data_from cell {cell.data_from} seed {seed} failed: {rec.get('error')}"
+        return str(aggregate_dir(out, by_name[cell.data_from], seed)), None
     spec = demos_spec(cell, seed)
     if spec is None:
         return None, None
@@ -568,24 +630,25 @@ def _failed_without_running(out: Path, cell: Cell, seed: int, error: str) -> dic
     return rec
 
 
-def _run_local(out: Path, pending, demo_jobs: dict, progress: _Progress) -> tuple[list, dict]:
+def _run_local(out: Path, pending, demo_jobs: dict, progress: _Progress, by_name: dict) -> tuple[list, dict]:
     demo_results = {}
     for key, spec in demo_jobs.items():
         progress.say(f"  demos     {key}")
         demo_results[key] = run_demos_job(spec, str(out / "demos" / key))
         if demo_results[key]["status"] != "finished":
             progress.say(f"  FAILED    demos {key}: {demo_results[key]['error']}")
-    results = []
-    for cell, seed in pending:
+    results, by_key = [], {}
+    for cell, seed in pending:  # suite order: a data_from source before the cells that use it
         label = f"{cell.name} seed {seed}"
         progress.start(label)
-        dataset, err = _dataset_for(out, cell, seed, demo_results)
+        dataset, err = _dataset_for(out, cell, seed, demo_results, by_name, by_key)
         if err:
             rec = _failed_without_running(out, cell, seed, err)
         else:
             rec = run_cell(asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset)
         progress.end(label, rec)
         results.append(rec)
+        by_key[(cell.name, seed)] = rec
     return results, demo_results
 
 
@@ -595,7 +658,7 @@ def _ray_env_vars() -> dict:
 
 
 def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress: _Progress,
-             timing: dict) -> tuple[list, dict]:
+             timing: dict, by_name: dict) -> tuple[list, dict]:
     if not cfg.ray_address:
         # A local Ray's workers run this interpreter and this environment. Under `uv run` Ray would by default
         # start each worker through `uv run` in a packaged copy of the working folder instead (its uv hook),
@@ -626,14 +689,18 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
         cell_task = ray.remote(max_retries=0)(run_cell)
         # one queue, slowest families first, each set of demonstrations just before the first cell that needs
         # it; a cell is submitted once its demonstrations are done, the next ready item runs meanwhile
+        # (a cell trained on a DAgger cell's aggregate waits for that cell's seed when it runs now)
         items: list[_RayItem] = []
+        running = {(c.name, s) for c, s in pending}
         for cell, seed in sorted(pending, key=lambda cs: SUBMIT_RANK[cs[0].family]):
             spec = demos_spec(cell, seed)
             need = ("demos", demos_key(spec)) if spec is not None and demos_key(spec) in demo_jobs else None
             if need is not None and all(it.key != need for it in items):
                 items.append(_RayItem(need, demo_task.options(num_cpus=1),
                                       (demo_jobs[need[1]], str(out / "demos" / need[1])), f"demos {need[1]}"))
-            dataset = str((out / "demos" / demos_key(spec)).resolve()) if spec is not None else None
+            if cell.data_from and (cell.data_from, seed) in running:
+                need = ("cell", cell.data_from, seed)
+            dataset, _ = _dataset_for(out, cell, seed, {}, by_name)
             items.append(_RayItem(("cell", cell.name, seed), cell_task.options(num_cpus=cell.cpus, num_gpus=cell.gpus),
                                   (asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset),
                                   f"{cell.name} seed {seed}", need, counted=True, cell=cell))
@@ -692,7 +759,7 @@ def _ray_pool(ray, items: list[_RayItem], workers: int, progress: _Progress):
             else:
                 progress.say(f"  {item.label}")
         if not flight:
-            if queue:  # cannot happen: a need is always an earlier item of the queue
+            if queue:  # cannot happen: a need is always an item of the queue (demos before their cells)
                 raise RuntimeError(f"benchmark: {queue[0].label} waits for {queue[0].need}, which never ran")
             continue
         done, _ = ray.wait(list(flight), num_returns=1)

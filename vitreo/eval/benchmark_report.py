@@ -52,20 +52,53 @@ def read_done(path: Path) -> dict | None:
 
 def same_spec(path: Path, cell) -> bool:
     """Whether the (cell, seed) folder was run with ``cell``'s present spec (``cell.json``): a cell whose suite
-    entry has changed since is run again, not reported with the old figures."""
+    entry has changed since is run again, not reported with the old figures. Fields at their default count as
+    absent, so that a field added to cells later does not make every finished cell look changed."""
     from dataclasses import asdict
 
     try:
         ran = json.loads((path / "cell.json").read_text())["cell"]
     except (OSError, ValueError, KeyError, TypeError):
         return False
-    return ran == json.loads(fileio.json_text(asdict(cell)))
+    if not isinstance(ran, dict):
+        return False
+    now = json.loads(fileio.json_text(asdict(cell)))
+    defaults = _cell_defaults(type(cell))
+    return ({k: v for k, v in ran.items() if defaults.get(k, _MISSING) != v}
+            == {k: v for k, v in now.items() if defaults.get(k, _MISSING) != v})
 
 
-def finished(path: Path, cell) -> dict | None:
-    """The marker of a (cell, seed) that finished with the cell's present spec, else None."""
+_MISSING = object()
+
+
+def _cell_defaults(cls) -> dict:
+    import dataclasses
+
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = json.loads(fileio.json_text(f.default_factory()))
+    return out
+
+
+def finished(out: Path, cell, seed: int, by_name: dict | None = None) -> dict | None:
+    """The marker of (cell, seed) if it finished with the cell's present spec, else None. A cell trained on
+    another cell's data (``data_from``, looked up in ``by_name``) also needs that cell's same seed finished,
+    and before it started: trained on an older aggregate it is stale."""
+    path = seed_dir(out, cell, seed)
     rec = read_done(path)
-    return rec if rec is not None and same_spec(path, cell) else None
+    if rec is None or not same_spec(path, cell):
+        return None
+    source = getattr(cell, "data_from", None)
+    if source:
+        if by_name is None or source not in by_name:
+            return None
+        src = finished(out, by_name[source], seed, by_name)
+        if src is None or float(src.get("ended", math.inf)) > float(rec.get("started", -math.inf)):
+            return None
+    return rec
 
 
 def _num(x):
@@ -144,11 +177,12 @@ def target_status(target: dict, agg: dict) -> dict:
 def collect(out: Path, cells, timing: dict) -> list[dict]:
     """Every cell's per-seed figures and aggregate, read back from the cell folders."""
     rows = []
+    by_name = {c.name: c for c in cells}
     for cell in cells:
         seeds, figs, train_s, base = {}, [], [], None
         for s in cell.seeds:
             d = seed_dir(out, cell, s)
-            done = finished(d, cell)
+            done = finished(out, cell, s, by_name)
             entry: dict = {"folder": str(d)}
             if done is not None:
                 metrics = json.loads((d / "eval" / "metrics.json").read_text())
@@ -173,7 +207,7 @@ def collect(out: Path, cells, timing: dict) -> list[dict]:
         agg = _aggregate(figs, train_s)
         rows.append({"name": cell.name, "env": cell.env, "family": cell.family, "action_mode": cell.action_mode,
                      "obs": cell.obs, "note": cell.note, "spec": {k: getattr(cell, k) for k in
-                                                                  ("demos", "train", "eval", "cpus", "gpus")},
+                                                                  ("demos", "data_from", "train", "eval", "cpus", "gpus")},
                      "target": cell.target, "seeds": seeds, "aggregate": agg, "baseline": base,
                      "target_status": target_status(cell.target, agg)})
     return rows
