@@ -79,7 +79,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from vitreo.eval.benchmark import run
 
-    r = run(from_args(BenchmarkConfig, args))
+    cfg = from_args(BenchmarkConfig, args)
+    if cfg.status:
+        from vitreo.eval.benchmark import status
+
+        r = status(cfg)
+        print(r["markdown"], end="")
+        return 0
+    r = run(cfg)
     out = args.out
     print(open(f"{out}/benchmark.md").read())
     print(f"wrote {out}/benchmark.json, {out}/benchmark.md and {out}/plots/ ({r['finished']} finished, "
@@ -313,7 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bm = sub.add_parser("benchmark", help="run a benchmark suite: demos -> train -> eval against the analytic "
                                           "baseline for every cell (resumable; see README)")
-    add_options(bm, BenchmarkConfig, ["suite", "out", "backend", "ray_address", "workers", "only", "quick"],
+    add_options(bm, BenchmarkConfig, ["suite", "out", "backend", "ray_address", "workers", "only", "quick",
+                                            "status"],
                 out={"required": True}, suite={"metavar": "FILE"})
     bm.set_defaults(func=_cmd_benchmark)
 

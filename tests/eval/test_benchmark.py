@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from vitreo.eval.bench import same_figures
-from vitreo.eval.benchmark import DONE, FAMILIES, SuiteError, load_suite, run, shipped_suite
+from vitreo.eval.benchmark import DONE, FAMILIES, SuiteError, load_suite, run, shipped_suite, status
 from vitreo.eval.config import BenchmarkConfig
 
 # the quick suite's cells that train in this process (no lerobot-train start-up): the local run of the
@@ -216,6 +216,13 @@ def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
     proc.stderr.close()
     assert (short / DONE).is_file() and not (long_ / DONE).exists()  # killed mid-cell
     mark = (short / DONE).stat().st_mtime_ns
+    # --status reads the folder as it stands (the suite's copy in it), without running or writing anything
+    before = sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*"))
+    st = status(BenchmarkConfig(out=str(out), status=True, progress=False))
+    assert st["counts"] == {"finished": 1, "failed": 0, "running": 1, "stale": 0, "not run": 0}
+    assert sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*")) == before
+    assert "1 (cell, seed) runs finished, 0 failed, 1 running (or interrupted), 0 pending" in st["markdown"]
+    assert "| short |" in st["markdown"] and "seed 0: running" in st["markdown"]
     r = run(BenchmarkConfig(suite=str(suite), out=str(out), progress=False))
     assert r["cells_run"] == 1 and (r["finished"], r["failed"]) == (2, 0)
     assert (short / DONE).stat().st_mtime_ns == mark

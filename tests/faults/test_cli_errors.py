@@ -130,6 +130,7 @@ def test_bad_benchmark_arguments_exit_2_with_one_line(launcher, tmp_path):
         ("invalid choice", ["benchmark", "--quick", "--backend", "slurm", "--out", new]),
         ("required", ["benchmark", "--quick"]),
         ("does not hold a benchmark", ["benchmark", "--suite", suites / "ok.toml", "--out", suites]),
+        ("holds no benchmark (no config.json): nothing to report", ["benchmark", "--status", "--out", new]),
     ]
     bad = []
     for expect, argv in table:

@@ -523,6 +523,37 @@ def run(cfg: BenchmarkConfig) -> dict:
         return _run(cfg, suite, cells)
 
 
+def status(cfg: BenchmarkConfig) -> dict:
+    """What ``cfg.out`` holds so far, without running or writing anything (no lock: safe beside the
+    ``vitreo benchmark`` that is filling it): the suite that folder runs (its copy ``suite.toml``, or
+    ``--suite`` / ``--quick`` where given), each (cell, seed) as finished, failed, running (started, no
+    marker yet: or interrupted) or pending, and the table ``benchmark.md`` would hold now. Returns the rows
+    (as :func:`benchmark_report.collect`), the counts and ``markdown``."""
+    out = Path(cfg.out)
+    if not (out / "config.json").is_file():
+        raise ValueError(f"--out {out} holds no benchmark (no config.json): nothing to report")
+    if cfg.suite or cfg.quick:
+        suite = load_suite(resolve_suite(cfg))
+    elif (out / "suite.toml").is_file():
+        suite = load_suite(out / "suite.toml")
+    else:
+        raise ValueError(f"--out {out} has no copy of its suite (suite.toml); give --suite FILE")
+    cells = select(suite, cfg.only)
+    rows = benchmark_report.collect(out, cells, {})
+    for row, cell in zip(rows, cells):
+        for s, e in row["seeds"].items():
+            if e["status"] == "not run" and (seed_dir(out, cell, int(s)) / "cell.json").is_file():
+                e["status"] = "running"  # started, no marker or error yet (or killed mid-cell)
+    counts = {k: sum(e["status"] == k for r in rows for e in r["seeds"].values())
+              for k in ("finished", "failed", "running", "stale", "not run")}
+    ran = json.loads((out / "config.json").read_text())
+    result = {"suite": suite.path, "backend": ran.get("backend", "?"), "workers": ran.get("workers", "?"),
+              "status_only": True, "counts": counts, "finished": counts["finished"], "failed": counts["failed"],
+              "not_run": counts["not run"] + counts["stale"] + counts["running"], "cells": rows, "plots": []}
+    result["markdown"] = benchmark_report.render_markdown(result)
+    return result
+
+
 class _Progress:
     """One tqdm bar over the (cell, seed) jobs; a line per job that starts, finishes or fails."""
 

@@ -256,11 +256,17 @@ def _target_text(row: dict) -> str:
 
 
 def render_markdown(result: dict) -> str:
-    lines = [f"# vitreo benchmark: `{Path(result['suite']).name}`", "",
-             f"Backend {result['backend']} ({result['workers']} worker(s)); {result['finished']} (cell, seed) runs "
-             f"finished, {result['failed']} failed, {result['not_run']} not run; this invocation ran "
-             f"{result['cells_run']} and reused "
-             f"{result['cells_cached']} finished ones in {_f(result['wall_s'], 1)} s.", "",
+    if result.get("status_only"):  # `vitreo benchmark --status`: a look at a folder, maybe while it runs
+        c = result["counts"]
+        head = (f"Status of a suite run with backend {result['backend']} ({result['workers']} worker(s)): "
+                f"{c['finished']} (cell, seed) runs finished, {c['failed']} failed, {c['running']} running (or "
+                f"interrupted), {c['not run'] + c['stale']} pending.")
+    else:
+        head = (f"Backend {result['backend']} ({result['workers']} worker(s)); {result['finished']} (cell, seed) "
+                f"runs finished, {result['failed']} failed, {result['not_run']} not run; this invocation ran "
+                f"{result['cells_run']} and reused {result['cells_cached']} finished ones in "
+                f"{_f(result['wall_s'], 1)} s.")
+    lines = [f"# vitreo benchmark: `{Path(result['suite']).name}`", "", head, "",
              "Success: mean ± std over the training seeds, [pooled Wilson 95 % interval of all their episodes]; "
              "RCM error over the steps with the tool inside (p95: mean over seeds, max: largest); the analytic "
              "expert on the same seeds and targets in the next column.", "",

@@ -104,6 +104,9 @@ class BenchmarkConfig:
     only: str | None = option(None, "only the cells whose name matches this glob pattern (comma-separated "
                                     "patterns: any of them)")
     quick: bool = option(False, "the tiny shipped suite (quick.toml: every policy family, minutes on 2 cores)")
+    # read-only: no lock taken, so it may look at a folder that a running `vitreo benchmark` is writing
+    status: bool = option(False, "print the table of what --out holds so far (finished, failed, running or "
+                                 "pending cells) and exit: runs and writes nothing")
     progress: bool = True
 
 
