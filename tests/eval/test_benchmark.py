@@ -109,11 +109,14 @@ def test_local_backend_gives_the_same_figures_filters_and_resumes(quick_ray, tmp
     assert json.loads((local / "benchmark.json").read_text())["finished"] == r["finished"]
 
 
-SUITE_WITH_A_FAILURE = """
+# one seed, one short evaluation episode per cell
+TINY_DEFAULTS = """
 [defaults]
 seeds = [0]
 eval = { episodes = 1, max_episode_steps = 60 }
+"""
 
+SUITE_WITH_A_FAILURE = TINY_DEFAULTS + """
 [[cells]]
 name = "analytic-first"
 env = "vitreo/RetinalReach-iORBIS-v0"
@@ -272,11 +275,7 @@ def test_bad_suites_are_one_line_errors(tmp_path, body, message):
     assert message in str(exc.value) and "\n" not in str(exc.value) and str(p) in str(exc.value)
 
 
-SUITE_DATA_FROM = """
-[defaults]
-seeds = [0]
-eval = { episodes = 1, max_episode_steps = 60 }
-
+SUITE_DATA_FROM = TINY_DEFAULTS + """
 [[cells]]
 name = "dagger-src"
 env = "vitreo/RetinalReach-iORBIS-v0"
