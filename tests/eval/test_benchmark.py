@@ -265,6 +265,8 @@ _DAGGER_D = _IORBIS_CELL.format("d", "dagger")
     (_DAGGER_D + _IORBIS_CELL.format("a", "ppo") + 'data_from = "d"\n', "ppo takes no data_from"),
     (_DAGGER_D + "seeds = [0]\n" + _IORBIS_CELL.format("a", "bc") + 'data_from = "d"\nseeds = [0, 1]\n',
      "has no training seed(s) [1]"),
+    (_IORBIS_CELL.format("a", "bc") + 'demos = { episodes = 2, obs_set = "truth" }\n',
+     "demos obs_set must be 'privileged' or 'sensors'"),
     ("[[cells]\n", "not valid TOML"),
 ])
 def test_bad_suites_are_one_line_errors(tmp_path, body, message):
@@ -329,6 +331,19 @@ def test_a_cell_trains_on_a_dagger_cells_aggregate(tmp_path):
     err = (dst / "error.txt").read_text()
     assert err.startswith("its data_from cell dagger-src seed 0 failed: ValueError: --beta must be in [0, 1]")
     assert not (dst / "run").exists()
+
+
+def test_demos_on_the_sensors_set_train_and_evaluate_on_it(tmp_path):
+    suite = tmp_path / "suite.toml"
+    suite.write_text(TINY_DEFAULTS + _IORBIS_CELL.format("bc-sensors", "bc")
+                     + 'demos = { episodes = 2, obs_set = "sensors" }\ntrain = { steps = 10, batch_size = 16, save_every = 10 }\n')
+    out = tmp_path / "out"
+    r = run(BenchmarkConfig(suite=str(suite), out=str(out), progress=False))
+    assert (r["finished"], r["failed"]) == (1, 0)
+    (demos,) = (out / "demos").iterdir()
+    assert "_state_sensors_" in demos.name
+    metrics = json.loads((out / "cells" / "bc-sensors" / "seed-0" / "eval" / "metrics.json").read_text())
+    assert metrics["obs_set"] == "sensors"  # evaluated on the set its demonstrations were recorded with
 
 
 def test_shipped_default_suite_holds_the_readme_rows():

@@ -15,7 +15,7 @@ inherits (tables are merged key by key); each ``[[cells]]`` entry is one cell:
 ``obs``       ``state`` (default) or ``pixels`` (bc / act / diffusion: the demonstrations' observations)
 ``seeds``     training seeds (default ``[0, 1, 2]``; ``analytic`` has none: one evaluation)
 ``demos``     bc / act / diffusion: fields of :class:`~vitreo.datasets.config.DemosConfig` (``episodes``,
-              ``target_region``, ``keep_failures``, ``commit_every``)
+              ``target_region``, ``obs_set``, ``keep_failures``, ``commit_every``)
 ``data_from`` bc / act / diffusion, instead of ``demos``: the name of a ``dagger`` cell earlier in the suite
               (same environment, every seed of this cell among its seeds); training seed *s* trains on the
               final aggregate of that cell's seed *s* (``run/data/round-RR``: the expert's labels at the DAgger
@@ -84,7 +84,7 @@ DEFAULT_EVAL_SEED = 0
 CELL_FIELDS = ("name", "env", "family", "action_mode", "obs", "seeds", "demos", "data_from", "train", "eval", "target",
                "cpus", "gpus", "note")
 EVAL_FIELDS = ("episodes", "targets", "seed", "max_episode_steps")
-DEMOS_FIELDS = ("episodes", "target_region", "keep_failures", "commit_every")
+DEMOS_FIELDS = ("episodes", "target_region", "obs_set", "keep_failures", "commit_every")
 # the fields of a family's run configuration that the benchmark sets itself (not from the suite's `train`)
 _OWN_TRAIN_FIELDS = ("dataset", "out", "seed", "env_id", "progress", "policy", "algo", "residual", "workers")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -278,6 +278,8 @@ def _check_cell(c: Cell, label: str) -> None:
             raise SuiteError(f"{label}: demos episodes must be an integer >= 1")
         if c.demos.get("target_region", "patch") not in ("patch", "visible"):
             raise SuiteError(f"{label}: demos target_region must be 'patch' or 'visible'")
+        if c.demos.get("obs_set", "privileged") not in ("privileged", "sensors"):
+            raise SuiteError(f"{label}: demos obs_set must be 'privileged' or 'sensors'")
     elif c.demos:
         raise SuiteError(f"{label}: {c.family} takes no demos table (only {', '.join(DEMO_FAMILIES)} do)")
     cfg_cls = _train_config_class(c.family)
@@ -332,7 +334,9 @@ def demos_spec(cell: Cell, seed: int) -> dict | None:
             "target_region": cell.demos.get("target_region", "patch"),
             "keep_failures": bool(cell.demos.get("keep_failures", False)),
             "commit_every": int(cell.demos.get("commit_every", 10)),
-            "seed": DEMO_SEED_BASE * (1 + seed), "env_kwargs": env_kwargs}
+            "seed": DEMO_SEED_BASE * (1 + seed), "env_kwargs": env_kwargs,
+            # only where given: the folders of demonstrations recorded before the field existed keep their key
+            **({"obs_set": cell.demos["obs_set"]} if "obs_set" in cell.demos else {})}
 
 
 def demos_key(spec: dict) -> str:
@@ -340,7 +344,8 @@ def demos_key(spec: dict) -> str:
     digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:8]
     env = spec["env_id"].split("/")[-1]
     mode = f"_{spec['env_kwargs']['action_mode']}" if spec["env_kwargs"].get("action_mode") else ""
-    return f"{env}{mode}_{spec['obs']}_{spec['target_region']}_{spec['episodes']}ep_seed{spec['seed']}_{digest}"
+    obs = spec["obs"] + ("_sensors" if spec.get("obs_set") == "sensors" else "")
+    return f"{env}{mode}_{obs}_{spec['target_region']}_{spec['episodes']}ep_seed{spec['seed']}_{digest}"
 
 
 def demos_complete(root: Path, spec: dict) -> bool:

@@ -94,8 +94,8 @@ class LeRobotTrainConfig:
     # image if the dataset has one, not observation.state -- so none of the joint velocities, the copycat
     # cue that BCConfig.drop_velocities removes from our BC (the tip follows from goal and goal - tip, so
     # the reach's joint configuration is still determined on an RCM robot).
-    input_features: str = option("dataset", "act, diffusion: the observation features the policy reads: dataset "
-                                 "(all of them) or environment_state (not observation.state: no joint "
+    input_features: str = option("dataset", "the observation features the policy reads: dataset (all of them) "
+                                 "or environment_state (act only; not observation.state: no joint "
                                  "velocities)", choices=("dataset", "environment_state"))
     # lerobot-train's data-loading processes (its --num_workers). LeRobot reads a training sample as a row
     # query of a Hugging Face dataset, which copies the dataset's features each time: 2.8 ms a sample here,
