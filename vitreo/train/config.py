@@ -110,8 +110,9 @@ class LeRobotTrainConfig:
     # Measured here (issue #14, README): CPU-sized ACT on DAgger's iORBIS aggregate covered 0.959 / 0.914 /
     # 0.867 of the grid over 3 training seeds with the cosine schedule (13,000 steps), 0.015-0.429 at the
     # constant rate (6,500 steps; its loss flat at ~0.04 from step 3,900, its fit within 0.05 mm of the goal
-    # as coarse as the commands there: scripts/action_fit_by_distance.py). A constant-rate run of 13,000
-    # steps was not made, so the two differ in steps as well as in the schedule.
+    # as coarse as the commands there: scripts/action_fit_by_distance.py); at the constant rate for the same
+    # 13,000 steps, 0.278 with 188 retina contacts (loss flat at ~0.03 from step 9,000): the decay, not the
+    # steps, made the difference.
     lr_schedule: str | None = option(None, "act: learning rate constant (LeRobot's preset) or cosine, down to 1 % "
                                      "at --steps (default: cosine; --resume: the run's own)",
                                      choices=("constant", "cosine"))
