@@ -178,6 +178,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--workers: only for ppo and sac (their environment processes)")
     if algo not in ("act", "diffusion") and args.data_workers is not None:
         raise ValueError("--data-workers: only for act and diffusion (lerobot-train's data loading)")
+    if algo not in ("act", "diffusion") and args.data_reader is not None:
+        raise ValueError("--data-reader: only for act and diffusion (lerobot-train's data loading)")
     if algo not in ("ppo", "sac") and args.assembly_errors is not None:
         raise ValueError("--assembly-errors: only for ppo and sac")
     allowed = {"ppo": ("constant", "linear"), "sac": ("constant", "linear"), "act": ("constant", "cosine")}
@@ -390,6 +392,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(t, LeRobotTrainConfig, ["policy_options"], policy_options={"metavar": "NAME=VALUE"})
     add_options(t, LeRobotTrainConfig, ["input_features"], input_features={"default": None})
     add_options(t, LeRobotTrainConfig, ["data_workers"])
+    add_options(t, LeRobotTrainConfig, ["data_reader"], data_reader={
+        "default": None, "help": f"act, diffusion: how lerobot-train reads training samples: cached (default; "
+                                 "each column read once into memory, the same samples) or lerobot (its reader "
+                                 "as it is)"})
     # dagger's own options: no default here (None), so that another algorithm given one is refused
     add_options(t, DAggerConfig, list(_DAGGER_OPTIONS), **{n: {"default": None} for n in _DAGGER_OPTIONS})
     t.set_defaults(func=_cmd_train)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from vitreo.eval.bench import same_figures
+from vitreo.eval.bench import same_figures, speedup_anatomy
 from vitreo.eval.benchmark import DONE, FAMILIES, SuiteError, load_suite, run, shipped_suite, status
 from vitreo.eval.config import BenchmarkConfig
 
@@ -77,6 +77,29 @@ def test_quick_suite_on_ray_runs_every_family(quick_ray):
     assert src_done["ended"] <= json.loads((out / "cells" / "bc-dagger-data" / "seed-0" / DONE).read_text())["started"]
     timing = json.loads((out / "timing.json").read_text())
     assert all(c["submitted"] <= c["started"] <= c["ended"] <= c["returned"] for c in timing["cells"])
+    assert timing["ray_init_s"] > 0 and timing["ray_shutdown_s"] >= 0
+    a = speedup_anatomy(timing, timing, timing["wall_s"], timing["wall_s"], 2)
+    # the tasks ran inside the pool's wall time, two at a time at most
+    assert 0 < a["ray_busy_span_s"] < timing["wall_s"] and a["ray_task_s"] <= 2 * a["ray_busy_span_s"] + 1e-6
+    assert a["ray_first_worker_start_s"] >= 0
+
+
+def test_speedup_anatomy_splits_the_wall_time():
+    def task(start, end, **kw):
+        return dict(status="finished", cell="c", seed=0, started=start, ended=end, **kw)
+
+    # local: two 10-s tasks one after the other, 2 s of set-up / report around them
+    local = {"wall_s": 21.0, "demos": {}, "cells": [task(100.5, 110.5), task(110.5, 120.5)]}
+    # ray: 4 s of start-up, then both at once, each 12 s (imports again, shared cores); 1 s after
+    ray = {"wall_s": 18.0, "ray_init_s": 3.0, "ray_shutdown_s": 0.5, "demos": {},
+           "cells": [task(205.0, 217.0, submitted=204.0), task(205.5, 217.5, submitted=204.0),
+                     {"status": "failed", "cell": "x", "seed": 0, "error": "e"}]}
+    a = speedup_anatomy(local, ray, 22.0, 20.0, 2)
+    assert a["local_task_s"] == 20.0 and a["local_outside_tasks_s"] == 2.0
+    assert a["ray_task_s"] == 24.0 and a["ray_busy_span_s"] == 12.5 and a["ray_outside_tasks_s"] == 7.5
+    assert a["ray_first_worker_start_s"] == 1.0 and a["setup_and_report_ray_s"] == 2.0
+    assert a["speedup_bound_serial"] == pytest.approx(22.0 / (2.0 + 10.0))
+    assert a["speedup_bound_ray_costs"] == pytest.approx(22.0 / (7.5 + 12.0))
 
 
 def test_local_backend_gives_the_same_figures_filters_and_resumes(quick_ray, tmp_path):

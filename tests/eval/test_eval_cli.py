@@ -138,7 +138,10 @@ def test_bench_demos_and_train_report_their_figures():
     assert d["rollout_frames_per_s"] > d["written_state_frames_per_s"] > d["written_video_frames_per_s"]
     assert "speed-up" in format_demos(d)
     t = run_train(BenchTrainConfig(demo_episodes=2, bc_steps=20, ppo_steps=512, ppo_warmup=256, ppo_rounds=2,
-                                   substeps_sweep=[5]))
+                                   substeps_sweep=[5], reader_samples=40))
+    assert t["reader_speedup"] == pytest.approx(t["cached_reader_samples_per_s"] / t["lerobot_reader_samples_per_s"])
+    assert len(t["reader_rounds"]["cached"]) == 2 and t["reader_dataset_frames"] > 0
+    assert "cached columns" in format_train(t)
     assert t["bc_samples_per_s"] > 0 and 0 <= t["bc_data_wait_fraction"] <= 1
     assert t["ppo_ratio"] == pytest.approx(t["ppo_steps_per_s_ours"] / t["ppo_steps_per_s_reacher_v5"])
     assert len(t["ppo_round_ratios"]) == 2 and t["ppo_steps_per_s_ours"] == max(t["ppo_rounds_ours"])

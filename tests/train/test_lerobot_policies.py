@@ -59,9 +59,10 @@ def test_act_on_the_environment_state_alone_ignores_the_joint_state(demos_small,
     train(LeRobotTrainConfig(out=str(out), data_workers=0, **small))
     cfg = json.loads((out / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     assert set(cfg["input_features"]) == {"observation.environment_state"}
-    # a data-loading process beside the training gives the same batches, so the same weights
+    # a data-loading process beside the training, reading through LeRobot's own reader (the run above: the
+    # cached columns, in the training process), gives the same batches, so the same weights
     loaded = tmp_path / "act_env_loader"
-    train(LeRobotTrainConfig(out=str(loaded), data_workers=1, **small))
+    train(LeRobotTrainConfig(out=str(loaded), data_workers=1, data_reader="lerobot", **small))
     tc = json.loads((loaded / "checkpoints" / "last" / "pretrained_model" / "train_config.json").read_text())
     assert tc["num_workers"] == 1
     from safetensors.torch import load_file

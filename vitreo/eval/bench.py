@@ -296,6 +296,54 @@ def _ppo_steps_per_s(env_fns, steps: int, seed: int, warmup: int = 2048, workers
     return n / dt
 
 
+# the context lerobot-train reads per sample here: Diffusion's horizons as the README's rows set them
+# (2 observation steps, 16 actions from one step back; ACT's chunk of 1 reads a subset of this)
+READER_HORIZON_STEPS = {"observation.state": range(-1, 1), "action": range(-1, 15)}
+
+
+def lerobot_reader_rates(root: Path, samples: int = 300, rounds: int = 3, seed: int = 0) -> dict:
+    """Training samples per second that LeRobot's dataset gives with its own reader and with vitreo's cached
+    columns (``vitreo.train.lerobot_entry``), in alternating rounds over the same seeded random indices;
+    each side's figure is its best round. The cached side's one-off column read is timed apart."""
+    from lerobot.datasets import dataset_reader
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from vitreo.datasets.store import read_sidecar
+    from vitreo.train.lerobot_entry import install_column_cache
+
+    import json
+
+    fps = json.loads((Path(root) / "meta" / "info.json").read_text())["fps"]
+    horizons = {k: [i / fps for i in r] for k, r in READER_HORIZON_STEPS.items()}
+    repo = read_sidecar(root).get("repo_id", "local/bench")
+    original = dataset_reader.DatasetReader._query_hf_dataset
+    rates: dict[str, list[float]] = {"lerobot": [], "cached": []}
+    first_read = []
+    try:
+        for _ in range(rounds):
+            for reader in ("lerobot", "cached"):
+                dataset_reader.DatasetReader._query_hf_dataset = original
+                if reader == "cached":
+                    install_column_cache()
+                ds = LeRobotDataset(repo, root=root, delta_timestamps=horizons)
+                idx = np.random.default_rng(seed).integers(0, len(ds), samples)
+                if reader == "cached":
+                    t = time.perf_counter()
+                    ds[int(idx[0])]  # reads the queried columns once
+                    first_read.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                for i in idx:
+                    ds[int(i)]
+                rates[reader].append(samples / (time.perf_counter() - t))
+    finally:
+        dataset_reader.DatasetReader._query_hf_dataset = original
+    return {"lerobot_reader_samples_per_s": max(rates["lerobot"]),
+            "cached_reader_samples_per_s": max(rates["cached"]),
+            "reader_speedup": max(rates["cached"]) / max(rates["lerobot"]),
+            "cached_reader_first_read_s": min(first_read), "reader_rounds": rates,
+            "reader_dataset_frames": len(ds)}
+
+
 def run_train(cfg: BenchTrainConfig) -> dict:
     """BC throughput and data-wait share; PPO steps/s on our task vs Reacher-v5 with the same settings."""
     import shutil
@@ -325,6 +373,7 @@ def run_train(cfg: BenchTrainConfig) -> dict:
                                   workers=2, seed=cfg.seed, progress=False))
         bc = train_bc(BCConfig(dataset=str(tmp / "demos"), out=str(tmp / "bc"), steps=cfg.bc_steps,
                                save_every=cfg.bc_steps, progress=False))
+        reader = lerobot_reader_rates(tmp / "demos", cfg.reader_samples, cfg.ppo_rounds, cfg.seed)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     sb3cfg = SB3Config(algo="ppo", env_id=cfg.env_id, seed=cfg.seed)
@@ -373,6 +422,7 @@ def run_train(cfg: BenchTrainConfig) -> dict:
                         f"{cfg.ppo_rounds} alternating rounds of {cfg.ppo_steps} steps",
     }
     r.update(_scaling_result(ours_rounds, workers_rounds, workers, timing))
+    r.update(reader)
     if sweep_rounds:
         env = venvs.make(cfg.env_id)
         r["substeps_shipped"] = env.unwrapped.n_substeps
@@ -444,6 +494,10 @@ def format_train(r: dict) -> str:
         f"vitreo bench train — {r['env_id']}",
         f"  BC samples/s                    : {r['bc_samples_per_s']:,.0f}",
         f"  BC share of step time on data   : {r['bc_data_wait_fraction']:.3f}   (goal <= {r['bc_data_wait_goal']})",
+        *([f"  LeRobot training samples/s (act / diffusion), vitreo's cached columns / LeRobot's reader : "
+           f"{r['cached_reader_samples_per_s']:,.0f} / {r['lerobot_reader_samples_per_s']:,.0f} = "
+           f"{r['reader_speedup']:.1f}x (the columns' one-off read {r['cached_reader_first_read_s']:.2f} s, "
+           f"{r['reader_dataset_frames']:,} frames)"] if "reader_speedup" in r else []),
         f"  SB3 PPO steps/s, ours / Reacher-v5 : {r['ppo_steps_per_s_ours']:,.0f} / "
         f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f}   (goal >= {r['ppo_ratio_goal']})",
         f"  per round: {', '.join(f'{x:.3f}' for x in r['ppo_round_ratios'])}",
@@ -480,6 +534,45 @@ def same_figures(a: Path, b: Path) -> list[str]:
     return diff
 
 
+def _tasks(timing: dict) -> list[dict]:
+    """The finished tasks of a suite run's ``timing.json``: every (cell, seed) and every set of demonstrations."""
+    tasks = [dict(c, task=f"{c['cell']} seed {c['seed']}") for c in timing["cells"]]
+    tasks += [dict(d, task=f"demos {k}") for k, d in timing["demos"].items()]
+    return [t for t in tasks if t.get("status") == "finished" and "started" in t and "ended" in t]
+
+
+def speedup_anatomy(local_timing: dict, ray_timing: dict, local_s: float, ray_s: float, workers: int) -> dict:
+    """Where the Ray run's wall time goes, against the local run's, and the speed-ups two idealisations allow.
+
+    - ``*_task_s``: the tasks' own time summed (a worker's first task includes its imports of torch and
+      LeRobot, which the local run pays once); ``*_outside_tasks_s``: the wall time in which no task ran
+      (vitreo's set-up and report, Ray's start-up, its first worker's start, its shut-down, idle workers).
+    - ``speedup_bound_serial``: the local run's task time spread perfectly over ``workers`` with the local
+      run's serial part unchanged (Amdahl's law; what a backend without start-up costs or duplicated
+      imports could reach).
+    - ``speedup_bound_ray_costs``: the Ray run's own task time spread perfectly over the workers, its time
+      outside the busy span (first task start to last task end) unchanged: what a perfect schedule would
+      give with this run's costs. A measured speed-up near it says the schedule is not what is lost."""
+    lt, rt = _tasks(local_timing), _tasks(ray_timing)
+    local_task = sum(t["ended"] - t["started"] for t in lt)
+    ray_task = sum(t["ended"] - t["started"] for t in rt)
+    first_start = min((t["started"] for t in rt), default=float("nan"))
+    busy_span = max((t["ended"] for t in rt), default=float("nan")) - first_start
+    first_submit = min((t["submitted"] for t in rt if "submitted" in t), default=float("nan"))
+    serial = local_s - local_task
+    ray_outside = ray_s - busy_span
+    return {
+        "local_task_s": local_task, "local_outside_tasks_s": serial,
+        "ray_task_s": ray_task, "ray_busy_span_s": busy_span, "ray_outside_tasks_s": ray_outside,
+        "ray_init_s": ray_timing.get("ray_init_s"), "ray_first_worker_start_s": first_start - first_submit,
+        "ray_shutdown_s": ray_timing.get("ray_shutdown_s"),
+        "setup_and_report_local_s": local_s - local_timing["wall_s"],
+        "setup_and_report_ray_s": ray_s - ray_timing["wall_s"],
+        "speedup_bound_serial": local_s / (serial + local_task / workers),
+        "speedup_bound_ray_costs": local_s / (ray_outside + ray_task / workers),
+    }
+
+
 def run_benchmark(cfg: BenchBenchmarkConfig) -> dict:
     """Wall time of a suite (default: the quick one) on Ray with ``ray_workers`` workers against the local
     backend, each in a fresh temporary folder, and Ray's scheduling overhead per task (each (cell, seed) and
@@ -503,14 +596,13 @@ def run_benchmark(cfg: BenchBenchmarkConfig) -> dict:
         ray_r = run_suite(BenchmarkConfig(out=str(tmp / "ray"), backend="ray", workers=cfg.ray_workers, **common))
         ray_s = time.perf_counter() - t
         timing = json.loads((tmp / "ray" / "timing.json").read_text())
+        local_timing = json.loads((tmp / "local" / "timing.json").read_text())
         differ = same_figures(tmp / "local", tmp / "ray")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     per_cell = []
-    tasks = [dict(c, task=f"{c['cell']} seed {c['seed']}") for c in timing["cells"]]
-    tasks += [dict(d, task=f"demos {k}") for k, d in timing["demos"].items()]
-    for c in tasks:
-        if c.get("status") != "finished" or "submitted" not in c or "started" not in c:
+    for c in _tasks(timing):
+        if "submitted" not in c:
             continue
         work = c["ended"] - c["started"]
         sched = (c["started"] - c["submitted"]) + (c["returned"] - c["ended"])
@@ -529,10 +621,26 @@ def run_benchmark(cfg: BenchBenchmarkConfig) -> dict:
          "ray_overhead_goal": GOAL_RAY_OVERHEAD, "per_cell": per_cell,
          "cells_finished_local": local["finished"], "cells_failed_local": local["failed"],
          "cells_finished_ray": ray_r["finished"], "cells_failed_ray": ray_r["failed"],
-         "figures_differ": differ}
+         "figures_differ": differ,
+         "anatomy": speedup_anatomy(local_timing, timing, local_s, ray_s, cfg.ray_workers)}
     r["goals_met"] = bool(r["speedup_ray_over_local"] >= GOAL_BENCHMARK_SPEEDUP and over
                           and r["ray_overhead_per_cell_median"] <= GOAL_RAY_OVERHEAD)
     return r
+
+
+def _format_anatomy(a: dict | None, workers: int) -> list[str]:
+    if not a:
+        return []
+    return [
+        f"  tasks' own time, local / ray    : {a['local_task_s']:.1f} s / {a['ray_task_s']:.1f} s (a Ray worker's "
+        "first task imports torch and LeRobot again)",
+        f"  time outside tasks, local / ray : {a['local_outside_tasks_s']:.1f} s / {a['ray_outside_tasks_s']:.1f} s "
+        f"(Ray start-up {a['ray_init_s'] or 0:.1f}, first worker {a['ray_first_worker_start_s']:.1f}, shut-down "
+        f"{a['ray_shutdown_s'] or 0:.1f}; set-up and report {a['setup_and_report_ray_s']:.1f})",
+        f"  speed-up bounds, {workers} workers    : {a['speedup_bound_serial']:.2f} (the local run's tasks spread "
+        f"perfectly, its serial part kept), {a['speedup_bound_ray_costs']:.2f} (the Ray run's tasks spread "
+        "perfectly, its time outside them kept)",
+    ]
 
 
 def format_benchmark(r: dict) -> str:
@@ -547,6 +655,7 @@ def format_benchmark(r: dict) -> str:
         + (f"{med:.3f} / {r['ray_overhead_per_cell_mean']:.3f} / {r['ray_overhead_per_cell_max']:.3f} of the "
            f"cell's time (all cells: {r['ray_overhead_total']:.3f}; goal <= {r['ray_overhead_goal']})"
            if med is not None else "n/a"),
+        *_format_anatomy(r.get("anatomy"), w),
         f"  cells finished local / ray: {r['cells_finished_local']} / {r['cells_finished_ray']}; figures that "
         f"differ: {', '.join(r['figures_differ']) or 'none'}",
         f"  goals met: {'yes' if r['goals_met'] else 'NO'}",

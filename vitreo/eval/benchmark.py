@@ -752,7 +752,9 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
             results.append(rec)
     finally:
         if started:
+            t = time.perf_counter()
             ray.shutdown()
+            timing["ray_shutdown_s"] = time.perf_counter() - t
     return results, demo_results
 
 

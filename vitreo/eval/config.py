@@ -76,6 +76,9 @@ class BenchTrainConfig:
     workers: int | None = option(None, "train: environment processes of the scaling figure (default: one per "
                                        "core)", minimum=1)
     scaling_only: bool = option(False, "train: only the PPO worker-scaling figure (no BC, no Reacher-v5)")
+    # issue #16 / #14: LeRobot training samples read per round, LeRobot's reader against the cached columns
+    # of vitreo's lerobot-train entry (vitreo.train.lerobot_entry), alternating, ppo_rounds rounds
+    reader_samples: int = 300
 
 
 @dataclass

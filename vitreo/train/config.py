@@ -118,6 +118,14 @@ class LeRobotTrainConfig:
                                      choices=("constant", "cosine"))
     data_workers: int | None = option(None, "act, diffusion: data-loading processes beside the training "
                                       "(default: one per core beyond the first, at most 4; 0: none)", minimum=0)
+    # How lerobot-train reads a training sample: "cached" (default) runs LeRobot's training script through
+    # vitreo.train.lerobot_entry, whose reader reads each non-video column once into memory and then indexes
+    # it: the same samples, value for value (tests/train/test_lerobot_entry.py), without the per-query copy
+    # of the dataset's Features that made LeRobot's reader 7.1 ms a sample here (0.55 ms cached: a
+    # Diffusion step at batch 32 spent three quarters of its time reading; see that module). "lerobot":
+    # LeRobot's reader as it is.
+    data_reader: str = option("cached", "act, diffusion: cached (each column read once, the same samples) or "
+                              "lerobot (LeRobot's reader as it is)", choices=("cached", "lerobot"))
 
 
 @dataclass

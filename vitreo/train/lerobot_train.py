@@ -115,14 +115,18 @@ def resolved_data_workers(cfg: LeRobotTrainConfig) -> int:
 
 
 def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
-    exe = str(Path(sys.executable).with_name("lerobot-train"))
+    """LeRobot's training script, run through :mod:`vitreo.train.lerobot_entry` (its ``main``; the sample
+    reader per ``cfg.data_reader``), with the arguments of this run."""
+    from vitreo.train.lerobot_entry import DATA_READER_FLAG
+
+    exe = [sys.executable, "-m", "vitreo.train.lerobot_entry", f"{DATA_READER_FLAG}={cfg.data_reader}"]
     if resume:
         cfg_path = Path(cfg.out) / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-        return [exe, f"--config_path={cfg_path}", "--resume=true", f"--steps={cfg.steps}"]
+        return [*exe, f"--config_path={cfg_path}", "--resume=true", f"--steps={cfg.steps}"]
     from vitreo.datasets.store import read_sidecar
 
     repo_id = read_sidecar(Path(cfg.dataset)).get("repo_id", f"local/{Path(cfg.dataset).name}")
-    cmd = [exe, f"--dataset.repo_id={repo_id}", f"--dataset.root={Path(cfg.dataset).resolve()}",
+    cmd = [*exe, f"--dataset.repo_id={repo_id}", f"--dataset.root={Path(cfg.dataset).resolve()}",
            f"--policy.type={cfg.policy}", "--policy.device=cpu", "--policy.push_to_hub=false",
            f"--steps={cfg.steps}", f"--batch_size={cfg.batch_size}", f"--output_dir={Path(cfg.out).resolve()}",
            f"--save_freq={cfg.save_every}", "--env_eval_freq=0", f"--log_freq={_log_freq(cfg)}", "--wandb.enable=false",
