@@ -97,10 +97,11 @@ class LeRobotTrainConfig:
     input_features: str = option("dataset", "the observation features the policy reads: dataset (all of them) "
                                  "or environment_state (act only; not observation.state: no joint "
                                  "velocities)", choices=("dataset", "environment_state"))
-    # lerobot-train's data-loading processes (its --num_workers). LeRobot reads a training sample as a row
-    # query of a Hugging Face dataset, which copies the dataset's features each time: 2.8 ms a sample here,
-    # so at batch 32 a CPU-sized ACT spent 66-79 ms loading against 26-32 ms updating per step in the
-    # training process (on 2 cores one loader saves 7-8 %: a batch takes it longer than an update; README).
+    # lerobot-train's data-loading processes (its --num_workers). LeRobot's own reader (data_reader
+    # "lerobot") copies the dataset's features on every query: 2.8 ms an ACT sample here, so at batch 32 a
+    # CPU-sized ACT spent 66-79 ms loading against 26-32 ms updating per step in the training process, and
+    # one loader process made it 1.69x faster on the idle 2-core machine (README); with the cached reader a
+    # batch takes ~14 ms to read.
     # None: one per core beyond the training process's, at most 4 (LeRobot's default); 0: in it.
     # The batches are the same either way (the sampler runs in the training process; the samples of a
     # state or video dataset are not randomized when read), and so is the training (a test compares).
