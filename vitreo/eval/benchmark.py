@@ -706,9 +706,13 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
     started = False
     t0 = time.perf_counter()
     if not ray.is_initialized():
-        kw = dict(include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": _ray_env_vars()})
+        kw = dict(include_dashboard=False, log_to_driver=False)
         if cfg.ray_address:
-            ray.init(address=cfg.ray_address, **kw)
+            # a cluster's workers do not inherit this process's environment: its rendering / offline settings go
+            # with the tasks. A local Ray's workers inherit it (its raylet starts from this process); a
+            # runtime_env there would also keep the workers Ray prestarts at init from taking the first tasks
+            # (measured here: the first two tasks started 2.7-3.0 s after ray.init with one, 0.8 s without)
+            ray.init(address=cfg.ray_address, runtime_env={"env_vars": _ray_env_vars()}, **kw)
         else:
             # the local cluster's CPUs: the workers cap, or the largest request of a cell (the number of tasks
             # in flight is capped at `workers` below, whatever their requests)
