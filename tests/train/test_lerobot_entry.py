@@ -1,6 +1,8 @@
 """vitreo's entry to lerobot-train: the cached column read gives every sample exactly as LeRobot's reader
 does (horizons with padding at the episodes' ends, an episode-filtered dataset), and runs only where asked."""
 
+import pickle
+import subprocess
 import sys
 
 import pytest
@@ -33,11 +35,33 @@ def _same(a: dict, b: dict) -> bool:
     return True
 
 
+def _drop_getstate():
+    if "__getstate__" in dataset_reader.DatasetReader.__dict__:
+        del dataset_reader.DatasetReader.__getstate__
+
+
 @pytest.fixture
 def restore_reader():
-    original = dataset_reader.DatasetReader._query_hf_dataset
+    cls = dataset_reader.DatasetReader
+    original, getstate = cls._query_hf_dataset, cls.__dict__.get("__getstate__")
     yield
-    dataset_reader.DatasetReader._query_hf_dataset = original
+    cls._query_hf_dataset = original
+    _drop_getstate()
+    if getstate is not None:
+        cls.__getstate__ = getstate
+
+
+# a fresh interpreter, as LeRobot's data loaders are (multiprocessing "spawn"): is the reader patched before
+# and after it unpickles a dataset, and the samples it then reads (pickled back)
+_CHILD = """
+import pickle, sys
+from lerobot.datasets import dataset_reader
+patched = lambda: getattr(dataset_reader.DatasetReader._query_hf_dataset, "vitreo_cached", False)
+before = patched()
+ds = pickle.load(sys.stdin.buffer)
+after = patched()
+pickle.dump((before, after, [ds[i] for i in (0, 7, len(ds) - 1)]), sys.stdout.buffer)
+"""
 
 
 def test_cached_columns_give_lerobots_samples(demos_small, restore_reader):
@@ -65,3 +89,19 @@ def test_the_reader_is_patched_only_when_asked(monkeypatch, restore_reader):
     assert dataset_reader.DatasetReader._query_hf_dataset.vitreo_cached
     with pytest.raises(SystemExit, match="data_reader"):
         lerobot_entry.main(["--vitreo.data_reader=fast"])
+
+
+def test_a_spawned_loader_reads_through_the_cache(demos_small, restore_reader):
+    """LeRobot's loaders are spawned interpreters that unpickle the dataset: the patch must travel with it."""
+    reference = _samples(demos_small)
+    lerobot_entry.install_column_cache()
+    ds = LeRobotDataset("vitreo/test", root=demos_small, delta_timestamps=HORIZONS)
+    ds[3]  # this process has read its columns; they stay here
+    out = subprocess.run([sys.executable, "-c", _CHILD], input=pickle.dumps(ds), capture_output=True, check=True)
+    before, after, samples = pickle.loads(out.stdout)
+    assert (before, after) == (False, True)
+    assert all(_same(reference[i], s) for i, s in zip((0, 7, len(reference) - 1), samples))
+    # without the patch a pickled dataset installs nothing in the receiving process
+    _drop_getstate()
+    out = subprocess.run([sys.executable, "-c", _CHILD], input=pickle.dumps(ds), capture_output=True, check=True)
+    assert pickle.loads(out.stdout)[:2] == (False, False)

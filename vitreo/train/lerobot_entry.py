@@ -14,8 +14,13 @@ later query indexes that tensor with the same indices. The values, dtypes and sh
 those of LeRobot's reader (``tests/train/test_lerobot_entry.py`` compares every sample of a dataset, with
 the horizons' padding at episode ends and an episode-filtered dataset); only non-video columns are
 cached (video frames are decoded as before). Memory: the cached columns of a state dataset, e.g.
-125,000 frames x 23 float32 = 11 MB per data-loading process. The patch lives in this process (and its
-forked data loaders) only: ``lerobot-train`` run on its own is untouched.
+125,000 frames x 23 float32 = 11 MB per data-loading process. The patch lives in this process and in its
+data-loading processes only: ``lerobot-train`` run on its own is untouched. LeRobot starts its loaders
+with ``spawn`` (``dataloader_multiprocessing_context``), fresh interpreters that re-import LeRobot
+unpatched and receive the dataset pickled; a reader pickled under the patch therefore carries a token
+whose unpickling installs the patch in the receiving process before the reader reads anything (without
+it, measured here, the one default loader ran LeRobot's own reader at half a core while the training
+process waited on it).
 """
 
 from __future__ import annotations
@@ -24,6 +29,19 @@ import sys
 
 DATA_READER_FLAG = "--vitreo.data_reader"
 DATA_READERS = ("cached", "lerobot")
+_TOKEN = "_vitreo_cached_reader"  # the attribute of a pickled reader's state that carries the patch along
+
+
+class _CacheToken:
+    """Pickled as a call of :func:`_installed_token`: whatever process unpickles it has the patch."""
+
+    def __reduce__(self):
+        return (_installed_token, ())
+
+
+def _installed_token() -> _CacheToken:
+    install_column_cache()
+    return _CacheToken()
 
 
 def install_column_cache() -> None:
@@ -55,8 +73,15 @@ def install_column_cache() -> None:
             result[key] = col[relative]
         return result
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_vitreo_columns", None)  # each process reads its own columns, not sent through a pipe
+        state[_TOKEN] = _CacheToken()
+        return state
+
     _query_hf_dataset.vitreo_cached = True
     cls._query_hf_dataset = _query_hf_dataset
+    cls.__getstate__ = __getstate__
 
 
 def main(argv: list[str] | None = None) -> int | None:
