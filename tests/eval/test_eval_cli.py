@@ -146,6 +146,12 @@ def test_bench_demos_and_train_report_their_figures():
     assert t["ppo_ratio"] == pytest.approx(t["ppo_steps_per_s_ours"] / t["ppo_steps_per_s_reacher_v5"])
     assert len(t["ppo_round_ratios"]) == 2 and t["ppo_steps_per_s_ours"] == max(t["ppo_rounds_ours"])
     assert "Reacher-v5" in format_train(t)
+    # per physics step: ours integrates 20 physics steps per control step, Reacher-v5 2 (its frame_skip)
+    assert t["reacher_v5_frame_skip"] == 2
+    assert t["ppo_ratio_per_physics_step"] == pytest.approx(t["ppo_ratio"] * 20 / 2)
+    # issue #16 retired the Reacher-v5 goal: goals_met is the BC data wait and the env-process scaling only
+    assert t["goals_met"] == (t["bc_data_wait_fraction"] <= t["bc_data_wait_goal"]
+                              and t["ppo_workers_speedup"] >= t["ppo_workers_speedup_goal"])
     assert t["substeps_shipped"] == 20 and set(t["substeps_sweep"]) == {"5"}
     assert t["substeps_sweep"]["5"]["ppo_ratio"] == pytest.approx(
         t["substeps_sweep"]["5"]["ppo_steps_per_s"] / t["ppo_steps_per_s_reacher_v5"])

@@ -239,7 +239,10 @@ def format_demos(r: dict) -> str:
 
 # ----------------------------------------------------------------------------------------------- train
 GOAL_BC_DATA_WAIT = 0.1  # issue #4: fraction of BC step time spent waiting for data
-GOAL_PPO_RATIO = 0.8  # issue #4: SB3 PPO steps/s on our reach task / on gymnasium's Reacher-v5
+# issue #4's goal for SB3 PPO steps/s on our reach task / on gymnasium's Reacher-v5. Issue #16 retired it (it
+# compared a task with 1 kHz physics with one of 100 Hz): the ratio is reported, per control step and per
+# physics step, as information and no longer counts towards goals_met
+RETIRED_GOAL_PPO_RATIO = 0.8
 GOAL_PPO_WORKERS_SPEEDUP = 1.6  # issue #16: PPO steps/s, one env process per core / one process, on 2 cores
 
 
@@ -413,7 +416,7 @@ def run_train(cfg: BenchTrainConfig) -> dict:
         "ppo_steps_per_s_ours": ours,
         "ppo_steps_per_s_reacher_v5": theirs,
         "ppo_ratio": ours / theirs,
-        "ppo_ratio_goal": GOAL_PPO_RATIO,
+        "ppo_ratio_retired_goal": RETIRED_GOAL_PPO_RATIO,
         "ppo_rounds_ours": ours_rounds,
         "ppo_rounds_reacher_v5": theirs_rounds,
         "ppo_round_ratios": [a / b for a, b in zip(ours_rounds, theirs_rounds)],
@@ -423,13 +426,16 @@ def run_train(cfg: BenchTrainConfig) -> dict:
     }
     r.update(_scaling_result(ours_rounds, workers_rounds, workers, timing))
     r.update(reader)
+    env, theirs_env = venvs.make(cfg.env_id), gym.make("Reacher-v5")
+    r["substeps_shipped"], r["reacher_v5_frame_skip"] = env.unwrapped.n_substeps, theirs_env.unwrapped.frame_skip
+    env.close()
+    theirs_env.close()
+    # physics steps per second, ours / Reacher-v5's: each control step integrates that many physics steps
+    r["ppo_ratio_per_physics_step"] = r["ppo_ratio"] * r["substeps_shipped"] / r["reacher_v5_frame_skip"]
     if sweep_rounds:
-        env = venvs.make(cfg.env_id)
-        r["substeps_shipped"] = env.unwrapped.n_substeps
-        env.close()
         r["substeps_sweep"] = {str(n): {"ppo_steps_per_s": max(v), "ppo_ratio": max(v) / theirs}
                                for n, v in sweep_rounds.items()}
-    r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT and r["ppo_ratio"] >= GOAL_PPO_RATIO
+    r["goals_met"] = bool(r["bc_data_wait_fraction"] <= GOAL_BC_DATA_WAIT
                           and r["ppo_workers_speedup"] >= GOAL_PPO_WORKERS_SPEEDUP)
     return r
 
@@ -499,7 +505,10 @@ def format_train(r: dict) -> str:
            f"{r['reader_speedup']:.1f}x (the columns' one-off read {r['cached_reader_first_read_s']:.2f} s, "
            f"{r['reader_dataset_frames']:,} frames)"] if "reader_speedup" in r else []),
         f"  SB3 PPO steps/s, ours / Reacher-v5 : {r['ppo_steps_per_s_ours']:,.0f} / "
-        f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f}   (goal >= {r['ppo_ratio_goal']})",
+        f"{r['ppo_steps_per_s_reacher_v5']:,.0f} = {r['ppo_ratio']:.3f} per control step, "
+        f"{r['ppo_ratio_per_physics_step']:.2f} per physics step ({r['substeps_shipped']} vs "
+        f"{r['reacher_v5_frame_skip']} physics steps per control step; information: issue #16 retired the goal "
+        f"of >= {r['ppo_ratio_retired_goal']} per control step)",
         f"  per round: {', '.join(f'{x:.3f}' for x in r['ppo_round_ratios'])}",
         f"  ({r['ppo_settings']})",
         *_format_scaling(r),
