@@ -182,9 +182,16 @@ def test_sigterm_commits_complete_episodes_and_the_same_command_resumes(tmp_path
 
 
 @pytest.mark.slow
-def test_commits_come_after_commit_every_episodes_or_commit_seconds(tmp_path):
+def test_commits_come_after_commit_every_episodes_or_commit_seconds(tmp_path, monkeypatch):
     """A commit after `commit_every` episodes or `commit_seconds` of recording, whichever comes first."""
+    import types
+
+    from vitreo.datasets import store
     from vitreo.datasets.features import features_for
+
+    # the store's clock, advanced by hand: a loaded machine's slow first write must not count as waiting
+    now = [1000.0]
+    monkeypatch.setattr(store, "time", types.SimpleNamespace(monotonic=lambda: now[0]))
 
     env = gym.make(ENV_ID)
     expert = make_expert(ENV_ID, env)
@@ -197,12 +204,14 @@ def test_commits_come_after_commit_every_episodes_or_commit_seconds(tmp_path):
     assert len(read_sidecar(tmp_path / "count")["episodes"]) == 2
     by_time = DatasetStore(tmp_path / "time", "vitreo/time", 50, feats, ENV_ID, "x", "iorbis", commit_every=100,
                            commit_seconds=0.5)
+    now[0] += 0.2
     by_time.add(eps[0])
-    assert not (tmp_path / "time").exists()  # well inside the 0.5 s
-    time.sleep(0.6)
+    assert not (tmp_path / "time").exists()  # 0.2 s: inside the 0.5 s
+    now[0] += 0.4
     by_time.add(eps[1])  # 0.6 s since the writer opened: committed though 2 < 100
     assert len(read_sidecar(tmp_path / "time")["episodes"]) == 2
-    by_time.add(eps[2])  # the clock restarted at the commit
+    now[0] += 0.4
+    by_time.add(eps[2])  # 0.4 s since the commit: the clock restarted there
     assert len(read_sidecar(tmp_path / "time")["episodes"]) == 2
     by_time.close()
     assert load(tmp_path / "time").num_episodes == 3
