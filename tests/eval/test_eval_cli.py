@@ -142,6 +142,9 @@ def test_bench_demos_and_train_report_their_figures():
     assert t["reader_speedup"] == pytest.approx(t["cached_reader_samples_per_s"] / t["lerobot_reader_samples_per_s"])
     assert len(t["reader_rounds"]["cached"]) == 2 and t["reader_dataset_frames"] > 0
     assert "cached columns" in format_train(t)
+    from lerobot.datasets import dataset_reader  # the bench leaves LeRobot's reader as it found it
+    assert not getattr(dataset_reader.DatasetReader._query_hf_dataset, "vitreo_cached", False)
+    assert "__getstate__" not in dataset_reader.DatasetReader.__dict__
     assert t["bc_samples_per_s"] > 0 and 0 <= t["bc_data_wait_fraction"] <= 1
     assert t["ppo_ratio"] == pytest.approx(t["ppo_steps_per_s_ours"] / t["ppo_steps_per_s_reacher_v5"])
     assert len(t["ppo_round_ratios"]) == 2 and t["ppo_steps_per_s_ours"] == max(t["ppo_rounds_ours"])

@@ -319,7 +319,8 @@ def lerobot_reader_rates(root: Path, samples: int = 300, rounds: int = 3, seed: 
     fps = json.loads((Path(root) / "meta" / "info.json").read_text())["fps"]
     horizons = {k: [i / fps for i in r] for k, r in READER_HORIZON_STEPS.items()}
     repo = read_sidecar(root).get("repo_id", "local/bench")
-    original = dataset_reader.DatasetReader._query_hf_dataset
+    cls = dataset_reader.DatasetReader
+    original, getstate = cls._query_hf_dataset, cls.__dict__.get("__getstate__")  # restored at the end
     rates: dict[str, list[float]] = {"lerobot": [], "cached": []}
     first_read = []
     try:
@@ -339,7 +340,11 @@ def lerobot_reader_rates(root: Path, samples: int = 300, rounds: int = 3, seed: 
                     ds[int(i)]
                 rates[reader].append(samples / (time.perf_counter() - t))
     finally:
-        dataset_reader.DatasetReader._query_hf_dataset = original
+        cls._query_hf_dataset = original
+        if getstate is not None:
+            cls.__getstate__ = getstate
+        elif "__getstate__" in cls.__dict__:
+            del cls.__getstate__  # the cached reader's: pickled readers would carry it to other processes
     return {"lerobot_reader_samples_per_s": max(rates["lerobot"]),
             "cached_reader_samples_per_s": max(rates["cached"]),
             "reader_speedup": max(rates["cached"]) / max(rates["lerobot"]),
