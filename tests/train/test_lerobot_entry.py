@@ -105,3 +105,44 @@ def test_a_spawned_loader_reads_through_the_cache(demos_small, restore_reader):
     _drop_getstate()
     out = subprocess.run([sys.executable, "-c", _CHILD], input=pickle.dumps(ds), capture_output=True, check=True)
     assert pickle.loads(out.stdout)[:2] == (False, False)
+
+
+def test_the_action_range_of_the_normalizer_is_the_action_space(monkeypatch):
+    import numpy as np
+    from lerobot.scripts import lerobot_train
+
+    class Meta:
+        def __init__(self):
+            self.stats = {"action": {"min": np.array([-0.69, -0.29, -1.0, 0.0], dtype=np.float32),
+                                     "max": np.array([0.68, 0.33, -0.0112, 0.0], dtype=np.float32),
+                                     "mean": np.array([0.0, 0.01, -0.9, 0.0], dtype=np.float32)},
+                          "observation.state": {"min": np.array([-5.0]), "max": np.array([5.0])}}
+
+    class Dataset:
+        def __init__(self):
+            self.meta = Meta()
+
+    made = []
+    monkeypatch.setattr(lerobot_train, "make_train_eval_datasets", lambda cfg: made.append(cfg) or (Dataset(), None))
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    monkeypatch.setattr("lerobot.scripts.lerobot_train.main", lambda: None)
+    lerobot_entry.main(["--vitreo.action_range=data"])  # LeRobot's own range: nothing replaced
+    ds, _ = lerobot_train.make_train_eval_datasets("cfg")
+    assert ds.meta.stats["action"]["max"][2] == np.float32(-0.0112)
+    lerobot_entry.main(["--vitreo.action_range=space", "--steps=3"])
+    assert sys.argv == ["lerobot-train", "--steps=3"]  # the flag is not passed on to LeRobot's parser
+    lerobot_entry.main(["--vitreo.action_range=space"])  # idempotent: wrapped once
+    ds, none = lerobot_train.make_train_eval_datasets("cfg")
+    act = ds.meta.stats["action"]
+    assert none is None and made == ["cfg", "cfg"]
+    np.testing.assert_array_equal(act["min"], -np.ones(4))
+    np.testing.assert_array_equal(act["max"], np.ones(4))
+    assert act["min"].dtype == np.float32
+    np.testing.assert_array_equal(act["mean"], np.float32([0.0, 0.01, -0.9, 0.0]))  # mean / std and observations: LeRobot's
+    np.testing.assert_array_equal(ds.meta.stats["observation.state"]["max"], [5.0])
+    with pytest.raises(ValueError, match="outside the action space"):
+        lerobot_entry.space_action_stats({"action": {"min": np.array([-2.0]), "max": np.array([1.0])}})
+    with pytest.raises(ValueError, match="no action min"):
+        lerobot_entry.space_action_stats({"observation.state": {}})
+    with pytest.raises(SystemExit, match="action_range"):
+        lerobot_entry.main(["--vitreo.action_range=wide"])
