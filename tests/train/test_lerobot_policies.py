@@ -1,7 +1,5 @@
 """`vitreo train act|diffusion` run LeRobot's training; the checkpoints load and act in the env."""
 
-import json
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -39,11 +37,6 @@ def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
         torch.manual_seed(0)
         outs.append(p.act(obs))
     np.testing.assert_allclose(outs[0], outs[1], atol=1e-6)
-    # the default action range: the normalizer maps the action space's bounds, not the demos' range, to [-1, 1]
-    post = [st for st in load_policy(str(out)).post.steps if getattr(st, "_tensor_stats", None)]
-    stats = post[0]._tensor_stats["action"]
-    assert torch.equal(stats["min"], -torch.ones(4)) and torch.equal(stats["max"], torch.ones(4))
-    assert json.loads((out / "vitreo_config.json").read_text())["action_range"] == "space"
     if policy != "act":
         return  # the LeRobot-side checks below are the same for both policies; ACT is the cheaper one
     _lerobot_eval(out, tmp_path)

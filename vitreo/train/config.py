@@ -127,16 +127,6 @@ class LeRobotTrainConfig:
     # LeRobot's reader as it is.
     data_reader: str = option("cached", "act, diffusion: cached (each column read once, the same samples) or "
                               "lerobot (LeRobot's reader as it is)", choices=("cached", "lerobot"))
-    # The action range the policy's min / max normalization maps to [-1, 1]: "space" (default) the action
-    # space's bounds, [-1, 1] full scale, or "data" (LeRobot's own: the dataset's observed min / max). Only a
-    # policy that normalizes actions by min / max is affected (Diffusion Policy, whose samples are also
-    # clipped to that range; ACT normalizes by mean / std). Measured here (issue #14, README): in the 100
-    # visible-region iORBIS demos the insertion command never exceeds -0.0112 of full scale, so with "data"
-    # Diffusion could not stop or back out and touched the retina on 336-338 of the 338 grid targets; see
-    # vitreo.train.lerobot_entry.
-    action_range: str = option("space", "act, diffusion: the action range min / max normalization maps to "
-                               "[-1, 1]: space (the action space, [-1, 1]) or data (LeRobot's: the dataset's "
-                               "observed min / max)", choices=("space", "data"))
 
 
 @dataclass

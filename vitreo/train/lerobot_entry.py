@@ -21,18 +21,6 @@ unpatched and receive the dataset pickled; a reader pickled under the patch ther
 whose unpickling installs the patch in the receiving process before the reader reads anything (without
 it, measured here, the one default loader ran LeRobot's own reader at half a core while the training
 process waited on it).
-
-``--vitreo.action_range=space`` (``vitreo train act|diffusion --action-range``, default ``space``): the
-action's ``min`` / ``max`` in the statistics the policy's normalizer is built from are the bounds of every
-vitreo env's action space, [-1, 1] (``vitreo.envs.base``), instead of the demonstrations' observed range
-(``data``, LeRobot's own). Why: a policy that normalizes its actions by min / max (Diffusion Policy; its
-denoised samples are clipped to [-1, 1] in normalized units, ``clip_sample``) can then command anything
-the robot accepts, where with the data's range it can command only what the demonstrations did. Measured
-here on the 100 visible-region iORBIS demos: the insertion axis never exceeds -0.0112 of full scale in
-them (the expert decelerates onto the goal and the episode ends), so Diffusion could neither stop nor
-back out and crept into the retina on 336-338 of the 338 grid targets. ACT normalizes actions by mean /
-std, which the option leaves alone. The mean / std of the action and every observation statistic are
-LeRobot's.
 """
 
 from __future__ import annotations
@@ -41,10 +29,6 @@ import sys
 
 DATA_READER_FLAG = "--vitreo.data_reader"
 DATA_READERS = ("cached", "lerobot")
-ACTION_RANGE_FLAG = "--vitreo.action_range"
-ACTION_RANGES = ("space", "data")
-# the action space of every vitreo env (vitreo.envs.base: gym.spaces.Box(-1, 1)), in full-scale units
-ACTION_SPACE_BOUNDS = (-1.0, 1.0)
 _TOKEN = "_vitreo_cached_reader"  # the attribute of a pickled reader's state that carries the patch along
 
 
@@ -100,64 +84,16 @@ def install_column_cache() -> None:
     cls.__getstate__ = __getstate__
 
 
-def space_action_stats(stats: dict) -> dict:
-    """``stats`` (a LeRobotDataset's ``meta.stats``) with the action's min / max set to the action space's
-    bounds; refuses a dataset whose actions lie outside them (not a vitreo env's actions)."""
-    import numpy as np
-
-    act = stats.get("action")
-    if act is None or "min" not in act or "max" not in act:
-        raise ValueError(f"{ACTION_RANGE_FLAG}=space: the dataset's statistics have no action min / max")
-    lo, hi = ACTION_SPACE_BOUNDS
-    amin, amax = np.asarray(act["min"], dtype=float), np.asarray(act["max"], dtype=float)
-    if (amin < lo - 1e-6).any() or (amax > hi + 1e-6).any():
-        raise ValueError(f"{ACTION_RANGE_FLAG}=space: the dataset's actions span [{amin.min():g}, {amax.max():g}], "
-                         f"outside the action space [{lo:g}, {hi:g}] of vitreo's envs; use {ACTION_RANGE_FLAG}=data")
-    out = dict(stats)
-    out["action"] = {**act, "min": np.full(amin.shape, lo, dtype=np.asarray(act["min"]).dtype),
-                     "max": np.full(amax.shape, hi, dtype=np.asarray(act["max"]).dtype)}
-    return out
-
-
-def install_space_action_range() -> None:
-    """Make ``lerobot-train``'s datasets carry the action space's bounds as the action's min / max
-    (idempotent; in this process only: the normalizer is built here, not in the data loaders)."""
-    from lerobot.scripts import lerobot_train
-
-    make = lerobot_train.make_train_eval_datasets
-    if getattr(make, "vitreo_space_range", False):
-        return
-
-    def make_train_eval_datasets(*args, **kwargs):
-        datasets = make(*args, **kwargs)
-        for ds in datasets if isinstance(datasets, tuple) else (datasets,):
-            meta = getattr(ds, "meta", None)
-            if meta is not None and getattr(meta, "stats", None) is not None:
-                meta.stats = space_action_stats(meta.stats)
-        return datasets
-
-    make_train_eval_datasets.vitreo_space_range = True
-    lerobot_train.make_train_eval_datasets = make_train_eval_datasets
-
-
-def _take_flag(args: list[str], flag: str, default: str, choices: tuple[str, ...]) -> str:
-    value = default
-    for a in [a for a in args if a.startswith(flag + "=")]:
-        args.remove(a)
-        value = a.split("=", 1)[1]
-    if value not in choices:
-        raise SystemExit(f"{flag}: expected one of {', '.join(choices)}, got {value!r}")
-    return value
-
-
 def main(argv: list[str] | None = None) -> int | None:
     args = list(sys.argv[1:] if argv is None else argv)
-    reader = _take_flag(args, DATA_READER_FLAG, "lerobot", DATA_READERS)
-    action_range = _take_flag(args, ACTION_RANGE_FLAG, "data", ACTION_RANGES)
+    reader = "lerobot"
+    for a in [a for a in args if a.startswith(DATA_READER_FLAG + "=")]:
+        args.remove(a)
+        reader = a.split("=", 1)[1]
+    if reader not in DATA_READERS:
+        raise SystemExit(f"{DATA_READER_FLAG}: expected one of {', '.join(DATA_READERS)}, got {reader!r}")
     if reader == "cached":
         install_column_cache()
-    if action_range == "space":
-        install_space_action_range()
     from lerobot.scripts.lerobot_train import main as lerobot_main
 
     sys.argv = ["lerobot-train", *args]

@@ -117,11 +117,9 @@ def resolved_data_workers(cfg: LeRobotTrainConfig) -> int:
 def lerobot_train_command(cfg: LeRobotTrainConfig, resume: bool) -> list[str]:
     """LeRobot's training script, run through :mod:`vitreo.train.lerobot_entry` (its ``main``; the sample
     reader per ``cfg.data_reader``), with the arguments of this run."""
-    from vitreo.train.lerobot_entry import ACTION_RANGE_FLAG, DATA_READER_FLAG
+    from vitreo.train.lerobot_entry import DATA_READER_FLAG
 
-    # (on --resume LeRobot takes the normalizer's statistics from the checkpoint: the run keeps its range)
-    exe = [sys.executable, "-m", "vitreo.train.lerobot_entry", f"{DATA_READER_FLAG}={cfg.data_reader}",
-           f"{ACTION_RANGE_FLAG}={cfg.action_range}"]
+    exe = [sys.executable, "-m", "vitreo.train.lerobot_entry", f"{DATA_READER_FLAG}={cfg.data_reader}"]
     if resume:
         cfg_path = Path(cfg.out) / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
         return [*exe, f"--config_path={cfg_path}", "--resume=true", f"--steps={cfg.steps}"]
@@ -219,7 +217,6 @@ def _train(cfg: LeRobotTrainConfig, resume: bool) -> dict:
         old = json.loads(prev.read_text())
         rec["lr_schedule"] = old.get("lr_schedule", "constant" if cfg.policy == "act" else None)  # (before the option)
         rec["data_workers"] = old.get("data_workers", 0)
-        rec["action_range"] = old.get("action_range", "data")  # (before the option: LeRobot's, the data's)
     write_json(prev, rec)
     return {"run": str(out), "steps": cfg.steps, "final_loss": last_loss,
             "checkpoint": str(out / "checkpoints" / "last" / "pretrained_model")}
