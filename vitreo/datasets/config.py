@@ -36,6 +36,18 @@ class DemosConfig:
     obs_set: str = option("privileged", "what the state holds: privileged (the simulator's truth) or sensors "
                                         "(what a real system measures; iORBIS and TUM reach)",
                           choices=("privileged", "sensors"))
+    # DART (Laskey et al. 2017, "DART: Noise Injection for Robust Imitation Learning", CoRL): each executed
+    # command is the expert's plus Gaussian noise of this standard deviation per axis (full-scale units,
+    # clipped to the action space), while the recorded ``action`` is the expert's clean command at the state
+    # the noisy rollout visited, so the data show the states around the expert's path and the way back from
+    # them. 0 (default): the expert's own rollouts. With noise the tip rarely settles inside the reach's
+    # success bound (measured on the iORBIS reach, visible region, sigma 0.1: 5 of 100 episodes succeed, none
+    # faults), so an episode is kept when it has no fault; an unsuccessful one is flagged as a kept failure.
+    # Measured (issue #14, README): LeRobot's Diffusion Policy on 100 such episodes (sigma 0.1) reached 30/30
+    # random targets where on the expert's own demos it reached none.
+    action_noise: float = option(0.0, "DART: standard deviation of Gaussian noise added to each executed expert "
+                                      "command (full scale); the recorded action stays the expert's clean "
+                                      "command; episodes are kept when fault-free", minimum=0.0)
     image_size: int = 128
     repo_id: str | None = None
     progress: bool = True

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from vitreo.datasets.config import DemosConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
-from vitreo.datasets.rollout import MAX_ATTEMPTS, is_clean, record_episode, slot_seed
+from vitreo.datasets.rollout import MAX_ATTEMPTS, NoisyCommands, is_clean, record_episode, slot_seed
 from vitreo.datasets.store import SIDECAR, DatasetStore, _exchange, is_dataset, read_sidecar, staging_path
 from vitreo.locks import folder_lock
 from vitreo.envs.retinal_reach import DEFAULT_TARGET_REGION, RetinalReachTask
@@ -90,14 +90,21 @@ def _env_kwargs(cfg: DemosConfig) -> dict:
     return kw
 
 
-def _dataset_meta(env) -> dict:
-    """The dataset-wide facts recorded in ``meta/vitreo.json``: the observation set and the target region of
-    a reach task."""
+def _dataset_meta(env, action_noise: float = 0.0) -> dict:
+    """The dataset-wide facts recorded in ``meta/vitreo.json``: the observation set, the target region of
+    a reach task and DART's action noise (0: the expert's own commands)."""
     base = env.unwrapped
     meta = {"obs_set": base.obs_set}
     if isinstance(base, RetinalReachTask):
         meta["target_region"] = base.target_region_spec()
+    meta["action_noise"] = float(action_noise)
     return meta
+
+
+def _kept(ep, cfg: DemosConfig) -> bool:
+    """Whether a recorded episode goes into the dataset without --keep-failures: a successful, fault-free
+    one; with DART's action noise, any fault-free one (see DemosConfig.action_noise)."""
+    return is_clean(ep) or (cfg.action_noise > 0 and ep.fault is None)
 
 
 def _region_text(spec: dict | None) -> str:
@@ -107,6 +114,13 @@ def _region_text(spec: dict | None) -> str:
         return "the whole region of the retina the microscope sees through the pupil (`target_region` visible)"
     return (f"the ±{spec['half_angle_deg']:g}° patch around retinal angles {spec['center_angles_rad']} rad "
             "(`target_region` patch)")
+
+
+def _noise_text(sigma) -> str:
+    if not sigma:
+        return ""
+    return (f"- DART: every executed command was the expert's plus Gaussian noise (standard deviation {sigma:g} "
+            "of full scale per axis); `action` is the expert's clean command at the state visited\n")
 
 
 _OBS_SET_TEXT = {
@@ -142,7 +156,7 @@ ds = LeRobotDataset("{sidecar['repo_id']}", root="<this folder>")
 - task per episode: {", ".join(sorted({e['task'] for e in eps}))!s}
 - targets drawn in: {_region_text(sidecar.get('target_region'))}
 - observation set: `{sidecar.get('obs_set', 'privileged')}` ({_OBS_SET_TEXT[sidecar.get('obs_set', 'privileged')]})
-- `action` is the commanded, normalized action (the environment's action space), not the next state
+{_noise_text(sidecar.get('action_noise'))}- `action` is the commanded, normalized action (the environment's action space), not the next state
 - per-frame diagnostics: `rcm_error_mm` (trocar to tool axis), `tip_error_mm` (tip to goal),
   `scleral_force_mN`; `next.reward`, `next.done`, `next.success` are the outcome of the frame's action
 - `meta/vitreo.json` holds the env id, the compiled model's hash ({sidecar['model_hash']}) and each
@@ -165,7 +179,7 @@ def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=No
     store = DatasetStore(root, cfg.resolved_repo_id(), fps=base.metadata["render_fps"],
                          features=features_for(env, cfg.obs), env_id=cfg.env_id, model_hash=base.model_hash(),
                          robot_type=base.robot, commit_every=cfg.commit_every, commit_seconds=cfg.commit_seconds,
-                         meta=_dataset_meta(env))
+                         meta=_dataset_meta(env, cfg.action_noise))
     store.card = dataset_card
     written = 0
     own_stop = stop is None
@@ -177,12 +191,14 @@ def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=No
                 break
             ep = None
             for attempt in range(MAX_ATTEMPTS):
-                ep = record_episode(env, expert, slot_seed(cfg.seed, slot, attempt), slot)
-                if is_clean(ep) or cfg.keep_failures or stop.stop:
+                seed = slot_seed(cfg.seed, slot, attempt)
+                ep = (record_episode(env, NoisyCommands(expert, cfg.action_noise), seed, slot, labeler=expert)
+                      if cfg.action_noise > 0 else record_episode(env, expert, seed, slot))
+                if _kept(ep, cfg) or cfg.keep_failures or stop.stop:
                     break
             if stop.stop:
                 break  # the episode in progress is not written
-            if not (is_clean(ep) or cfg.keep_failures):
+            if not (_kept(ep, cfg) or cfg.keep_failures):
                 raise RuntimeError(f"the expert failed on {MAX_ATTEMPTS} seeds for slot {slot} "
                                    f"(last fault: {ep.fault}); use --keep-failures to record failures")
             store.add(ep, kept_failure=not is_clean(ep))

@@ -96,6 +96,27 @@ def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK, la
                    fault=info.get("fault"), frames=frames)
 
 
+NOISE_STREAM = 17  # chosen: the second word of the noise generator's seed, [episode seed, 17]
+
+
+class NoisyCommands:
+    """``policy``'s command plus Gaussian noise of standard deviation ``sigma`` per axis, clipped to [-1, 1]
+    (the action space of every vitreo env): DART's executed command (``DemosConfig.action_noise``). The noise
+    is drawn from a generator seeded by the episode's seed, so an episode is regenerated from its seed."""
+
+    def __init__(self, policy, sigma: float) -> None:
+        self.policy, self.sigma = policy, float(sigma)
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.policy.reset(seed)
+        self.rng = np.random.default_rng([0 if seed is None else int(seed), NOISE_STREAM])
+
+    def act(self, observation) -> np.ndarray:
+        a = np.asarray(self.policy.act(observation), dtype=np.float32)
+        return np.clip(a + self.rng.normal(0.0, self.sigma, a.shape), -1.0, 1.0).astype(np.float32)
+
+
 def is_clean(ep: Episode) -> bool:
     """A successful, fault-free episode (the default filter of ``vitreo demos``)."""
     return ep.success and ep.fault is None

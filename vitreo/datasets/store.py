@@ -32,6 +32,8 @@ from vitreo.datasets.features import IMAGE_KEY
 from vitreo.datasets.rollout import Episode, check_finite
 
 SIDECAR = "meta/vitreo.json"
+# dataset-wide facts of a sidecar written before the fact was recorded: what such a dataset holds
+META_BEFORE_RECORDED = {"action_noise": 0.0}
 AT_FDCWD = -100
 RENAME_EXCHANGE = 2
 
@@ -192,9 +194,9 @@ class DatasetStore:
             if self.sidecar.get("env_id") != env_id:
                 raise ValueError(f"{self.root} holds episodes of {self.sidecar.get('env_id')!r}, not {env_id!r}")
             for k, v in meta.items():  # dataset-wide facts (e.g. the target region) must not change mid-way
-                if k in self.sidecar and self.sidecar[k] != v:
-                    raise ValueError(f"{self.root} was recorded with {k} {self.sidecar[k]!r}, not {v!r}; "
-                                     "use another folder")
+                old = self.sidecar.get(k, META_BEFORE_RECORDED.get(k))
+                if old is not None and old != v:
+                    raise ValueError(f"{self.root} was recorded with {k} {old!r}, not {v!r}; use another folder")
             self._check_features()
             self.sidecar = {**meta, **self.sidecar}
         else:
