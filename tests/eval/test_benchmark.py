@@ -384,6 +384,16 @@ def test_shipped_default_suite_holds_the_readme_rows():
     assert act.data_from == "dagger-iorbis" and not act.demos and act.target == {"success_min": 0.9}
     assert act.train["steps"] == 13000 and act.train["lr_schedule"] == "cosine"
     assert "chunk_size=1" in act.train["policy_options"] and act.eval == {"episodes": 200, "targets": "grid"}
+    # the Diffusion row that meets it: the README's diffusion_dart10, on DART demos; the demos' folder key holds
+    # the noise only where a cell sets it, so the other cells' demonstrations keep their folders
+    from vitreo.eval.benchmark import demos_key, demos_spec
+
+    diff = by_name["diffusion-iorbis-state"]
+    assert diff.demos == {"episodes": 100, "target_region": "visible", "action_noise": 0.1}
+    assert "drop_n_last_frames=0" in diff.train["policy_options"] and diff.train["steps"] == 6000
+    noisy, plain = demos_spec(diff, 0), demos_spec(by_name["bc-iorbis-visible"], 0)
+    assert noisy["action_noise"] == 0.1 and "action_noise" not in plain and noisy["seed"] == 100_000
+    assert demos_key(noisy) != demos_key(plain) == "RetinalReach-iORBIS-v0_state_visible_100ep_seed100000_f85b33a7"
     # issue #15's rows: the sensors set, the filter, the residual on miscalibrated robots
     assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors", "steps": 2_000_000}
     assert by_name["ppo-iorbis"].train == {"steps": 2_000_000}  # the README's PPO budget
