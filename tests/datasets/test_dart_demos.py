@@ -74,3 +74,22 @@ def test_noisy_commands_are_seeded_clipped_and_centred_on_the_policy():
     noisy.reset(8)
     assert not np.array_equal(np.array([noisy.act(None) for _ in range(2000)]), d)
     np.testing.assert_array_equal(NoisyCommands(base, 0.0).act(None), base.a)
+
+
+def test_the_label_is_the_clean_command_of_the_same_call():
+    class Counting(_Constant):
+        calls = 0
+
+        def act(self, obs):
+            self.calls += 1
+            return self.a + np.float32(self.calls)  # a stateful policy: each call differs
+
+    base = Counting([0.0, 0.0])
+    noisy = NoisyCommands(base, 0.1)
+    label = noisy.labeler()
+    noisy.reset(3)
+    label.reset(3)
+    for k in range(1, 4):
+        noisy.act(None)
+        np.testing.assert_array_equal(label.act(None), [k, k])  # the command of this step, not a second call
+    assert base.calls == 3

@@ -192,8 +192,11 @@ def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=No
             ep = None
             for attempt in range(MAX_ATTEMPTS):
                 seed = slot_seed(cfg.seed, slot, attempt)
-                ep = (record_episode(env, NoisyCommands(expert, cfg.action_noise), seed, slot, labeler=expert)
-                      if cfg.action_noise > 0 else record_episode(env, expert, seed, slot))
+                if cfg.action_noise > 0:
+                    noisy = NoisyCommands(expert, cfg.action_noise)
+                    ep = record_episode(env, noisy, seed, slot, labeler=noisy.labeler())
+                else:
+                    ep = record_episode(env, expert, seed, slot)
                 if _kept(ep, cfg) or cfg.keep_failures or stop.stop:
                     break
             if stop.stop:

@@ -107,14 +107,33 @@ class NoisyCommands:
     def __init__(self, policy, sigma: float) -> None:
         self.policy, self.sigma = policy, float(sigma)
         self.rng = np.random.default_rng(0)
+        self.clean: np.ndarray | None = None  # the policy's own command of the last act()
 
     def reset(self, seed: int | None = None) -> None:
         self.policy.reset(seed)
         self.rng = np.random.default_rng([0 if seed is None else int(seed), NOISE_STREAM])
+        self.clean = None
 
     def act(self, observation) -> np.ndarray:
-        a = np.asarray(self.policy.act(observation), dtype=np.float32)
-        return np.clip(a + self.rng.normal(0.0, self.sigma, a.shape), -1.0, 1.0).astype(np.float32)
+        self.clean = np.asarray(self.policy.act(observation), dtype=np.float32)
+        return np.clip(self.clean + self.rng.normal(0.0, self.sigma, self.clean.shape), -1.0, 1.0).astype(np.float32)
+
+    def labeler(self) -> "_CleanCommand":
+        """A labeler for :func:`record_episode` that gives the clean command of the step's ``act()``, so the
+        policy is asked once per step (an expert with internal state, the tool change's state machine, must
+        see each step once)."""
+        return _CleanCommand(self)
+
+
+class _CleanCommand:
+    def __init__(self, noisy: NoisyCommands) -> None:
+        self.noisy = noisy
+
+    def reset(self, seed: int | None = None) -> None:
+        pass  # the noisy wrapper resets the policy
+
+    def act(self, observation) -> np.ndarray:
+        return self.noisy.clean
 
 
 def is_clean(ep: Episode) -> bool:
