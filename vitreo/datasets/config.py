@@ -43,8 +43,9 @@ class DemosConfig:
     # them. 0 (default): the expert's own rollouts. With noise the tip rarely settles inside the reach's
     # success bound (measured on the iORBIS reach, visible region, sigma 0.1: 5 of 100 episodes succeed, none
     # faults), so an episode is kept when it has no fault; an unsuccessful one is flagged as a kept failure.
-    # Measured (issue #14, README): LeRobot's Diffusion Policy on 100 such episodes (sigma 0.1) reached 30/30
-    # random targets where on the expert's own demos it reached none.
+    # Measured (issue #14, README): LeRobot's Diffusion Policy on 100 such episodes (sigma 0.1) reached 338 of
+    # the 338 grid targets (training seed 0; seeds 1, 2: 50/50 random targets) where on the expert's own demos
+    # it reached 0-2.
     action_noise: float = option(0.0, "DART: standard deviation of Gaussian noise added to each executed expert "
                                       "command (full scale); the recorded action stays the expert's clean "
                                       "command; episodes are kept when fault-free", minimum=0.0)
