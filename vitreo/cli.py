@@ -33,6 +33,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         from vitreo.options import float_pair
 
         kwargs["assembly_error_range"] = float_pair(args.assembly_errors, "--assembly-errors")
+    if args.env_id is None:  # the policy's own environment, where its run or dataset tells
+        from vitreo.eval.run import policy_env_id
+
+        args.env_id = (policy_env_id(args.policy) if args.policy != "analytic" else None) or DEFAULT_ENV
     cfg = from_args(EvalConfig, args, env_kwargs=kwargs)
     if cfg.baseline == "none":
         cfg.baseline = None
@@ -294,7 +298,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="evaluate a policy on seeded episodes")
     add_options(e, EvalConfig, ["env_id", "policy", "baseline", "targets", "workers", "rerun", "rerun_episodes",
-                                "rerun_tab", "episodes", "seed", "out"], rerun={"metavar": "FILE.rrd"})
+                                "rerun_tab", "episodes", "seed", "out"], rerun={"metavar": "FILE.rrd"},
+                env_id={"default": None, "help": "environment id (see `vitreo envs`; default: the one the policy "
+                        f"was trained on, else {DEFAULT_ENV})"})
     e.add_argument("--action-mode", choices=["joint", "tip", "task", "joint_stage"], default=None,
                    help="the environment's action mode (default: the environment's own; which modes an "
                         "environment has: its class docstring)")

@@ -240,3 +240,23 @@ def test_grid_targets_are_refused_where_the_task_has_none(tmp_path, capsys):
     assert main(["eval", "--workers", "0", "--out", str(tmp_path / "w")]) == 2
     err = capsys.readouterr().err
     assert "workers must be at least 1, got 0" in err and len(err.strip().splitlines()) == 1
+
+
+def test_eval_of_a_policy_defaults_to_the_environment_it_was_trained_on(tmp_path, capsys):
+    """`vitreo eval --policy RUN` without --env evaluates on the run's own environment (here a TUM DAgger run;
+    the default iORBIS env would not even fit its input), and another --env is refused by name."""
+    from vitreo.train.config import DAggerConfig
+    from vitreo.train.dagger import train
+
+    run = tmp_path / "tum"
+    train(DAggerConfig(env_id="vitreo/RetinalReach-TUM-v0", out=str(run), rounds=0, initial_episodes=1, bc_steps=5,
+                       eval_episodes=0, coverage_spacing_deg=0.0, max_episode_steps=20, progress=False))
+    out = tmp_path / "ev"
+    assert main(["eval", "--policy", str(run), "--baseline", "none", "--episodes", "1", "--out", str(out)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["env_id"] == "vitreo/RetinalReach-TUM-v0"
+    capsys.readouterr()
+    rc = main(["eval", "--env", "vitreo/RetinalReach-iORBIS-v0", "--policy", str(run), "--episodes", "1",
+               "--out", str(tmp_path / "no")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "was trained on vitreo/RetinalReach-TUM-v0, not vitreo/RetinalReach-iORBIS-v0" in err
+    assert not (tmp_path / "no").exists()

@@ -68,6 +68,8 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("neither 'analytic' nor", ["eval", "--policy", str(tmp / "missing"), "--out", new]),
         ("not a LeRobot checkpoint", ["eval", "--policy", str(ds), "--out", new]),  # a dataset given as a policy
         ("at least 1", ["eval", "--episodes", "-1", "--out", new]),
+        ("was trained on vitreo/RetinalReach-iORBIS-v0, not vitreo/RetinalReach-TUM-v0",
+         ["eval", "--env", "vitreo/RetinalReach-TUM-v0", "--policy", str(bc), "--out", new]),
         ("must be at least 1", ["eval", "--workers", "0", "--out", new]),
         ("/proc", ["eval", "--episodes", "1", "--out", unwritable]),
         ("in the way", ["eval", "--episodes", "1", "--out", str(afile / "eval")]),

@@ -156,6 +156,18 @@ def policy_env_kwargs(spec: str) -> dict:
     return kw
 
 
+def policy_env_id(spec: str) -> str | None:
+    """The environment a learned policy was trained on: the run config's ``env_id`` (ppo / sac / dagger), or
+    that of its dataset's ``meta/vitreo.json`` (bc / act / diffusion); None where neither tells (a dataset of
+    several environments, a bare checkpoint)."""
+    rc = _policy_run_config(spec)
+    env_id = rc.get("env_id") if rc.get("kind") in ("SB3Config", "DAggerConfig") else None
+    ds = rc.get("dataset")
+    if env_id is None and isinstance(ds, str) and ds and is_dataset(Path(ds)):
+        env_id = read_sidecar(Path(ds)).get("env_id")
+    return env_id if isinstance(env_id, str) else None
+
+
 def _policy_run_config(spec: str) -> dict:
     """The vitreo run configuration of a policy path: the run folder's ``config.json``, or for a checkpoint
     inside a run the one above it (LeRobot runs: ``vitreo_config.json``); ``{}`` if none."""
@@ -240,6 +252,10 @@ def run(cfg: EvalConfig) -> dict:
         raise ValueError(f"--baseline must be 'analytic' (or omitted), got {cfg.baseline!r}")
     if cfg.policy != "analytic":
         load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
+        trained_on = policy_env_id(cfg.policy)
+        if trained_on is not None and trained_on != cfg.env_id:
+            raise ValueError(f"{cfg.policy} was trained on {trained_on}, not {cfg.env_id}: pass --env {trained_on} "
+                             "(or leave --env out: it defaults to the policy's own)")
         trained = policy_env_kwargs(cfg.policy)
         for key, value in trained.items():
             asked = cfg.env_kwargs.get(key)
