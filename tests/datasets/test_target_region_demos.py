@@ -62,3 +62,28 @@ def test_region_on_a_task_without_one_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:  # argparse refuses a region that is not one of the choices
         main(["demos", "--episodes", "1", "--root", str(root), "--target-region", "everywhere"])
     assert exc.value.code == 2 and "invalid choice: 'everywhere'" in capsys.readouterr().err
+
+
+def test_a_resume_with_another_seed_env_or_region_is_refused_even_when_nothing_is_left_to_write(tmp_path):
+    """Resuming with another --seed would give a new slot a seed a recorded one has (slot i draws seed + i):
+    refused by name, as another env or region is, also on a complete dataset (nothing to write) and
+    before any episode runs; the dataset stays as it was and its check passes."""
+    from vitreo.datasets.check import check_dataset
+
+    root = tmp_path / "ds"
+    run(DemosConfig(root=str(root), episodes=2, seed=3, progress=False))
+    assert _side(root)["seed"] == 3
+    with pytest.raises(ValueError, match="recorded with seed 3, not 0"):
+        run(DemosConfig(root=str(root), episodes=4, seed=0, progress=False))
+    for cfg in (DemosConfig(root=str(root), episodes=2, seed=3, target_region="visible", progress=False),
+                DemosConfig(root=str(root), episodes=2, seed=3, env_id="vitreo/RetinalReach-TUM-v0", progress=False)):
+        with pytest.raises(ValueError, match="recorded with target_region|holds episodes of"):
+            run(cfg)
+    assert [e["seed"] for e in _side(root)["episodes"]] == [3, 4] and check_dataset(root)[0] == []
+    # a dataset recorded before the seed was: a seed already held is still refused, the right one resumes
+    side = _side(root)
+    del side["seed"]
+    (root / "meta" / "vitreo.json").write_text(json.dumps(side))
+    with pytest.raises(ValueError, match="would record seed 4 again"):
+        run(DemosConfig(root=str(root), episodes=3, seed=2, progress=False))
+    assert run(DemosConfig(root=str(root), episodes=3, seed=3, progress=False))["written_now"] == 1

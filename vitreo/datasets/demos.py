@@ -31,7 +31,8 @@ from vitreo.datasets.config import DemosConfig  # noqa: F401  (the configuration
 import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, NoisyCommands, is_clean, record_episode, slot_seed
-from vitreo.datasets.store import SIDECAR, DatasetStore, _exchange, is_dataset, read_sidecar, staging_path
+from vitreo.datasets.store import (SIDECAR, DatasetStore, _exchange, check_recorded_facts, is_dataset, read_sidecar,
+                                   staging_path)
 from vitreo.locks import folder_lock
 from vitreo.envs.retinal_reach import DEFAULT_TARGET_REGION, RetinalReachTask
 from vitreo.policies import make_expert
@@ -90,15 +91,39 @@ def _env_kwargs(cfg: DemosConfig) -> dict:
     return kw
 
 
-def _dataset_meta(env, action_noise: float = 0.0) -> dict:
+def _dataset_meta(env, action_noise: float = 0.0, seed: int | None = None) -> dict:
     """The dataset-wide facts recorded in ``meta/vitreo.json``: the observation set, the target region of
-    a reach task and DART's action noise (0: the expert's own commands)."""
+    a reach task, DART's action noise (0: the expert's own commands) and the base seed of the episode slots
+    (a resume with another would give a slot a seed another slot already has)."""
     base = env.unwrapped
     meta = {"obs_set": base.obs_set}
     if isinstance(base, RetinalReachTask):
         meta["target_region"] = base.target_region_spec()
     meta["action_noise"] = float(action_noise)
+    if seed is not None:
+        meta["seed"] = int(seed)
     return meta
+
+
+def _check_resumed(cfg: DemosConfig, root: Path) -> None:
+    """Refuse, before anything runs, to extend a dataset recorded for another env or with other facts
+    (region, noise, seed; see :func:`vitreo.datasets.store.check_recorded_facts`) — even when it is
+    complete already — and, for a dataset recorded before its seed was, a seed that an episode has already."""
+    side = read_sidecar(root)
+    if side.get("env_id") != cfg.env_id:
+        raise ValueError(f"{root} holds episodes of {side.get('env_id')!r}, not {cfg.env_id!r}; use another --root")
+    env = venvs.make(cfg.env_id, **_env_kwargs(cfg))
+    try:
+        check_recorded_facts(root, side, cfg.env_id, _dataset_meta(env, cfg.action_noise, cfg.seed))
+    finally:
+        env.close()
+    have = {e["slot"] for e in side.get("episodes", [])}
+    seeds = {e.get("seed"): e.get("slot") for e in side.get("episodes", [])}
+    for slot in range(cfg.episodes):
+        s = slot_seed(cfg.seed, slot, 0)
+        if slot not in have and s in seeds:
+            raise ValueError(f"{root}: --seed {cfg.seed} would record seed {s} again (slot {seeds[s]} has it); "
+                             "resume with the --seed the dataset was recorded with, or use another --root")
 
 
 def _kept(ep, cfg: DemosConfig) -> bool:
@@ -179,7 +204,7 @@ def _run_range(cfg: DemosConfig, root: Path, slots: list[int], progress_queue=No
     store = DatasetStore(root, cfg.resolved_repo_id(), fps=base.metadata["render_fps"],
                          features=features_for(env, cfg.obs), env_id=cfg.env_id, model_hash=base.model_hash(),
                          robot_type=base.robot, commit_every=cfg.commit_every, commit_seconds=cfg.commit_seconds,
-                         meta=_dataset_meta(env, cfg.action_noise))
+                         meta=_dataset_meta(env, cfg.action_noise, cfg.seed))
     store.card = dataset_card
     written = 0
     own_stop = stop is None
@@ -346,6 +371,8 @@ def _run(cfg: DemosConfig) -> dict:
     if is_dataset(root) and read_sidecar(root).get("obs_set", "privileged") != cfg.obs_set:
         raise ValueError(f"{root} holds demonstrations recorded with obs_set "
                          f"{read_sidecar(root).get('obs_set', 'privileged')!r}, not {cfg.obs_set!r}; use another --root")
+    if is_dataset(root):
+        _check_resumed(cfg, root)
     done = read_sidecar(root).get("episodes", []) if is_dataset(root) else []
     have = {e["slot"] for e in done}
     missing = [s for s in range(cfg.episodes) if s not in have]

@@ -34,6 +34,18 @@ from vitreo.datasets.rollout import Episode, check_finite
 SIDECAR = "meta/vitreo.json"
 # dataset-wide facts of a sidecar written before the fact was recorded: what such a dataset holds
 META_BEFORE_RECORDED = {"action_noise": 0.0}
+
+
+def check_recorded_facts(root: Path, sidecar: dict, env_id: str, meta: dict) -> None:
+    """``ValueError`` where a dataset that already holds episodes (``sidecar``, its ``meta/vitreo.json``) was
+    recorded for another env or with other dataset-wide facts (``meta``: the target region, the seed, DART's
+    noise, ...) than a writer now asks for: they must not change mid-way."""
+    if sidecar.get("env_id") != env_id:
+        raise ValueError(f"{root} holds episodes of {sidecar.get('env_id')!r}, not {env_id!r}; use another folder")
+    for k, v in meta.items():
+        old = sidecar.get(k, META_BEFORE_RECORDED.get(k))
+        if old is not None and old != v:
+            raise ValueError(f"{root} was recorded with {k} {old!r}, not {v!r}; use another folder")
 AT_FDCWD = -100
 RENAME_EXCHANGE = 2
 
@@ -191,12 +203,7 @@ class DatasetStore:
         self.sidecar = read_sidecar(self.root) if is_dataset(self.root) else {}
         meta = dict(meta or {})
         if self.sidecar:
-            if self.sidecar.get("env_id") != env_id:
-                raise ValueError(f"{self.root} holds episodes of {self.sidecar.get('env_id')!r}, not {env_id!r}")
-            for k, v in meta.items():  # dataset-wide facts (e.g. the target region) must not change mid-way
-                old = self.sidecar.get(k, META_BEFORE_RECORDED.get(k))
-                if old is not None and old != v:
-                    raise ValueError(f"{self.root} was recorded with {k} {old!r}, not {v!r}; use another folder")
+            check_recorded_facts(self.root, self.sidecar, env_id, meta)
             self._check_features()
             self.sidecar = {**meta, **self.sidecar}
         else:
