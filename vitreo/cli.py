@@ -452,6 +452,11 @@ def main(argv: list[str] | None = None) -> int:
         _close_progress_bars()  # so that the error is the last line, not a progress bar redrawn at exit
         print(f"vitreo {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C where no handler of the command's own caught it: one line, no traceback
+        _close_progress_bars()
+        print(f"vitreo {args.command}: interrupted; what was committed is kept (run the same command again to "
+              "resume: `vitreo train` with --resume, from its last checkpoint)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -167,3 +167,24 @@ def test_killed_dagger_resumes_to_the_uninterrupted_result(launcher, tmp_path):
     for k in want:
         torch.testing.assert_close(got[k], want[k], rtol=0, atol=0)
     assert not lock_paths(out)[1].exists(), "the finished run left its lock record"
+
+
+def test_ctrl_c_mid_training_is_one_line_and_the_run_resumes(fault_ds, launcher, tmp_path):
+    """SIGINT (Ctrl-C) while `vitreo train bc` trains: exit status 130 and one line naming the interruption,
+    no traceback; --resume then finishes the run."""
+    out = tmp_path / "run"
+    argv = ["train", "bc", "--dataset", fault_ds, "--out", out, "--steps", "800", "--save-every", "100"]
+    child = launcher.run(argv)
+    t0 = time.monotonic()
+    while child.alive() and _progress(child) < 150 and time.monotonic() - t0 < 120:
+        time.sleep(0.01)
+    assert child.alive(), child.stderr[-2000:]
+    child.signal(signal.SIGINT)
+    rc = child.wait(timeout=60)
+    err = child.stderr
+    assert rc == 130, (rc, err[-2000:])
+    assert "Traceback" not in err and "vitreo train: interrupted" in err.strip().splitlines()[-1], err[-2000:]
+    assert (out / "checkpoints" / "last").is_file()
+    child = launcher.run(argv + ["--resume"])
+    assert child.wait(timeout=300) == 0, child.stderr[-2000:]
+    assert latest_checkpoint(out).name == "step-000000800"
