@@ -68,6 +68,9 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("neither 'analytic' nor", ["eval", "--policy", str(tmp / "missing"), "--out", new]),
         ("not a LeRobot checkpoint", ["eval", "--policy", str(ds), "--out", new]),  # a dataset given as a policy
         ("at least 1", ["eval", "--episodes", "-1", "--out", new]),
+        ("--rerun-tab: no tab 'episode 9'", ["eval", "--episodes", "3", "--rerun", str(tmp / "x.rrd"), "--rerun-tab",
+                                             "episode 9", "--out", new]),
+        ("--rerun-tab: only with --rerun", ["eval", "--episodes", "1", "--rerun-tab", "summary", "--out", new]),
         ("was trained on vitreo/RetinalReach-iORBIS-v0, not vitreo/RetinalReach-TUM-v0",
          ["eval", "--env", "vitreo/RetinalReach-TUM-v0", "--policy", str(bc), "--out", new]),
         ("must be at least 1", ["eval", "--workers", "0", "--out", new]),
@@ -78,6 +81,7 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("invalid choice", ["analyze", "coverage", "--robot", "nope", "--out", new]),
         ("invalid choice", ["analyze", "coverage", "--microscope", "telescope", "--out", new]),
         ("/proc", ["analyze", "rcm-sensitivity", "--out", unwritable]),
+        ("n_levels must be odd", ["analyze", "rcm-sensitivity", "--n-levels", "4", "--out", new]),
         ("unknown environment id", ["bench", "env", "--env", "vitreo/Nope-v0"]),
         ("at least 1", ["bench", "env", "--steps", "-1"]),
         ("at least 1", ["bench", "demos", "--episodes", "0"]),

@@ -250,6 +250,13 @@ def run(cfg: EvalConfig) -> dict:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
     if cfg.baseline not in (None, "analytic"):
         raise ValueError(f"--baseline must be 'analytic' (or omitted), got {cfg.baseline!r}")
+    if cfg.rerun_tab is not None:  # checked before any episode runs (the dashboard's tabs: summary, episode K)
+        if not cfg.rerun:
+            raise ValueError("--rerun-tab: only with --rerun FILE.rrd")
+        tabs = ["summary"] + [f"episode {i}" for i in range(min(cfg.rerun_episodes, len(episode_plan(cfg))))]
+        if cfg.rerun_tab not in tabs:
+            shown = ", ".join(tabs if len(tabs) <= 4 else tabs[:2] + ["...", tabs[-1]])
+            raise ValueError(f"--rerun-tab: no tab {cfg.rerun_tab!r}; the dashboard's tabs: {shown}")
     if cfg.policy != "analytic":
         load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
         trained_on = policy_env_id(cfg.policy)

@@ -72,8 +72,8 @@ def _validate(cfg: RcmSensitivityConfig) -> None:
             raise ValueError(f"{name} must be a positive finite number, got {v!r}")
     if cfg.angle_range_deg >= 90.0:
         raise ValueError("angle_range_deg must stay below 90 deg (theta2 = ±90 deg is singular, eq. 10)")
-    if cfg.n_levels < 3:
-        raise ValueError(f"n_levels must be at least 3, got {cfg.n_levels}")
+    if cfg.n_levels < 3 or cfg.n_levels % 2 == 0:  # odd, so that the levels include the error-free 0
+        raise ValueError(f"n_levels must be odd and at least 3 (the levels include 0), got {cfg.n_levels}")
     if cfg.grid_n < 2:
         raise ValueError(f"grid_n must be at least 2, got {cfg.grid_n}")
 
