@@ -1,6 +1,7 @@
 """Behaviour cloning learns the reach task and its runs save, load and resume exactly."""
 
 import os
+import json
 import shutil
 import signal
 import subprocess
@@ -68,6 +69,17 @@ def test_bc_resume_is_exact(demos_small, tmp_path):
     w_part = load_bc(latest_checkpoint(part)).state_dict()
     for k in w_full:
         torch.testing.assert_close(w_full[k], w_part[k], rtol=0, atol=0)
+    # a resume on other data or with another network is refused by name (not trained on under the old
+    # config.json, nor a torch state-dict error); more steps are recorded in config.json
+    other = tmp_path / "other_data"
+    shutil.copytree(demos_small, other)
+    for bad, what in ((dict(dataset=str(other)), "was trained on --dataset"), (dict(hidden=128), "has hidden 256"),
+                      (dict(chunk=4), "has chunk 8")):
+        kw = dict(dataset=str(demos_small), out=str(part), steps=90, save_every=30, progress=False)
+        with pytest.raises(ValueError, match=what):
+            train(BCConfig(**{**kw, **bad}), resume=True)
+    train(BCConfig(dataset=str(demos_small), out=str(part), steps=90, save_every=30, progress=False), resume=True)
+    assert json.loads((part / "config.json").read_text())["steps"] == 90
 
 
 def test_bc_errors_are_clear(demos_small, tmp_path):

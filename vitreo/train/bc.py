@@ -20,8 +20,9 @@ from vitreo.train.config import BCConfig  # noqa: F401  (the configuration of th
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY
 from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
 from vitreo.locks import folder_lock
-from vitreo.train.common import (CheckpointError, CsvLog, has_checkpoint, latest_checkpoint, prepare_run_dir,
-                                 rng_state, save_checkpoint, seed_everything, set_rng_state)
+from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, latest_checkpoint,
+                                 prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state,
+                                 write_json)
 
 
 
@@ -178,11 +179,37 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         return _train(cfg, resume)
 
 
+# What a resumed BC run must be given as it was started (the data, the network's shape and input, the loss and
+# the sampling); --steps may grow (config.json then records the new total), the bookkeeping may change
+RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor",
+               "drop_velocities", "state_input", "image_encoder", "image_aux_weight")
+
+
+def _check_resumed(out: Path, cfg: BCConfig) -> None:
+    """``--resume``: refuse, by name, a run started with another dataset or network (rather than training on
+    other data under the old config.json, or a state-dict error from torch); record a new --steps."""
+    from dataclasses import fields
+
+    from vitreo.runs import run_config
+
+    rc = run_config(out)
+    if rc.get("kind") != "BCConfig":
+        raise CheckpointError(f"--resume: {out} holds no BC run (config.json of kind BCConfig missing)")
+    if "dataset" in rc and Path(rc["dataset"]).resolve() != Path(cfg.dataset).resolve():
+        raise ValueError(f"--resume: the run in {out} was trained on --dataset {rc['dataset']}, not {cfg.dataset}")
+    defaults = {f.name: f.default for f in fields(BCConfig)}  # a key an older config lacks: its default then
+    check_resumed_config(out, rc, cfg, tuple(k for k in RESUME_KEYS if k != "dataset"), older=defaults)
+    if rc.get("steps") != cfg.steps:
+        write_json(out / "config.json", {**rc, "steps": cfg.steps})
+
+
 def _train(cfg: BCConfig, resume: bool) -> dict:
     torch.set_num_threads(max(1, int(cfg.torch_threads)))
     data = InMemoryDemos(cfg.dataset, cfg.chunk, cfg.action_std_floor)
     out = prepare_run_dir(cfg.out, resume, cfg)
     resume = resume and has_checkpoint(out)
+    if resume:
+        _check_resumed(out, cfg)
     seed_everything(cfg.seed)
     net = BCNet(_net_config(cfg, data))
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
