@@ -260,3 +260,31 @@ def test_eval_of_a_policy_defaults_to_the_environment_it_was_trained_on(tmp_path
     err = capsys.readouterr().err
     assert rc == 2 and "was trained on vitreo/RetinalReach-TUM-v0, not vitreo/RetinalReach-iORBIS-v0" in err
     assert not (tmp_path / "no").exists()
+
+
+def test_one_checkpoint_of_a_dagger_run_is_a_policy(tmp_path):
+    """`vitreo eval --policy runs/NAME/checkpoints/step-RRRRRRRRR` evaluates round RR's policy of a DAgger run
+    (the README's promise), with the run's own environment and settings; an incomplete one is refused."""
+    import shutil
+
+    import torch
+
+    from vitreo.policies import load_policy
+    from vitreo.train.config import DAggerConfig
+    from vitreo.train.dagger import train
+
+    run = tmp_path / "dag"
+    train(DAggerConfig(out=str(run), rounds=1, initial_episodes=1, episodes_per_round=1, bc_steps=5,
+                       eval_episodes=0, coverage_spacing_deg=0.0, max_episode_steps=20, progress=False))
+    r0, r1 = (run / "checkpoints" / f"step-{r:09d}" for r in (0, 1))
+    w0, w1, last = (load_policy(str(p)).net.state_dict() for p in (r0, r1, run))
+    assert any(not torch.equal(w0[k], w1[k]) for k in w0)  # two rounds, two policies
+    assert all(torch.equal(w1[k], last[k]) for k in w1)  # the run folder is its last round
+    out = tmp_path / "ev"
+    assert main(["eval", "--policy", str(r0), "--baseline", "none", "--episodes", "1", "--out", str(out)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["episodes"] == 1
+    broken = tmp_path / "broken" / "checkpoints" / "step-000000000"
+    shutil.copytree(run, broken.parent.parent)
+    (broken / "model.safetensors").unlink()
+    with pytest.raises(ValueError, match="incomplete"):
+        load_policy(str(broken))

@@ -15,7 +15,8 @@ from vitreo.runs import latest_checkpoint, run_config
 
 def load_policy(spec: str):
     """A learned policy from a path: a ``vitreo train`` run folder (bc, dagger, ppo, sac, act, diffusion; its
-    latest checkpoint), one checkpoint of a ppo / sac run (``runs/NAME/checkpoints/step-N``) or a LeRobot
+    latest checkpoint), one checkpoint of a bc / dagger / ppo / sac run (``runs/NAME/checkpoints/step-N``; a
+    DAgger run's step N is its round N) or a LeRobot
     checkpoint (``.../pretrained_model`` or a run folder holding ``checkpoints/last``).
 
     The returned policy has ``reset``/``act``, ``obs_mode`` (the observations it needs) and, for SB3
@@ -24,21 +25,19 @@ def load_policy(spec: str):
     p = Path(spec)
     if not p.exists():
         raise ValueError(f"policy {spec!r} is neither 'analytic' nor an existing run folder or checkpoint")
-    if p.parent.name == "checkpoints" and run_config(p.parent.parent).get("kind") == "SB3Config":
+    above = run_config(p.parent.parent).get("kind") if p.parent.name == "checkpoints" else None
+    if above == "SB3Config":
         from vitreo.policies.sb3 import SB3Policy  # one checkpoint of an SB3 run: runs/NAME/checkpoints/step-N
 
         return SB3Policy.load(p.parent.parent, checkpoint=p)
+    if above in ("BCConfig", "DAggerConfig"):  # one checkpoint of a BC run, or one round of a DAgger run
+        missing = [f for f in ("model.safetensors", "bc_config.json") if not (p / f).is_file()]
+        if missing:
+            raise ValueError(f"checkpoint {spec} is incomplete ({', '.join(missing)} missing)")
+        return _bc_policy(p.parent.parent, p)
     kind = run_config(p).get("kind")
     if kind in ("BCConfig", "DAggerConfig"):  # a DAgger run's checkpoints are its rounds' BC policies
-        from vitreo.policies.bc import BCPolicy
-
-        pol = BCPolicy.load(latest_checkpoint(p, ("model.safetensors", "bc_config.json")))
-        pol.obs_mode = "pixels" if pol.net.image is not None else "state"
-        if run_config(p).get("safety_filter"):  # a DAgger run trained behind the safety filter runs behind it
-            from vitreo.policies.wrappers import SafetyFilterWrapper
-
-            pol.wrap_env = SafetyFilterWrapper
-        return pol
+        return _bc_policy(p, latest_checkpoint(p, ("model.safetensors", "bc_config.json")))
     if kind == "SB3Config":
         from vitreo.policies.sb3 import SB3Policy
 
@@ -47,6 +46,20 @@ def load_policy(spec: str):
 
     pol = LeRobotPolicy(p)
     pol.obs_mode = "pixels" if "observation.images.microscope" in pol.input_features else "state"
+    return pol
+
+
+def _bc_policy(run: Path, checkpoint: Path):
+    """The BC policy of ``checkpoint`` of the BC or DAgger run ``run`` (behind the safety filter where the
+    DAgger run was trained behind it)."""
+    from vitreo.policies.bc import BCPolicy
+
+    pol = BCPolicy.load(checkpoint)
+    pol.obs_mode = "pixels" if pol.net.image is not None else "state"
+    if run_config(run).get("safety_filter"):
+        from vitreo.policies.wrappers import SafetyFilterWrapper
+
+        pol.wrap_env = SafetyFilterWrapper
     return pol
 
 
