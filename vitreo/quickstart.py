@@ -36,12 +36,41 @@ def run(cfg: QuickstartConfig) -> int:
         return _run(cfg)
 
 
+OPTIONS_FILE = "quickstart.json"  # the options an output folder was made with (a rerun resumes or reuses it)
+_STAGE_OPTIONS = ("episodes", "bc_steps", "seed", "target_region")
+
+
+def _check_same_options(cfg: QuickstartConfig, out: Path) -> None:
+    """A rerun into the same ``--out`` resumes or reuses what is there, so it must ask for what was made: other
+    options are refused by name (rather than a figure printed for a dataset or policy of other settings).
+    A folder from before the options were recorded is compared through its BC run and dataset."""
+    from vitreo.fileio import write_json
+    from vitreo.runs import run_config
+
+    want = {k: getattr(cfg, k) for k in _STAGE_OPTIONS}
+    f = out / OPTIONS_FILE
+    if f.is_file():
+        import json
+
+        had = json.loads(f.read_text())
+    else:
+        rc = run_config(out / "bc")
+        had = {"bc_steps": rc.get("steps"), "seed": rc.get("seed")} if rc else {}
+    diff = [k for k in _STAGE_OPTIONS if had.get(k) is not None and had[k] != want[k]]
+    if diff:
+        said = ", ".join(f"--{k.replace('_', '-')} {had[k]}" for k in diff)
+        raise ValueError(f"{out} was made with {said}; use another --out (or delete it) for other options")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(f, want)
+
+
 def _run(cfg: QuickstartConfig) -> int:
     from vitreo.datasets.demos import run as run_demos
     from vitreo.eval.run import run as run_eval
     from vitreo.train.bc import train as train_bc
 
     out = Path(cfg.out)
+    _check_same_options(cfg, out)
     print(f"vitreo quickstart -> {out}/  ({DEFAULT_ENV_ID})")
     print(f"[1/3] {cfg.episodes} analytic-expert demonstrations ({cfg.target_region} region) -> {out}/demos "
           "(LeRobotDataset)")

@@ -70,6 +70,12 @@ def test_console_script_quickstart(tmp_path):
     # its defaults: demonstrations over the whole visible region (the grid's), BC blind to the velocities
     assert json.load(open(tmp_path / "qs" / "demos" / "meta" / "vitreo.json"))["target_region"]["name"] == "visible"
     assert json.load(open(tmp_path / "qs" / "bc" / "config.json"))["drop_velocities"] is True
+    # a rerun into the same folder with other options is refused by name: it would reuse the trained policy
+    r = subprocess.run([sys.executable, "-m", "vitreo.cli", "quickstart", "--episodes", "3", "--bc-steps", "60",
+                        "--target-region", "patch", "--out", str(tmp_path / "qs")], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 2 and "was made with --bc-steps 50, --target-region visible" in r.stderr, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
 
 
 def test_eval_against_the_baseline_on_the_grid(tmp_path):
