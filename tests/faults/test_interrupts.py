@@ -162,6 +162,10 @@ def test_killed_dagger_resumes_to_the_uninterrupted_result(launcher, tmp_path):
     assert rc == 0, child.stderr[-3000:]
     assert sum("after" in s for s in story) >= 2, story  # the kills hit running work
     assert [int(r["round"]) for r in _rows(out / "log.csv")] == [0, 1, 2]
+    # every round's figures as the uninterrupted run logged them, a round collected before a kill included
+    keys = ("episodes", "frames", "rollout_success", "eval_success", "eval_coverage")
+    assert [{k: r[k] for k in keys} for r in _rows(out / "log.csv")] == \
+        [{k: r[k] for k in keys} for r in _rows(tmp_path / "reference" / "log.csv")]
     want = load_bc(latest_checkpoint(tmp_path / "reference")).state_dict()
     got = load_bc(latest_checkpoint(out)).state_dict()
     for k in want:

@@ -270,3 +270,32 @@ def test_dagger_on_the_tool_change_runs_behind_the_stage_interlock(tmp_path):
     with pytest.raises(ValueError, match="safety_filter"):  # resuming it without the filter is refused
         train(_small(out, env_id=tc_id, rounds=2, initial_episodes=1, episodes_per_round=1, bc_steps=20,
                      eval_episodes=0, max_episode_steps=60), resume=True)
+
+
+def test_resuming_a_finished_run_reports_its_last_round(small_run):
+    """`--resume` on a run with every round logged does nothing and returns the figures of its last round."""
+    out, r = small_run
+    again = train(_small(out), resume=True)
+    last = _log(out)[-1]
+    assert again["eval_success"] == r["eval_success"] == float(last["eval_success"])
+    assert again["frames"] == r["frames"] and len(_log(out)) == 3
+
+
+def test_a_round_collected_before_a_kill_keeps_its_rollout_success(small_run, tmp_path):
+    """A run killed after writing round 2's aggregate, before its BC: `--resume` logs the round's rollout
+    success from the episodes in its aggregate, as the uninterrupted run measured it while collecting."""
+    import csv
+
+    out, _ = small_run
+    cut = tmp_path / "cut"
+    shutil.copytree(out, cut)
+    rows = _log(cut)
+    with open(cut / "log.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows[:2])
+    shutil.rmtree(cut / "bc" / "round-02")
+    shutil.rmtree(cut / "checkpoints" / "step-000000002")
+    (cut / "checkpoints" / "last").write_text("step-000000001")
+    train(_small(cut), resume=True)
+    assert [r["rollout_success"] for r in _log(cut)] == [r["rollout_success"] for r in rows]

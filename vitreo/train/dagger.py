@@ -251,6 +251,31 @@ def _train_round(cfg: DAggerConfig, data: Path, run: Path, rnd: int) -> float:
     return float(train_bc(bc_cfg, resume=resume)["final_loss"])
 
 
+def _round_success(data: Path, rnd: int) -> float:
+    """The share of round ``rnd``'s episodes in its aggregate that succeeded without a fault (what
+    :func:`_collect` measured), for a round whose data a killed run had already written; NaN for a round
+    with no episodes of its own (round 0 from a ``--dataset``)."""
+    eps = [e for e in read_sidecar(data)["episodes"] if e.get("dagger_round") == rnd]
+    if not eps:
+        return float("nan")
+    return sum(bool(e.get("success")) and e.get("fault") is None for e in eps) / len(eps)
+
+
+def _last_logged(path: Path) -> dict:
+    """The last row of ``log.csv`` (figures as floats), for a resumed run that had nothing left to do."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out = {}
+    for k, v in (rows[-1] if rows else {}).items():
+        try:
+            out[k] = float(v)
+        except (TypeError, ValueError):
+            out[k] = v
+    return out
+
+
 def _logged_rounds(path: Path) -> set[int]:
     if not path.is_file():
         return set()
@@ -307,6 +332,8 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
                     eps, rollout_success = _collect(cfg, env, expert, policy, rnd, bar, first_slot)
                     _write_round(cfg, env, out / "data" / f"round-{rnd - 1:02d}" if rnd > 0 else None, data, eps,
                                  rnd)
+            if rnd not in done and rollout_success != rollout_success:  # collected before a kill: from its episodes
+                rollout_success = _round_success(data, rnd)
             loss = _train_round(cfg, data, bc_run, rnd)
             policy = BCPolicy.load(latest_checkpoint(bc_run, ("model.safetensors", "bc_config.json")))
             side = read_sidecar(data)
@@ -330,6 +357,8 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
         log.close()
         env.close()
         eval_env.close()
+    if not last and (out / "log.csv").is_file():  # every round was logged before this call
+        last = _last_logged(out / "log.csv")
     final = out / "data" / f"round-{cfg.rounds:02d}"
     side = read_sidecar(final)
     return {"run": str(out), "rounds": cfg.rounds, "episodes": len(side["episodes"]),
