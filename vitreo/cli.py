@@ -33,6 +33,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         from vitreo.options import float_pair
 
         kwargs["assembly_error_range"] = float_pair(args.assembly_errors, "--assembly-errors")
+    if args.episodes is not None and args.targets == "grid":
+        raise ValueError("--episodes: --targets grid runs one episode per grid target (338 on the default eye); "
+                         "leave --episodes out, or use --targets random")
     if args.env_id is None:  # the policy's own environment, where its run or dataset tells
         from vitreo.eval.run import policy_env_id
 
@@ -130,6 +133,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 
     from vitreo.datasets.check import check_dataset
 
+    if Path(args.dir).exists() and not Path(args.dir).is_dir():
+        raise NotADirectoryError(f"{args.dir} is a file, not a dataset folder")
     if not Path(args.dir).is_dir():
         raise FileNotFoundError(f"no such dataset folder: {args.dir}")
     problems, summary = check_dataset(args.dir)
@@ -300,7 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(e, EvalConfig, ["env_id", "policy", "baseline", "targets", "workers", "rerun", "rerun_episodes",
                                 "rerun_tab", "episodes", "seed", "out"], rerun={"metavar": "FILE.rrd"},
                 env_id={"default": None, "help": "environment id (see `vitreo envs`; default: the one the policy "
-                        f"was trained on, else {DEFAULT_ENV})"})
+                        f"was trained on, else {DEFAULT_ENV})"},
+                episodes={"default": None, "help": "episodes with random targets (default: "
+                          f"{EvalConfig.episodes}; --targets grid: one per grid target)"})
     e.add_argument("--action-mode", choices=["joint", "tip", "task", "joint_stage"], default=None,
                    help="the environment's action mode (default: the environment's own; which modes an "
                         "environment has: its class docstring)")

@@ -27,6 +27,7 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("in the way", ["demos", "--root", str(afile / "ds"), "--episodes", "1"]),
         ("/proc", ["demos", "--root", unwritable, "--episodes", "1"]),
         ("no such dataset folder", ["dataset", "check", str(tmp / "missing")]),
+        ("is a file, not a dataset folder", ["dataset", "check", str(afile)]),
         ("required", ["dataset", "check"]),
         ("pass --dataset", ["train", "bc", "--out", new]),
         ("not a LeRobotDataset", ["train", "bc", "--dataset", str(tmp / "missing"), "--out", new]),
@@ -68,6 +69,8 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("neither 'analytic' nor", ["eval", "--policy", str(tmp / "missing"), "--out", new]),
         ("not a LeRobot checkpoint", ["eval", "--policy", str(ds), "--out", new]),  # a dataset given as a policy
         ("at least 1", ["eval", "--episodes", "-1", "--out", new]),
+        ("--episodes: --targets grid runs one episode per grid target", ["eval", "--targets", "grid", "--episodes",
+                                                                         "5", "--out", new]),
         ("--rerun-tab: no tab 'episode 9'", ["eval", "--episodes", "3", "--rerun", str(tmp / "x.rrd"), "--rerun-tab",
                                              "episode 9", "--out", new]),
         ("--rerun-tab: only with --rerun", ["eval", "--episodes", "1", "--rerun-tab", "summary", "--out", new]),
