@@ -202,10 +202,11 @@ class DAggerConfig:
                          minimum=0.0)
     beta_decay: float = 0.5
     # the reach tasks' target region of every rollout (None: the env's EXPERT_TARGET_REGION, where its analytic
-    # expert reaches every target: "visible", the region of the evaluation grid, on the iORBIS and TUM robots,
-    # "patch" on the two-arm robot; the other tasks have none)
+    # expert reaches (nearly) every target: "visible", the region of the evaluation grid, on the iORBIS (338 of
+    # its 338 points) and TUM (322: 16 lie past its actuators' travel) robots, "patch" on the two-arm robot;
+    # the other tasks have none)
     target_region: str | None = option(None, "reach tasks: where rollouts draw their targets (default: where "
-                                       "the expert reaches all: visible; the two-arm robot's patch)",
+                                       "the expert reaches (nearly) all: visible; the two-arm robot's patch)",
                                        choices=("patch", "visible"))
     bc_steps: int = option(6000, "BC gradient steps per round (from scratch on the aggregate)", minimum=1)
     eval_episodes: int = option(10, "episodes of each round's policy on fixed seeds, for log.csv", minimum=0)
