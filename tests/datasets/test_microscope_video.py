@@ -16,9 +16,10 @@ def _marker(img: np.ndarray) -> tuple[int, np.ndarray]:
     return int(g.max()), np.array(np.unravel_index(g.argmax(), g.shape))
 
 
-def test_recorded_frames_show_the_marker_as_rendered(tmp_path):
+def test_recorded_frames_show_the_marker_as_rendered(tmp_path, capfd):
     root = tmp_path / "px"
     run(DemosConfig(root=str(root), episodes=1, obs="pixels", target_region="visible", seed=7, progress=False))
+    assert "libx264" not in capfd.readouterr().err  # the encoder's per-episode statistics are not printed
     frames = InMemoryDemos(root, 1).images.permute(0, 2, 3, 1).numpy()
     env = gym.make("vitreo/RetinalReach-iORBIS-v0", obs_mode="pixels", target_region="visible")
     obs, _ = env.reset(seed=7)  # slot 0 of the dataset records seed 7

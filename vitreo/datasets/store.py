@@ -137,6 +137,15 @@ def microscope_encoder():
 MICROSCOPE_CRF = 10  # chosen: the marker survives (above); 0 (lossless) costs 3.9 KiB per frame for 0.28 px less
 
 
+def _quiet_libav() -> None:
+    """libav's own messages at warnings and above only: LeRobot's video encoder hands libav's log back to its
+    default printer when an episode's video is done, and libx264 then prints ~10 lines of statistics per
+    episode to the terminal."""
+    import av.logging
+
+    av.logging.set_libav_level(av.logging.WARNING)
+
+
 def _quiet_hf_datasets() -> None:
     """No progress bars of Hugging Face ``datasets`` (vitreo's own bar covers the run). Called again after
     every call into LeRobot that loads a dataset: LeRobot's ``SuppressProgressBars`` *enables* them on
@@ -190,6 +199,8 @@ class DatasetStore:
         self.commit_seconds = max(0.0, float(commit_seconds))
         self._since = time.monotonic()  # when the episodes now pending began to be recorded
         self.image_writer_threads = image_writer_threads if IMAGE_KEY in features else 0
+        if IMAGE_KEY in features:
+            _quiet_libav()
         self.stage = staging_path(self.root)
         self._ds = None
         self._pending = 0
