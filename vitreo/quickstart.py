@@ -43,7 +43,8 @@ _STAGE_OPTIONS = ("episodes", "bc_steps", "seed", "target_region")
 def _check_same_options(cfg: QuickstartConfig, out: Path) -> None:
     """A rerun into the same ``--out`` resumes or reuses what is there, so it must ask for what was made: other
     options are refused by name (rather than a figure printed for a dataset or policy of other settings).
-    A folder from before the options were recorded is compared through its BC run and dataset."""
+    A folder from before the options were recorded is compared through its BC run (the dataset itself
+    refuses another seed or target region)."""
     from vitreo.fileio import write_json
     from vitreo.runs import run_config
 
