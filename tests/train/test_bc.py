@@ -71,8 +71,10 @@ def test_bc_resume_is_exact(demos_small, tmp_path):
         torch.testing.assert_close(w_full[k], w_part[k], rtol=0, atol=0)
     # a resume on other data or with another network is refused by name (not trained on under the old
     # config.json, nor a torch state-dict error); more steps are recorded in config.json
+    from vitreo.datasets.demos import DemosConfig, run as run_demos
+
     other = tmp_path / "other_data"
-    shutil.copytree(demos_small, other)
+    run_demos(DemosConfig(root=str(other), episodes=1, seed=5, progress=False))
     for bad, what in ((dict(dataset=str(other)), "was trained on --dataset"), (dict(hidden=128), "has hidden 256"),
                       (dict(chunk=4), "has chunk 8")):
         kw = dict(dataset=str(demos_small), out=str(part), steps=90, save_every=30, progress=False)
@@ -80,6 +82,11 @@ def test_bc_resume_is_exact(demos_small, tmp_path):
             train(BCConfig(**{**kw, **bad}), resume=True)
     train(BCConfig(dataset=str(demos_small), out=str(part), steps=90, save_every=30, progress=False), resume=True)
     assert json.loads((part / "config.json").read_text())["steps"] == 90
+    # the same data in another folder (a moved or copied run) resumes, and config.json records where it is now
+    moved = tmp_path / "moved_data"
+    shutil.copytree(demos_small, moved)
+    train(BCConfig(dataset=str(moved), out=str(part), steps=120, save_every=30, progress=False), resume=True)
+    assert json.loads((part / "config.json").read_text())["dataset"] == str(moved)
 
 
 def test_bc_errors_are_clear(demos_small, tmp_path):

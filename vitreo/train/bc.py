@@ -195,12 +195,25 @@ def _check_resumed(out: Path, cfg: BCConfig) -> None:
     rc = run_config(out)
     if rc.get("kind") != "BCConfig":
         raise CheckpointError(f"--resume: {out} holds no BC run (config.json of kind BCConfig missing)")
-    if "dataset" in rc and Path(rc["dataset"]).resolve() != Path(cfg.dataset).resolve():
-        raise ValueError(f"--resume: the run in {out} was trained on --dataset {rc['dataset']}, not {cfg.dataset}")
+    was = rc.get("dataset")
+    moved = was is not None and Path(was).resolve() != Path(cfg.dataset).resolve()
+    if moved and _episodes_of(was) != _episodes_of(cfg.dataset):  # a copy of the same data (a moved run) is fine
+        raise ValueError(f"--resume: the run in {out} was trained on --dataset {was}, not {cfg.dataset}")
     defaults = {f.name: f.default for f in fields(BCConfig)}  # a key an older config lacks: its default then
     check_resumed_config(out, rc, cfg, tuple(k for k in RESUME_KEYS if k != "dataset"), older=defaults)
-    if rc.get("steps") != cfg.steps:
-        write_json(out / "config.json", {**rc, "steps": cfg.steps})
+    if rc.get("steps") != cfg.steps or moved:
+        write_json(out / "config.json", {**rc, "steps": cfg.steps, "dataset": cfg.dataset})
+
+
+def _episodes_of(dataset: str) -> tuple | None:
+    """What identifies a dataset's content: its env and each episode's seed, slot and length (None where the
+    folder holds no vitreo dataset)."""
+    from vitreo.datasets.store import is_dataset, read_sidecar
+
+    if not is_dataset(Path(dataset)):
+        return None
+    side = read_sidecar(Path(dataset))
+    return side.get("env_id"), [(e.get("seed"), e.get("slot"), e.get("length")) for e in side.get("episodes", [])]
 
 
 def _train(cfg: BCConfig, resume: bool) -> dict:
