@@ -107,11 +107,11 @@ def _dataset_meta(env, action_noise: float = 0.0, seed: int | None = None) -> di
 
 def _check_resumed(cfg: DemosConfig, root: Path) -> None:
     """Refuse, before anything runs, to extend a dataset recorded for another env or with other facts
-    (region, noise, seed; see :func:`vitreo.datasets.store.check_recorded_facts`) — even when it is
+    (observation set, region, noise, seed; see :func:`vitreo.datasets.store.check_recorded_facts`) — even when it is
     complete already — and, for a dataset recorded before its seed was, a seed that an episode has already."""
     side = read_sidecar(root)
-    if side.get("env_id") != cfg.env_id:
-        raise ValueError(f"{root} holds episodes of {side.get('env_id')!r}, not {cfg.env_id!r}; use another --root")
+    if side.get("env_id") != cfg.env_id:  # before making the env: another env's kwargs may not apply to it
+        check_recorded_facts(root, side, cfg.env_id, {})
     env = venvs.make(cfg.env_id, **_env_kwargs(cfg))
     try:
         check_recorded_facts(root, side, cfg.env_id, _dataset_meta(env, cfg.action_noise, cfg.seed))
@@ -368,9 +368,6 @@ def _run(cfg: DemosConfig) -> dict:
             and cfg.target_region != DEFAULT_TARGET_REGION):  # recorded before the option: the patch
         raise ValueError(f"{root} holds demonstrations drawn in the {DEFAULT_TARGET_REGION} region, not "
                          f"{cfg.target_region!r}; use another --root")
-    if is_dataset(root) and read_sidecar(root).get("obs_set", "privileged") != cfg.obs_set:
-        raise ValueError(f"{root} holds demonstrations recorded with obs_set "
-                         f"{read_sidecar(root).get('obs_set', 'privileged')!r}, not {cfg.obs_set!r}; use another --root")
     if is_dataset(root):
         _check_resumed(cfg, root)
     done = read_sidecar(root).get("episodes", []) if is_dataset(root) else []

@@ -58,7 +58,7 @@ from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
 from vitreo.train.bc import is_velocity, train as train_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import CsvLog, check_resumed_config, save_checkpoint, write_json
-from vitreo.train.curves import learning_curve_png
+from vitreo.train.curves import learning_curve_png, read_csv_numbers
 from vitreo.train.config import BCConfig, DAggerConfig  # noqa: F401  (DAggerConfig: this entry point's)
 
 # Seeds of the per-round evaluation in log.csv (chosen: far from the seeds 0.. that `vitreo demos` and
@@ -261,21 +261,6 @@ def _round_success(data: Path, rnd: int) -> float:
     return sum(bool(e.get("success")) and e.get("fault") is None for e in eps) / len(eps)
 
 
-def _last_logged(path: Path) -> dict:
-    """The last row of ``log.csv`` (figures as floats), for a resumed run that had nothing left to do."""
-    import csv
-
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    out = {}
-    for k, v in (rows[-1] if rows else {}).items():
-        try:
-            out[k] = float(v)
-        except (TypeError, ValueError):
-            out[k] = v
-    return out
-
-
 def _logged_rounds(path: Path) -> set[int]:
     if not path.is_file():
         return set()
@@ -358,7 +343,7 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
         env.close()
         eval_env.close()
     if not last and (out / "log.csv").is_file():  # every round was logged before this call
-        last = _last_logged(out / "log.csv")
+        last = (read_csv_numbers(out / "log.csv") or [{}])[-1]
     final = out / "data" / f"round-{cfg.rounds:02d}"
     side = read_sidecar(final)
     return {"run": str(out), "rounds": cfg.rounds, "episodes": len(side["episodes"]),
