@@ -11,7 +11,7 @@ from vitreo.eval.config import (BenchBenchmarkConfig, BenchDemosConfig, BenchEnv
                                 DatasetViewConfig, EvalConfig)
 from vitreo.options import add_options, from_args
 from vitreo.quickstart import QuickstartConfig
-from vitreo.train.config import BCConfig, DAggerConfig, LeRobotTrainConfig, SB3Config
+from vitreo.train.config import LOSS_HELP, BCConfig, DAggerConfig, LeRobotTrainConfig, SB3Config
 
 # The subcommands import their (heavy: torch, LeRobot) modules when they run, so that `vitreo --help` and
 # `vitreo envs` start in a moment; the options come from the light configuration modules above.
@@ -175,6 +175,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--input-features: only for act and diffusion (LeRobot's policy inputs)")
     if algo not in ("act", "diffusion") and args.policy_options:
         raise ValueError("--policy-option: only for act and diffusion (LeRobot's policy configuration)")
+    if algo not in ("bc", "dagger") and args.loss is not None:
+        raise ValueError("--loss: only for bc and dagger (act and diffusion take LeRobot's own losses)")
     if algo not in ("bc", "dagger") and args.action_std_floor is not None:
         raise ValueError("--action-std-floor: only for bc and dagger")
     if algo not in ("ppo", "sac") and args.residual:
@@ -396,6 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(t, BCConfig, ["action_std_floor"], action_std_floor={
         "default": None, "help": f"bc, dagger: the smallest action standard deviation the loss normalizes by "
                                  f"(full-scale units; default {BCConfig.action_std_floor})"})
+    add_options(t, BCConfig, ["loss"], loss={"default": None, "help": LOSS_HELP})
     add_options(t, BCConfig, ["state_input", "image_encoder", "batch_size"], batch_size={
         "default": None, "help": f"bc, act, diffusion: samples per gradient step (default: bc {BCConfig.batch_size}, "
                                  f"act/diffusion {LeRobotTrainConfig.batch_size})"}, state_input={

@@ -76,7 +76,7 @@ def test_bc_resume_is_exact(demos_small, tmp_path):
     other = tmp_path / "other_data"
     run_demos(DemosConfig(root=str(other), episodes=1, seed=5, progress=False))
     for bad, what in ((dict(dataset=str(other)), "was trained on --dataset"), (dict(hidden=128), "has hidden 256"),
-                      (dict(chunk=4), "has chunk 8")):
+                      (dict(chunk=4), "has chunk 8"), (dict(loss="huber"), "has loss 'mse'")):
         kw = dict(dataset=str(demos_small), out=str(part), steps=90, save_every=30, progress=False)
         with pytest.raises(ValueError, match=what):
             train(BCConfig(**{**kw, **bad}), resume=True)
@@ -224,3 +224,29 @@ def test_the_action_std_floor_bounds_the_loss_normalization(demos_small, tmp_pat
                    progress=False))
     pol = load_bc(latest_checkpoint(tmp_path / "bc"))
     assert float(pol.action_std.min()) == pytest.approx(0.05)
+
+
+def test_the_huber_loss_squares_small_errors_and_grows_linearly_in_large_ones(demos_small, tmp_path):
+    """`--loss huber`: 0.5 e^2 / beta inside the quadratic zone, |e| - beta / 2 outside it (per entry, averaged
+    over the action), the mean square for "mse"; a run records its loss and trains other weights with it."""
+    from vitreo.train.bc import HUBER_BETA, action_loss
+
+    b = HUBER_BETA
+    err = torch.tensor([[[0.5 * b, -0.5 * b, 3.0, -3.0]]])
+    zero = torch.zeros_like(err)
+    huber = action_loss(err, zero, "huber")
+    assert huber.shape == (1, 1)
+    expect = (2 * 0.5 * (0.5 * b) ** 2 / b + 2 * (3.0 - 0.5 * b)) / 4
+    assert float(huber) == pytest.approx(expect)
+    assert float(action_loss(err, zero, "mse")) == pytest.approx((2 * (0.5 * b) ** 2 + 2 * 9.0) / 4)
+    with pytest.raises(ValueError, match="loss must be one of"):
+        action_loss(err, zero, "l2")
+    runs = {}
+    for loss in ("mse", "huber"):
+        out = tmp_path / loss
+        r = train(BCConfig(dataset=str(demos_small), out=str(out), steps=30, loss=loss, progress=False))
+        assert json.loads((out / "config.json").read_text())["loss"] == loss
+        assert np.isfinite(r["final_loss"])
+        runs[loss] = load_bc(latest_checkpoint(out)).state_dict()
+    assert any(not torch.equal(runs["mse"][k], runs["huber"][k]) for k in runs["mse"])
+

@@ -299,3 +299,26 @@ def test_a_round_collected_before_a_kill_keeps_its_rollout_success(small_run, tm
     (cut / "checkpoints" / "last").write_text("step-000000001")
     train(_small(cut), resume=True)
     assert [r["rollout_success"] for r in _log(cut)] == [r["rollout_success"] for r in rows]
+
+
+def test_rounds_train_with_the_runs_loss_and_older_runs_resume_with_theirs(small_run, tmp_path):
+    """Every round's BC takes the run's --loss (default mse); a run folder written before the option (its
+    config.json has no "loss": those rounds trained on the mean square) resumes as mse, and a resume with
+    another loss is refused by name before anything runs."""
+    out, _ = small_run
+    assert json.loads((out / "config.json").read_text())["loss"] == "mse"
+    assert {json.loads((out / "bc" / f"round-0{r}" / "config.json").read_text())["loss"] for r in range(3)} == {"mse"}
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    rc = json.loads((old / "config.json").read_text())
+    del rc["loss"]
+    (old / "config.json").write_text(json.dumps(rc))
+    with pytest.raises(ValueError, match="has loss 'mse', not 'huber'"):
+        train(_small(old, rounds=3, loss="huber"), resume=True)
+    assert len(_log(old)) == 3  # nothing was run
+    r = train(_small(old, rounds=3), resume=True)
+    assert len(_log(old)) == 4 and r["episodes"] == 8
+    assert json.loads((old / "bc" / "round-03" / "config.json").read_text())["loss"] == "mse"
+    huber = tmp_path / "huber"
+    train(_small(huber, rounds=1, loss="huber"))
+    assert json.loads((huber / "bc" / "round-01" / "config.json").read_text())["loss"] == "huber"

@@ -181,7 +181,7 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
 
 # What a resumed BC run must be given as it was started (the data, the network's shape and input, the loss and
 # the sampling); --steps may grow (config.json then records the new total), the bookkeeping may change
-RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor",
+RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor", "loss",
                "drop_velocities", "state_input", "image_encoder", "image_aux_weight")
 
 
@@ -214,6 +214,22 @@ def _episodes_of(dataset: str) -> tuple | None:
         return None
     side = read_sidecar(Path(dataset))
     return side.get("env_id"), [(e.get("seed"), e.get("slot"), e.get("length")) for e in side.get("episodes", [])]
+
+
+# The quadratic zone of the "huber" loss (BCConfig.loss), in units of the action's standard deviation over the
+# dataset. Chosen: of 0.03, 0.1 and 0.3, tried on the two TUM DAgger aggregates of DAggerConfig.loss (BC
+# seeds 8 and 9), 0.1 reached the most of the 104 + 104 reachable grid targets next to the unreachable band:
+# 104 + 104, against 103 + 104 (0.03) and 104 + 101 (0.3, with retina contacts at 5 targets).
+HUBER_BETA = 0.1
+
+
+def action_loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    """Per-(sample, chunk position) loss of normalized actions, averaged over the action's entries."""
+    if kind == "mse":
+        return ((pred - target) ** 2).mean(-1)
+    if kind == "huber":
+        return torch.nn.functional.smooth_l1_loss(pred, target, reduction="none", beta=HUBER_BETA).mean(-1)
+    raise ValueError(f"loss must be one of mse, huber, got {kind!r}")
 
 
 def _train(cfg: BCConfig, resume: bool) -> dict:
@@ -267,7 +283,7 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
         t1 = time.perf_counter()
         target = (act - a_mean) / a_std
         pred, aux = net.forward_with_aux(state, img)
-        loss = (((pred - target) ** 2).mean(-1) * mask).sum() / mask.sum()
+        loss = (action_loss(pred, target, cfg.loss) * mask).sum() / mask.sum()
         if aux is not None:
             hidden = ((state - net.state_mean) / net.state_std)[:, aux_idx]
             aux_loss = ((aux - hidden) ** 2).mean()

@@ -17,6 +17,10 @@ _OBS_SET_HELP = ("what the state holds: privileged (the simulator's truth: tip, 
 _SEED = "seed of the run (weights, data order, environments)"
 
 
+LOSSES = ("mse", "huber")
+LOSS_HELP = "bc, dagger: the action loss, mse (default) or huber"
+
+
 @dataclass
 class BCConfig:
     dataset: str = option("", "LeRobotDataset folder of demonstrations")
@@ -36,6 +40,11 @@ class BCConfig:
     # DAggerConfig.action_std_floor for where that matters.
     action_std_floor: float = option(1e-3, "bc, dagger: the smallest action standard deviation the loss "
                                      "normalizes by (full-scale units)", minimum=1e-6)
+    # The loss on the normalized actions: "mse" (the mean square; BC's default, the behaviour before the
+    # option) or "huber" (torch's smooth L1 with the quadratic zone |error| < vitreo.train.bc.HUBER_BETA:
+    # squares the small errors of the final approach, grows only linearly in the few large ones where nearby
+    # labels conflict). See DAggerConfig.loss for what it measured.
+    loss: str = option("mse", LOSS_HELP, choices=LOSSES)
     # Leave the state's velocity entries (names with "_vel_" or "_angvel_") out of the network's input. Off by
     # default (the behaviour before the option). With them in, the policy can copy the previous command — the servos
     # track it, so the measured joint velocity predicts the expert's next action — and it then comes to rest
@@ -232,6 +241,12 @@ class DAggerConfig:
     # divided by 1e-3, outweigh every other axis); at 0.05, 0.02-0.03
     action_std_floor: float = option(1e-3, "bc, dagger: the smallest action standard deviation the loss "
                                      "normalizes by (full-scale units)", minimum=1e-6)
+    # Every round's BCConfig.loss (default "mse", the behaviour before the option, with which every DAgger row of
+    # the README was measured). "huber" on the TUM reach in joint mode (README, issue #14's rows): BC retrained
+    # with it on the final aggregates of the "mse" runs of seeds 0 and 1 reached 104 / 104 of the 104 grid
+    # targets within 4 mm of the unreachable band that the analytic expert reaches ("mse": 102 / 97); whole
+    # DAgger runs with it, 321 and 319 of the grid's 338 ("mse": 320, 315).
+    loss: str = option("mse", LOSS_HELP, choices=LOSSES)
     # the safety filter around every rollout, the log's evaluation and `vitreo eval` of the run
     # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock)
     safety_filter: bool = False

@@ -136,8 +136,8 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
         if rc.get("kind") != "DAggerConfig":
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
         check_resumed_config(out, rc, cfg, ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round",
-                                            "target_region", "safety_filter", "obs_set", "action_mode"),
-                             older={"safety_filter": False, "obs_set": "privileged"})  # older runs: the defaults
+                                            "target_region", "safety_filter", "obs_set", "action_mode", "loss"),
+                             older={"safety_filter": False, "obs_set": "privileged", "loss": "mse"})  # older runs: the defaults
         return out
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
@@ -231,7 +231,7 @@ def _bc_config(cfg: DAggerConfig, data: Path, out: Path, rnd: int) -> BCConfig:
     return BCConfig(dataset=str(data), out=str(out), steps=cfg.bc_steps, seed=cfg.seed + rnd,
                     batch_size=cfg.batch_size, lr=cfg.lr, chunk=cfg.chunk, hidden=cfg.hidden, layers=cfg.layers,
                     drop_velocities=cfg.drop_velocities, torch_threads=cfg.torch_threads,
-                    action_std_floor=cfg.action_std_floor,
+                    action_std_floor=cfg.action_std_floor, loss=cfg.loss,
                     save_every=max(1, cfg.bc_steps // 4), progress=False)
 
 
