@@ -245,7 +245,7 @@ class DAggerConfig:
     # the README was measured). "huber" on the TUM reach in joint mode (README, issue #14's rows): BC retrained
     # with it on the final aggregates of the "mse" runs of seeds 0 and 1 reached 104 / 104 of the 104 grid
     # targets within 4 mm of the unreachable band that the analytic expert reaches ("mse": 102 / 97); whole
-    # DAgger runs with it, 321 and 319 of the grid's 338 ("mse": 320, 315).
+    # DAgger runs with it, seeds 0-2: 321, 319 and 310 of the grid's 338 ("mse": 320, 315, 322), no better.
     loss: str = option("mse", LOSS_HELP, choices=LOSSES)
     # the safety filter around every rollout, the log's evaluation and `vitreo eval` of the run
     # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock)
