@@ -235,6 +235,44 @@ _DAGGER_OPTIONS = ("rounds", "episodes_per_round", "initial_episodes", "beta", "
                    "coverage_spacing_deg")
 
 
+TRAIN_ALGOS = ("bc", "dagger", "act", "diffusion", "ppo", "sac")
+_LEROBOT = ("act", "diffusion")
+# Which `vitreo train` options each algorithm takes (the others refuse them, by name, in _cmd_train; a test
+# checks the two agree): `vitreo train ALGO --help` lists only ALGO's.
+TRAIN_OPTION_ALGOS = {
+    "dataset": ("bc", "dagger", *_LEROBOT), "env_id": ("dagger", "ppo", "sac"),
+    "residual": ("ppo", "sac"), "safety_filter": ("dagger", "ppo", "sac"), "safety_penalty": ("ppo", "sac"),
+    "workers": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
+    "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
+    "action_std_floor": ("bc", "dagger"), "loss": ("bc", "dagger"), "state_input": ("bc",), "image_encoder": ("bc",),
+    "batch_size": ("bc", *_LEROBOT), "policy_options": _LEROBOT, "input_features": _LEROBOT,
+    "data_workers": _LEROBOT, "data_reader": _LEROBOT,
+    **{n: ("dagger",) for n in ("rounds", "episodes_per_round", "initial_episodes", "beta", "target_region",
+                                "eval_episodes", "coverage_spacing_deg")},
+}  # every other option (--out, --steps, --seed, --resume, --save-every): every algorithm
+
+
+def _train_help(argv: list[str]) -> bool:
+    """``vitreo train ALGO --help``: print the options ALGO takes (not every algorithm's); False if ``argv``
+    asks for no such help."""
+    if len(argv) < 2 or argv[0] != "train" or argv[1] not in TRAIN_ALGOS or not {"-h", "--help"} & set(argv[2:]):
+        return False
+    algo = argv[1]
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    t = sub.choices["train"]
+    for a in t._actions:
+        if algo not in TRAIN_OPTION_ALGOS.get(a.dest, TRAIN_ALGOS):
+            a.help = argparse.SUPPRESS
+        if a.dest == "algo":
+            a.help = argparse.SUPPRESS
+    t.prog = f"{t.prog} {algo}"
+    t.usage = None
+    t.description = (f"the options of `vitreo train {algo}` (another algorithm's: vitreo train ALGO --help, ALGO "
+                     f"one of {', '.join(TRAIN_ALGOS)})")
+    t.print_help()
+    return True
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     import os
     import shutil
@@ -369,7 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env; "
                                      "dagger on an env, from an optional dataset)")
-    t.add_argument("algo", choices=["bc", "dagger", "act", "diffusion", "ppo", "sac"])
+    t.add_argument("algo", choices=list(TRAIN_ALGOS), help="the algorithm (`vitreo train ALGO --help`: its options)")
     # the defaults of these options depend on the algorithm: each is its run configuration's
     t.add_argument("--dataset", default=None, help="LeRobotDataset folder (bc, act, diffusion; dagger: round 0's "
                                                    "demonstrations)")
@@ -455,6 +493,8 @@ def main(argv: list[str] | None = None) -> int:
     from vitreo.logs import quieten_torchcodec
 
     quieten_torchcodec()
+    if _train_help(list(sys.argv[1:] if argv is None else argv)):
+        return 0
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
