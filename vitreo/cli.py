@@ -247,8 +247,7 @@ TRAIN_OPTION_ALGOS = {
     "action_std_floor": ("bc", "dagger"), "loss": ("bc", "dagger"), "state_input": ("bc",), "image_encoder": ("bc",),
     "batch_size": ("bc", *_LEROBOT), "policy_options": _LEROBOT, "input_features": _LEROBOT,
     "data_workers": _LEROBOT, "data_reader": _LEROBOT,
-    **{n: ("dagger",) for n in ("rounds", "episodes_per_round", "initial_episodes", "beta", "target_region",
-                                "eval_episodes", "coverage_spacing_deg")},
+    **{n: ("dagger",) for n in _DAGGER_OPTIONS},
 }  # every other option (--out, --steps, --seed, --resume, --save-every): every algorithm
 
 

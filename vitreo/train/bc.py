@@ -181,8 +181,8 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
 
 # What a resumed BC run must be given as it was started (the data, the network's shape and input, the loss and
 # the sampling); --steps may grow (config.json then records the new total), the bookkeeping may change
-RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor", "loss",
-               "drop_velocities", "state_input", "image_encoder", "image_aux_weight")
+RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor",
+               "loss", "drop_velocities", "state_input", "image_encoder", "image_aux_weight")
 
 
 def _check_resumed(out: Path, cfg: BCConfig) -> None:

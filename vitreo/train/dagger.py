@@ -137,7 +137,8 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
         check_resumed_config(out, rc, cfg, ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round",
                                             "target_region", "safety_filter", "obs_set", "action_mode", "loss"),
-                             older={"safety_filter": False, "obs_set": "privileged", "loss": "mse"})  # older runs: the defaults
+                             # older runs: what they ran with before the option
+                             older={"safety_filter": False, "obs_set": "privileged", "loss": "mse"})
         return out
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
