@@ -406,7 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env; "
                                      "dagger on an env, from an optional dataset)")
-    t.add_argument("algo", choices=list(TRAIN_ALGOS), help="the algorithm (`vitreo train ALGO --help`: its options)")
+    t.add_argument("algo", choices=list(TRAIN_ALGOS),
+                   help="the algorithm (`vitreo train ALGO --help`: its options)")
     # the defaults of these options depend on the algorithm: each is its run configuration's
     t.add_argument("--dataset", default=None, help="LeRobotDataset folder (bc, act, diffusion; dagger: round 0's "
                                                    "demonstrations)")
