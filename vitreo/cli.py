@@ -232,7 +232,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 _DAGGER_OPTIONS = ("rounds", "episodes_per_round", "initial_episodes", "beta", "target_region", "eval_episodes",
-                   "coverage_spacing_deg")
+                   "coverage_spacing_deg", "final_loss")
 
 
 TRAIN_ALGOS = ("bc", "dagger", "act", "diffusion", "ppo", "sac")

@@ -302,23 +302,44 @@ def test_a_round_collected_before_a_kill_keeps_its_rollout_success(small_run, tm
 
 
 def test_rounds_train_with_the_runs_loss_and_older_runs_resume_with_theirs(small_run, tmp_path):
-    """Every round's BC takes the run's --loss (default mse); a run folder written before the option (its
-    config.json has no "loss": those rounds trained on the mean square) resumes as mse, and a resume with
-    another loss is refused by name before anything runs."""
+    """The rounds' BC take --loss (default mse), the last round's, the run's policy, --final-loss (default
+    huber); a run folder written before the options (config.json without them: every round trained on the
+    mean square) is refused a resume under the new default by name, before anything runs, and resumes with
+    --final-loss mse."""
     out, _ = small_run
-    assert json.loads((out / "config.json").read_text())["loss"] == "mse"
-    assert {json.loads((out / "bc" / f"round-0{r}" / "config.json").read_text())["loss"] for r in range(3)} == {"mse"}
+    rc = json.loads((out / "config.json").read_text())
+    assert (rc["loss"], rc["final_loss"]) == ("mse", "huber")
+    losses = [json.loads((out / "bc" / f"round-0{r}" / "config.json").read_text())["loss"] for r in range(3)]
+    assert losses == ["mse", "mse", "huber"]
     old = tmp_path / "old"
     shutil.copytree(out, old)
-    rc = json.loads((old / "config.json").read_text())
-    del rc["loss"]
+    del rc["loss"], rc["final_loss"]
     (old / "config.json").write_text(json.dumps(rc))
-    with pytest.raises(ValueError, match="has loss 'mse', not 'huber'"):
-        train(_small(old, rounds=3, loss="huber"), resume=True)
+    with pytest.raises(ValueError, match="has final_loss 'mse', not 'huber'"):
+        train(_small(old), resume=True)
     assert len(_log(old)) == 3  # nothing was run
-    r = train(_small(old, rounds=3), resume=True)
-    assert len(_log(old)) == 4 and r["episodes"] == 8
-    assert json.loads((old / "bc" / "round-03" / "config.json").read_text())["loss"] == "mse"
-    huber = tmp_path / "huber"
-    train(_small(huber, rounds=1, loss="huber"))
-    assert json.loads((huber / "bc" / "round-01" / "config.json").read_text())["loss"] == "huber"
+    with pytest.raises(ValueError, match="has loss 'mse', not 'huber'"):
+        train(_small(old, loss="huber", final_loss="mse"), resume=True)
+
+
+@pytest.mark.slow
+def test_more_rounds_on_a_finished_run_refit_its_old_last_round(small_run, tmp_path):
+    """A finished run given more --rounds: its old last round, fitted with --final-loss, is refitted with --loss
+    (its policy now collects the next round) and logged again, so the extended run is bit-identical to one
+    started with that many rounds."""
+    out, _ = small_run
+    ext = tmp_path / "ext"
+    shutil.copytree(out, ext)
+    train(_small(ext, rounds=3), resume=True)
+    fresh = tmp_path / "fresh"
+    train(_small(fresh, rounds=3))
+    assert [int(x["round"]) for x in _log(ext)] == [0, 1, 2, 3]
+    for col in ("frames", "eval_success", "eval_coverage", "bc_loss"):
+        assert [x[col] for x in _log(ext)] == [x[col] for x in _log(fresh)], col
+    losses = [json.loads((ext / "bc" / f"round-0{r}" / "config.json").read_text())["loss"] for r in range(4)]
+    assert losses == ["mse", "mse", "mse", "huber"]
+    for r in (2, 3):
+        a = load_bc(ext / "checkpoints" / f"step-00000000{r}").state_dict()
+        b = load_bc(fresh / "checkpoints" / f"step-00000000{r}").state_dict()
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)

@@ -14,7 +14,7 @@ VALUES = {
     "loss": "huber", "state_input": "robot", "image_encoder": "keypoints", "batch_size": "8",
     "policy_options": "dim_model=64", "input_features": "environment_state", "data_workers": "0",
     "data_reader": "cached", "rounds": "2", "episodes_per_round": "2", "initial_episodes": "2", "beta": "0.5",
-    "target_region": "visible", "eval_episodes": "1", "coverage_spacing_deg": "9",
+    "target_region": "visible", "eval_episodes": "1", "coverage_spacing_deg": "9", "final_loss": "mse",
 }
 
 

@@ -247,6 +247,15 @@ class DAggerConfig:
     # targets within 4 mm of the unreachable band that the analytic expert reaches ("mse": 102 / 97); whole
     # DAgger runs with it, seeds 0-2: 321, 319 and 310 of the grid's 338 ("mse": 320, 315, 322), no better.
     loss: str = option("mse", LOSS_HELP, choices=LOSSES)
+    # The loss of the last round's BC only, the run's policy (the rounds before it, whose policies collect the
+    # rollouts, train with `loss`). Chosen: "huber". Measured here on the TUM reach in joint mode, the final
+    # aggregates of DAgger runs with seeds 0-3 (the mean square in every round) refitted with it: 322, 322,
+    # 322 and 319 of the grid's 338 (0.951 on the mean; the analytic reaches 322), against 320, 315, 322 and
+    # 314 with the mean square (0.940); with "huber" in every round too, 321, 319 and 310 (seeds 0-2): the
+    # mean square's learners, which stall next to the unreachable band, collect the labels there that the
+    # robust fit then uses (README, issue #14's rows).
+    final_loss: str = option("huber", "dagger: the loss of the last round's BC, the run's policy (default huber; "
+                             "the rounds before it: --loss)", choices=LOSSES)
     # the safety filter around every rollout, the log's evaluation and `vitreo eval` of the run
     # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock)
     safety_filter: bool = False

@@ -46,6 +46,7 @@ import torch
 from tqdm import tqdm
 
 import vitreo.envs as venvs
+from vitreo import fileio
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import record_episode
 from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
@@ -136,9 +137,11 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
         if rc.get("kind") != "DAggerConfig":
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
         check_resumed_config(out, rc, cfg, ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round",
-                                            "target_region", "safety_filter", "obs_set", "action_mode", "loss"),
-                             # older runs: what they ran with before the option
-                             older={"safety_filter": False, "obs_set": "privileged", "loss": "mse"})
+                                            "target_region", "safety_filter", "obs_set", "action_mode", "loss",
+                                            "final_loss"),
+                             # older runs: what they ran with before the options
+                             older={"safety_filter": False, "obs_set": "privileged", "loss": "mse",
+                                    "final_loss": "mse"})
         return out
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
@@ -232,8 +235,43 @@ def _bc_config(cfg: DAggerConfig, data: Path, out: Path, rnd: int) -> BCConfig:
     return BCConfig(dataset=str(data), out=str(out), steps=cfg.bc_steps, seed=cfg.seed + rnd,
                     batch_size=cfg.batch_size, lr=cfg.lr, chunk=cfg.chunk, hidden=cfg.hidden, layers=cfg.layers,
                     drop_velocities=cfg.drop_velocities, torch_threads=cfg.torch_threads,
-                    action_std_floor=cfg.action_std_floor, loss=cfg.loss,
+                    action_std_floor=cfg.action_std_floor, loss=round_loss(cfg, rnd),
                     save_every=max(1, cfg.bc_steps // 4), progress=False)
+
+
+def round_loss(cfg: DAggerConfig, rnd: int) -> str:
+    """The loss of round ``rnd``'s BC: ``final_loss`` for the last round (the run's policy), else ``loss``."""
+    return cfg.final_loss if rnd == cfg.rounds else cfg.loss
+
+
+def _bc_loss_of(run: Path) -> str | None:
+    """The loss a round's BC run was started with (``"mse"`` for one made before the option; None: no run)."""
+    rc = run_config(run)
+    return rc.get("loss", "mse") if rc else None
+
+
+def _refit_rounds(cfg: DAggerConfig, out: Path, done: set[int]) -> set[int]:
+    """A finished run extended with more ``--rounds``: its old last round was fitted with ``final_loss``, and as
+    an inner round it must be the ``loss`` fit whose policy collects the next round (as in a run started with
+    that many rounds). Such a round's BC run, checkpoint and log row are dropped, to be trained and logged
+    again; returns the rounds still done."""
+    stale = sorted(r for r in done if _bc_loss_of(out / "bc" / f"round-{r:02d}") not in (None, round_loss(cfg, r)))
+    if not stale:
+        return done
+    first = stale[0]
+    for r in (r for r in done if r >= first):
+        shutil.rmtree(out / "bc" / f"round-{r:02d}", ignore_errors=True)
+    import csv
+    import io
+
+    with open(out / "log.csv", newline="") as f:
+        rows = [row for row in csv.DictReader(f) if row.get("round", "").isdigit() and int(row["round"]) < first]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=LOG_FIELDS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    fileio.atomic_write(out / "log.csv", buf.getvalue())
+    return {r for r in done if r < first}
 
 
 def _bc_done(run: Path, steps: int) -> bool:
@@ -243,9 +281,11 @@ def _bc_done(run: Path, steps: int) -> bool:
 
 def _train_round(cfg: DAggerConfig, data: Path, run: Path, rnd: int) -> float:
     """Train (or finish) round ``rnd``'s BC run; its final loss (NaN when it was already complete)."""
+    bc_cfg = _bc_config(cfg, data, run, rnd)
+    if _bc_loss_of(run) not in (None, bc_cfg.loss):  # begun as the final fit of a run since extended: anew
+        shutil.rmtree(run)
     if _bc_done(run, cfg.bc_steps):
         return float("nan")
-    bc_cfg = _bc_config(cfg, data, run, rnd)
     resume = (run / "checkpoints" / LAST).is_file()
     if not resume and run.exists():
         shutil.rmtree(run)  # started, but killed before its first checkpoint
@@ -291,7 +331,7 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
 def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
     out = _prepare(cfg, resume)
     torch.set_num_threads(max(1, int(cfg.torch_threads)))  # the rollouts' inference (bc.train sets its own)
-    done = _logged_rounds(out / "log.csv")
+    done = _refit_rounds(cfg, out, _logged_rounds(out / "log.csv"))
     log = CsvLog(out / "log.csv", LOG_FIELDS)
     eval_env = venvs.make(cfg.env_id, **env_kwargs(cfg))
     bar = tqdm(total=cfg.rounds + 1, initial=len(done & set(range(cfg.rounds + 1))), desc="dagger", unit="round",
