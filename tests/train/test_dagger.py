@@ -320,6 +320,9 @@ def test_rounds_train_with_the_runs_loss_and_older_runs_resume_with_theirs(small
     assert len(_log(old)) == 3  # nothing was run
     with pytest.raises(ValueError, match="has loss 'mse', not 'huber'"):
         train(_small(old, loss="huber", final_loss="mse"), resume=True)
+    with pytest.raises(ValueError, match="has already logged round 2; resume it with --rounds 2 or more"):
+        train(_small(old, rounds=1, final_loss="mse"), resume=True)
+    assert len(_log(old)) == 3 and (old / "bc" / "round-02").is_dir()
 
 
 @pytest.mark.slow

@@ -331,7 +331,11 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
 def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
     out = _prepare(cfg, resume)
     torch.set_num_threads(max(1, int(cfg.torch_threads)))  # the rollouts' inference (bc.train sets its own)
-    done = _refit_rounds(cfg, out, _logged_rounds(out / "log.csv"))
+    done = _logged_rounds(out / "log.csv")
+    if done and max(done) > cfg.rounds:
+        raise ValueError(f"--rounds {cfg.rounds}: the run in {out} has already logged round {max(done)}; resume it "
+                         f"with --rounds {max(done)} or more")
+    done = _refit_rounds(cfg, out, done)
     log = CsvLog(out / "log.csv", LOG_FIELDS)
     eval_env = venvs.make(cfg.env_id, **env_kwargs(cfg))
     bar = tqdm(total=cfg.rounds + 1, initial=len(done & set(range(cfg.rounds + 1))), desc="dagger", unit="round",
