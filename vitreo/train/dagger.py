@@ -259,8 +259,6 @@ def _refit_rounds(cfg: DAggerConfig, out: Path, done: set[int]) -> set[int]:
     if not stale:
         return done
     first = stale[0]
-    for r in (r for r in done if r >= first):
-        shutil.rmtree(out / "bc" / f"round-{r:02d}", ignore_errors=True)
     import csv
     import io
 
@@ -271,6 +269,10 @@ def _refit_rounds(cfg: DAggerConfig, out: Path, done: set[int]) -> set[int]:
     w.writeheader()
     w.writerows(rows)
     fileio.atomic_write(out / "log.csv", buf.getvalue())
+    # after the log: killed in between, a round no longer logged whose BC run has the other loss is trained anew
+    # by _train_round
+    for r in (r for r in done if r >= first):
+        shutil.rmtree(out / "bc" / f"round-{r:02d}", ignore_errors=True)
     return {r for r in done if r < first}
 
 
