@@ -102,10 +102,10 @@ class CsvLog:
 
     ``keep_until``: the step the run continues from (its checkpoint's). Rows logged after it, by a run that
     was stopped before its next checkpoint, are dropped (the file is rewritten atomically), so a resumed run
-    logs every step once."""
+    logs every step once. ``key``: the column that counts the steps (DAgger's log counts rounds)."""
 
-    def __init__(self, path: Path, fields: list[str], keep_until: int | None = None) -> None:
-        self.path, self.fields = Path(path), fields
+    def __init__(self, path: Path, fields: list[str], keep_until: int | None = None, key: str = "step") -> None:
+        self.path, self.fields, self.key = Path(path), fields, key
         if keep_until is not None and self.path.exists():
             self._truncate(keep_until)
         # a run killed right after creating the file may have left it empty (the header still buffered)
@@ -143,7 +143,7 @@ class CsvLog:
     def _truncate(self, step: int) -> None:
         with open(self.path, newline="") as f:
             rows = list(csv.DictReader(f))
-        keep = [r for r in rows if r.get("step") not in (None, "") and float(r["step"]) <= step]
+        keep = [r for r in rows if r.get(self.key) not in (None, "") and float(r[self.key]) <= step]
         if len(keep) == len(rows):
             return
         import io

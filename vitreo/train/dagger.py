@@ -46,7 +46,6 @@ import torch
 from tqdm import tqdm
 
 import vitreo.envs as venvs
-from vitreo import fileio
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import record_episode
 from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
@@ -250,30 +249,13 @@ def _bc_loss_of(run: Path) -> str | None:
     return rc.get("loss", "mse") if rc else None
 
 
-def _refit_rounds(cfg: DAggerConfig, out: Path, done: set[int]) -> set[int]:
+def _first_stale_round(cfg: DAggerConfig, done: set[int], out: Path) -> int | None:
     """A finished run extended with more ``--rounds``: its old last round was fitted with ``final_loss``, and as
     an inner round it must be the ``loss`` fit whose policy collects the next round (as in a run started with
-    that many rounds). Such a round's BC run, checkpoint and log row are dropped, to be trained and logged
-    again; returns the rounds still done."""
-    stale = sorted(r for r in done if _bc_loss_of(out / "bc" / f"round-{r:02d}") not in (None, round_loss(cfg, r)))
-    if not stale:
-        return done
-    first = stale[0]
-    import csv
-    import io
-
-    with open(out / "log.csv", newline="") as f:
-        rows = [row for row in csv.DictReader(f) if row.get("round", "").isdigit() and int(row["round"]) < first]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=LOG_FIELDS, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(rows)
-    fileio.atomic_write(out / "log.csv", buf.getvalue())
-    # after the log: killed in between, a round no longer logged whose BC run has the other loss is trained anew
-    # by _train_round
-    for r in (r for r in done if r >= first):
-        shutil.rmtree(out / "bc" / f"round-{r:02d}", ignore_errors=True)
-    return {r for r in done if r < first}
+    that many rounds). The first logged round whose BC run has another loss than its round's now (None: none);
+    it and the rounds after it are trained and logged again."""
+    stale = [r for r in done if _bc_loss_of(out / "bc" / f"round-{r:02d}") not in (None, round_loss(cfg, r))]
+    return min(stale) if stale else None
 
 
 def _bc_done(run: Path, steps: int) -> bool:
@@ -337,8 +319,12 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
     if done and max(done) > cfg.rounds:
         raise ValueError(f"--rounds {cfg.rounds}: the run in {out} has already logged round {max(done)}; resume it "
                          f"with --rounds {max(done)} or more")
-    done = _refit_rounds(cfg, out, done)
-    log = CsvLog(out / "log.csv", LOG_FIELDS)
+    first = _first_stale_round(cfg, done, out)
+    log = CsvLog(out / "log.csv", LOG_FIELDS, keep_until=None if first is None else first - 1, key="round")
+    if first is not None:  # after the log's rewrite: killed in between, _train_round trains such a BC run anew
+        for r in (r for r in done if r >= first):
+            shutil.rmtree(out / "bc" / f"round-{r:02d}", ignore_errors=True)
+        done = {r for r in done if r < first}
     eval_env = venvs.make(cfg.env_id, **env_kwargs(cfg))
     bar = tqdm(total=cfg.rounds + 1, initial=len(done & set(range(cfg.rounds + 1))), desc="dagger", unit="round",
                disable=not cfg.progress)
