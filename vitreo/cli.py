@@ -166,7 +166,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{', '.join(dagger_only)}: only for dagger")
     if algo != "bc" and args.drop_velocities:
         raise ValueError("--drop-velocities: only for bc (dagger always leaves the velocities out)")
-    bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder") if getattr(args, n) is not None]
+    bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder", "image_aux")
+               if getattr(args, n) is not None]
     if algo != "bc" and bc_only:
         raise ValueError(f"{', '.join(bc_only)}: only for bc")
     if algo not in ("bc", "act", "diffusion") and args.batch_size is not None:
@@ -245,6 +246,7 @@ TRAIN_OPTION_ALGOS = {
     "workers": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
     "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
     "action_std_floor": ("bc", "dagger"), "loss": ("bc", "dagger"), "state_input": ("bc",), "image_encoder": ("bc",),
+    "image_aux": ("bc",),
     "batch_size": ("bc", *_LEROBOT), "policy_options": _LEROBOT, "input_features": _LEROBOT,
     "data_workers": _LEROBOT, "data_reader": _LEROBOT,
     **{n: ("dagger",) for n in _DAGGER_OPTIONS},
@@ -444,6 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
                                  "/ RCM / eye entries: the target must come from the image; see BCConfig)"},
         image_encoder={"default": None, "help": "bc: the CNN over the microscope image: avgpool (default) or "
                                                 "keypoints (spatial soft-argmax; see BCConfig)"})
+    add_options(t, BCConfig, ["image_aux"], image_aux={
+        "default": None, "help": "bc, with --state-input robot: what the image's auxiliary head predicts, hidden "
+                                 "(default: every hidden state entry) or goal (the goal_* entries; see BCConfig)"})
     add_options(t, LeRobotTrainConfig, ["policy_options"], policy_options={"metavar": "NAME=VALUE"})
     add_options(t, LeRobotTrainConfig, ["input_features"], input_features={"default": None})
     add_options(t, LeRobotTrainConfig, ["data_workers"])

@@ -206,6 +206,14 @@ def test_state_input_robot_hides_the_task_entries(demos_small, tmp_path):
     np.testing.assert_array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
     other["state"][0] += 0.1  # a joint: seen
     assert not np.array_equal(pol.act(obs), (pol.reset(), pol.act(other))[1])
+    # --image-aux goal: the head predicts only the goal as the microscope sees it (goal_x/y/z_mm, 11-13)
+    goal_out = tmp_path / "bc_px_goal"
+    train(BCConfig(dataset=str(root), out=str(goal_out), steps=2, state_input="robot", image_encoder="keypoints",
+                   image_aux="goal", progress=False))
+    assert load_policy(str(goal_out)).net.cfg.aux_indices == [11, 12, 13]
+    with pytest.raises(ValueError, match="image_aux"):  # resumed with the other head: refused by name
+        train(BCConfig(dataset=str(root), out=str(goal_out), steps=3, state_input="robot",
+                       image_encoder="keypoints", progress=False), resume=True)
     with pytest.raises(ValueError, match="--obs pixels"):  # a state-only dataset: the goal would be nowhere
         train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "x"), steps=1, state_input="robot",
                        progress=False))

@@ -102,7 +102,15 @@ def aux_indices(cfg: BCConfig, data: InMemoryDemos) -> list[int]:
     without an image, without that input or with ``image_aux_weight`` 0)."""
     if cfg.state_input != "robot" or data.images is None or cfg.image_aux_weight <= 0:
         return []
-    return [i for i, m in enumerate(robot_mask(data)) if m == 0.0]
+    hidden = [i for i, m in enumerate(robot_mask(data)) if m == 0.0]
+    if cfg.image_aux == "hidden":
+        return hidden
+    if cfg.image_aux != "goal":
+        raise ValueError(f"image_aux must be one of hidden, goal, got {cfg.image_aux!r}")
+    goal = [i for i in hidden if data.state_names[i].startswith("goal_")]
+    if not goal:
+        raise ValueError("--image-aux goal: this dataset's state has no goal_* entry")
+    return goal
 
 
 def state_mask(cfg: BCConfig, data: InMemoryDemos) -> list[float]:
@@ -182,7 +190,8 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
 # What a resumed BC run must be given as it was started (the data, the network's shape and input, the loss and
 # the sampling); --steps may grow (config.json then records the new total), the bookkeeping may change
 RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor",
-               "loss", "drop_velocities", "state_input", "image_encoder", "image_aux_weight")
+               "loss", "drop_velocities", "state_input", "image_encoder", "image_aux_weight",
+               "image_aux")
 
 
 def _check_resumed(out: Path, cfg: BCConfig) -> None:
@@ -199,7 +208,9 @@ def _check_resumed(out: Path, cfg: BCConfig) -> None:
     moved = was is not None and Path(was).resolve() != Path(cfg.dataset).resolve()
     if moved and _episodes_of(was) != _episodes_of(cfg.dataset):  # a copy of the same data (a moved run) is fine
         raise ValueError(f"--resume: the run in {out} was trained on --dataset {was}, not {cfg.dataset}")
-    defaults = {f.name: f.default for f in fields(BCConfig)}  # a key an older config lacks: its default then
+    # a key an older config lacks: the value it was trained with, its default then (image_aux: "hidden", the
+    # only behaviour before the option)
+    defaults = {f.name: f.default for f in fields(BCConfig)} | {"image_aux": "hidden"}
     check_resumed_config(out, rc, cfg, tuple(k for k in RESUME_KEYS if k != "dataset"), older=defaults)
     if rc.get("steps") != cfg.steps or moved:
         write_json(out / "config.json", {**rc, "steps": cfg.steps, "dataset": cfg.dataset})

@@ -19,6 +19,7 @@ _SEED = "seed of the run (weights, data order, environments)"
 
 LOSSES = ("mse", "huber")
 LOSS_HELP = "bc, dagger: the action loss, mse (default) or huber"
+IMAGE_AUX = ("hidden", "goal")  # BCConfig.image_aux
 
 
 @dataclass
@@ -70,6 +71,14 @@ class BCConfig:
     # quantities). Measured here (iORBIS reach, 100 visible-region pixel demos, keypoints, batch 64): without
     # it the action loss stayed at 0.10-0.46 over steps 100-800 (see README).
     image_aux_weight: float = option(1.0, "weight of the image's auxiliary hidden-state loss", minimum=0.0)
+    # Which hidden entries that auxiliary head predicts: "hidden" (every entry --state-input robot hides) or
+    # "goal" (only the target's position as the microscope sees it, the ``goal_*`` entries: what the marker in
+    # the image shows). The other hidden entries include ones no image shows (the RCM error vector, of
+    # hundredths of a millimetre, the eye's rotation) whose normalized squares then dominate the loss.
+    # Measured here (a goal-from-image probe: the keypoint encoder and a head alone, 40 expert episodes' frames,
+    # 2000 steps, 10 held-out episodes): median goal error 0.29 mm with "goal", 0.42 mm with "hidden".
+    image_aux: str = option("hidden", "what the image's auxiliary head predicts: hidden (every hidden state "
+                            "entry) or goal (the goal_* entries)", choices=IMAGE_AUX)
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True
