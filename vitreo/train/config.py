@@ -76,7 +76,9 @@ class BCConfig:
     # the image shows). The other hidden entries include ones no image shows (the RCM error vector, of
     # hundredths of a millimetre, the eye's rotation) whose normalized squares then dominate the loss.
     # Measured here (a goal-from-image probe: the keypoint encoder and a head alone, 40 expert episodes' frames,
-    # 2000 steps, 10 held-out episodes): median goal error 0.29 mm with "goal", 0.42 mm with "hidden".
+    # 2000 steps, 10 held-out episodes): median goal error 0.29 mm with "goal", 0.42 mm with "hidden". In
+    # pixel BC (100 visible-region demos, 4000 and 8000 steps) "goal" did not reach more targets (0/30 both,
+    # against 1/30 for "hidden"; README), so the default stays "hidden".
     image_aux: str = option("hidden", "what the image's auxiliary head predicts: hidden (every hidden state "
                             "entry) or goal (the goal_* entries)", choices=IMAGE_AUX)
     save_every: int = 1000
