@@ -214,6 +214,9 @@ def test_state_input_robot_hides_the_task_entries(demos_small, tmp_path):
     with pytest.raises(ValueError, match="image_aux"):  # resumed with the other head: refused by name
         train(BCConfig(dataset=str(root), out=str(goal_out), steps=3, state_input="robot",
                        image_encoder="keypoints", progress=False), resume=True)
+    with pytest.raises(ValueError, match="needs --state-input robot"):  # nothing hidden: nothing to predict
+        train(BCConfig(dataset=str(root), out=str(tmp_path / "y"), steps=1, image_aux="goal", progress=False))
+    assert not (tmp_path / "y").exists()  # refused before the run folder is made
     with pytest.raises(ValueError, match="--obs pixels"):  # a state-only dataset: the goal would be nowhere
         train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "x"), steps=1, state_input="robot",
                        progress=False))

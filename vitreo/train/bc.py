@@ -178,6 +178,9 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         raise ValueError("--steps must be at least 1")
     if cfg.save_every < 1 or cfg.log_every < 1:
         raise ValueError("--save-every and log_every must be at least 1")
+    if cfg.image_aux != "hidden" and cfg.state_input != "robot":
+        raise ValueError(f"--image-aux {cfg.image_aux} needs --state-input robot (with every state entry in the "
+                         "policy's input there is no hidden entry for the image's head to predict)")
     from vitreo.datasets.check import require_intact
 
     if not (Path(cfg.dataset) / "meta" / "info.json").is_file():
