@@ -166,8 +166,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{', '.join(dagger_only)}: only for dagger")
     if algo != "bc" and args.drop_velocities:
         raise ValueError("--drop-velocities: only for bc (dagger always leaves the velocities out)")
-    bc_only = [f"--{n.replace('_', '-')}" for n in ("state_input", "image_encoder", "image_aux")
-               if getattr(args, n) is not None]
+    bc_only = [f"--{n.replace('_', '-')}" for n, algos in TRAIN_OPTION_ALGOS.items()
+               if algos == ("bc",) and n != "drop_velocities" and getattr(args, n) is not None]
     if algo != "bc" and bc_only:
         raise ValueError(f"{', '.join(bc_only)}: only for bc")
     if algo not in ("bc", "act", "diffusion") and args.batch_size is not None:

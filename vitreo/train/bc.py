@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vitreo.train.config import BCConfig  # noqa: F401  (the configuration of this entry point)
+from vitreo.train.config import IMAGE_AUX, BCConfig  # noqa: F401  (BCConfig: the configuration of this entry point)
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY
 from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
 from vitreo.locks import folder_lock
@@ -106,7 +106,7 @@ def aux_indices(cfg: BCConfig, data: InMemoryDemos) -> list[int]:
     if cfg.image_aux == "hidden":
         return hidden
     if cfg.image_aux != "goal":
-        raise ValueError(f"image_aux must be one of hidden, goal, got {cfg.image_aux!r}")
+        raise ValueError(f"image_aux must be one of {', '.join(IMAGE_AUX)}, got {cfg.image_aux!r}")
     goal = [i for i in hidden if data.state_names[i].startswith("goal_")]
     if not goal:
         raise ValueError("--image-aux goal: this dataset's state has no goal_* entry")

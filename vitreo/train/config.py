@@ -74,7 +74,7 @@ class BCConfig:
     # Which hidden entries that auxiliary head predicts: "hidden" (every entry --state-input robot hides) or
     # "goal" (only the target's position as the microscope sees it, the ``goal_*`` entries: what the marker in
     # the image shows). The other hidden entries include ones no image shows (the RCM error vector, of
-    # hundredths of a millimetre, the eye's rotation) whose normalized squares then dominate the loss.
+    # hundredths of a millimetre, the eye's rotation), terms of the loss that the image cannot reduce.
     # Measured here (a goal-from-image probe: the keypoint encoder and a head alone, 40 expert episodes' frames,
     # 2000 steps, 10 held-out episodes): median goal error 0.29 mm with "goal", 0.42 mm with "hidden". In
     # pixel BC (100 visible-region demos, 4000 and 8000 steps) "goal" did not reach more targets (0/30 both,
