@@ -113,6 +113,8 @@ def _cmd_demos(args: argparse.Namespace) -> int:
             raise ValueError("a combined dataset (several --env) is written by one local worker")
         if args.target_region != DemosConfig.target_region:
             raise ValueError("--target-region applies to one reach env, not to a combined dataset (several --env)")
+        if args.zoom_view:
+            raise ValueError("--zoom-view applies to one reach env, not to a combined dataset (several --env)")
         s = run_combined(from_args(CombinedDemosConfig, args, env_ids=envs))
         print(f"{s['root']}: {s['episodes']} episodes, {s['frames']} frames, tasks: {', '.join(s['tasks'])} "
               f"({s['written_now']} written now in {s['seconds']:.1f} s)")
@@ -246,7 +248,7 @@ TRAIN_OPTION_ALGOS = {
     "workers": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
     "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
     "action_std_floor": ("bc", "dagger"), "loss": ("bc", "dagger"), "state_input": ("bc",), "image_encoder": ("bc",),
-    "image_aux": ("bc",),
+    "image_aux": ("bc",), "image_feed": ("bc",),
     "batch_size": ("bc", *_LEROBOT), "policy_options": _LEROBOT, "input_features": _LEROBOT,
     "data_workers": _LEROBOT, "data_reader": _LEROBOT,
     **{n: ("dagger",) for n in _DAGGER_OPTIONS},
@@ -384,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
     add_options(d, DemosConfig, ["env_id", "episodes", "root", "obs", "workers", "seed", "keep_failures", "backend",
                                  "ray_address", "commit_every", "commit_seconds", "target_region", "obs_set",
-                                 "action_noise"],
+                                 "action_noise", "zoom_view"],
                 env_id={"action": "append", "default": None, "type": str,
                         "help": f"environment id (default {DEFAULT_ENV}); repeat it for one combined dataset of "
                                 "several environments (--episodes of each, a common state/action layout; see "
@@ -448,7 +450,12 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "keypoints (spatial soft-argmax; see BCConfig)"})
     add_options(t, BCConfig, ["image_aux"], image_aux={
         "default": None, "help": "bc, with --state-input robot: what the image's auxiliary head predicts, hidden "
-                                 "(default: every hidden state entry) or goal (the goal_* entries; see BCConfig)"})
+                                 "(default: every hidden state entry), goal (the goal_* entries) or view (tip_*, "
+                                 "goal_*, tip_to_goal_*; see BCConfig)"})
+    add_options(t, BCConfig, ["image_feed"], image_feed={
+        "default": None, "help": "bc, with --state-input robot: how the image reaches the policy, features "
+                                 "(default: the encoder's features beside the state) or estimate (the auxiliary "
+                                 "head's estimate of the hidden entries in their place; see BCConfig)"})
     add_options(t, LeRobotTrainConfig, ["policy_options"], policy_options={"metavar": "NAME=VALUE"})
     add_options(t, LeRobotTrainConfig, ["input_features"], input_features={"default": None})
     add_options(t, LeRobotTrainConfig, ["data_workers"])

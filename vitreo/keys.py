@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 IMAGE_KEY = "observation.images.microscope"
+# The zoom view over the tool tip (an env made with zoom_view=True: observation "pixels_zoom").
+ZOOM_IMAGE_KEY = "observation.images.microscope_zoom"
 STATE_KEY = "observation.state"
 ENV_STATE_KEY = "observation.environment_state"
 # Per-frame diagnostics written next to the observations (the state of the frame's observation).

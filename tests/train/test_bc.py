@@ -261,3 +261,52 @@ def test_the_huber_loss_squares_small_errors_and_grows_linearly_in_large_ones(de
         runs[loss] = load_bc(latest_checkpoint(out)).state_dict()
     assert any(not torch.equal(runs["mse"][k], runs["huber"][k]) for k in runs["mse"])
 
+
+
+def test_zoom_view_and_the_estimate_feed(tmp_path):
+    """A dataset with the zoom view trains a BC net with an encoder per image; with --image-feed estimate the
+    MLP acts on the image head's estimate of the hidden entries (teacher-forced on the true ones in
+    training), and the loaded policy asks eval for an env with the zoom view."""
+    from vitreo.datasets.demos import DemosConfig, run as run_demos
+    from vitreo.eval.config import EvalConfig
+    from vitreo.eval.run import _make
+    from vitreo.train.bc import InMemoryDemos
+
+    root = tmp_path / "zoom"
+    run_demos(DemosConfig(root=str(root), episodes=2, obs="pixels", zoom_view=True, image_size=32, progress=False))
+    data = InMemoryDemos(root, 1)
+    assert data.zoom_images.shape == data.images.shape and data.zoom_images.shape[1:] == (3, 32, 32)
+    assert not torch.equal(data.zoom_images, data.images)
+    out = tmp_path / "bc_zoom"
+    train(BCConfig(dataset=str(root), out=str(out), steps=3, state_input="robot", image_encoder="keypoints",
+                   image_aux="view", image_feed="estimate", progress=False))
+    pol = load_policy(str(out))
+    net = pol.net
+    assert net.zoom is not None and pol.env_kwargs == {"zoom_view": True}
+    assert net.cfg.aux_indices == list(range(8, 17))  # tip, goal, goal - tip: what the images show
+    assert net.mlp[0].in_features == 23  # the state alone: the estimate sits in the hidden entries' place
+    env = gym.make(ENV_ID, obs_mode="pixels", zoom_view=True, image_size=32)
+    obs, _ = env.reset(seed=1)
+    a = pol.act(obs)
+    other = dict(obs, state=obs["state"].copy())
+    other["state"][8:] += 1.0  # the hidden entries themselves are never read
+    np.testing.assert_array_equal(a, (pol.reset(), pol.act(other))[1])
+    other = dict(obs, pixels_zoom=np.zeros_like(obs["pixels_zoom"]))
+    assert not np.array_equal(a, (pol.reset(), pol.act(other))[1])  # the zoom view steers it
+    state = torch.as_tensor(obs["state"])[None]
+    img = torch.as_tensor(obs["pixels"]).permute(2, 0, 1)[None].float() / 255
+    zoom = torch.as_tensor(obs["pixels_zoom"]).permute(2, 0, 1)[None].float() / 255
+    with torch.no_grad():  # teacher forcing: the MLP gets the true entries, so the images do not move it
+        t1 = net.forward_with_aux(state, img, zoom, teacher=True)[0]
+        t2 = net.forward_with_aux(state, img * 0, zoom * 0, teacher=True)[0]
+    torch.testing.assert_close(t1, t2)
+    pol.reset()
+    with pytest.raises(ValueError, match="zoom view"):
+        pol.act({"state": obs["state"], "pixels": obs["pixels"]})
+    made, _ = _make(EvalConfig(env_id=ENV_ID, policy=str(out), env_kwargs={"image_size": 32}), str(out))
+    assert "pixels_zoom" in made.reset(seed=0)[0]
+    with pytest.raises(ValueError, match="needs --state-input robot"):
+        train(BCConfig(dataset=str(root), out=str(tmp_path / "z"), steps=1, image_feed="estimate", progress=False))
+    assert not (tmp_path / "z").exists()  # refused before the run folder is made
+    with pytest.raises(ValueError, match="--zoom-view"):
+        run_demos(DemosConfig(root=str(tmp_path / "zz"), episodes=1, zoom_view=True, progress=False))

@@ -49,6 +49,9 @@ class DemosConfig:
     action_noise: float = option(0.0, "DART: standard deviation of Gaussian noise added to each executed expert "
                                       "command (full scale); the recorded action stays the expert's clean "
                                       "command; episodes are kept when fault-free", minimum=0.0)
+    # a second image, the zoom view over the tool tip (vitreo.envs.base.ZoomRenderer; iORBIS and TUM reach)
+    zoom_view: bool = option(False, "with --obs pixels: also record the zoom view over the tool tip "
+                                    "(observation.images.microscope_zoom; iORBIS and TUM reach)")
     image_size: int = 128
     repo_id: str | None = None
     progress: bool = True

@@ -82,6 +82,8 @@ def _env_kwargs(cfg: DemosConfig) -> dict:
     kw = dict(cfg.env_kwargs, obs_mode=cfg.obs, obs_set=cfg.obs_set)
     if cfg.obs == "pixels":
         kw["image_size"] = cfg.image_size
+        if cfg.zoom_view:
+            kw["zoom_view"] = True
     region = kw.pop("target_region", cfg.target_region)
     if takes_target_region(cfg.env_id):
         kw["target_region"] = region
@@ -343,6 +345,8 @@ def _check_config(cfg: DemosConfig) -> None:
         raise ValueError("--episodes must be at least 1")
     if cfg.obs not in ("state", "pixels"):
         raise ValueError(f"--obs must be 'state' or 'pixels', got {cfg.obs!r}")
+    if cfg.zoom_view and cfg.obs != "pixels":
+        raise ValueError("--zoom-view is a second microscope image: it needs --obs pixels")
     if cfg.workers < 1:
         raise ValueError("--workers must be at least 1")
     if cfg.backend not in ("local", "ray"):

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitreo.keys import ENV_STATE_KEY, ENV_STATE_SLICE, IMAGE_KEY, METRIC_KEYS, NEXT_KEYS, STATE_KEY, env_state  # noqa: F401
+from vitreo.keys import (ENV_STATE_KEY, ENV_STATE_SLICE, IMAGE_KEY, METRIC_KEYS, NEXT_KEYS, STATE_KEY,  # noqa: F401
+                         ZOOM_IMAGE_KEY, env_state)
 
 
 def features_for(env, obs_mode: str) -> dict:
@@ -27,4 +28,6 @@ def features_for(env, obs_mode: str) -> dict:
     if obs_mode == "pixels":
         s = base.image_size
         feats[IMAGE_KEY] = {"dtype": "video", "shape": (s, s, 3), "names": ["height", "width", "channels"]}
+        if getattr(base, "zoom_view", False):
+            feats[ZOOM_IMAGE_KEY] = dict(feats[IMAGE_KEY])
     return feats

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vitreo.keys import ENV_STATE_KEY, IMAGE_KEY, METRIC_KEYS, REACH_TASK, STATE_KEY, env_state
+from vitreo.keys import ENV_STATE_KEY, IMAGE_KEY, METRIC_KEYS, REACH_TASK, STATE_KEY, ZOOM_IMAGE_KEY, env_state
 
 MAX_ATTEMPTS = 50  # seeds tried per episode slot before giving up on finding a successful expert episode
 
@@ -57,8 +57,13 @@ def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK, la
     pixels = isinstance(obs, dict)
     cols: dict[str, list] = {k: [] for k in (STATE_KEY, "action", *METRIC_KEYS, "next.reward", "next.done",
                                              "next.success")}
+    images = {}  # dataset key -> observation key
     if pixels:
-        cols[IMAGE_KEY] = []
+        images[IMAGE_KEY] = "pixels"
+        if "pixels_zoom" in obs:
+            images[ZOOM_IMAGE_KEY] = "pixels_zoom"
+    for k in images:
+        cols[k] = []
     while True:
         state = obs["state"] if pixels else obs
         action = np.asarray(policy.act(obs), dtype=np.float32)
@@ -68,8 +73,8 @@ def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK, la
             if beta > 0 and rng.random() < beta:
                 action = label
         cols[STATE_KEY].append(state)
-        if pixels:
-            cols[IMAGE_KEY].append(obs["pixels"])
+        for k, o in images.items():
+            cols[k].append(obs[o])
         cols["action"].append(label)
         for k in METRIC_KEYS:
             cols[k].append(info[k])
@@ -90,8 +95,8 @@ def record_episode(env, policy, seed: int, slot: int, task: str = REACH_TASK, la
     frames[ENV_STATE_KEY] = env_state(frames[STATE_KEY])
     for k in METRIC_KEYS:
         frames[k] = np.asarray(cols[k], dtype=np.float32)[:, None]
-    if pixels:
-        frames[IMAGE_KEY] = np.asarray(cols[IMAGE_KEY], dtype=np.uint8)
+    for k in images:
+        frames[k] = np.asarray(cols[k], dtype=np.uint8)
     return Episode(seed=seed, slot=slot, task=task, success=bool(info.get("is_success", False)),
                    fault=info.get("fault"), frames=frames)
 

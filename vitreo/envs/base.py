@@ -9,7 +9,8 @@ through these members of the unwrapped environment:
 - ``STATE_LABELS`` (names of the state vector; its **last 12 entries** are, in the eye frame, the goal
   [mm], goal − tip [mm], the RCM error vector [mm] and the eye's rotation vector [rad] — the
   ``observation.environment_state`` of the datasets) and ``ACTION_NAMES`` (``{action_mode: names}``);
-- ``obs_mode`` (``"state"`` | ``"pixels"``: ``{"state", "pixels"}`` dict), ``obs_set`` (what the state vector
+- ``obs_mode`` (``"state"`` | ``"pixels"``: ``{"state", "pixels"}`` dict, and ``"pixels_zoom"`` with
+  ``zoom_view=True``, see :class:`ZoomRenderer`), ``obs_set`` (what the state vector
   holds: ``"privileged"``, the default, or ``"sensors"``, see below), ``action_mode``, ``image_size``,
   ``control_dt`` [s], ``n_substeps``, ``model``, ``data``, ``model_hash()``, ``eye`` (:class:`EyeParams`),
   ``robot`` (``"iorbis"`` | ``"tum"`` | ``"two_arm"``);
@@ -253,6 +254,40 @@ class MicroscopeRenderer:
         self._renderer.close()
 
 
+# The zoom view (``zoom_view=True``, the reach tasks of the iORBIS and the TUM robot; chosen): the microscope
+# at a higher magnification, its optical axis kept over the instrument tip as an XY-coupled surgical
+# microscope is kept over the working area. The whole view (ZOOM_FOVY_DEG) is 4.0 mm across at the working
+# distance ZOOM_DISTANCE_M, 0.031 mm per pixel at 128 x 128, where the wide view's 18 mm give 0.14 mm: the
+# reach's 0.05 mm success bound (SUCCESS_TIP_ERROR_MM) is 1.6 pixels of it, a third of a pixel of the wide
+# view (README, issue #14's pixel row: why).
+ZOOM_FOVY_DEG = 2.3
+ZOOM_DISTANCE_M = 0.100  # the microscope's distance above the eye centre (MICROSCOPE_HEIGHT_M of every robot)
+
+
+class ZoomRenderer(MicroscopeRenderer):
+    """Off-screen renderer of the zoom view: the microscope looking straight down from ZOOM_DISTANCE_M above
+    a point (the tool tip), ZOOM_FOVY_DEG wide, the image's up the world's +y as in the wide view."""
+
+    def __init__(self, model: mujoco.MjModel, size: int) -> None:
+        super().__init__(model, size)
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self._camera.distance, self._camera.elevation, self._camera.azimuth = ZOOM_DISTANCE_M, -90.0, 90.0
+        self._model = model
+
+    def render_at(self, data: mujoco.MjData, centre: np.ndarray) -> np.ndarray:
+        self._camera.lookat[:] = centre
+        # a free camera's field of view is the model's global one: set for this scene only, then restored
+        # (the dashboards' free cameras keep theirs)
+        vis = self._model.vis.global_
+        fovy, vis.fovy = vis.fovy, ZOOM_FOVY_DEG
+        try:
+            self._renderer.update_scene(data, camera=self._camera, scene_option=self._opt)
+        finally:
+            vis.fovy = fovy
+        return self._renderer.render().copy()
+
+
 class TrocarProbe:
     """One tool in one incision: what every task measures of it, from one place.
 
@@ -381,17 +416,20 @@ class VitreoEnv(gym.Env):
     DEFAULT_ACTION_MODE = "joint"
     MAX_EPISODE_STEPS = 400  # 8 s of simulated time at 50 Hz
     GRID_TARGETS = True
+    ZOOM_VIEW = False  # whether the task offers zoom_view=True (ZoomRenderer: centred on site _tip_site)
     REWARD_WEIGHTS = RewardWeights()
     robot = ""
 
     # ------------------------------------------------------------------ construction
     def _init_common(self, obs_mode: str = "state", action_mode: str | None = None, render_mode: str | None = None,
                      image_size: int = 128, max_episode_steps: int | None = None, randomize_start: bool = True,
-                     reward_weights: RewardWeights | dict | None = None, obs_set: str = DEFAULT_OBS_SET) -> None:
+                     reward_weights: RewardWeights | dict | None = None, obs_set: str = DEFAULT_OBS_SET,
+                     zoom_view: bool = False) -> None:
         """The arguments every task takes (see each task's docstring): ``obs_mode`` ("state" | "pixels"),
         ``action_mode`` (None: the task's default), ``render_mode`` (None | "rgb_array"), ``image_size``
         (128 px), ``max_episode_steps`` (None: the task's), ``randomize_start``, ``reward_weights``,
-        ``obs_set`` ("privileged" | "sensors", see the module docstring)."""
+        ``obs_set`` ("privileged" | "sensors", see the module docstring), ``zoom_view`` (False; True adds
+        ``"pixels_zoom"`` to the pixel observations: :class:`ZoomRenderer`)."""
         action_mode = action_mode or self.DEFAULT_ACTION_MODE
         if obs_mode not in ("state", "pixels"):
             raise ValueError(f"obs_mode must be 'state' or 'pixels', got {obs_mode!r}")
@@ -409,6 +447,12 @@ class VitreoEnv(gym.Env):
             raise ValueError(f"action_mode must be one of {modes}, got {action_mode!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if zoom_view and not self.ZOOM_VIEW:
+            raise ValueError(f"zoom_view=True is not available for {type(self).__name__} (it is for the iORBIS and "
+                             "TUM reach tasks)")
+        if zoom_view and obs_mode != "pixels":
+            raise ValueError("zoom_view=True is a second image of the pixel observations: it needs obs_mode='pixels'")
+        self.zoom_view = bool(zoom_view)
         max_episode_steps = self.MAX_EPISODE_STEPS if max_episode_steps is None else max_episode_steps
         if max_episode_steps < 1:
             raise ValueError("max_episode_steps must be at least 1")
@@ -442,7 +486,10 @@ class VitreoEnv(gym.Env):
                 "state": state_space,
                 "pixels": gym.spaces.Box(0, 255, shape=(self.image_size, self.image_size, 3), dtype=np.uint8),
             })
+            if self.zoom_view:
+                self.observation_space["pixels_zoom"] = self.observation_space["pixels"]
         self._renderer: MicroscopeRenderer | None = None
+        self._zoom_renderer: ZoomRenderer | None = None
         self.target_eye = np.zeros(3)
         self.goal_eye = np.zeros(3)
         self._steps = 0
@@ -460,7 +507,7 @@ class VitreoEnv(gym.Env):
         return {"obs_mode": self.obs_mode, "action_mode": self.action_mode, "render_mode": self.render_mode,
                 "image_size": self.image_size, "max_episode_steps": self.max_episode_steps,
                 "randomize_start": self.randomize_start, "reward_weights": self.reward_weights,
-                "obs_set": self.obs_set}
+                "obs_set": self.obs_set, "zoom_view": self.zoom_view}
 
     def _tool_metrics(self, probe: TrocarProbe, tip_eye, rcm_mm: float) -> dict[str, float]:
         """The metrics of one tool inside the eye: tip error, RCM error, scleral force, tip speed, eye
@@ -615,12 +662,18 @@ class VitreoEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self._zoom_renderer is not None:
+            self._zoom_renderer.close()
+            self._zoom_renderer = None
 
     def _observation(self):
         state = self._observed_state()
         if self.obs_mode == "state":
             return state
-        return {"state": state, "pixels": self._render_microscope()}
+        obs = {"state": state, "pixels": self._render_microscope()}
+        if self.zoom_view:
+            obs["pixels_zoom"] = self._render_zoom()
+        return obs
 
     def _safe_observation(self):
         """Observation after a numerical fault: zeros where the state is not finite (all zeros where it
@@ -631,12 +684,20 @@ class VitreoEnv(gym.Env):
             state = np.zeros(len(self.STATE_LABELS), np.float32)
         if self.obs_mode == "state":
             return state
-        return {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
+        obs = {"state": state, "pixels": np.zeros((self.image_size, self.image_size, 3), np.uint8)}
+        if self.zoom_view:
+            obs["pixels_zoom"] = np.zeros_like(obs["pixels"])
+        return obs
 
     def _render_microscope(self) -> np.ndarray:
         if self._renderer is None:
             self._renderer = MicroscopeRenderer(self.model, self.image_size)
         return self._renderer.render(self.data)
+
+    def _render_zoom(self) -> np.ndarray:
+        if self._zoom_renderer is None:
+            self._zoom_renderer = ZoomRenderer(self.model, self.image_size)
+        return self._zoom_renderer.render_at(self.data, self.data.site_xpos[self._tip_site])
 
     def _info(self, terms: dict, fault: str | None, success: bool = False) -> StepInfo:
         info = StepInfo(terms)

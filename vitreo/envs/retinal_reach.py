@@ -265,7 +265,8 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
 
     With ``obs_mode="pixels"`` the observation is a dict ``{"state": <the vector>, "pixels": uint8
     (H, W, 3)}`` holding the microscope image (``image_size`` square, 128 by default, rendered
-    off-screen on the CPU).
+    off-screen on the CPU); ``zoom_view=True`` adds ``"pixels_zoom"``, the microscope at a higher
+    magnification kept over the tool tip (4 mm across, :class:`~vitreo.envs.base.ZoomRenderer`).
 
     Eye frame: origin at the eye centre, ``+z`` towards the cornea / microscope (see ``vitreo.eye``).
 
@@ -292,7 +293,7 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     ended it.
 
     **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip" | "joint_stage"), ``render_mode``
-    (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``assembly_errors``
+    (None | "rgb_array"), ``image_size`` (128), ``zoom_view`` (False), ``max_episode_steps`` (400), ``assembly_errors``
     (:class:`~vitreo.robots.iorbis.kinematics.AssemblyErrors`, none by default), ``eye``
     (:class:`~vitreo.eye.EyeParams`), ``randomize_start`` (True), ``reward_weights``
     (:class:`~vitreo.envs.base.RewardWeights` or a dict of the weights to change), ``obs_set``
@@ -306,6 +307,7 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
 
     STATE_LABELS = IORBIS_STATE_LABELS
     SENSOR_LABELS = IORBIS_SENSOR_LABELS
+    ZOOM_VIEW = True
     ACTION_NAMES = IORBIS_ACTION_NAMES
     robot = "iorbis"
     tip_speed_max = IORBIS_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
@@ -535,7 +537,8 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     and the eye's motion, which only the scleral force reveals.
 
     With ``obs_mode="pixels"`` the observation is ``{"state": <the vector>, "pixels": uint8 (H, W, 3)}``,
-    the microscope image (``image_size`` square, 128 by default, rendered off-screen on the CPU).
+    the microscope image (``image_size`` square, 128 by default, rendered off-screen on the CPU);
+    ``zoom_view=True`` adds ``"pixels_zoom"``, the zoom view over the tool tip (as for the iORBIS reach).
 
     Eye frame: origin at the eye centre, ``+z`` towards the cornea (see ``vitreo.eye``); the world
     is the eye frame at rest (``eye_rotation_deg`` rotates the eye at rest about the paper's axes).
@@ -562,7 +565,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     (the command is then dropped: the robot holds).
 
     **Arguments**: ``obs_mode`` ("state" | "pixels"), ``action_mode`` ("joint" | "tip"), ``render_mode``
-    (None | "rgb_array"), ``image_size`` (128), ``max_episode_steps`` (400), ``eye``
+    (None | "rgb_array"), ``image_size`` (128), ``zoom_view`` (False), ``max_episode_steps`` (400), ``eye``
     (:class:`~vitreo.eye.EyeParams`), ``tilt_deg`` (base tilt about the paper's z, 20),
     ``eye_rotation_deg`` ((z, y) rest rotation of the eye, (0, 0)), ``eye_center_base_m`` (eye centre
     in the base frame; None: the default placement), ``home_target_angles`` (retinal (θ, φ) the home
@@ -575,6 +578,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
 
     STATE_LABELS = TUM_STATE_LABELS
     SENSOR_LABELS = TUM_SENSOR_LABELS
+    ZOOM_VIEW = True
     ACTION_NAMES = TUM_ACTION_NAMES
     robot = "tum"
     tip_speed_max = TUM_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode

@@ -86,6 +86,8 @@ def _make(cfg: EvalConfig, spec: str):
     if spec != "analytic":
         policy = load_policy(spec)
         env_kwargs.setdefault("obs_mode", policy.obs_mode)
+        for k, v in getattr(policy, "env_kwargs", {}).items():
+            env_kwargs.setdefault(k, v)
     env = venvs.make(cfg.env_id, **env_kwargs)
     if policy is not None and hasattr(policy, "wrap_env"):
         env = policy.wrap_env(env)

@@ -56,6 +56,8 @@ def _bc_policy(run: Path, checkpoint: Path):
 
     pol = BCPolicy.load(checkpoint)
     pol.obs_mode = "pixels" if pol.net.image is not None else "state"
+    if pol.net.zoom is not None:
+        pol.env_kwargs = {"zoom_view": True}  # the observations it needs besides obs_mode
     if run_config(run).get("safety_filter"):
         from vitreo.policies.wrappers import SafetyFilterWrapper
 

@@ -37,6 +37,11 @@ class BCNetConfig:
     # Training only: indices of state entries hidden from the network that a head predicts from the image
     # features (BCConfig.image_aux_weight); empty: no such head.
     aux_indices: list[int] = field(default_factory=list)
+    # A second image, the zoom view over the tool tip (observation "pixels_zoom"), with its own encoder.
+    zoom_view: bool = False
+    # "features": image features beside the state; "estimate": the aux head's estimate in place of the
+    # aux_indices entries of the state, no image features (BCConfig.image_feed)
+    image_feed: str = "features"
 
 
 class ImageEncoder(nn.Module):
@@ -103,16 +108,25 @@ class BCNet(nn.Module):
         self.cfg = cfg
         if cfg.image_encoder not in IMAGE_ENCODERS:
             raise ValueError(f"image_encoder must be one of {', '.join(IMAGE_ENCODERS)}, got {cfg.image_encoder!r}")
-        self.image = None
+        if cfg.image_feed not in ("features", "estimate"):
+            raise ValueError(f"image_feed must be features or estimate, got {cfg.image_feed!r}")
+        self.image = self.zoom = None
         if cfg.image_size:
-            self.image = KeypointEncoder() if cfg.image_encoder == "keypoints" else ImageEncoder()
-        n_img = 0 if self.image is None else (self.image.out_features if cfg.image_encoder == "keypoints" else 64)
-        d_in = cfg.state_dim + n_img
+            self.image = self._encoder(cfg)
+            if cfg.zoom_view:
+                self.zoom = self._encoder(cfg)
+        elif cfg.zoom_view:
+            raise ValueError("zoom_view needs the microscope image (image_size)")
+        per_img = 0 if self.image is None else (self.image.out_features if cfg.image_encoder == "keypoints" else 64)
+        n_img = per_img * (2 if self.zoom is not None else 1)
         self.aux = None
         if cfg.aux_indices:
             if self.image is None:
                 raise ValueError("aux_indices needs an image encoder (a dataset recorded with --obs pixels)")
             self.aux = nn.Sequential(nn.Linear(n_img, 64), nn.GELU(), nn.Linear(64, len(cfg.aux_indices)))
+        if cfg.image_feed == "estimate" and self.aux is None:
+            raise ValueError("image_feed 'estimate' needs the auxiliary head (an image and aux_indices)")
+        d_in = cfg.state_dim + (n_img if cfg.image_feed == "features" else 0)
         mods: list[nn.Module] = []
         for i in range(cfg.layers):
             mods += [nn.Linear(d_in if i == 0 else cfg.hidden, cfg.hidden), nn.GELU()]
@@ -129,22 +143,38 @@ class BCNet(nn.Module):
             self.register_buffer("state_mask", torch.tensor(cfg.state_mask).float())
         else:
             self.state_mask = None
+        self.register_buffer("aux_index", torch.tensor(cfg.aux_indices, dtype=torch.long), persistent=False)
 
-    def forward(self, state: torch.Tensor, image: torch.Tensor | None = None) -> torch.Tensor:
-        """Normalized action chunk ``(B, chunk, action_dim)`` from raw state (and image in [0, 1])."""
-        return self.forward_with_aux(state, image)[0]
+    @staticmethod
+    def _encoder(cfg: BCNetConfig) -> nn.Module:
+        return KeypointEncoder() if cfg.image_encoder == "keypoints" else ImageEncoder()
 
-    def forward_with_aux(self, state: torch.Tensor, image: torch.Tensor | None = None):
+    def forward(self, state: torch.Tensor, image: torch.Tensor | None = None,
+                zoom: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalized action chunk ``(B, chunk, action_dim)`` from raw state (and images in [0, 1]: the
+        microscope's and, for a net with ``zoom_view``, the zoom view's)."""
+        return self.forward_with_aux(state, image, zoom)[0]
+
+    def forward_with_aux(self, state: torch.Tensor, image: torch.Tensor | None = None,
+                         zoom: torch.Tensor | None = None, teacher: bool = False):
         """The action chunk and, where the net has the auxiliary head, its prediction of the normalized
-        hidden state entries ``cfg.aux_indices`` from the image features (else None)."""
-        x = (state - self.state_mean) / self.state_std
-        if self.state_mask is not None:
-            x = x * self.state_mask
+        hidden state entries ``cfg.aux_indices`` from the image features (else None). ``teacher`` (training
+        with ``image_feed`` "estimate"): the MLP gets the true entries rather than the estimate."""
+        z = (state - self.state_mean) / self.state_std
+        x = z * self.state_mask if self.state_mask is not None else z
         aux = None
         if self.image is not None:
             feats = self.image(image)
+            if self.zoom is not None:
+                if zoom is None:
+                    raise ValueError("this BC policy needs the zoom view too (an env made with zoom_view=True)")
+                feats = torch.cat([feats, self.zoom(zoom)], dim=-1)
             aux = self.aux(feats) if self.aux is not None else None
-            x = torch.cat([x, feats], dim=-1)
+            if self.cfg.image_feed == "features":
+                x = torch.cat([x, feats], dim=-1)
+            else:
+                x = x.clone()
+                x[:, self.aux_index] = z[:, self.aux_index] if teacher else aux.detach()
         return self.mlp(x).view(-1, self.cfg.chunk, self.cfg.action_dim), aux
 
     def unnormalize(self, a: torch.Tensor) -> torch.Tensor:
@@ -196,11 +226,20 @@ class BCPolicy:
         if not self._queue:
             if isinstance(observation, dict):
                 state = torch.as_tensor(observation["state"], dtype=torch.float32)[None]
-                img = None
+                img = zoom = None
                 if self.net.image is not None:
-                    img = torch.as_tensor(observation["pixels"]).permute(2, 0, 1)[None].float() / 255.0
+                    img = _image(observation, "pixels")
+                if self.net.zoom is not None:
+                    zoom = _image(observation, "pixels_zoom")
             else:
-                state, img = torch.as_tensor(observation, dtype=torch.float32)[None], None
-            chunk = self.net.unnormalize(self.net(state, img))[0].numpy()
+                state, img, zoom = torch.as_tensor(observation, dtype=torch.float32)[None], None, None
+            chunk = self.net.unnormalize(self.net(state, img, zoom))[0].numpy()
             self._queue = list(chunk[: self.net.cfg.n_action_steps])
         return np.clip(self._queue.pop(0), -1.0, 1.0).astype(np.float32)
+
+
+def _image(observation: dict, key: str) -> torch.Tensor:
+    if key not in observation:
+        what = "the zoom view (an env made with zoom_view=True)" if key == "pixels_zoom" else "the microscope image"
+        raise ValueError(f"this BC policy needs {what}: the observation has no {key!r}")
+    return torch.as_tensor(observation[key]).permute(2, 0, 1)[None].float() / 255.0

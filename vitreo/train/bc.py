@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vitreo.train.config import IMAGE_AUX, BCConfig  # noqa: F401  (BCConfig: the configuration of this entry point)
-from vitreo.datasets.features import IMAGE_KEY, STATE_KEY
+from vitreo.train.config import IMAGE_AUX, IMAGE_FEED, BCConfig  # noqa: F401  (BCConfig: the configuration of this entry point)
+from vitreo.datasets.features import IMAGE_KEY, STATE_KEY, ZOOM_IMAGE_KEY
 from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, latest_checkpoint,
@@ -57,12 +57,14 @@ class InMemoryDemos:
         self.state_std = np.maximum(np.asarray(stats[STATE_KEY]["std"], dtype=np.float64), 1e-3)
         self.action_mean = np.asarray(stats["action"]["mean"], dtype=np.float64)
         self.action_std = np.maximum(np.asarray(stats["action"]["std"], dtype=np.float64), action_std_floor)
-        self.images = self._decode_images(ds, root) if IMAGE_KEY in ds.meta.video_keys else None
+        self.images = self._decode_images(ds, root, IMAGE_KEY) if IMAGE_KEY in ds.meta.video_keys else None
+        self.zoom_images = (self._decode_images(ds, root, ZOOM_IMAGE_KEY) if ZOOM_IMAGE_KEY in ds.meta.video_keys
+                            else None)
         self.n = n
         self.episodes = int(ds.num_episodes)
 
     @staticmethod
-    def _decode_images(ds, root: Path) -> torch.Tensor:
+    def _decode_images(ds, root: Path, key: str) -> torch.Tensor:
         """Decode every video file once, in order, and gather each row's frame (uint8, N x 3 x H x W)."""
         import av
 
@@ -71,19 +73,21 @@ class InMemoryDemos:
         frames: list[np.ndarray] = []
         cache: dict[Path, np.ndarray] = {}
         for e in range(ds.num_episodes):
-            ch = eps[f"videos/{IMAGE_KEY}/chunk_index"][e]
-            fl = eps[f"videos/{IMAGE_KEY}/file_index"][e]
-            path = root / ds.meta.video_path.format(video_key=IMAGE_KEY, chunk_index=ch, file_index=fl)
+            ch = eps[f"videos/{key}/chunk_index"][e]
+            fl = eps[f"videos/{key}/file_index"][e]
+            path = root / ds.meta.video_path.format(video_key=key, chunk_index=ch, file_index=fl)
             if path not in cache:
                 with av.open(str(path)) as c:
                     cache[path] = np.stack([f.to_ndarray(format="rgb24") for f in c.decode(video=0)])
-            start = int(round(eps[f"videos/{IMAGE_KEY}/from_timestamp"][e] * fps))
+            start = int(round(eps[f"videos/{key}/from_timestamp"][e] * fps))
             frames.append(cache[path][start:start + eps["length"][e]])
         return torch.as_tensor(np.concatenate(frames)).permute(0, 3, 1, 2).contiguous()
 
     def batch(self, idx: torch.Tensor):
+        """State, microscope image, zoom view (None where the dataset has none), action chunk, chunk mask."""
         img = self.images[idx].float() / 255.0 if self.images is not None else None
-        return self.state[idx], img, self.actions[idx], self.mask[idx]
+        zoom = self.zoom_images[idx].float() / 255.0 if self.zoom_images is not None else None
+        return self.state[idx], img, zoom, self.actions[idx], self.mask[idx]
 
 
 def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
@@ -94,7 +98,8 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
                        n_action_steps=cfg.n_action_steps, state_mean=data.state_mean.tolist(),
                        state_std=data.state_std.tolist(), action_mean=data.action_mean.tolist(),
                        action_std=data.action_std.tolist(), state_mask=state_mask(cfg, data),
-                       aux_indices=aux_indices(cfg, data))
+                       aux_indices=aux_indices(cfg, data), zoom_view=data.zoom_images is not None,
+                       image_feed=cfg.image_feed)
 
 
 def aux_indices(cfg: BCConfig, data: InMemoryDemos) -> list[int]:
@@ -105,12 +110,14 @@ def aux_indices(cfg: BCConfig, data: InMemoryDemos) -> list[int]:
     hidden = [i for i, m in enumerate(robot_mask(data)) if m == 0.0]
     if cfg.image_aux == "hidden":
         return hidden
-    if cfg.image_aux != "goal":
+    if cfg.image_aux not in IMAGE_AUX:
         raise ValueError(f"image_aux must be one of {', '.join(IMAGE_AUX)}, got {cfg.image_aux!r}")
-    goal = [i for i in hidden if data.state_names[i].startswith("goal_")]
-    if not goal:
-        raise ValueError("--image-aux goal: this dataset's state has no goal_* entry")
-    return goal
+    prefixes = ("goal_",) if cfg.image_aux == "goal" else ("tip", "goal_")
+    chosen = [i for i in hidden if data.state_names[i].startswith(prefixes)]
+    if not chosen:
+        raise ValueError(f"--image-aux {cfg.image_aux}: this dataset's state has no "
+                         f"{' or '.join(p + '*' for p in prefixes)} entry")
+    return chosen
 
 
 def state_mask(cfg: BCConfig, data: InMemoryDemos) -> list[float]:
@@ -181,6 +188,11 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
     if cfg.image_aux != "hidden" and cfg.state_input != "robot":
         raise ValueError(f"--image-aux {cfg.image_aux} needs --state-input robot (with every state entry in the "
                          "policy's input there is no hidden entry for the image's head to predict)")
+    if cfg.image_feed not in IMAGE_FEED:
+        raise ValueError(f"image_feed must be one of {', '.join(IMAGE_FEED)}, got {cfg.image_feed!r}")
+    if cfg.image_feed == "estimate" and (cfg.state_input != "robot" or cfg.image_aux_weight <= 0):
+        raise ValueError("--image-feed estimate puts the image's estimate of the hidden entries in their place: it "
+                         "needs --state-input robot (and image_aux_weight > 0)")
     from vitreo.datasets.check import require_intact
 
     if not (Path(cfg.dataset) / "meta" / "info.json").is_file():
@@ -194,7 +206,7 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
 # the sampling); --steps may grow (config.json then records the new total), the bookkeeping may change
 RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor",
                "loss", "drop_velocities", "state_input", "image_encoder", "image_aux_weight",
-               "image_aux")
+               "image_aux", "image_feed")
 
 
 def _check_resumed(out: Path, cfg: BCConfig) -> None:
@@ -211,9 +223,9 @@ def _check_resumed(out: Path, cfg: BCConfig) -> None:
     moved = was is not None and Path(was).resolve() != Path(cfg.dataset).resolve()
     if moved and _episodes_of(was) != _episodes_of(cfg.dataset):  # a copy of the same data (a moved run) is fine
         raise ValueError(f"--resume: the run in {out} was trained on --dataset {was}, not {cfg.dataset}")
-    # a key an older config lacks: the value it was trained with, its default then (image_aux: "hidden", the
-    # only behaviour before the option)
-    defaults = {f.name: f.default for f in fields(BCConfig)} | {"image_aux": "hidden"}
+    # a key an older config lacks: the value it was trained with, its default then (image_aux: "hidden",
+    # image_feed: "features", the only behaviours before the options)
+    defaults = {f.name: f.default for f in fields(BCConfig)} | {"image_aux": "hidden", "image_feed": "features"}
     check_resumed_config(out, rc, cfg, tuple(k for k in RESUME_KEYS if k != "dataset"), older=defaults)
     if rc.get("steps") != cfg.steps or moved:
         write_json(out / "config.json", {**rc, "steps": cfg.steps, "dataset": cfg.dataset})
@@ -293,10 +305,10 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
     while step < cfg.steps:
         t0 = time.perf_counter()
         idx = torch.randint(0, data.n, (cfg.batch_size,), generator=gen)
-        state, img, act, mask = data.batch(idx)
+        state, img, zoom, act, mask = data.batch(idx)
         t1 = time.perf_counter()
         target = (act - a_mean) / a_std
-        pred, aux = net.forward_with_aux(state, img)
+        pred, aux = net.forward_with_aux(state, img, zoom, teacher=True)
         loss = (action_loss(pred, target, cfg.loss) * mask).sum() / mask.sum()
         if aux is not None:
             hidden = ((state - net.state_mean) / net.state_std)[:, aux_idx]

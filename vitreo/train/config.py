@@ -19,7 +19,8 @@ _SEED = "seed of the run (weights, data order, environments)"
 
 LOSSES = ("mse", "huber")
 LOSS_HELP = "bc, dagger: the action loss, mse (default) or huber"
-IMAGE_AUX = ("hidden", "goal")  # BCConfig.image_aux
+IMAGE_AUX = ("hidden", "goal", "view")  # BCConfig.image_aux
+IMAGE_FEED = ("features", "estimate")  # BCConfig.image_feed
 
 
 @dataclass
@@ -79,8 +80,20 @@ class BCConfig:
     # 2000 steps, 10 held-out episodes): median goal error 0.29 mm with "goal", 0.42 mm with "hidden". In
     # pixel BC (100 visible-region demos, 4000 and 8000 steps) "goal" did not reach more targets (0/30 both,
     # against 1/30 for "hidden"; README), so the default stays "hidden".
+    # "view": the entries an image shows, the tip, the goal and goal - tip (names beginning tip / goal).
     image_aux: str = option("hidden", "what the image's auxiliary head predicts: hidden (every hidden state "
-                            "entry) or goal (the goal_* entries)", choices=IMAGE_AUX)
+                            "entry), goal (the goal_* entries) or view (tip_*, goal_* and tip_to_goal_*)",
+                            choices=IMAGE_AUX)
+    # How the image reaches the policy's MLP. "features" (default, as before): the encoder's features beside
+    # the state, the encoder trained by the action loss and the auxiliary one together. "estimate": the MLP
+    # sees the state with the auxiliary head's estimate of the entries it predicts (image_aux) in their place
+    # (the others --state-input robot hides stay hidden), i.e. a state policy steered by a perception module;
+    # trained on the true entries (teacher forcing), the encoder by the auxiliary loss alone. Measured (the
+    # pixel row of issue #14, README): in "features" the action loss's gradient held the shared encoder back
+    # (its goal error 0.9 mm where the encoder trained alone reached 0.16 mm on held-out episodes).
+    image_feed: str = option("features", "how the image reaches the policy: features (the encoder's features "
+                             "beside the state) or estimate (the auxiliary head's estimate of the hidden "
+                             "entries in their place)", choices=IMAGE_FEED)
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True

@@ -1,0 +1,61 @@
+"""The zoom view (``zoom_view=True``): a second microscope image, 4 mm across, kept over the tool tip, in
+which the target marker is where the camera model puts it."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import vitreo  # noqa: F401
+from vitreo.envs.base import ZOOM_DISTANCE_M, ZOOM_FOVY_DEG
+from vitreo.policies.experts import make_expert
+
+IORBIS = "vitreo/RetinalReach-iORBIS-v0"
+
+
+def test_zoom_view_is_over_the_tip_and_shows_the_marker_where_it_is():
+    env = gym.make(IORBIS, obs_mode="pixels", zoom_view=True, target_region="visible")
+    u = env.unwrapped
+    fovy = u.model.vis.global_.fovy
+    assert env.observation_space["pixels_zoom"].shape == (128, 128, 3)
+    expert = make_expert(IORBIS, u)
+    obs, _ = env.reset(seed=7)
+    expert.reset(seed=7)
+    start = obs["pixels_zoom"]
+    assert start.shape == (128, 128, 3) and start.dtype == np.uint8
+    for _ in range(400):
+        obs, _, term, trunc, info = env.step(expert.act(obs))
+        if term or trunc:
+            break
+    assert info["is_success"]
+    img = obs["pixels_zoom"]
+    centre = img[60:68, 60:68].reshape(-1, 3).astype(int)
+    assert np.abs(centre[:, 0] - centre[:, 1]).mean() < 15  # the grey instrument tip, not the orange retina
+    # the marker: green on the retina, where the zoom camera (ZOOM_DISTANCE_M straight above the tip,
+    # ZOOM_FOVY_DEG) projects the target; partly hidden under the tip, so only inside its projected disc
+    green = img[..., 1].astype(int) - img[..., 0].astype(int)
+    rows, cols = np.nonzero(green > 100)
+    assert len(rows) >= 10
+    tip, target = u.data.site_xpos[u._tip_site], u.data.site_xpos[u._target_site]
+    f = 64 / math.tan(math.radians(ZOOM_FOVY_DEG) / 2)  # focal length in pixels
+    depth = tip[2] + ZOOM_DISTANCE_M - target[2]
+    col = 63.5 + f * (target[0] - tip[0]) / depth
+    row = 63.5 - f * (target[1] - tip[1]) / depth  # the image's up is the world's +y, as in the wide view
+    radius = f * u.model.site_size[u._target_site][0] / depth  # 8 pixels: the 0.25 mm marker
+    assert np.hypot(rows - row, cols - col).max() <= radius + 1.5
+    assert not np.array_equal(start, img)  # the view follows the tip: another picture at the end
+    assert u.model.vis.global_.fovy == fovy  # the free cameras' field of view is left as it was
+    obs2 = (env.reset(seed=7)[0], env.reset(seed=7)[0])
+    np.testing.assert_array_equal(obs2[0]["pixels_zoom"], obs2[1]["pixels_zoom"])  # deterministic
+
+
+def test_zoom_view_on_the_tum_reach_and_where_it_is_refused():
+    env = gym.make("vitreo/RetinalReach-TUM-v0", obs_mode="pixels", zoom_view=True, image_size=32)
+    obs, _ = env.reset(seed=0)
+    assert obs["pixels_zoom"].shape == (32, 32, 3) and obs["pixels_zoom"].std() > 5
+    assert "pixels_zoom" not in gym.make(IORBIS, obs_mode="pixels").reset(seed=0)[0]  # off by default
+    with pytest.raises(ValueError, match="needs obs_mode='pixels'"):
+        gym.make(IORBIS, zoom_view=True)
+    with pytest.raises(ValueError, match="not available for ToolChange"):
+        gym.make("vitreo/ToolChange-iORBIS-v0", obs_mode="pixels", zoom_view=True)
