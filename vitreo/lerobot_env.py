@@ -4,7 +4,8 @@
 [--env.obs_type=state|pixels]`` evaluates a LeRobot policy trained on a ``vitreo demos`` dataset in the
 vitreo environment (the plugin distribution ``lerobot_env_vitreo`` makes LeRobot import this module).
 Observations are given in LeRobot's environment convention: ``agent_pos`` (the 23-D state),
-``environment_state`` (its task part) and ``pixels: {"microscope": image}``.
+``environment_state`` (its task part) and ``pixels: {"microscope": image}`` (and ``"microscope_zoom"``, the
+zoom view over the tool tip, with ``--env.zoom_view=true``).
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ class LeRobotObservation(gym.ObservationWrapper):
         spaces = {"agent_pos": state_space,
                   "environment_state": gym.spaces.Box(-np.inf, np.inf, (n_env,), np.float32)}
         if isinstance(space, gym.spaces.Dict):
-            spaces["pixels"] = gym.spaces.Dict({"microscope": space["pixels"]})
+            spaces["pixels"] = gym.spaces.Dict({("microscope" if k == "pixels" else "microscope_zoom"): space[k]
+                                                for k in ("pixels", "pixels_zoom") if k in space.spaces})
         self.observation_space = gym.spaces.Dict(spaces)
 
     def observation(self, obs):
@@ -38,6 +40,8 @@ class LeRobotObservation(gym.ObservationWrapper):
         out = {"agent_pos": state, "environment_state": env_state(state)}
         if isinstance(obs, dict):
             out["pixels"] = {"microscope": obs["pixels"]}
+            if "pixels_zoom" in obs:
+                out["pixels"]["microscope_zoom"] = obs["pixels_zoom"]
         return out
 
 
@@ -49,11 +53,13 @@ class VitreoEnvConfig(EnvConfig):
     obs_type: str = "state"
     episode_length: int = 400
     image_size: int = 128
+    zoom_view: bool = False  # with obs_type pixels: the zoom view over the tool tip too
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=lambda: {
         "action": "action", "agent_pos": "observation.state",
         "environment_state": "observation.environment_state",
-        "pixels/microscope": "observation.images.microscope"})
+        "pixels/microscope": "observation.images.microscope",
+        "pixels/microscope_zoom": "observation.images.microscope_zoom"})
 
     def __post_init__(self):
         self.features = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(4,)),
@@ -62,6 +68,10 @@ class VitreoEnvConfig(EnvConfig):
         if self.obs_type == "pixels":
             self.features["pixels/microscope"] = PolicyFeature(type=FeatureType.VISUAL,
                                                                shape=(self.image_size, self.image_size, 3))
+            if self.zoom_view:
+                self.features["pixels/microscope_zoom"] = self.features["pixels/microscope"]
+        elif self.zoom_view:
+            raise ValueError("--env.zoom_view=true is a second image: it needs --env.obs_type=pixels")
 
     @property
     def package_name(self) -> str:
@@ -76,6 +86,8 @@ class VitreoEnvConfig(EnvConfig):
         kw = {"obs_mode": self.obs_type, "max_episode_steps": self.episode_length, "render_mode": "rgb_array"}
         if self.obs_type == "pixels":
             kw["image_size"] = self.image_size
+            if self.zoom_view:
+                kw["zoom_view"] = True
         return kw
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False):

@@ -59,3 +59,17 @@ def test_zoom_view_on_the_tum_reach_and_where_it_is_refused():
         gym.make(IORBIS, zoom_view=True)
     with pytest.raises(ValueError, match="not available for ToolChange"):
         gym.make("vitreo/ToolChange-iORBIS-v0", obs_mode="pixels", zoom_view=True)
+
+
+def test_lerobot_adapter_passes_the_zoom_view_on():
+    from vitreo.lerobot_env import LeRobotObservation, VitreoEnvConfig
+
+    cfg = VitreoEnvConfig(obs_type="pixels", zoom_view=True, image_size=32)
+    assert cfg.gym_kwargs["zoom_view"] and "pixels/microscope_zoom" in cfg.features
+    assert cfg.features_map["pixels/microscope_zoom"] == "observation.images.microscope_zoom"
+    env = LeRobotObservation(gym.make(IORBIS, **cfg.gym_kwargs))
+    obs, _ = env.reset(seed=0)
+    assert set(obs["pixels"]) == {"microscope", "microscope_zoom"} == set(env.observation_space["pixels"].spaces)
+    assert obs["pixels"]["microscope_zoom"].shape == (32, 32, 3)
+    with pytest.raises(ValueError, match="obs_type=pixels"):
+        VitreoEnvConfig(zoom_view=True)

@@ -46,6 +46,8 @@ def load_policy(spec: str):
 
     pol = LeRobotPolicy(p)
     pol.obs_mode = "pixels" if "observation.images.microscope" in pol.input_features else "state"
+    if "observation.images.microscope_zoom" in pol.input_features:
+        pol.env_kwargs = {"zoom_view": True}  # the observations it needs besides obs_mode
     return pol
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vitreo.keys import ENV_STATE_KEY, IMAGE_KEY, REACH_TASK, STATE_KEY, env_state
+from vitreo.keys import ENV_STATE_KEY, IMAGE_KEY, REACH_TASK, STATE_KEY, ZOOM_IMAGE_KEY, env_state
 
 
 def resolve_pretrained(path: str | Path) -> Path:
@@ -54,6 +54,10 @@ class LeRobotPolicy:
             if not isinstance(observation, dict):
                 raise ValueError(f"{self.path} needs the microscope image: make the env with obs_mode='pixels'")
             batch[IMAGE_KEY] = torch.as_tensor(observation["pixels"]).permute(2, 0, 1)[None].float() / 255.0
+        if ZOOM_IMAGE_KEY in self.input_features:
+            if not isinstance(observation, dict) or "pixels_zoom" not in observation:
+                raise ValueError(f"{self.path} needs the zoom view: make the env with obs_mode='pixels', zoom_view=True")
+            batch[ZOOM_IMAGE_KEY] = torch.as_tensor(observation["pixels_zoom"]).permute(2, 0, 1)[None].float() / 255.0
         # observation.state stays in the batch even where the policy does not read it (an ACT trained with
         # --input-features environment_state): LeRobot's ACT takes the device of its zero latent from it
         batch = {k: v for k, v in batch.items() if k in self.input_features or k in ("task", STATE_KEY)}
