@@ -386,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demos", help="write analytic-expert demonstrations as a LeRobotDataset")
     add_options(d, DemosConfig, ["env_id", "episodes", "root", "obs", "workers", "seed", "keep_failures", "backend",
                                  "ray_address", "commit_every", "commit_seconds", "target_region", "obs_set",
-                                 "action_noise", "zoom_view"],
+                                 "action_noise", "zoom_view", "target_marker"],
                 env_id={"action": "append", "default": None, "type": str,
                         "help": f"environment id (default {DEFAULT_ENV}); repeat it for one combined dataset of "
                                 "several environments (--episodes of each, a common state/action layout; see "

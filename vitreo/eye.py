@@ -363,7 +363,44 @@ def add_eye(spec: mujoco.MjSpec, eye: EyeParams, pos: tuple[float, float, float]
                       rgba=list(_TROCAR_RGBA), contype=0, conaffinity=0, group=1)
     body.add_site(name="target", pos=[0.0, 0.0, -eye.retina_radius_m], size=[0.25e-3] * 3,
                   rgba=[0.1, 0.9, 0.2, 1.0], group=1)
+    for name, rgba in (("target_arm_x", CROSSHAIR_RGBA[0]), ("target_arm_y", CROSSHAIR_RGBA[1])):
+        body.add_site(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.0, 0.0, -eye.retina_radius_m],
+                      size=[CROSSHAIR_HALF_LENGTH_M, CROSSHAIR_HALF_WIDTH_M, CROSSHAIR_HALF_WIDTH_M],
+                      rgba=list(rgba), group=CROSSHAIR_GROUP)
     return body
+
+
+# The cross-hair target marker (a reach env's target_marker="crosshair"; chosen): two lines through the target on
+# the retina, along the eye's x and y axes, each 2 mm long and 0.06 mm wide, in two colours of their own, beside
+# the green dot. The instrument tip comes to rest 0.5 mm above the target and hides most of the dot (measured:
+# 80 % of it, median over 30 expert reaches, in the zoom view; the visible part's centroid 0.15 mm from the
+# target's image, README, issue #14), but it crosses each line only over a segment: the line along x still
+# gives the target's y in the image, the line along y its x. Drawn in site group CROSSHAIR_GROUP, which only the
+# microscope renderers of an env with the cross-hair show.
+CROSSHAIR_HALF_LENGTH_M = 1.0e-3
+CROSSHAIR_HALF_WIDTH_M = 0.03e-3
+CROSSHAIR_RGBA = ((0.15, 0.25, 1.0, 1.0), (1.0, 0.1, 1.0, 1.0))  # blue (along x), magenta (along y)
+CROSSHAIR_GROUP = 4
+
+
+def crosshair_poses(eye: EyeParams, target: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(position, quaternion) in the eye frame of the two cross-hair lines through the retinal ``target``
+    (eye frame, m): each along the projection of the eye's x (then y) axis onto the retina's tangent plane
+    there, raised towards the eye centre by the sagitta of its half length so that its ends touch the
+    retina rather than lying behind it."""
+    t = np.asarray(target, dtype=float)
+    r = np.linalg.norm(t)
+    n = -t / r  # inward normal
+    lift = CROSSHAIR_HALF_LENGTH_M ** 2 / (2.0 * r)
+    out = []
+    for axis in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])):
+        d = axis - np.dot(axis, n) * n
+        d /= np.linalg.norm(d)
+        mat = np.column_stack([d, np.cross(n, d), n])  # local x along the line, local z the normal
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, mat.flatten())
+        out.append((t + lift * n, quat))
+    return out
 
 
 def add_trocar_coupling(spec: mujoco.MjSpec, tool: mujoco.MjsBody, eye: EyeParams, trocar_index: int) -> None:

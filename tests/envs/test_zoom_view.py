@@ -1,9 +1,11 @@
 """The zoom view (``zoom_view=True``): a second microscope image, 4 mm across, kept over the tool tip, in
-which the target marker is where the camera model puts it."""
+which the target marker is where the camera model puts it; and the cross-hair marker
+(``target_marker="crosshair"``), whose lines give the target's image position where the tip hides the dot."""
 
 import math
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
@@ -73,3 +75,43 @@ def test_lerobot_adapter_passes_the_zoom_view_on():
     assert obs["pixels"]["microscope_zoom"].shape == (32, 32, 3)
     with pytest.raises(ValueError, match="obs_type=pixels"):
         VitreoEnvConfig(zoom_view=True)
+
+
+def _zoom_projection(u, point):
+    """(row, column) of a world point in the zoom view of ``u`` (128 px), from the camera model."""
+    tip = u.data.site_xpos[u._tip_site]
+    f = 64 / math.tan(math.radians(ZOOM_FOVY_DEG) / 2)
+    depth = tip[2] + ZOOM_DISTANCE_M - point[2]
+    return 63.5 - f * (point[1] - tip[1]) / depth, 63.5 + f * (point[0] - tip[0]) / depth
+
+
+@pytest.mark.parametrize("seed", [7, 300002])  # a target off the pole, and one at the pole under a vertical shaft
+def test_crosshair_lines_give_the_target_where_the_tip_hides_the_dot(seed):
+    env = gym.make(IORBIS, obs_mode="pixels", zoom_view=True, target_region="visible", target_marker="crosshair")
+    u = env.unwrapped
+    expert = make_expert(IORBIS, u)
+    obs, _ = env.reset(seed=seed)
+    expert.reset(seed=seed)
+    for _ in range(400):
+        obs, _, term, trunc, info = env.step(expert.act(obs))
+        if term or trunc:
+            break
+    assert info["is_success"]
+    img = obs["pixels_zoom"].astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    blue = (b > 200) & (b - r > 80) & (b - g > 60)  # the line along x (bright: not the cannula's darker blue)
+    magenta = (r - g > 80) & (b - g > 80)  # the line along y: its columns are the target's column
+    row, col = _zoom_projection(u, u.data.site_xpos[u._target_site])
+    assert blue.sum() >= 40 and magenta.sum() >= 20
+    assert abs(np.nonzero(blue)[0].mean() - row) <= 1.0
+    assert abs(np.nonzero(magenta)[1].mean() - col) <= 1.0
+    # the default marker, the dot, in the same state: no line
+    plain = gym.make(IORBIS, obs_mode="pixels", zoom_view=True, target_region="visible").unwrapped
+    plain.reset(seed=seed)
+    plain.data.qpos[:] = u.data.qpos
+    mujoco.mj_forward(plain.model, plain.data)
+    img = plain._render_zoom().astype(int)
+    assert not ((img[..., 2] > 200) & (img[..., 2] - img[..., 0] > 80) & (img[..., 2] - img[..., 1] > 60)).any()
+    assert ((img[..., 1] - img[..., 0]) > 100).sum() > 0  # while its dot is in view
+    with pytest.raises(ValueError, match="target_marker"):
+        gym.make(IORBIS, target_marker="ring")

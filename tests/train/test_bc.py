@@ -273,7 +273,9 @@ def test_zoom_view_and_the_estimate_feed(tmp_path):
     from vitreo.train.bc import InMemoryDemos
 
     root = tmp_path / "zoom"
-    run_demos(DemosConfig(root=str(root), episodes=2, obs="pixels", zoom_view=True, image_size=32, progress=False))
+    run_demos(DemosConfig(root=str(root), episodes=2, obs="pixels", zoom_view=True, target_marker="crosshair",
+                          image_size=32, progress=False))
+    assert json.loads((root / "meta" / "vitreo.json").read_text())["target_marker"] == "crosshair"
     data = InMemoryDemos(root, 1)
     assert data.zoom_images.shape == data.images.shape and data.zoom_images.shape[1:] == (3, 32, 32)
     assert not torch.equal(data.zoom_images, data.images)
@@ -282,10 +284,10 @@ def test_zoom_view_and_the_estimate_feed(tmp_path):
                    image_aux="view", image_feed="estimate", progress=False))
     pol = load_policy(str(out))
     net = pol.net
-    assert net.zoom is not None and pol.env_kwargs == {"zoom_view": True}
+    assert net.zoom is not None and pol.env_kwargs == {"zoom_view": True, "target_marker": "crosshair"}
     assert net.cfg.aux_indices == list(range(8, 17))  # tip, goal, goal - tip: what the images show
     assert net.mlp[0].in_features == 23  # the state alone: the estimate sits in the hidden entries' place
-    env = gym.make(ENV_ID, obs_mode="pixels", zoom_view=True, image_size=32)
+    env = gym.make(ENV_ID, obs_mode="pixels", zoom_view=True, target_marker="crosshair", image_size=32)
     obs, _ = env.reset(seed=1)
     a = pol.act(obs)
     other = dict(obs, state=obs["state"].copy())
@@ -304,7 +306,7 @@ def test_zoom_view_and_the_estimate_feed(tmp_path):
     with pytest.raises(ValueError, match="zoom view"):
         pol.act({"state": obs["state"], "pixels": obs["pixels"]})
     made, _ = _make(EvalConfig(env_id=ENV_ID, policy=str(out), env_kwargs={"image_size": 32}), str(out))
-    assert "pixels_zoom" in made.reset(seed=0)[0]
+    assert "pixels_zoom" in made.reset(seed=0)[0] and made.unwrapped.target_marker == "crosshair"
     with pytest.raises(ValueError, match="needs --state-input robot"):
         train(BCConfig(dataset=str(root), out=str(tmp_path / "z"), steps=1, image_feed="estimate", progress=False))
     assert not (tmp_path / "z").exists()  # refused before the run folder is made

@@ -52,6 +52,11 @@ class DemosConfig:
     # a second image, the zoom view over the tool tip (vitreo.envs.base.ZoomRenderer; iORBIS and TUM reach)
     zoom_view: bool = option(False, "with --obs pixels: also record the zoom view over the tool tip "
                                     "(observation.images.microscope_zoom; iORBIS and TUM reach)")
+    # how the microscope images mark the target (vitreo.envs.retinal_reach.TARGET_MARKERS; recorded in
+    # meta/vitreo.json, and a BC policy trained on the images asks vitreo eval for the same)
+    target_marker: str = option("dot", "how the images mark a reach task's target: dot, or crosshair (the dot and "
+                                       "two lines through it that the instrument cannot hide)",
+                                choices=("dot", "crosshair"))
     image_size: int = 128
     repo_id: str | None = None
     progress: bool = True

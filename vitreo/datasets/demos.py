@@ -87,6 +87,9 @@ def _env_kwargs(cfg: DemosConfig) -> dict:
     region = kw.pop("target_region", cfg.target_region)
     if takes_target_region(cfg.env_id):
         kw["target_region"] = region
+        kw["target_marker"] = cfg.target_marker
+    elif cfg.target_marker != "dot":
+        raise ValueError(f"--target-marker: {cfg.env_id} has no retinal target to mark (only the reach tasks do)")
     elif region != DEFAULT_TARGET_REGION:
         raise ValueError(f"--target-region: {cfg.env_id} does not draw retinal targets from a region "
                          "(only the reach tasks do)")
@@ -101,6 +104,7 @@ def _dataset_meta(env, action_noise: float = 0.0, seed: int | None = None) -> di
     meta = {"obs_set": base.obs_set}
     if isinstance(base, RetinalReachTask):
         meta["target_region"] = base.target_region_spec()
+        meta["target_marker"] = base.target_marker
     meta["action_noise"] = float(action_noise)
     if seed is not None:
         meta["seed"] = int(seed)

@@ -33,7 +33,7 @@ from vitreo.datasets.rollout import Episode, check_finite
 
 SIDECAR = "meta/vitreo.json"
 # dataset-wide facts of a sidecar written before the fact was recorded: what such a dataset holds
-META_BEFORE_RECORDED = {"action_noise": 0.0, "obs_set": "privileged"}
+META_BEFORE_RECORDED = {"action_noise": 0.0, "obs_set": "privileged", "target_marker": "dot"}
 
 
 def check_recorded_facts(root: Path, sidecar: dict, env_id: str, meta: dict) -> None:

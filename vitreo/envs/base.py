@@ -236,7 +236,7 @@ def model_hash(model: mujoco.MjModel) -> str:
 class MicroscopeRenderer:
     """Off-screen renderer of the microscope camera (CPU, ``MUJOCO_GL=egl``)."""
 
-    def __init__(self, model: mujoco.MjModel, size: int, camera: str = "microscope") -> None:
+    def __init__(self, model: mujoco.MjModel, size: int, camera: str = "microscope", sitegroups: tuple = ()) -> None:
         if size > model.vis.global_.offwidth or size > model.vis.global_.offheight:
             raise ValueError(f"image size {size} exceeds the model's off-screen buffer "
                              f"({model.vis.global_.offwidth}x{model.vis.global_.offheight})")
@@ -245,6 +245,8 @@ class MicroscopeRenderer:
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[:] = [1, 1, 0, 0, 0, 0]  # eye, trocars and instrument; not the robot frame
         self._opt.sitegroup[:] = [0, 1, 0, 0, 0, 0]  # the target marker only
+        for g in sitegroups:  # and the marker's other parts where the env shows them (eye.CROSSHAIR_GROUP)
+            self._opt.sitegroup[g] = 1
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         self._renderer.update_scene(data, camera=self._camera, scene_option=self._opt)
@@ -268,8 +270,8 @@ class ZoomRenderer(MicroscopeRenderer):
     """Off-screen renderer of the zoom view: the microscope looking straight down from ZOOM_DISTANCE_M above
     a point (the tool tip), ZOOM_FOVY_DEG wide, the image's up the world's +y as in the wide view."""
 
-    def __init__(self, model: mujoco.MjModel, size: int) -> None:
-        super().__init__(model, size)
+    def __init__(self, model: mujoco.MjModel, size: int, sitegroups: tuple = ()) -> None:
+        super().__init__(model, size, sitegroups=sitegroups)
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._camera.distance, self._camera.elevation, self._camera.azimuth = ZOOM_DISTANCE_M, -90.0, 90.0
@@ -417,6 +419,7 @@ class VitreoEnv(gym.Env):
     MAX_EPISODE_STEPS = 400  # 8 s of simulated time at 50 Hz
     GRID_TARGETS = True
     ZOOM_VIEW = False  # whether the task offers zoom_view=True (ZoomRenderer: centred on site _tip_site)
+    _marker_sitegroups: tuple = ()  # site groups the microscope shows besides the target dot's (reach: cross-hair)
     REWARD_WEIGHTS = RewardWeights()
     robot = ""
 
@@ -691,12 +694,12 @@ class VitreoEnv(gym.Env):
 
     def _render_microscope(self) -> np.ndarray:
         if self._renderer is None:
-            self._renderer = MicroscopeRenderer(self.model, self.image_size)
+            self._renderer = MicroscopeRenderer(self.model, self.image_size, sitegroups=self._marker_sitegroups)
         return self._renderer.render(self.data)
 
     def _render_zoom(self) -> np.ndarray:
         if self._zoom_renderer is None:
-            self._zoom_renderer = ZoomRenderer(self.model, self.image_size)
+            self._zoom_renderer = ZoomRenderer(self.model, self.image_size, sitegroups=self._marker_sitegroups)
         return self._zoom_renderer.render_at(self.data, self.data.site_xpos[self._tip_site])
 
     def _info(self, terms: dict, fault: str | None, success: bool = False) -> StepInfo:

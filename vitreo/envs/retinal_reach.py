@@ -85,12 +85,18 @@ def in_region(eye: eyemod.EyeParams, spec: dict, points) -> np.ndarray:
     return cos >= math.cos(math.radians(float(spec["half_angle_deg"])) + 1e-9)
 
 
+# How the microscope images show the retinal target: "dot" (default: a green sphere of 0.25 mm radius) or
+# "crosshair" (the dot and two lines through it, vitreo.eye.CROSSHAIR_*: what the instrument tip cannot hide).
+TARGET_MARKERS = ("dot", "crosshair")
+
+
 class RetinalReachTask:
     """The reach task's part of a reach env (a mixin before the robot's env class): the target region,
     the target, the goal and the success rule. The reward is the base's (progress in mm of tip error).
 
     ``target_region`` (an argument of every reach env, handled here before the base's common arguments):
-    ``"patch"`` (default) or ``"visible"`` (see :data:`TARGET_REGIONS`)."""
+    ``"patch"`` (default) or ``"visible"`` (see :data:`TARGET_REGIONS`); ``target_marker``: ``"dot"``
+    (default) or ``"crosshair"`` (see :data:`TARGET_MARKERS`)."""
 
     TARGET_PATCH_CENTER = (0.0, 0.0)  # retinal angles of the patch centre: the posterior pole
     # Where `vitreo train dagger` draws its rollouts by default: the region over which the analytic expert
@@ -98,8 +104,13 @@ class RetinalReachTask:
     # all, the TUM expert 322 (it misses 16 at the edge of the actuators' travel).
     EXPERT_TARGET_REGION = "visible"
 
-    def _init_common(self, target_region: str = DEFAULT_TARGET_REGION, **common) -> None:
+    def _init_common(self, target_region: str = DEFAULT_TARGET_REGION, target_marker: str = "dot",
+                     **common) -> None:
         self.target_region = check_target_region(target_region)
+        if target_marker not in TARGET_MARKERS:
+            raise ValueError(f"target_marker must be one of {', '.join(map(repr, TARGET_MARKERS))}, got {target_marker!r}")
+        self.target_marker = target_marker
+        self._marker_sitegroups = (eyemod.CROSSHAIR_GROUP,) if target_marker == "crosshair" else ()
         super()._init_common(**common)
 
     def target_region_spec(self) -> dict:
@@ -114,6 +125,12 @@ class RetinalReachTask:
         self.target_eye = base.choose_target(self.eye, self.np_random, options, half, center)
         self.goal_eye = eyemod.standoff_point(self.eye, self.target_eye, STANDOFF_MM * 1e-3)
         self.model.site_pos[self._target_site] = self.target_eye
+        if self.target_marker == "crosshair":
+            for name, (pos, quat) in zip(("target_arm_x", "target_arm_y"), eyemod.crosshair_poses(self.eye, self.target_eye)):
+                sid = self.model.site(name).id
+                # compiled with the eye's orientation, MuJoCo would copy the body's frame and ignore site_quat
+                self.model.site_sameframe[sid] = 0
+                self.model.site_pos[sid], self.model.site_quat[sid] = pos, quat
 
     def _task_success(self) -> bool:
         mt = self._metrics
@@ -446,7 +463,8 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     def with_errors(self, errors: ikin.AssemblyErrors) -> "RetinalReachIORBISEnv":
         """A new environment identical to this one but with other assembly errors."""
         return RetinalReachIORBISEnv(assembly_errors=errors, eye=self.eye, model_errors=self.model_errors,
-                                     target_region=self.target_region, **self._common_kwargs())
+                                     target_region=self.target_region, target_marker=self.target_marker,
+                                     **self._common_kwargs())
 
 
 # ==================================================================================================== TUM

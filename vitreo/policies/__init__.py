@@ -58,8 +58,11 @@ def _bc_policy(run: Path, checkpoint: Path):
 
     pol = BCPolicy.load(checkpoint)
     pol.obs_mode = "pixels" if pol.net.image is not None else "state"
+    pol.env_kwargs = {}  # what else of the env it needs: the zoom view, the images' target marker
     if pol.net.zoom is not None:
-        pol.env_kwargs = {"zoom_view": True}  # the observations it needs besides obs_mode
+        pol.env_kwargs["zoom_view"] = True
+    if pol.net.image is not None and pol.net.cfg.target_marker != "dot":
+        pol.env_kwargs["target_marker"] = pol.net.cfg.target_marker
     if run_config(run).get("safety_filter"):
         from vitreo.policies.wrappers import SafetyFilterWrapper
 

@@ -42,6 +42,8 @@ class BCNetConfig:
     # "features": image features beside the state; "estimate": the aux head's estimate in place of the
     # aux_indices entries of the state, no image features (BCConfig.image_feed)
     image_feed: str = "features"
+    # how the training images marked the target (the dataset's target_marker): the env eval makes shows the same
+    target_marker: str = "dot"
 
 
 class ImageEncoder(nn.Module):

@@ -38,7 +38,9 @@ class InMemoryDemos:
         root = Path(root)
         if not (root / "meta" / "info.json").is_file():
             raise ValueError(f"--dataset {root} is not a LeRobotDataset (meta/info.json is missing)")
-        repo_id = read_sidecar(root).get("repo_id", f"local/{root.name}")
+        side = read_sidecar(root)
+        repo_id = side.get("repo_id", f"local/{root.name}")
+        self.target_marker = side.get("target_marker", "dot")  # how its images mark the target
         ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
         cols = ds.hf_dataset.with_format("numpy")
         self.state = torch.as_tensor(np.asarray(cols[STATE_KEY], dtype=np.float32))
@@ -99,7 +101,7 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
                        state_std=data.state_std.tolist(), action_mean=data.action_mean.tolist(),
                        action_std=data.action_std.tolist(), state_mask=state_mask(cfg, data),
                        aux_indices=aux_indices(cfg, data), zoom_view=data.zoom_images is not None,
-                       image_feed=cfg.image_feed)
+                       image_feed=cfg.image_feed, target_marker=data.target_marker)
 
 
 def aux_indices(cfg: BCConfig, data: InMemoryDemos) -> list[int]:
