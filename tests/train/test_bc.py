@@ -312,3 +312,29 @@ def test_zoom_view_and_the_estimate_feed(tmp_path):
     assert not (tmp_path / "z").exists()  # refused before the run folder is made
     with pytest.raises(ValueError, match="--zoom-view"):
         run_demos(DemosConfig(root=str(tmp_path / "zz"), episodes=1, zoom_view=True, progress=False))
+
+
+@pytest.mark.parametrize("feed", ["features", "detached", "estimate"])
+def test_image_feed_decides_what_the_action_loss_trains(feed):
+    """features: the action loss trains the encoders too; detached and estimate: the MLP only (the encoders
+    learn from the auxiliary head's loss), and estimate's MLP sees no image features, only the state."""
+    from vitreo.policies.bc import BCNet, BCNetConfig
+
+    torch.manual_seed(0)
+    net = BCNet(BCNetConfig(state_dim=23, action_dim=4, chunk=2, image_size=32, image_encoder="keypoints",
+                            zoom_view=True, aux_indices=list(range(8, 17)), image_feed=feed,
+                            state_mask=[1.0] * 8 + [0.0] * 15))
+    assert net.mlp[0].in_features == (23 if feed == "estimate" else 23 + 2 * 32)
+    state, img, zoom = torch.randn(4, 23), torch.rand(4, 3, 32, 32), torch.rand(4, 3, 32, 32)
+    pred, aux = net.forward_with_aux(state, img, zoom, teacher=True)
+    pred.square().sum().backward(retain_graph=True)
+    enc_grads = [p.grad for p in (*net.image.parameters(), *net.zoom.parameters())]
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.mlp.parameters())
+    if feed == "features":
+        assert any(g is not None and g.abs().sum() > 0 for g in enc_grads)
+    else:
+        assert all(g is None or g.abs().sum() == 0 for g in enc_grads)
+    net.zero_grad()
+    aux.square().sum().backward()  # the auxiliary loss reaches both encoders whatever the feed
+    assert all(any(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+               for enc in (net.image, net.zoom))

@@ -39,8 +39,9 @@ class BCNetConfig:
     aux_indices: list[int] = field(default_factory=list)
     # A second image, the zoom view over the tool tip (observation "pixels_zoom"), with its own encoder.
     zoom_view: bool = False
-    # "features": image features beside the state; "estimate": the aux head's estimate in place of the
-    # aux_indices entries of the state, no image features (BCConfig.image_feed)
+    # "features": image features beside the state ("detached": the encoder not trained by the action loss);
+    # "estimate": the aux head's estimate in place of the aux_indices entries of the state, no image features
+    # (BCConfig.image_feed)
     image_feed: str = "features"
     # how the training images marked the target (the dataset's target_marker): the env eval makes shows the same
     target_marker: str = "dot"
@@ -110,8 +111,8 @@ class BCNet(nn.Module):
         self.cfg = cfg
         if cfg.image_encoder not in IMAGE_ENCODERS:
             raise ValueError(f"image_encoder must be one of {', '.join(IMAGE_ENCODERS)}, got {cfg.image_encoder!r}")
-        if cfg.image_feed not in ("features", "estimate"):
-            raise ValueError(f"image_feed must be features or estimate, got {cfg.image_feed!r}")
+        if cfg.image_feed not in ("features", "detached", "estimate"):
+            raise ValueError(f"image_feed must be features, detached or estimate, got {cfg.image_feed!r}")
         self.image = self.zoom = None
         if cfg.image_size:
             self.image = self._encoder(cfg)
@@ -126,9 +127,9 @@ class BCNet(nn.Module):
             if self.image is None:
                 raise ValueError("aux_indices needs an image encoder (a dataset recorded with --obs pixels)")
             self.aux = nn.Sequential(nn.Linear(n_img, 64), nn.GELU(), nn.Linear(64, len(cfg.aux_indices)))
-        if cfg.image_feed == "estimate" and self.aux is None:
-            raise ValueError("image_feed 'estimate' needs the auxiliary head (an image and aux_indices)")
-        d_in = cfg.state_dim + (n_img if cfg.image_feed == "features" else 0)
+        if cfg.image_feed != "features" and self.aux is None:
+            raise ValueError(f"image_feed {cfg.image_feed!r} needs the auxiliary head (an image and aux_indices)")
+        d_in = cfg.state_dim + (0 if cfg.image_feed == "estimate" else n_img)
         mods: list[nn.Module] = []
         for i in range(cfg.layers):
             mods += [nn.Linear(d_in if i == 0 else cfg.hidden, cfg.hidden), nn.GELU()]
@@ -174,6 +175,8 @@ class BCNet(nn.Module):
             aux = self.aux(feats) if self.aux is not None else None
             if self.cfg.image_feed == "features":
                 x = torch.cat([x, feats], dim=-1)
+            elif self.cfg.image_feed == "detached":  # the action loss does not reach the encoder
+                x = torch.cat([x, feats.detach()], dim=-1)
             else:
                 x = x.clone()
                 x[:, self.aux_index] = z[:, self.aux_index] if teacher else aux.detach()

@@ -192,9 +192,9 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
                          "policy's input there is no hidden entry for the image's head to predict)")
     if cfg.image_feed not in IMAGE_FEED:
         raise ValueError(f"image_feed must be one of {', '.join(IMAGE_FEED)}, got {cfg.image_feed!r}")
-    if cfg.image_feed == "estimate" and (cfg.state_input != "robot" or cfg.image_aux_weight <= 0):
-        raise ValueError("--image-feed estimate puts the image's estimate of the hidden entries in their place: it "
-                         "needs --state-input robot (and image_aux_weight > 0)")
+    if cfg.image_feed != "features" and (cfg.state_input != "robot" or cfg.image_aux_weight <= 0):
+        raise ValueError(f"--image-feed {cfg.image_feed} trains the image's encoder by its auxiliary head's loss, on "
+                         "the hidden entries: it needs --state-input robot (and image_aux_weight > 0)")
     from vitreo.datasets.check import require_intact
 
     if not (Path(cfg.dataset) / "meta" / "info.json").is_file():

@@ -20,7 +20,7 @@ _SEED = "seed of the run (weights, data order, environments)"
 LOSSES = ("mse", "huber")
 LOSS_HELP = "bc, dagger: the action loss, mse (default) or huber"
 IMAGE_AUX = ("hidden", "goal", "view")  # BCConfig.image_aux
-IMAGE_FEED = ("features", "estimate")  # BCConfig.image_feed
+IMAGE_FEED = ("features", "detached", "estimate")  # BCConfig.image_feed
 
 
 @dataclass
@@ -86,14 +86,17 @@ class BCConfig:
                             choices=IMAGE_AUX)
     # How the image reaches the policy's MLP. "features" (default, as before): the encoder's features beside
     # the state, the encoder trained by the action loss and the auxiliary one together. "estimate": the MLP
+    # "detached": the features beside the state, but the encoder trained by the auxiliary loss alone (the
+    # action loss trains the MLP only). "estimate": the MLP
     # sees the state with the auxiliary head's estimate of the entries it predicts (image_aux) in their place
     # (the others --state-input robot hides stay hidden), i.e. a state policy steered by a perception module;
     # trained on the true entries (teacher forcing), the encoder by the auxiliary loss alone. Measured (the
     # pixel row of issue #14, README): in "features" the action loss's gradient held the shared encoder back
     # (its goal error 0.9 mm where the encoder trained alone reached 0.16 mm on held-out episodes).
     image_feed: str = option("features", "how the image reaches the policy: features (the encoder's features "
-                             "beside the state) or estimate (the auxiliary head's estimate of the hidden "
-                             "entries in their place)", choices=IMAGE_FEED)
+                             "beside the state), detached (the same, the encoder trained by the auxiliary loss "
+                             "alone) or estimate (the auxiliary head's estimate of the hidden entries in their "
+                             "place)", choices=IMAGE_FEED)
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True
