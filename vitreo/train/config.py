@@ -92,7 +92,9 @@ class BCConfig:
     # (the others --state-input robot hides stay hidden), i.e. a state policy steered by a perception module;
     # trained on the true entries (teacher forcing), the encoder by the auxiliary loss alone. Measured (the
     # pixel row of issue #14, README): in "features" the action loss's gradient held the shared encoder back
-    # (its goal error 0.9 mm where the encoder trained alone reached 0.16 mm on held-out episodes).
+    # (its goal error 0.9 mm where the encoder trained alone reached 0.16 mm on held-out episodes); with the
+    # zoom view, "estimate" and "detached" reached 0 of 20 targets each (the head's goal - tip estimate 0.9-3.3
+    # mm off near the end), so the default stays "features".
     image_feed: str = option("features", "how the image reaches the policy: features (the encoder's features "
                              "beside the state), detached (the same, the encoder trained by the auxiliary loss "
                              "alone) or estimate (the auxiliary head's estimate of the hidden entries in their "
