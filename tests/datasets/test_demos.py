@@ -15,6 +15,7 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 import vitreo  # noqa: F401
+from vitreo.datasets.columns import frame_columns
 from vitreo.datasets.check import check_dataset
 from vitreo.datasets.demos import DemosConfig, run
 from vitreo.datasets.features import IMAGE_KEY
@@ -119,7 +120,8 @@ def test_two_workers_write_the_same_episodes_as_one(tmp_path, state_dataset, cap
     a, b = read_sidecar(state_dataset)["episodes"], read_sidecar(root)["episodes"]
     assert [(e["seed"], e["length"]) for e in a] == [(e["seed"], e["length"]) for e in b]
     ds1, ds2 = load(state_dataset), load(root)
-    np.testing.assert_array_equal(ds1.hf_dataset["action"], ds2.hf_dataset["action"])
+    np.testing.assert_array_equal(frame_columns(ds1.hf_dataset, ["action"])["action"],
+                                  frame_columns(ds2.hf_dataset, ["action"])["action"])
     assert check_dataset(root)[0] == []
     assert not list(tmp_path.glob(".w2.shard-*"))  # shards merged and removed
 

@@ -11,6 +11,7 @@ import torch
 
 import vitreo.envs as venvs
 from vitreo.cli import main
+from vitreo.datasets.columns import frame_columns
 from vitreo.policies import load_policy, make_expert
 from vitreo.policies.bc import load_bc
 from vitreo.runs import latest_checkpoint
@@ -62,7 +63,7 @@ def test_rounds_are_relabelled_lerobot_datasets(small_run):
     # every recorded action of a learner episode is the expert's action at that recorded state
     env = venvs.make(ENV_ID, target_region="visible")
     expert = make_expert(ENV_ID, env)
-    cols = ds.hf_dataset.with_format("numpy")
+    cols = frame_columns(ds.hf_dataset, ["episode_index", "observation.state", "action"])
     ep = np.asarray(cols["episode_index"])
     state, action = np.asarray(cols["observation.state"]), np.asarray(cols["action"])
     sel = np.flatnonzero(ep >= 2)

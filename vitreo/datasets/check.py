@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vitreo.datasets.columns import frame_columns
 from vitreo.datasets.store import read_sidecar
 
 
@@ -140,7 +141,9 @@ def check_dataset(root: str | Path, repo_id: str | None = None,
         problems.append(f"episode indices are not contiguous 0..{n_eps - 1}: {ep_idx[:10]}...")
 
     # frame-level columns
-    cols = hf.with_format("numpy")
+    float_keys = [key for key, ft in info["features"].items()
+                  if ft["dtype"] in ("float32", "float64") and key in hf.column_names]
+    cols = frame_columns(hf, ["timestamp", "frame_index", "episode_index", "index", *float_keys])
     ts = np.asarray(cols["timestamp"], dtype=float)
     fi = np.asarray(cols["frame_index"], dtype=int)
     ei = np.asarray(cols["episode_index"], dtype=int)
@@ -158,11 +161,9 @@ def check_dataset(root: str | Path, repo_id: str | None = None,
             problems.append(f"episode {e}: rows {start}..{start + n - 1} are not its frames 0..{n - 1}")
             break
         start += n
-    for key, ft in info["features"].items():
-        if ft["dtype"] in ("float32", "float64") and key in hf.column_names:
-            arr = np.asarray(cols[key], dtype=float)
-            if not np.isfinite(arr).all():
-                problems.append(f"feature {key!r} holds NaN or inf values")
+    for key in float_keys:
+        if not np.isfinite(np.asarray(cols[key], dtype=float)).all():
+            problems.append(f"feature {key!r} holds NaN or inf values")
 
     # videos: every file decodes with as many frames as the episodes it holds
     for vkey in ds.meta.video_keys:

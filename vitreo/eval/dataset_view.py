@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import vitreo.envs as venvs
+from vitreo.datasets.columns import frame_columns
 from vitreo.keys import IMAGE_KEY
 from vitreo.eval import dashboard
 from vitreo.eval.config import DatasetViewConfig  # noqa: F401  (the configuration of this entry point)
@@ -133,8 +134,10 @@ def run(cfg: DatasetViewConfig) -> Path:
     act_names = list(ds.meta.features["action"]["names"] or [])
     fps = float(ds.meta.fps)
     ep_meta = {e["episode_index"]: e for e in side.get("episodes", [])}
-    hf = ds.hf_dataset.with_format("numpy")
-    ep_col = np.asarray(hf["episode_index"]).ravel()
+    frame_keys = [c for c in ("observation.state", "action", "rcm_error_mm", "tip_error_mm", "scleral_force_mN",
+                              "next.reward", "next.success") if c in ds.hf_dataset.column_names]
+    cols = frame_columns(ds.hf_dataset, ["episode_index", *frame_keys])
+    ep_col = np.asarray(cols["episode_index"]).ravel()
     cameras: dict[str, tuple] = {}
     traced, summaries, rcm_all = [], [], []
     meta0 = None
@@ -149,9 +152,7 @@ def run(cfg: DatasetViewConfig) -> Path:
         meta.state_labels, meta.action_names = names, act_names or meta.action_names
         meta0 = meta0 or meta
         rows = np.flatnonzero(ep_col == k)
-        frames = {c: np.asarray(hf[c])[rows] if len(rows) else np.asarray([])
-                  for c in ("observation.state", "action", "rcm_error_mm", "tip_error_mm", "scleral_force_mN",
-                            "next.reward", "next.success") if c in hf.column_names}
+        frames = {c: cols[c][rows] if len(rows) else np.asarray([]) for c in frame_keys}
         frames["task"] = ep_meta.get(k, {}).get("task")
         images = None
         if IMAGE_KEY in ds.meta.features:

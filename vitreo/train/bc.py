@@ -17,6 +17,7 @@ import torch
 from tqdm import tqdm
 
 from vitreo.train.config import IMAGE_AUX, IMAGE_FEED, BCConfig  # noqa: F401  (BCConfig: the configuration of this entry point)
+from vitreo.datasets.columns import frame_columns
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY, ZOOM_IMAGE_KEY
 from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
 from vitreo.locks import folder_lock
@@ -42,7 +43,7 @@ class InMemoryDemos:
         repo_id = side.get("repo_id", f"local/{root.name}")
         self.target_marker = side.get("target_marker", "dot")  # how its images mark the target
         ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
-        cols = ds.hf_dataset.with_format("numpy")
+        cols = frame_columns(ds.hf_dataset, [STATE_KEY, "action", "episode_index"])
         self.state = torch.as_tensor(np.asarray(cols[STATE_KEY], dtype=np.float32))
         self.state_names = list(ds.meta.features[STATE_KEY].get("names") or [])
         actions = np.asarray(cols["action"], dtype=np.float32)
