@@ -665,7 +665,7 @@ def eq32_system(arms: list[tuple[ArmGeometry, np.ndarray, np.ndarray, np.ndarray
                 tip_twists: np.ndarray, w_e: np.ndarray, rcm_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(L, b)`` of eq. (32) with its right-hand side applied: ``L`` is :func:`unified_system`'s (targets at
     the tips), ``b = Rhs [K_1 tw_1; K_2 tw_2; w_e]`` plus each incision row's ``G_i rcm_velocity_i`` — the
-    same system as :func:`resolved_rates` built from the paper's factors, equal to round-off
+    system :func:`unified_system` builds from the paper's factor matrices, equal to it to round-off
     (``tests/robots/two_arm/test_two_arm_eq32.py``), in less than half the time (measured here: 358 against
     782 us a call at a new pose, 135 against 468 with the frames already computed), from its block structure:
     ``C B A = W(g - p)`` (the twist transforms of eqs. 4, 7 and 10 compose by adding their offsets), so
