@@ -1,8 +1,10 @@
-"""SIGTERM and SIGKILL at seeded random moments of ``vitreo train bc`` and ``vitreo train ppo``; each time
-``--resume`` continues, and in the end the log holds every row of an uninterrupted run exactly once.
+"""SIGTERM and SIGKILL at seeded random moments of ``vitreo train bc``, ``vitreo train ppo`` and ``vitreo
+train dagger``; each time ``--resume`` continues, and in the end the log holds every row of an uninterrupted
+run exactly once (and BC's and DAgger's weights are the uninterrupted run's).
 
-(DAgger is not written yet; its rounds will hold the dataset root's lock through ``vitreo.locks`` and get
-the same test.)"""
+The kill points are placed by the child's own progress bar (a training step, or a DAgger round's episode),
+not by wall-clock time alone: on a loaded machine a run's duration varies by a factor of two or more, and a
+kill timed from another run's duration may land after the run has finished."""
 
 from __future__ import annotations
 
@@ -110,6 +112,12 @@ def test_killed_runs_resume_without_duplicated_or_missing_rows(algo, fault_ds, l
     assert not lock_paths(out)[1].exists(), "the finished run left its lock record"
 
 
+def _dagger_stage(child) -> tuple[int, int]:
+    """The (round, episode) DAgger's progress bar last showed ((-1, 0) before the first episode)."""
+    found = re.findall(r"episode=(\d+)/\d+, round=(\d+)", child.stderr)
+    return (int(found[-1][1]), int(found[-1][0])) if found else (-1, 0)
+
+
 def test_killed_dagger_resumes_to_the_uninterrupted_result(launcher, tmp_path):
     """SIGTERM and SIGKILL at seeded moments of ``vitreo train dagger`` (whatever it is doing: expert
     rollouts, a round's BC, relabelling, writing a round's dataset); ``--resume`` finishes every round once
@@ -134,33 +142,38 @@ def test_killed_dagger_resumes_to_the_uninterrupted_result(launcher, tmp_path):
         return ["train", "dagger", "--out", out, "--steps", str(small["bc_steps"])] + [
             f"--{k.replace('_', '-')}={v}" for k, v in small.items() if k != "bc_steps"]
 
-    # how long a launched run takes (warm imports): the kills fall inside it
-    t0 = time.monotonic()
-    timing = launcher.run(argv(tmp_path / "timing"))
-    assert timing.wait(timeout=300) == 0, timing.stderr[-2000:]
-    took = time.monotonic() - t0
     out = tmp_path / "run"
     argv = argv(out)
+    # kill points: one during start-up (a seeded delay after the start), the others a seeded delay after
+    # the progress bar first shows a seeded (round, episode) -- so they fall in the expert rollouts, a
+    # round's BC, the relabelling or the writing of a round's dataset. Sorted, so each resumed run is
+    # killed further on; none is placed in the last round's last episode, which ends the run.
+    per_round = [small["initial_episodes"]] + [small["episodes_per_round"]] * small["rounds"]
+    stages = [(r, e) for r, n in enumerate(per_round) for e in range(1, n + 1)][:-1]
     rng = random.Random("faults-dagger")
+    targets = [None] + sorted(rng.sample(stages, len(SIGNALS) - 1))
     story = []
-    for sig in SIGNALS:
+    for sig, target in zip(SIGNALS, targets):
         resume = ["--resume"] if (out / "config.json").is_file() else []
         child = launcher.run(argv + resume)
-        delay = rng.uniform(0.05, 0.8 * took)  # somewhere inside a run
+        delay = rng.uniform(0.05, 0.6) if target is None else rng.uniform(0.0, 1.5)
+        while child.alive() and target is not None and _dagger_stage(child) < target:
+            time.sleep(0.01)
         t0 = time.monotonic()
         while child.alive() and time.monotonic() - t0 < delay:
             time.sleep(0.01)
+        where = "start" if target is None else "round %d episode %d" % target
         if child.alive():
             child.signal(sig)
             assert child.wait(timeout=60) == -sig, child.stderr[-2000:]
-            story.append(f"{sig.name} after {delay:.2f} s")
+            story.append(f"{sig.name} {delay:.2f} s after {where} (at {_dagger_stage(child)})")
         else:
-            story.append(f"finished before its {sig.name}")
+            story.append(f"finished before its {sig.name} ({delay:.2f} s after {where})")
     child = launcher.run(argv + ["--resume"])
     rc = child.wait(timeout=300)
-    print("dagger (a whole run %.1f s): " % took + "; ".join(story))
+    print("dagger (the uninterrupted run %.1f s): " % took + "; ".join(story))
     assert rc == 0, child.stderr[-3000:]
-    assert sum("after" in s for s in story) >= 2, story  # the kills hit running work
+    assert sum(not s.startswith("finished") for s in story) >= 2, story  # the kills hit running work
     assert [int(r["round"]) for r in _rows(out / "log.csv")] == [0, 1, 2]
     # every round's figures as the uninterrupted run logged them, a round collected before a kill included
     keys = ("episodes", "frames", "rollout_success", "eval_success", "eval_coverage")
