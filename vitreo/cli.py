@@ -453,10 +453,12 @@ def build_parser() -> argparse.ArgumentParser:
                                  "(default: every hidden state entry), goal (the goal_* entries) or view (tip_*, "
                                  "goal_*, tip_to_goal_*; see BCConfig)"})
     add_options(t, BCConfig, ["image_feed"], image_feed={
-        "default": None, "help": "bc, with --state-input robot: how the image reaches the policy, features "
+        "default": None, "help": "bc: how the image reaches the policy, features "
                                  "(default: the encoder's features beside the state), detached (the same, the "
-                                 "encoder trained by the auxiliary loss alone) or estimate (the auxiliary head's "
-                                 "estimate of the hidden entries in their place; see BCConfig)"})
+                                 "encoder trained by the auxiliary loss alone), estimate (the auxiliary head's "
+                                 "estimate of the hidden entries in their place) or handover (the modular "
+                                 "hand-over policy: iORBIS reach, a --zoom-view dataset; --steps is its "
+                                 "controller's, 20000 in README issue #14's pixel row; see BCConfig)"})
     add_options(t, LeRobotTrainConfig, ["policy_options"], policy_options={"metavar": "NAME=VALUE"})
     add_options(t, LeRobotTrainConfig, ["input_features"], input_features={"default": None})
     add_options(t, LeRobotTrainConfig, ["data_workers"])

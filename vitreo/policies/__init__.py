@@ -55,7 +55,10 @@ def _bc_policy(run: Path, checkpoint: Path):
     """The BC policy of ``checkpoint`` of the BC or DAgger run ``run`` (behind the safety filter where the
     DAgger run was trained behind it)."""
     from vitreo.policies.bc import BCPolicy
+    from vitreo.policies.handover import HandoverPolicy, is_handover_checkpoint
 
+    if is_handover_checkpoint(checkpoint):  # `vitreo train bc --image-feed handover`
+        return HandoverPolicy.load(checkpoint)  # obs_mode and env_kwargs (zoom view, marker) are its own
     pol = BCPolicy.load(checkpoint)
     pol.obs_mode = "pixels" if pol.net.image is not None else "state"
     pol.env_kwargs = {}  # what else of the env it needs: the zoom view, the images' target marker

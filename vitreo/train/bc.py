@@ -193,7 +193,7 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
                          "policy's input there is no hidden entry for the image's head to predict)")
     if cfg.image_feed not in IMAGE_FEED:
         raise ValueError(f"image_feed must be one of {', '.join(IMAGE_FEED)}, got {cfg.image_feed!r}")
-    if cfg.image_feed != "features" and (cfg.state_input != "robot" or cfg.image_aux_weight <= 0):
+    if cfg.image_feed not in ("features", "handover") and (cfg.state_input != "robot" or cfg.image_aux_weight <= 0):
         raise ValueError(f"--image-feed {cfg.image_feed} trains the image's encoder by its auxiliary head's loss, on "
                          "the hidden entries: it needs --state-input robot (and image_aux_weight > 0)")
     from vitreo.datasets.check import require_intact
@@ -202,6 +202,10 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
     require_intact(cfg.dataset)  # name any damage before the run folder is touched
     with folder_lock(cfg.out, "vitreo train bc"):
+        if cfg.image_feed == "handover":
+            from vitreo.train.handover import train as train_handover
+
+            return train_handover(cfg, resume)
         return _train(cfg, resume)
 
 

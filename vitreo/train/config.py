@@ -20,7 +20,7 @@ _SEED = "seed of the run (weights, data order, environments)"
 LOSSES = ("mse", "huber")
 LOSS_HELP = "bc, dagger: the action loss, mse (default) or huber"
 IMAGE_AUX = ("hidden", "goal", "view")  # BCConfig.image_aux
-IMAGE_FEED = ("features", "detached", "estimate")  # BCConfig.image_feed
+IMAGE_FEED = ("features", "detached", "estimate", "handover")  # BCConfig.image_feed
 
 
 @dataclass
@@ -95,10 +95,14 @@ class BCConfig:
     # (its goal error 0.9 mm where the encoder trained alone reached 0.16 mm on held-out episodes); with the
     # zoom view, "estimate" and "detached" reached 0 of 20 targets each (the head's goal - tip estimate 0.9-3.3
     # mm off near the end), so the default stays "features".
+    # "handover": not a BCNet but the modular policy of vitreo.policies.handover (a controller trained on the
+    # true entries, three keypoint heads on the wide and zoom views, the hand-over between them; trained by
+    # vitreo.train.handover; README issue #14 point 6), the one that reached the pixel row's targets.
     image_feed: str = option("features", "how the image reaches the policy: features (the encoder's features "
                              "beside the state), detached (the same, the encoder trained by the auxiliary loss "
-                             "alone) or estimate (the auxiliary head's estimate of the hidden entries in their "
-                             "place)", choices=IMAGE_FEED)
+                             "alone), estimate (the auxiliary head's estimate of the hidden entries in their "
+                             "place) or handover (the modular hand-over policy, iORBIS reach with the zoom view)",
+                             choices=IMAGE_FEED)
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True

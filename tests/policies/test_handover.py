@@ -1,0 +1,124 @@
+"""The hand-over pixel policy (``vitreo train bc --image-feed handover``, issue #14's pixel row): which
+estimate it acts on, the zoom heads' clipped targets, every part trained on a tiny cross-hair zoom dataset,
+a resumed run ending with an uninterrupted run's weights, `vitreo eval` making the env it needs, and the
+errors for data it cannot use."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from vitreo.datasets.demos import DemosConfig, run as record
+from vitreo.policies import load_policy
+from vitreo.policies.handover import (AGREE_MM, FINE_MM, NEAR_MM, SWITCH_MM, HandoverPolicy, handover, load_handover,
+                                      near_target)
+from vitreo.runs import latest_checkpoint
+from vitreo.train.bc import train
+from vitreo.train.config import BCConfig
+from vitreo.train.handover import part_plan
+
+STEPS = 20  # controller steps of the tiny runs: the heads get 6, 3 and 6
+
+
+@pytest.fixture(scope="module")
+def zoom_ds(tmp_path_factory):
+    root = tmp_path_factory.mktemp("handover") / "px"
+    record(DemosConfig(root=str(root), episodes=2, obs="pixels", zoom_view=True, target_marker="crosshair",
+                       target_region="visible", progress=False))
+    return root
+
+
+def _cfg(ds, out, **kw):
+    return BCConfig(dataset=str(ds), out=str(out), steps=STEPS, image_feed="handover", progress=False, save_every=4,
+                    log_every=2, **kw)
+
+
+def test_the_handover_picks_the_estimate_by_distance_and_agreement():
+    tip = torch.tensor([1.0, 2.0])
+    far = tip + torch.tensor([SWITCH_MM + 0.5, 0.0])
+    near = torch.tensor([0.2, 0.0])  # in units of NEAR_MM: 0.3 mm
+    g2t, which = handover(tip, far, near, near)
+    assert which == "wide" and torch.allclose(g2t, far - tip)
+    close = tip + torch.tensor([0.5 * SWITCH_MM, 0.0])
+    fine = near + 0.5 * AGREE_MM / NEAR_MM  # agrees with the zoom head: the fine head's
+    g2t, which = handover(tip, close, near, fine)
+    assert which == "fine" and torch.allclose(g2t, fine * NEAR_MM)
+    g2t, which = handover(tip, close, near, torch.zeros(2))  # the fine head reads 0, the zoom head 0.3 mm
+    assert which == "zoom" and torch.allclose(g2t, near * NEAR_MM)
+    beyond = torch.tensor([1.1 * FINE_MM / NEAR_MM, 0.0])  # the zoom head puts the target beyond FINE_MM
+    assert handover(tip, close, beyond, beyond)[1] == "zoom"
+
+
+def test_zoom_targets_are_clipped_to_the_unit_disc():
+    d = torch.tensor([[0.3, -0.4], [3.0, 4.0]])
+    t = near_target(d)
+    assert torch.allclose(t[0], d[0] / NEAR_MM)  # inside: the offset itself
+    assert torch.allclose(t[1].norm(), torch.tensor(1.0)) and torch.allclose(t[1] / t[1].norm(), d[1] / 5.0)
+
+
+def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds, tmp_path, monkeypatch):
+    import csv
+
+    import vitreo.train.handover as th
+
+    whole = tmp_path / "whole"
+    r = train(_cfg(zoom_ds, whole))
+    assert r["parts"] == dict(part_plan(STEPS)) == {"mlp": 20, "wide": 6, "zoom": 3, "fine": 6}
+    assert r["steps"] == 35
+    rows = list(csv.DictReader(open(whole / "log.csv")))
+    assert [row["part"] for row in rows][:1] == ["mlp"] and {row["part"] for row in rows} == {"mlp", "wide", "zoom", "fine"}
+    net = load_handover(latest_checkpoint(whole))
+    untrained = th.HandoverNet(net.cfg)
+    for part in ("mlp", "wide", "zoom", "fine"):  # each part's weights moved from their initialisation
+        a, b = getattr(net, part).state_dict(), getattr(untrained, part).state_dict()
+        assert any(not torch.equal(a[k], b[k]) for k in a), part
+
+    # the run stopped in the middle of the zoom head (steps: mlp 1-20, wide 21-26, zoom 27-29, fine 30-35; a
+    # checkpoint every 4 steps and at each part's end), just after its checkpoint at step 28, then resumed
+    cut = tmp_path / "cut"
+    real = th.save_checkpoint
+    calls = []
+
+    def stop_after_28(run, step, write):
+        out = real(run, step, write)
+        calls.append(step)
+        if step == 28:
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(th, "save_checkpoint", stop_after_28)
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(zoom_ds, cut))
+    monkeypatch.setattr(th, "save_checkpoint", real)
+    assert calls[-1] == 28 and 20 in calls and 26 in calls  # the part boundaries are checkpoints
+    with pytest.raises(ValueError, match="started with --steps 20"):
+        train(BCConfig(**{**_cfg(zoom_ds, cut).__dict__, "steps": 40}), resume=True)
+    train(_cfg(zoom_ds, cut), resume=True)
+    want, got = net.state_dict(), load_handover(latest_checkpoint(cut)).state_dict()
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], rtol=0, atol=0)
+    assert [r["step"] for r in csv.DictReader(open(cut / "log.csv"))] == [r["step"] for r in rows]
+
+
+def test_eval_makes_the_env_the_policy_needs(zoom_ds, tmp_path):
+    from vitreo.eval.config import EvalConfig
+    from vitreo.eval.run import run as evaluate
+
+    out = tmp_path / "run"
+    train(_cfg(zoom_ds, out))
+    pol = load_policy(str(out))
+    assert isinstance(pol, HandoverPolicy)
+    assert pol.obs_mode == "pixels" and pol.env_kwargs == {"zoom_view": True, "target_marker": "crosshair"}
+    m = evaluate(EvalConfig(policy=str(out), episodes=1, out=str(tmp_path / "eval"), progress=False))
+    assert m["episodes"] == 1 and len(m["per_episode"]) == 1 and 0.0 <= m["success_rate"] <= 1.0
+    assert pol.last_estimate is None  # (eval loads its own copy)
+    with pytest.raises(ValueError, match="needs the microscope image and the zoom view"):
+        pol.act({"state": [0.0] * pol.net.cfg.state_dim})
+
+
+def test_data_it_cannot_use_is_refused_by_name(tmp_path):
+    state_ds = tmp_path / "state"
+    record(DemosConfig(root=str(state_ds), episodes=1, obs="state", progress=False))
+    with pytest.raises(ValueError, match="needs the microscope image and the zoom view"):
+        train(_cfg(state_ds, tmp_path / "x"))
+    assert not (tmp_path / "x" / "checkpoints").exists()
