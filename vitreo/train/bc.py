@@ -203,10 +203,23 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
     require_intact(cfg.dataset)  # name any damage before the run folder is touched
     with folder_lock(cfg.out, "vitreo train bc"):
         if cfg.image_feed == "handover":
-            from vitreo.train.handover import train as train_handover
-
-            return train_handover(cfg, resume)
+            return _train_handover(cfg, resume)
         return _train(cfg, resume)
+
+
+def _train_handover(cfg: BCConfig, resume: bool) -> dict:
+    """``--image-feed handover``: the modular pixel policy (:mod:`vitreo.train.handover`) on this dataset."""
+    from vitreo.train import handover
+
+    torch.set_num_threads(max(1, int(cfg.torch_threads)))
+    data = InMemoryDemos(cfg.dataset, 1, cfg.action_std_floor)
+    handover.check_data(cfg, data)  # before the run folder is made
+    out = prepare_run_dir(cfg.out, resume, cfg)
+    resume = resume and has_checkpoint(out)
+    if resume:
+        handover.check_resumed_steps(out, cfg)
+        _check_resumed(out, cfg)
+    return handover.fit(cfg, data, out, resume)
 
 
 # What a resumed BC run must be given as it was started (the data, the network's shape and input, the loss and

@@ -23,8 +23,8 @@ from tqdm import tqdm
 
 from vitreo.policies.handover import (PARTS, POOL_MM, HandoverConfig, HandoverNet, near_target, save_handover,
                                       state_slices)
-from vitreo.train.common import (CheckpointError, CsvLog, has_checkpoint, latest_checkpoint, prepare_run_dir,
-                                 rng_state, save_checkpoint, seed_everything, set_rng_state)
+from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, rng_state, save_checkpoint,
+                                 seed_everything, set_rng_state)
 from vitreo.train.config import BCConfig
 
 # Each image head's gradient steps per controller step (chosen, README issue #14 point 6: with --steps 20000,
@@ -40,28 +40,30 @@ def part_plan(steps: int) -> list[tuple[str, int]]:
     return [(p, max(1, round(PART_STEPS[p] * steps))) for p in PARTS]
 
 
-def train(cfg: BCConfig, resume: bool) -> dict:
-    """Train (or resume) a hand-over run; the caller (:func:`vitreo.train.bc.train`) holds the run's lock and
-    has checked the dataset."""
-    from vitreo.train.bc import InMemoryDemos, _check_resumed
-
-    torch.set_num_threads(max(1, int(cfg.torch_threads)))
-    data = InMemoryDemos(cfg.dataset, 1, cfg.action_std_floor)
+def check_data(cfg: BCConfig, data) -> dict[str, list[int]]:
+    """The state indices the policy uses; a clear error where the dataset (an ``InMemoryDemos``) cannot train it."""
     if data.images is None or data.zoom_images is None:
         raise ValueError(f"--image-feed handover needs the microscope image and the zoom view: record {cfg.dataset} "
                          "with `vitreo demos --obs pixels --zoom-view` (README issue #14 point 6 adds "
                          "--target-marker crosshair --target-region visible)")
-    ix = state_slices(data.state_names)
-    out = prepare_run_dir(cfg.out, resume, cfg)
-    resume = resume and has_checkpoint(out)
-    if resume:
-        from vitreo.runs import run_config
+    return state_slices(data.state_names)
 
-        was = run_config(out).get("steps")
-        if was != cfg.steps:  # the parts' step counts follow from --steps: another value moves their bounds
-            raise ValueError(f"--resume: the hand-over run in {out} was started with --steps {was}; its parts' "
-                             f"steps follow from it, so resume it with --steps {was}")
-        _check_resumed(out, cfg)
+
+def check_resumed_steps(out: Path, cfg: BCConfig) -> None:
+    """``--resume``: the parts' step counts follow from --steps, so another value would move their bounds."""
+    from vitreo.runs import run_config
+
+    was = run_config(out).get("steps")
+    if was != cfg.steps:
+        raise ValueError(f"--resume: the hand-over run in {out} was started with --steps {was}; its parts' "
+                         f"steps follow from it, so resume it with --steps {was}")
+
+
+def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
+    """Train (or, with ``resume``, continue from the latest checkpoint of) the hand-over run in ``out`` on
+    ``data`` (an ``InMemoryDemos``); :func:`vitreo.train.bc.train` loads the data, holds the run's lock and
+    prepares and checks the run folder."""
+    ix = check_data(cfg, data)
     seed_everything(cfg.seed)
     net = HandoverNet(HandoverConfig(state_dim=int(data.state.shape[1]), action_dim=int(data.action_dim),
                                      indices=ix, target_marker=data.target_marker))
