@@ -394,6 +394,11 @@ def test_shipped_default_suite_holds_the_readme_rows():
     noisy, plain = demos_spec(diff, 0), demos_spec(by_name["bc-iorbis-visible"], 0)
     assert noisy["action_noise"] == 0.1 and "action_noise" not in plain and noisy["seed"] == 100_000
     assert demos_key(noisy) != demos_key(plain) == "RetinalReach-iORBIS-v0_state_visible_100ep_seed100000_f85b33a7"
+    # the pixel row: the hand-over policy on cross-hair zoom-view demos, on the grid
+    px = by_name["bc-iorbis-pixels"]
+    assert px.obs == "pixels" and px.train == {"image_feed": "handover", "steps": 20000}
+    assert demos_spec(px, 0)["zoom_view"] is True and demos_spec(px, 0)["target_marker"] == "crosshair"
+    assert px.eval == {"episodes": 200, "targets": "grid"} and px.target == {"success_min": 0.8}
     # issue #15's rows: the sensors set, the filter, the residual on miscalibrated robots
     assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors", "steps": 2_000_000}
     assert by_name["ppo-iorbis"].train == {"steps": 2_000_000}  # the README's PPO budget

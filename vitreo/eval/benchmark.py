@@ -84,7 +84,8 @@ DEFAULT_EVAL_SEED = 0
 CELL_FIELDS = ("name", "env", "family", "action_mode", "obs", "seeds", "demos", "data_from", "train", "eval", "target",
                "cpus", "gpus", "note")
 EVAL_FIELDS = ("episodes", "targets", "seed", "max_episode_steps")
-DEMOS_FIELDS = ("episodes", "target_region", "obs_set", "keep_failures", "commit_every", "action_noise")
+DEMOS_FIELDS = ("episodes", "target_region", "obs_set", "keep_failures", "commit_every", "action_noise", "zoom_view",
+                "target_marker")
 # the fields of a family's run configuration that the benchmark sets itself (not from the suite's `train`)
 _OWN_TRAIN_FIELDS = ("dataset", "out", "seed", "env_id", "progress", "policy", "algo", "residual", "workers")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -337,7 +338,9 @@ def demos_spec(cell: Cell, seed: int) -> dict | None:
             "seed": DEMO_SEED_BASE * (1 + seed), "env_kwargs": env_kwargs,
             # only where given: the folders of demonstrations recorded before the field existed keep their key
             **({"obs_set": cell.demos["obs_set"]} if "obs_set" in cell.demos else {}),
-            **({"action_noise": float(cell.demos["action_noise"])} if "action_noise" in cell.demos else {})}
+            **({"action_noise": float(cell.demos["action_noise"])} if "action_noise" in cell.demos else {}),
+            **({"zoom_view": bool(cell.demos["zoom_view"])} if "zoom_view" in cell.demos else {}),
+            **({"target_marker": str(cell.demos["target_marker"])} if "target_marker" in cell.demos else {})}
 
 
 def demos_key(spec: dict) -> str:
