@@ -1,6 +1,6 @@
 """The hand-over pixel policy (``vitreo train bc --image-feed handover``, issue #14's pixel row): which
 estimate it acts on, the zoom heads' clipped targets, every part trained on a tiny cross-hair zoom dataset,
-a resumed run ending with an uninterrupted run's weights, `vitreo eval` making the env it needs, and the
+DAgger on the zoom heads, a resumed run ending with an uninterrupted run's weights, `vitreo eval` making the env it needs, and the
 errors for data it cannot use."""
 
 from __future__ import annotations
@@ -61,49 +61,62 @@ def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds,
 
     import vitreo.train.handover as th
 
+    monkeypatch.setattr(th, "HEAD_DAGGER_EPISODES", 2)  # the DAgger stages' rollouts: 2 episodes, not 100
     whole = tmp_path / "whole"
     r = train(_cfg(zoom_ds, whole))
-    assert r["parts"] == dict(part_plan(STEPS)) == {"mlp": 20, "wide": 6, "zoom": 3, "fine": 6}
-    assert r["steps"] == 35
+    assert r["parts"] == dict(part_plan(STEPS)) == {"mlp": 20, "wide": 6, "zoom": 3, "fine": 6, "zoom_dagger": 3,
+                                                    "fine_dagger": 3}
+    assert r["steps"] == 41 and r["rollout_frames"] > 2  # two rollouts' frames
+    assert (whole / th.FRAMES_DIR / "done").is_file()
     rows = list(csv.DictReader(open(whole / "log.csv")))
-    assert [row["part"] for row in rows][:1] == ["mlp"] and {row["part"] for row in rows} == {"mlp", "wide", "zoom", "fine"}
+    assert [row["part"] for row in rows][:1] == ["mlp"] and {row["part"] for row in rows} == set(th.STAGES)
     net = load_handover(latest_checkpoint(whole))
     untrained = th.HandoverNet(net.cfg)
     for part in ("mlp", "wide", "zoom", "fine"):  # each part's weights moved from their initialisation
         a, b = getattr(net, part).state_dict(), getattr(untrained, part).state_dict()
         assert any(not torch.equal(a[k], b[k]) for k in a), part
 
-    # the run stopped in the middle of the zoom head (steps: mlp 1-20, wide 21-26, zoom 27-29, fine 30-35; a
-    # checkpoint every 4 steps and at each part's end), just after its checkpoint at step 28, then resumed
+    # the run stopped twice: in the middle of the zoom head (steps: mlp 1-20, wide 21-26, zoom 27-29, fine
+    # 30-35, zoom_dagger 36-38, fine_dagger 39-41; a checkpoint every 4 steps and at each stage's end), just
+    # after its checkpoint at step 28, and in the middle of the zoom head's DAgger stage (after the rollouts,
+    # at step 36), each time resumed
     cut = tmp_path / "cut"
     real = th.save_checkpoint
     calls = []
 
-    def stop_after_28(run, step, write):
-        out = real(run, step, write)
-        calls.append(step)
-        if step == 28:
-            raise KeyboardInterrupt
-        return out
+    def stop_after(at):
+        def save(run, step, write):
+            out = real(run, step, write)
+            calls.append(step)
+            if step == at:
+                raise KeyboardInterrupt
+            return out
+        return save
 
-    monkeypatch.setattr(th, "save_checkpoint", stop_after_28)
+    monkeypatch.setattr(th, "save_checkpoint", stop_after(28))
     with pytest.raises(KeyboardInterrupt):
         train(_cfg(zoom_ds, cut))
-    monkeypatch.setattr(th, "save_checkpoint", real)
     assert calls[-1] == 28 and 20 in calls and 26 in calls  # the part boundaries are checkpoints
     with pytest.raises(ValueError, match="started with --steps 20"):
         train(BCConfig(**{**_cfg(zoom_ds, cut).__dict__, "steps": 40}), resume=True)
-    train(_cfg(zoom_ds, cut), resume=True)
+    monkeypatch.setattr(th, "save_checkpoint", stop_after(36))
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(zoom_ds, cut), resume=True)
+    assert calls[-1] == 36 and 35 in calls and (cut / th.FRAMES_DIR / "done").is_file()
+    monkeypatch.setattr(th, "save_checkpoint", real)
+    train(_cfg(zoom_ds, cut), resume=True)  # the rollouts' frames read back, not rolled out again
     want, got = net.state_dict(), load_handover(latest_checkpoint(cut)).state_dict()
     for k in want:
         torch.testing.assert_close(got[k], want[k], rtol=0, atol=0)
     assert [r["step"] for r in csv.DictReader(open(cut / "log.csv"))] == [r["step"] for r in rows]
 
 
-def test_eval_makes_the_env_the_policy_needs(zoom_ds, tmp_path):
+def test_eval_makes_the_env_the_policy_needs(zoom_ds, tmp_path, monkeypatch):
+    import vitreo.train.handover as th
     from vitreo.eval.config import EvalConfig
     from vitreo.eval.run import run as evaluate
 
+    monkeypatch.setattr(th, "HEAD_DAGGER_EPISODES", 1)
     out = tmp_path / "run"
     train(_cfg(zoom_ds, out))
     pol = load_policy(str(out))

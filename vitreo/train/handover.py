@@ -1,10 +1,11 @@
 """``vitreo train bc --image-feed handover``: the hand-over pixel policy of :mod:`vitreo.policies.handover`,
-its four parts trained one after the other in one run.
+its four parts trained one after the other in one run, then DAgger on its two zoom heads.
 
-``--steps N`` is the controller's (``mlp``) gradient steps at ``--batch-size``; the three image heads get
-the fractions :data:`PART_STEPS` of N at :data:`HEAD_BATCH` images, so ``--steps 20000`` is the recipe of
-README issue #14 point 6 (20,000 / 6000 / 3000 / 6000 steps). The run's step counts through the parts in
-the order of :data:`vitreo.policies.handover.PARTS`; ``log.csv`` names the part of every row. Each part has
+``--steps N`` is the controller's (``mlp``) gradient steps at ``--batch-size``; the three image heads and the
+two DAgger stages get the fractions :data:`PART_STEPS` of N at :data:`HEAD_BATCH` images, so ``--steps 20000``
+is the recipe of README issue #14 points 6 and 8 (20,000 / 6000 / 3000 / 6000 steps, then 3000 / 3000). The run's step counts through the parts in
+the order of :data:`STAGES` (the four parts, then DAgger on the two zoom heads: the policy's rollouts, their
+frames labelled by the simulator, the heads fine-tuned); ``log.csv`` names the stage of every row. Each has
 its own AdamW optimizer, cosine schedule and batch generator (seeded from ``--seed`` and the part's
 place), so a run resumed from any checkpoint ends with the weights an uninterrupted run ends with.
 
@@ -28,8 +29,21 @@ from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, rng
 from vitreo.train.config import BCConfig
 
 # Each image head's gradient steps per controller step (chosen, README issue #14 point 6: with --steps 20000,
-# wide 6000, zoom 3000 and fine 6000 steps, where the heads' losses had levelled off on their training batches)
-PART_STEPS = {"mlp": 1.0, "wide": 0.3, "zoom": 0.15, "fine": 0.3}
+# wide 6000, zoom 3000 and fine 6000 steps, where the heads' losses had levelled off on their training batches;
+# then 3000 steps each of the zoom heads' DAgger fine-tuning, point 8)
+PART_STEPS = {"mlp": 1.0, "wide": 0.3, "zoom": 0.15, "fine": 0.3, "zoom_dagger": 0.15, "fine_dagger": 0.15}
+# The training stages in order: the four parts, then DAgger on the zoom heads: the policy as trained so far is
+# rolled out, every frame it visits is labelled by the simulator's true goal - tip, and the zoom and fine heads
+# are fine-tuned on the demonstrations' frames and these together (README issue #14 point 8: the heads had
+# learnt the demonstrations' frames, not those of the states their own estimates lead to).
+STAGES = ("mlp", "wide", "zoom", "fine", "zoom_dagger", "fine_dagger")
+# DAgger on the heads (chosen, README point 8): the policy's rollouts (reach episodes with the dataset's target
+# region, seeds HEAD_DAGGER_SEED + HEAD_DAGGER_EPISODES * --seed onwards: none of the seeds the README
+# evaluates on) and the fine-tuning's learning rate as a fraction of --lr (a fine-tuning, from trained weights).
+HEAD_DAGGER_EPISODES = 100
+HEAD_DAGGER_SEED = 20_000
+FINETUNE_LR_FACTOR = 0.3
+FRAMES_DIR = "head_dagger"  # in the run folder: the rollouts' zoom frames and labels, kept for --resume
 # Images per gradient step of an image head (chosen: 64 frames of two 128 x 128 views keep a step at about
 # 0.1-0.2 s on one core; README point 6)
 HEAD_BATCH = 64
@@ -37,7 +51,64 @@ HEAD_BATCH = 64
 
 def part_plan(steps: int) -> list[tuple[str, int]]:
     """(part, gradient steps) in training order for ``--steps``."""
-    return [(p, max(1, round(PART_STEPS[p] * steps))) for p in PARTS]
+    return [(p, max(1, round(PART_STEPS[p] * steps))) for p in STAGES]
+
+
+def _part_seed(seed: int, k: int) -> int:
+    """The batch generator's seed of stage ``k`` (the four parts' as before the DAgger stages existed)."""
+    return seed * len(PARTS) + k if k < len(PARTS) else 1_000_000 + seed * len(PARTS) + k
+
+
+def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tuple[torch.Tensor, torch.Tensor]:
+    """The zoom frames (uint8, N x 3 x H x W) and true (goal - tip)_xy of HEAD_DAGGER_EPISODES rollouts of the
+    policy ``net`` is now, written to ``out/FRAMES_DIR`` (atomically: a resumed run reads them back rather than
+    rolling out a policy whose heads are part-tuned)."""
+    import os
+
+    import gymnasium as gym
+    import numpy as np
+
+    import vitreo.envs  # noqa: F401  (registers the envs)
+    from vitreo.datasets.store import read_sidecar
+    from vitreo.policies.handover import HandoverPolicy
+
+    folder = out / FRAMES_DIR
+    if (folder / "done").is_file():
+        return (torch.as_tensor(np.load(folder / "zoom.npy")), torch.as_tensor(np.load(folder / "g2t.npy")))
+    side = read_sidecar(Path(cfg.dataset))
+    region = side.get("target_region", "visible")
+    region = region.get("name", "visible") if isinstance(region, dict) else region
+    net.eval()
+    pol = HandoverPolicy(net)
+    env = gym.make(side.get("env_id", "vitreo/RetinalReach-iORBIS-v0"), obs_mode="pixels", zoom_view=True,
+                   target_marker=data.target_marker, target_region=region)
+    g2t_ix = net.ix_g2t.numpy()
+    frames, labels = [], []
+    try:
+        for k in tqdm(range(HEAD_DAGGER_EPISODES), desc="handover: rollouts for the heads", unit="ep",
+                      disable=not cfg.progress, leave=False):
+            obs, _ = env.reset(seed=HEAD_DAGGER_SEED + HEAD_DAGGER_EPISODES * cfg.seed + k)
+            pol.reset()
+            while True:
+                frames.append(np.ascontiguousarray(obs["pixels_zoom"].transpose(2, 0, 1)))
+                labels.append(np.asarray(obs["state"], dtype=np.float32)[g2t_ix])
+                obs, _, term, trunc, _ = env.step(pol.act(obs))
+                if term or trunc:
+                    break
+    finally:
+        env.close()
+    zoom, g2t = np.stack(frames), np.stack(labels)
+    tmp = out / (FRAMES_DIR + ".tmp")
+    if tmp.exists():
+        import shutil
+
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    np.save(tmp / "zoom.npy", zoom)
+    np.save(tmp / "g2t.npy", g2t)
+    (tmp / "done").write_text(f"{HEAD_DAGGER_EPISODES} episodes, {len(zoom)} frames\n")
+    os.replace(tmp, folder)
+    return torch.as_tensor(zoom), torch.as_tensor(g2t)
 
 
 def check_data(cfg: BCConfig, data) -> dict[str, list[int]]:
@@ -102,15 +173,24 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
     a_mean, a_std = net.a_mean, net.a_std
     losses: dict[str, float] = {}
     start = 0
+    extra, log_rollouts = None, 0  # the demonstrations' and the rollouts' zoom frames and labels (DAgger stages)
     for k, (part, n) in enumerate(plan):
         end, first = start + n, start
         start = end
         if step >= end:
             continue
-        module = getattr(net, part)
-        opt = torch.optim.AdamW(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        head = part.removesuffix("_dagger")
+        module = getattr(net, head)
+        if part != head:  # DAgger on the zoom heads: the policy's own frames beside the demonstrations'
+            if extra is None:
+                r_zoom, r_g2t = collect_head_frames(cfg, net, data, out)
+                extra = (torch.cat([data.zoom_images, r_zoom]), torch.cat([st[:, ix["g2t"]], r_g2t]))
+                log_rollouts = len(r_zoom)
+            pools[part] = torch.nonzero(extra[1].norm(dim=-1) < POOL_MM[head]).flatten()
+        lr = cfg.lr * (FINETUNE_LR_FACTOR if part != head else 1.0)
+        opt = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=cfg.weight_decay)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s, n=n: 0.5 * (1 + math.cos(math.pi * min(s, n) / n)))
-        gen = torch.Generator().manual_seed(cfg.seed * len(PARTS) + k)
+        gen = torch.Generator().manual_seed(_part_seed(cfg.seed, k))
         if saved is not None and saved.get("part") == part and step > first:
             opt.load_state_dict(saved["optimizer"])
             sched.load_state_dict(saved["scheduler"])
@@ -128,12 +208,15 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
         while step < end:
             t0 = time.perf_counter()
             idx = pool[torch.randint(0, len(pool), (batch,), generator=gen)]
-            s = data.state[idx]
+            s = data.state[idx] if part == head else None
             if part == "mlp":
                 pred, target = net.mlp(net.controller_inputs(s)), (data.actions[idx, 0] - a_mean) / a_std
             elif part == "wide":
                 img = data.images[idx].float() / 255.0
                 pred, target = net.wide(img), (s[:, ix["goal"]] - net.g_mean) / net.g_std
+            elif part != head:
+                zoom = extra[0][idx].float() / 255.0
+                pred, target = module(zoom), near_target(extra[1][idx])
             else:
                 zoom = data.zoom_images[idx].float() / 255.0
                 pred, target = module(zoom), near_target(s[:, ix["g2t"]])
@@ -156,5 +239,6 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
         module.eval()
     bar.close()
     log.close()
-    return {"run": str(out), "steps": step, "final_loss": losses.get("fine", float("nan")),
-            "part_losses": losses, "parts": dict(plan), "episodes": data.episodes, "frames": data.n}
+    return {"run": str(out), "steps": step, "final_loss": losses.get("fine_dagger", float("nan")),
+            "part_losses": losses, "parts": dict(plan), "episodes": data.episodes, "frames": data.n,
+            "rollout_frames": log_rollouts}
