@@ -195,17 +195,23 @@ def save_bc(net: BCNet, folder: Path) -> None:
 
 
 def load_bc(folder: Path) -> BCNet:
+    return load_net(folder, lambda raw: BCNet(BCNetConfig(**raw)), "BC")
+
+
+def load_net(folder: Path, make, what: str) -> nn.Module:
+    """The network ``make(config)`` builds from a checkpoint folder's ``bc_config.json``, with the weights of
+    its ``model.safetensors``, in eval mode; a clear error naming the ``what`` checkpoint where a file is
+    missing or broken."""
     from safetensors.torch import load_file
 
     folder = Path(folder)
     try:
-        cfg = BCNetConfig(**json.loads((folder / "bc_config.json").read_text()))
-        net = BCNet(cfg)
+        net = make(json.loads((folder / "bc_config.json").read_text()))
         net.load_state_dict(load_file(str(folder / "model.safetensors")))
     except FileNotFoundError as exc:
-        raise ValueError(f"{folder} is not a BC checkpoint: {exc.filename} is missing") from exc
+        raise ValueError(f"{folder} is not a {what} checkpoint: {exc.filename} is missing") from exc
     except Exception as exc:  # noqa: BLE001 - a broken file must be a clear error
-        raise ValueError(f"BC checkpoint {folder} is unreadable: {type(exc).__name__}: {exc}") from exc
+        raise ValueError(f"{what} checkpoint {folder} is unreadable: {type(exc).__name__}: {exc}") from exc
     net.eval()
     return net
 

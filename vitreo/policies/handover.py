@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from vitreo.policies.bc import KeypointEncoder
+from vitreo.policies.bc import KeypointEncoder, load_net
 
 # The zoom heads' scale (chosen): their targets are (goal - tip)_xy / NEAR_MM, clipped radially to 1, so they
 # resolve offsets up to 1.5 mm (README issue #14 point 5: a near-field probe read 0.022 mm median after 3000
@@ -165,19 +165,7 @@ def is_handover_checkpoint(folder: Path) -> bool:
 
 
 def load_handover(folder: Path) -> HandoverNet:
-    from safetensors.torch import load_file
-
-    folder = Path(folder)
-    try:
-        raw = json.loads((folder / "bc_config.json").read_text())
-        net = HandoverNet(HandoverConfig(**raw))
-        net.load_state_dict(load_file(str(folder / "model.safetensors")))
-    except FileNotFoundError as exc:
-        raise ValueError(f"{folder} is not a hand-over checkpoint: {exc.filename} is missing") from exc
-    except Exception as exc:  # noqa: BLE001 - a broken file must be a clear error
-        raise ValueError(f"hand-over checkpoint {folder} is unreadable: {type(exc).__name__}: {exc}") from exc
-    net.eval()
-    return net
+    return load_net(folder, lambda raw: HandoverNet(HandoverConfig(**raw)), "hand-over")
 
 
 class HandoverPolicy:

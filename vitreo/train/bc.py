@@ -21,7 +21,7 @@ from vitreo.datasets.columns import frame_columns
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY, ZOOM_IMAGE_KEY
 from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
 from vitreo.locks import folder_lock
-from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, latest_checkpoint,
+from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, load_latest_weights,
                                  prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state,
                                  write_json)
 
@@ -293,14 +293,7 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, cfg.steps) / cfg.steps)))  # cosine decay to 0
     if resume:
-        ck = latest_checkpoint(out, ("model.safetensors", "bc_config.json", "trainer.pt"))
-        try:
-            from safetensors.torch import load_file
-
-            net.load_state_dict(load_file(str(ck / "model.safetensors")))
-            state = torch.load(ck / "trainer.pt", weights_only=False)
-        except Exception as exc:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
+        state = load_latest_weights(out, net)
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         gen.set_state(state["generator"])

@@ -70,6 +70,19 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def load_latest_weights(out: Path, net: torch.nn.Module) -> dict:
+    """``--resume``: load the latest checkpoint's ``model.safetensors`` into ``net`` and return its
+    ``trainer.pt`` (optimizer, scheduler, generator, RNG and step); a clear error where either is unreadable."""
+    ck = latest_checkpoint(out, ("model.safetensors", "bc_config.json", "trainer.pt"))
+    try:
+        from safetensors.torch import load_file
+
+        net.load_state_dict(load_file(str(ck / "model.safetensors")))
+        return torch.load(ck / "trainer.pt", weights_only=False)
+    except Exception as exc:  # noqa: BLE001
+        raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
+
+
 def save_checkpoint(run_dir: Path, step: int, write) -> Path:
     """Write a checkpoint atomically: ``write(folder)`` fills a temporary folder, which is renamed into
     place, and only then does ``checkpoints/last`` point at it. A kill at any moment leaves the previous

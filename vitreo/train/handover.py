@@ -24,8 +24,7 @@ from tqdm import tqdm
 
 from vitreo.policies.handover import (PARTS, POOL_MM, HandoverConfig, HandoverNet, near_target, save_handover,
                                       state_slices)
-from vitreo.train.common import (CheckpointError, CsvLog, latest_checkpoint, rng_state, save_checkpoint,
-                                 seed_everything, set_rng_state)
+from vitreo.train.common import CsvLog, load_latest_weights, rng_state, save_checkpoint, seed_everything, set_rng_state
 from vitreo.train.config import BCConfig
 
 # Each image head's gradient steps per controller step (chosen, README issue #14 point 6: with --steps 20000,
@@ -158,14 +157,7 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
     total = sum(n for _, n in plan)
     step, saved = 0, None
     if resume:
-        ck = latest_checkpoint(out, ("model.safetensors", "bc_config.json", "trainer.pt"))
-        try:
-            from safetensors.torch import load_file
-
-            net.load_state_dict(load_file(str(ck / "model.safetensors")))
-            saved = torch.load(ck / "trainer.pt", weights_only=False)
-        except Exception as exc:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {ck} is unreadable: {type(exc).__name__}: {exc}") from exc
+        saved = load_latest_weights(out, net)
         set_rng_state(saved["rng"])
         step = int(saved["step"])
     log = CsvLog(out / "log.csv", ["step", "part", "part_step", "loss", "lr", "samples_per_s"], keep_until=step)
