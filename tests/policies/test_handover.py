@@ -64,11 +64,9 @@ def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds,
     monkeypatch.setattr(th, "HEAD_DAGGER_EPISODES", 2)  # the DAgger stages' rollouts: 2 episodes, not 100
     whole = tmp_path / "whole"
     r = train(_cfg(zoom_ds, whole))
-    assert r["parts"] == dict(part_plan(STEPS)) == {"mlp": 20, "wide": 6, "wide_retry": 6, "zoom": 3, "fine": 6,
-                                                    "zoom_dagger": 3, "fine_dagger": 3}
-    assert r["steps"] == 47 and r["rollout_frames"] > 2  # two rollouts' frames
-    # 6 steps do not fit the wide head: it is trained again from a new initialisation
-    assert r["wide_fit"] > th.WIDE_FIT_MAX and r["wide_fit_retried"] is not None
+    assert r["parts"] == dict(part_plan(STEPS)) == {"mlp": 20, "wide": 6, "zoom": 3, "fine": 6, "zoom_dagger": 3,
+                                                    "fine_dagger": 3}
+    assert r["steps"] == 41 and r["rollout_frames"] > 2  # two rollouts' frames
     assert (whole / th.FRAMES_DIR / "done").is_file()
     rows = list(csv.DictReader(open(whole / "log.csv")))
     assert [row["part"] for row in rows][:1] == ["mlp"] and {row["part"] for row in rows} == set(th.STAGES)
@@ -78,10 +76,10 @@ def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds,
         a, b = getattr(net, part).state_dict(), getattr(untrained, part).state_dict()
         assert any(not torch.equal(a[k], b[k]) for k in a), part
 
-    # the run stopped twice: in the middle of the wide head's retry (steps: mlp 1-20, wide 21-26, wide_retry
-    # 27-32, zoom 33-35, fine 36-41, zoom_dagger 42-44, fine_dagger 45-47; a checkpoint every 4 steps and at
-    # each stage's end), just after its checkpoint at step 28, and at the end of the zoom head's DAgger stage
-    # (after the rollouts, at step 44), each time resumed
+    # the run stopped twice: in the middle of the zoom head (steps: mlp 1-20, wide 21-26, zoom 27-29, fine
+    # 30-35, zoom_dagger 36-38, fine_dagger 39-41; a checkpoint every 4 steps and at each stage's end), just
+    # after its checkpoint at step 28, and in the middle of the zoom head's DAgger stage (after the rollouts,
+    # at step 36), each time resumed
     cut = tmp_path / "cut"
     real = th.save_checkpoint
     calls = []
@@ -101,10 +99,10 @@ def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds,
     assert calls[-1] == 28 and 20 in calls and 26 in calls  # the part boundaries are checkpoints
     with pytest.raises(ValueError, match="started with --steps 20"):
         train(BCConfig(**{**_cfg(zoom_ds, cut).__dict__, "steps": 40}), resume=True)
-    monkeypatch.setattr(th, "save_checkpoint", stop_after(44))
+    monkeypatch.setattr(th, "save_checkpoint", stop_after(36))
     with pytest.raises(KeyboardInterrupt):
         train(_cfg(zoom_ds, cut), resume=True)
-    assert calls[-1] == 44 and 41 in calls and (cut / th.FRAMES_DIR / "done").is_file()
+    assert calls[-1] == 36 and 35 in calls and (cut / th.FRAMES_DIR / "done").is_file()
     monkeypatch.setattr(th, "save_checkpoint", real)
     train(_cfg(zoom_ds, cut), resume=True)  # the rollouts' frames read back, not rolled out again
     want, got = net.state_dict(), load_handover(latest_checkpoint(cut)).state_dict()
@@ -119,10 +117,8 @@ def test_eval_makes_the_env_the_policy_needs(zoom_ds, tmp_path, monkeypatch):
     from vitreo.eval.run import run as evaluate
 
     monkeypatch.setattr(th, "HEAD_DAGGER_EPISODES", 1)
-    monkeypatch.setattr(th, "WIDE_FIT_MAX", 1e9)  # any fit holds: the retry is skipped, its steps counted
     out = tmp_path / "run"
-    r = train(_cfg(zoom_ds, out))
-    assert r["steps"] == 47 and r["wide_fit"] <= 1e9 and r["wide_fit_retried"] is None
+    train(_cfg(zoom_ds, out))
     pol = load_policy(str(out))
     assert isinstance(pol, HandoverPolicy)
     assert pol.obs_mode == "pixels" and pol.env_kwargs == {"zoom_view": True, "target_marker": "crosshair"}

@@ -30,20 +30,12 @@ from vitreo.train.config import BCConfig
 # Each image head's gradient steps per controller step (chosen, README issue #14 point 6: with --steps 20000,
 # wide 6000, zoom 3000 and fine 6000 steps, where the heads' losses had levelled off on their training batches;
 # then 3000 steps each of the zoom heads' DAgger fine-tuning, point 8)
-PART_STEPS = {"mlp": 1.0, "wide": 0.3, "wide_retry": 0.3, "zoom": 0.15, "fine": 0.3, "zoom_dagger": 0.15,
-              "fine_dagger": 0.15}
+PART_STEPS = {"mlp": 1.0, "wide": 0.3, "zoom": 0.15, "fine": 0.3, "zoom_dagger": 0.15, "fine_dagger": 0.15}
 # The training stages in order: the four parts, then DAgger on the zoom heads: the policy as trained so far is
 # rolled out, every frame it visits is labelled by the simulator's true goal - tip, and the zoom and fine heads
 # are fine-tuned on the demonstrations' frames and these together (README issue #14 point 8: the heads had
 # learnt the demonstrations' frames, not those of the states their own estimates lead to).
-STAGES = ("mlp", "wide", "wide_retry", "zoom", "fine", "zoom_dagger", "fine_dagger")
-# "wide_retry": the wide head trained again from a new initialisation where its first fit failed, i.e. its
-# mean loss over every training frame is above WIDE_FIT_MAX (skipped, its steps counted, where it is not).
-# Chosen from five trainings (README issue #14 points 7-8): the keypoint encoder's fit either reached 0.0003-
-# 0.006 or stayed at 0.04-0.12 (it never found the marker, and the policy steered for a wrong goal).
-WIDE_FIT_MAX = 0.02
-# The batch generators' seeds by stage (the four parts' and the DAgger stages' as before wide_retry existed)
-_SEED_INDEX = {"mlp": 0, "wide": 1, "zoom": 2, "fine": 3, "zoom_dagger": 4, "fine_dagger": 5, "wide_retry": 6}
+STAGES = ("mlp", "wide", "zoom", "fine", "zoom_dagger", "fine_dagger")
 # DAgger on the heads (chosen, README point 8): the policy's rollouts (reach episodes with the dataset's target
 # region, seeds HEAD_DAGGER_SEED + HEAD_DAGGER_EPISODES * --seed onwards: none of the seeds the README
 # evaluates on) and the fine-tuning's learning rate as a fraction of --lr (a fine-tuning, from trained weights).
@@ -61,23 +53,9 @@ def part_plan(steps: int) -> list[tuple[str, int]]:
     return [(p, max(1, round(PART_STEPS[p] * steps))) for p in STAGES]
 
 
-def _part_seed(seed: int, part: str) -> int:
-    """The batch generator's seed of stage ``part`` (the four parts' as before the later stages existed)."""
-    k = _SEED_INDEX[part]
+def _part_seed(seed: int, k: int) -> int:
+    """The batch generator's seed of stage ``k`` (the four parts' as before the DAgger stages existed)."""
     return seed * len(PARTS) + k if k < len(PARTS) else 1_000_000 + seed * len(PARTS) + k
-
-
-@torch.no_grad()
-def wide_fit(net: HandoverNet, data, ix: dict) -> float:
-    """The wide head's mean loss over every training frame (normalized goal, as it is trained)."""
-    net.wide.eval()
-    total = 0.0
-    for i in range(0, data.n, 256):
-        idx = torch.arange(i, min(i + 256, data.n))
-        pred = net.wide(data.images[idx].float() / 255.0)
-        target = (data.state[idx][:, ix["goal"]] - net.g_mean) / net.g_std
-        total += float(((pred - target) ** 2).mean(-1).sum())
-    return total / data.n
 
 
 def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tuple[torch.Tensor, torch.Tensor]:
@@ -188,43 +166,28 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
     losses: dict[str, float] = {}
     start = 0
     extra, log_rollouts = None, 0  # the demonstrations' and the rollouts' zoom frames and labels (DAgger stages)
-    fits: dict[str, float] = {}
     for k, (part, n) in enumerate(plan):
         end, first = start + n, start
         start = end
         if step >= end:
             continue
-        head = part.removesuffix("_dagger").removesuffix("_retry")
+        head = part.removesuffix("_dagger")
         module = getattr(net, head)
-        if part == "wide_retry" and step == first:
-            fits["wide"] = wide_fit(net, data, ix)
-            if fits["wide"] <= WIDE_FIT_MAX:  # the first fit holds: no retry, its steps counted
-                step = end
-                bar.update(n)
-                log.write(step=step, part=part, part_step=0, loss=fits["wide"], lr=0.0, samples_per_s=0.0)
-                save_checkpoint(out, step, lambda folder: (save_handover(net, folder), torch.save(
-                    {"part": part, "rng": rng_state(), "step": step, "wide_fit": fits["wide"]}, folder / "trainer.pt")))
-                continue
-            with torch.random.fork_rng():  # a new initialisation, seeded by the run's seed
-                torch.manual_seed(_part_seed(cfg.seed, part))
-                net.wide = type(net.wide)()
-            module = net.wide
-        dagger = part.endswith("_dagger")
-        if dagger:  # DAgger on the zoom heads: the policy's own frames beside the demonstrations'
+        if part != head:  # DAgger on the zoom heads: the policy's own frames beside the demonstrations'
             if extra is None:
                 r_zoom, r_g2t = collect_head_frames(cfg, net, data, out)
                 extra = (torch.cat([data.zoom_images, r_zoom]), torch.cat([st[:, ix["g2t"]], r_g2t]))
                 log_rollouts = len(r_zoom)
             pools[part] = torch.nonzero(extra[1].norm(dim=-1) < POOL_MM[head]).flatten()
-        lr = cfg.lr * (FINETUNE_LR_FACTOR if dagger else 1.0)
+        lr = cfg.lr * (FINETUNE_LR_FACTOR if part != head else 1.0)
         opt = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=cfg.weight_decay)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s, n=n: 0.5 * (1 + math.cos(math.pi * min(s, n) / n)))
-        gen = torch.Generator().manual_seed(_part_seed(cfg.seed, part))
+        gen = torch.Generator().manual_seed(_part_seed(cfg.seed, k))
         if saved is not None and saved.get("part") == part and step > first:
             opt.load_state_dict(saved["optimizer"])
             sched.load_state_dict(saved["scheduler"])
             gen.set_state(saved["generator"])
-        pool, batch = pools[head if part == "wide_retry" else part], (cfg.batch_size if part == "mlp" else HEAD_BATCH)
+        pool, batch = pools[part], (cfg.batch_size if part == "mlp" else HEAD_BATCH)
         bar.set_description(f"train bc (handover: {part})")
         module.train()
         t_total, samples = 0.0, 0
@@ -237,13 +200,13 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
         while step < end:
             t0 = time.perf_counter()
             idx = pool[torch.randint(0, len(pool), (batch,), generator=gen)]
-            s = None if dagger else data.state[idx]
+            s = data.state[idx] if part == head else None
             if part == "mlp":
                 pred, target = net.mlp(net.controller_inputs(s)), (data.actions[idx, 0] - a_mean) / a_std
-            elif head == "wide":
+            elif part == "wide":
                 img = data.images[idx].float() / 255.0
                 pred, target = net.wide(img), (s[:, ix["goal"]] - net.g_mean) / net.g_std
-            elif dagger:
+            elif part != head:
                 zoom = extra[0][idx].float() / 255.0
                 pred, target = module(zoom), near_target(extra[1][idx])
             else:
@@ -266,10 +229,8 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
             if step % cfg.save_every == 0 or step == end:
                 save_checkpoint(out, step, write_ck)
         module.eval()
-        if part == "wide_retry":
-            fits["wide_retried"] = wide_fit(net, data, ix)
     bar.close()
     log.close()
     return {"run": str(out), "steps": step, "final_loss": losses.get("fine_dagger", float("nan")),
             "part_losses": losses, "parts": dict(plan), "episodes": data.episodes, "frames": data.n,
-            "rollout_frames": log_rollouts, "wide_fit": fits.get("wide"), "wide_fit_retried": fits.get("wide_retried")}
+            "rollout_frames": log_rollouts}
