@@ -124,7 +124,13 @@ def test_eval_makes_the_env_the_policy_needs(zoom_ds, tmp_path, monkeypatch):
     assert pol.obs_mode == "pixels" and pol.env_kwargs == {"zoom_view": True, "target_marker": "crosshair"}
     m = evaluate(EvalConfig(policy=str(out), episodes=1, out=str(tmp_path / "eval"), progress=False))
     assert m["episodes"] == 1 and len(m["per_episode"]) == 1 and 0.0 <= m["success_rate"] <= 1.0
-    assert pol.last_estimate is None  # (eval loads its own copy)
+    import gymnasium as gym
+
+    env = gym.make("vitreo/RetinalReach-iORBIS-v0", obs_mode="pixels", **pol.env_kwargs)
+    obs, _ = env.reset(seed=0)
+    a = pol.act(obs)
+    env.close()
+    assert a.shape == (4,) and bool((abs(a) <= 1).all()) and pol.last_estimate in ("wide", "zoom", "fine")
     with pytest.raises(ValueError, match="needs the microscope image and the zoom view"):
         pol.act({"state": [0.0] * pol.net.cfg.state_dim})
 

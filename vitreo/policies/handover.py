@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from vitreo.policies.bc import KeypointEncoder, load_net
+from vitreo.policies.bc import KeypointEncoder, _image, load_net
 
 # The zoom heads' scale (chosen): their targets are (goal - tip)_xy / NEAR_MM, clipped radially to 1, so they
 # resolve offsets up to 1.5 mm (README issue #14 point 5: a near-field probe read 0.022 mm median after 3000
@@ -131,10 +131,13 @@ class HandoverNet(nn.Module):
         for k, v in cfg.indices.items():
             self.register_buffer(f"ix_{k}", torch.tensor(v, dtype=torch.long), persistent=False)
 
+    def controller_features(self, state: torch.Tensor) -> torch.Tensor:
+        """(joints, tip, goal_xy, (goal - tip)_xy) of a raw state batch, as they are."""
+        return torch.cat([state[:, self.ix_joints], state[:, self.ix_tip], state[:, self.ix_goal], state[:, self.ix_g2t]], -1)
+
     def controller_inputs(self, state: torch.Tensor) -> torch.Tensor:
-        """(joints, tip, goal_xy, (goal - tip)_xy) of a raw state batch, normalized."""
-        x = torch.cat([state[:, self.ix_joints], state[:, self.ix_tip], state[:, self.ix_goal], state[:, self.ix_g2t]], -1)
-        return (x - self.x_mean) / self.x_std
+        """:meth:`controller_features`, normalized by the training data's statistics."""
+        return (self.controller_features(state) - self.x_mean) / self.x_std
 
     @torch.no_grad()
     def act(self, state: torch.Tensor, image: torch.Tensor, zoom: torch.Tensor) -> tuple[np.ndarray, str]:
@@ -195,9 +198,5 @@ class HandoverPolicy:
         if state.shape[1] != self.net.cfg.state_dim:
             raise ValueError(f"the hand-over policy was trained on a state of {self.net.cfg.state_dim} entries, "
                              f"the observation's has {state.shape[1]}")
-        a, self.last_estimate = self.net.act(state, _image(observation["pixels"]), _image(observation["pixels_zoom"]))
+        a, self.last_estimate = self.net.act(state, _image(observation, "pixels"), _image(observation, "pixels_zoom"))
         return np.clip(a, -1.0, 1.0).astype(np.float32)
-
-
-def _image(img) -> torch.Tensor:
-    return torch.as_tensor(img).permute(2, 0, 1)[None].float() / 255.0

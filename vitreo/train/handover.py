@@ -69,14 +69,17 @@ def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tup
 
     import vitreo.envs  # noqa: F401  (registers the envs)
     from vitreo.datasets.store import read_sidecar
+    from vitreo.envs.retinal_reach import DEFAULT_TARGET_REGION
     from vitreo.policies.handover import HandoverPolicy
 
     folder = out / FRAMES_DIR
     if (folder / "done").is_file():
         return (torch.as_tensor(np.load(folder / "zoom.npy")), torch.as_tensor(np.load(folder / "g2t.npy")))
     side = read_sidecar(Path(cfg.dataset))
-    region = side.get("target_region", "visible")
-    region = region.get("name", "visible") if isinstance(region, dict) else region
+    # the region its demonstrations were drawn in (one recorded before the option: the default patch, as
+    # vitreo.eval.run.training_region reads it)
+    spec = side.get("target_region") or {"name": DEFAULT_TARGET_REGION}
+    region = spec["name"] if isinstance(spec, dict) else spec
     net.eval()
     pol = HandoverPolicy(net)
     env = gym.make(side.get("env_id", "vitreo/RetinalReach-iORBIS-v0"), obs_mode="pixels", zoom_view=True,
@@ -139,7 +142,7 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
                                      indices=ix, target_marker=data.target_marker))
     st = data.state
     with torch.no_grad():
-        x = torch.cat([st[:, ix["joints"]], st[:, ix["tip"]], st[:, ix["goal"]], st[:, ix["g2t"]]], -1)
+        x = net.controller_features(st)
         net.x_mean.copy_(x.mean(0))
         net.x_std.copy_(x.std(0).clamp_min(1e-3))
         net.a_mean.copy_(torch.as_tensor(data.action_mean, dtype=torch.float32))
