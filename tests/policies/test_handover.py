@@ -15,7 +15,7 @@ from vitreo.policies.handover import (AGREE_MM, FINE_MM, NEAR_MM, SWITCH_MM, Han
 from vitreo.runs import latest_checkpoint
 from vitreo.train.bc import train
 from vitreo.train.config import BCConfig
-from vitreo.train.handover import part_plan
+from vitreo.train.handover import marker_loss, part_plan, wide_marker_xy
 
 STEPS = 20  # controller steps of the tiny runs: the heads get 6, 3 and 6
 
@@ -54,6 +54,55 @@ def test_zoom_targets_are_clipped_to_the_unit_disc():
     t = near_target(d)
     assert torch.allclose(t[0], d[0] / NEAR_MM)  # inside: the offset itself
     assert torch.allclose(t[1].norm(), torch.tensor(1.0)) and torch.allclose(t[1] / t[1].norm(), d[1] / 5.0)
+
+
+def test_the_marker_projection_lands_on_the_rendered_marker():
+    """wide_marker_xy, from the state alone, against the marker as rendered: the centroid of what the target
+    dot adds to the microscope image (rendered with and without it), on targets across the visible region."""
+    import gymnasium as gym
+    import numpy as np
+
+    import vitreo.envs  # noqa: F401
+    from vitreo.envs.retinal_reach import IORBIS_STATE_LABELS
+
+    env = gym.make("vitreo/RetinalReach-iORBIS-v0", obs_mode="pixels", target_region="visible")
+    u = env.unwrapped
+    site = u._target_site
+    offsets = []
+    try:
+        for seed in range(8):
+            obs, _ = env.reset(seed=seed)
+            with_dot = obs["pixels"].astype(np.float64)
+            rgba = u.model.site_rgba[site].copy()
+            u.model.site_rgba[site, 3] = 0.0
+            without = u._renderer.render(u.data).astype(np.float64)
+            u.model.site_rgba[site] = rgba
+            w = np.abs(with_dot - without).sum(-1)
+            assert w.max() > 50, "the dot is not in the image"
+            rows, cols = np.nonzero(w > 0.2 * w.max())
+            wt = w[rows, cols]
+            centre = np.array([(cols * wt).sum(), (rows * wt).sum()]) / wt.sum() + 0.5  # pixel centres
+            xy = wide_marker_xy(torch.as_tensor(obs["state"])[None], list(IORBIS_STATE_LABELS))[0].numpy()
+            offsets.append(np.linalg.norm((xy + 1.0) / 2.0 * with_dot.shape[1] - centre))
+    finally:
+        env.close()
+    assert max(offsets) < 0.5, offsets  # pixels (0.14 mm each)
+
+
+def test_the_marker_loss_is_least_on_the_marker():
+    """The cross-entropy is lowest for a map peaked at the marker's cell (one cell wide, as its target) and
+    rises as the peak moves off it, in either direction."""
+    xy = torch.tensor([[0.3, -0.5]])
+    w = 64
+    col, row = ((0.3 + 1) * w - 0.5) / 2, ((-0.5 + 1) * w - 0.5) / 2  # the marker's cell, fractional
+    r, c = torch.meshgrid(torch.arange(w), torch.arange(w), indexing="ij")
+
+    def loss(dr, dc):
+        return float(marker_loss((-0.5 * ((r - row - dr) ** 2 + (c - col - dc) ** 2))[None], xy))
+
+    along = [loss(0, d) for d in (0, 1, 3, 10)]
+    assert along == sorted(along) and along[-1] > along[0] + 20, along
+    assert loss(0, 0) < min(loss(0, -1), loss(-1, 0), loss(1, 0), loss(0.5, 0.5))
 
 
 def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds, tmp_path, monkeypatch):

@@ -93,12 +93,22 @@ class KeypointEncoder(nn.Module):
     def out_features(self) -> int:
         return 2 * self.keypoints
 
+    def logits(self, img: torch.Tensor) -> torch.Tensor:
+        """The keypoints' softmax logits over the feature map, (B, keypoints, h, w) (half the image's side): the
+        softmax over each map's h * w positions, at image coordinates ``linspace(-1, 1)`` along x (to the
+        right) and y (down), is what :meth:`forward` averages."""
+        return self.net(img) / self.log_temperature.exp()
+
     def forward(self, img: torch.Tensor) -> torch.Tensor:  # img: (B, 3, H, W) in [0, 1]
-        f = self.net(img)
-        b, k, h, w = f.shape
-        p = torch.softmax(f.view(b, k, h * w) / self.log_temperature.exp(), dim=-1).view(b, k, h, w)
-        ys = torch.linspace(-1.0, 1.0, h, device=img.device)
-        xs = torch.linspace(-1.0, 1.0, w, device=img.device)
+        return self.soft_argmax(self.logits(img))
+
+    @staticmethod
+    def soft_argmax(logits: torch.Tensor) -> torch.Tensor:
+        """(B, 2K): the expected x of each keypoint's softmax over its map, then the expected y."""
+        b, k, h, w = logits.shape
+        p = torch.softmax(logits.reshape(b, k, h * w), dim=-1).view(b, k, h, w)
+        ys = torch.linspace(-1.0, 1.0, h, device=logits.device)
+        xs = torch.linspace(-1.0, 1.0, w, device=logits.device)
         return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], dim=-1)
 
 

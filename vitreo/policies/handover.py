@@ -51,6 +51,9 @@ AGREE_MM = 0.15
 # (chosen, README point 6: 2.8 mm keeps the target inside the 4 mm zoom view; 1.5 mm = NEAR_MM).
 POOL_MM = {"zoom": 2.8, "fine": 1.5}
 PARTS = ("mlp", "wide", "zoom", "fine")
+# The wide head's keypoint that training places on the target marker (the others stay free; vitreo.train.handover
+# MARKER_WEIGHT says why)
+MARKER_KEYPOINT = 0
 # The state entries the policy reads, by name (the iORBIS reach's state). goal and g2t are read only in
 # training, as the true values the heads regress and the controller is taught on.
 STATE_NAMES = {"joints": ("theta1_rad", "theta2_rad", "d3_mm", "theta4_rad"),
@@ -114,6 +117,12 @@ class Head(nn.Module):
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:  # img: (B, 3, H, W) in [0, 1]
         return self.head(self.enc(img))
+
+    def forward_marker(self, img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The estimate and the logits (B, h, w) of keypoint MARKER_KEYPOINT, the one training teaches the wide
+        head to place on the target marker (:mod:`vitreo.train.handover`); the estimate is :meth:`forward`'s."""
+        logits = self.enc.logits(img)
+        return self.head(self.enc.soft_argmax(logits)), logits[:, MARKER_KEYPOINT]
 
 
 class HandoverNet(nn.Module):

@@ -43,6 +43,19 @@ HEAD_DAGGER_EPISODES = 100
 HEAD_DAGGER_SEED = 20_000
 FINETUNE_LR_FACTOR = 0.3
 FRAMES_DIR = "head_dagger"  # in the run folder: the rollouts' zoom frames and labels, kept for --resume
+# The wide head's marker keypoint (README issue #14 point 9): besides regressing the goal, the wide head is taught
+# where the target marker lies in its image: the softmax of its keypoint MARKER_KEYPOINT is fitted (cross-entropy)
+# to a Gaussian of MARKER_SIGMA_CELLS feature-map cells (chosen: one cell, about 0.3 mm on the retina) around
+# the marker's projection, computed from the simulator's goal and eye rotation (privileged, as the regression's
+# labels are; never read at run time). Without it a keypoint found the marker by chance: the wide head's goal
+# loss stalled at 0.04-0.12 in 3 of 6 trainings (0.0003-0.006 in the others); in the two stalled ones looked at
+# (seed 2; seed 0 on 200 demos) no keypoint's position followed the marker's (R^2 <= 0.84, against 1.00 for one
+# keypoint of seeds 0 and 1), their softmaxes spread over the bright rim of the pupil and the tool. Weight
+# (chosen once, not tuned): 1; on seed 2's initialisation the goal loss after 1500 steps was 0.068 without it
+# and 0.0013 with it. (Taught to the zoom heads the same way it did not help: their marker's centre is under
+# the instrument tip as the tip closes in, and the keypoint's cross-entropy stayed at 3.4-3.5 over 750 steps.)
+MARKER_WEIGHT = 1.0
+MARKER_SIGMA_CELLS = 1.0
 # Images per gradient step of an image head (chosen: 64 frames of two 128 x 128 views keep a step at about
 # 0.1-0.2 s on one core; README point 6)
 HEAD_BATCH = 64
@@ -113,13 +126,64 @@ def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tup
     return torch.as_tensor(zoom), torch.as_tensor(g2t)
 
 
+# The state entries the marker's projection reads (training only; vitreo.envs.retinal_reach's iORBIS state)
+MARKER_STATE_NAMES = ("goal_x_mm", "goal_y_mm", "goal_z_mm", "eye_rotvec_x_rad", "eye_rotvec_y_rad",
+                      "eye_rotvec_z_rad")
+
+
+def wide_marker_xy(state: torch.Tensor, names: list[str]) -> torch.Tensor:
+    """(N, 2): where the target marker's centre lies in the wide microscope image ([-1, 1] from edge to edge, x
+    to the right, y down), for a batch of the iORBIS reach's states.
+
+    The marker sits on the retinal target, STANDOFF_MM below the goal along the eye's radius
+    (``eye.standoff_point``); the eye frame turns by the state's rotation vector about the eye centre; the
+    microscope camera looks straight down from MICROSCOPE_HEIGHT_M above the eye centre, image up = world +y
+    (``vitreo.robots.iorbis.model``), a pinhole of MICROSCOPE_FOVY_DEG."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from vitreo.envs.retinal_reach import STANDOFF_MM
+    from vitreo.robots.iorbis.model import MICROSCOPE_FOVY_DEG, MICROSCOPE_HEIGHT_M
+
+    missing = [n for n in MARKER_STATE_NAMES if n not in names]
+    if missing:
+        raise ValueError(f"--image-feed handover: the dataset's state has no entry {missing[0]!r} (the target "
+                         "marker's place in the image is computed from the goal and the eye's rotation)")
+    s = np.asarray(state, dtype=np.float64)[:, [names.index(n) for n in MARKER_STATE_NAMES]]
+    goal = s[:, :3]
+    target = goal * (1.0 + STANDOFF_MM / np.linalg.norm(goal, axis=1, keepdims=True))
+    world = Rotation.from_rotvec(s[:, 3:]).apply(target)  # mm, from the eye centre
+    depth = MICROSCOPE_HEIGHT_M * 1e3 - world[:, 2]
+    half = np.tan(np.radians(MICROSCOPE_FOVY_DEG / 2.0))
+    return torch.as_tensor(np.stack([world[:, 0] / depth / half, -world[:, 1] / depth / half], axis=1),
+                           dtype=torch.float32)
+
+
+def marker_loss(logits: torch.Tensor, marker_xy: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the marker keypoint's softmax (``logits``: B x h x w, the encoder's map at half the
+    image's resolution) against a Gaussian of MARKER_SIGMA_CELLS cells around the marker (``marker_xy``: B x 2,
+    image coordinates in [-1, 1] from :func:`wide_marker_xy`). Map cell ``j`` is centred on image pixel ``2 j``
+    (the encoder's 5 x 5 stride-2 convolution, padding 2), pixel ``i`` covering [i, i + 1) of the image's
+    2 w pixels."""
+    b, h, w = logits.shape
+    col = ((marker_xy[:, :1] + 1.0) * w - 0.5) / 2.0  # (B, 1): the marker's place in cells
+    row = ((marker_xy[:, 1:] + 1.0) * h - 0.5) / 2.0
+    gx = torch.exp(-0.5 * ((torch.arange(w)[None] - col) / MARKER_SIGMA_CELLS) ** 2)
+    gy = torch.exp(-0.5 * ((torch.arange(h)[None] - row) / MARKER_SIGMA_CELLS) ** 2)
+    q = (gy[:, :, None] * gx[:, None, :]).reshape(b, h * w)
+    q = q / q.sum(-1, keepdim=True).clamp_min(1e-12)
+    return -(q * torch.log_softmax(logits.reshape(b, h * w), dim=-1)).sum(-1).mean()
+
+
 def check_data(cfg: BCConfig, data) -> dict[str, list[int]]:
     """The state indices the policy uses; a clear error where the dataset (an ``InMemoryDemos``) cannot train it."""
     if data.images is None or data.zoom_images is None:
         raise ValueError(f"--image-feed handover needs the microscope image and the zoom view: record {cfg.dataset} "
                          "with `vitreo demos --obs pixels --zoom-view` (README issue #14 point 6 adds "
                          "--target-marker crosshair --target-region visible)")
-    return state_slices(data.state_names)
+    ix = state_slices(data.state_names)
+    wide_marker_xy(data.state[:1], data.state_names)  # the entries the marker's projection needs
+    return ix
 
 
 def check_resumed_steps(out: Path, cfg: BCConfig) -> None:
@@ -149,6 +213,7 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
         net.a_std.copy_(torch.as_tensor(data.action_std, dtype=torch.float32))
         net.g_mean.copy_(st[:, ix["goal"]].mean(0))
         net.g_std.copy_(st[:, ix["goal"]].std(0).clamp_min(1e-3))
+    marker = wide_marker_xy(st, data.state_names)
     g2t_dist = st[:, ix["g2t"]].norm(dim=-1)
     pools = {"mlp": torch.arange(data.n), "wide": torch.arange(data.n)}
     for part, mm in POOL_MM.items():
@@ -163,7 +228,8 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
         saved = load_latest_weights(out, net)
         set_rng_state(saved["rng"])
         step = int(saved["step"])
-    log = CsvLog(out / "log.csv", ["step", "part", "part_step", "loss", "lr", "samples_per_s"], keep_until=step)
+    log = CsvLog(out / "log.csv", ["step", "part", "part_step", "loss", "marker_ce", "lr", "samples_per_s"],
+                 keep_until=step)
     bar = tqdm(total=total, initial=step, desc="train bc (handover)", unit="step", disable=not cfg.progress)
     a_mean, a_std = net.a_mean, net.a_std
     losses: dict[str, float] = {}
@@ -208,7 +274,9 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
                 pred, target = net.mlp(net.controller_inputs(s)), (data.actions[idx, 0] - a_mean) / a_std
             elif part == "wide":
                 img = data.images[idx].float() / 255.0
-                pred, target = net.wide(img), (s[:, ix["goal"]] - net.g_mean) / net.g_std
+                pred, logits = net.wide.forward_marker(img)
+                target = (s[:, ix["goal"]] - net.g_mean) / net.g_std
+                ce = marker_loss(logits, marker[idx])
             elif part != head:
                 zoom = extra[0][idx].float() / 255.0
                 pred, target = module(zoom), near_target(extra[1][idx])
@@ -217,7 +285,7 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
                 pred, target = module(zoom), near_target(s[:, ix["g2t"]])
             loss = ((pred - target) ** 2).mean()
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            (loss + MARKER_WEIGHT * ce if part == "wide" else loss).backward()
             opt.step()
             sched.step()
             step += 1
@@ -227,7 +295,8 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
             bar.update(1)
             if (step - first) % cfg.log_every == 0 or step == end:
                 bar.set_postfix(loss=f"{losses[part]:.5f}")
-                log.write(step=step, part=part, part_step=step - first, loss=losses[part], lr=sched.get_last_lr()[0],
+                log.write(step=step, part=part, part_step=step - first, loss=losses[part],
+                          marker_ce=f"{ce.item():.5f}" if part == "wide" else "", lr=sched.get_last_lr()[0],
                           samples_per_s=samples / t_total)
             if step % cfg.save_every == 0 or step == end:
                 save_checkpoint(out, step, write_ck)
