@@ -5,6 +5,7 @@ errors for data it cannot use."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -114,9 +115,11 @@ def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds,
     whole = tmp_path / "whole"
     r = train(_cfg(zoom_ds, whole))
     assert r["parts"] == dict(part_plan(STEPS)) == {"mlp": 20, "wide": 6, "zoom": 3, "fine": 6, "zoom_dagger": 3,
-                                                    "fine_dagger": 3}
-    assert r["steps"] == 41 and r["rollout_frames"] > 2  # two rollouts' frames
-    assert (whole / th.FRAMES_DIR / "done").is_file()
+                                                    "fine_dagger": 3, "zoom_dagger2": 3, "fine_dagger2": 3}
+    assert r["steps"] == 47
+    rounds = [np.load(whole / th.frames_dir(k) / "g2t.npy") for k in (1, 2)]
+    assert r["rollout_frames"] == sum(map(len, rounds)) and min(map(len, rounds)) > 2  # two rollouts a round
+    assert not np.array_equal(rounds[0][:1], rounds[1][:1])  # each round rolls out its own episodes
     rows = list(csv.DictReader(open(whole / "log.csv")))
     assert [row["part"] for row in rows][:1] == ["mlp"] and {row["part"] for row in rows} == set(th.STAGES)
     net = load_handover(latest_checkpoint(whole))
@@ -125,10 +128,11 @@ def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds,
         a, b = getattr(net, part).state_dict(), getattr(untrained, part).state_dict()
         assert any(not torch.equal(a[k], b[k]) for k in a), part
 
-    # the run stopped twice: in the middle of the zoom head (steps: mlp 1-20, wide 21-26, zoom 27-29, fine
-    # 30-35, zoom_dagger 36-38, fine_dagger 39-41; a checkpoint every 4 steps and at each stage's end), just
-    # after its checkpoint at step 28, and in the middle of the zoom head's DAgger stage (after the rollouts,
-    # at step 36), each time resumed
+    # the run stopped three times: in the middle of the zoom head (steps: mlp 1-20, wide 21-26, zoom 27-29, fine
+    # 30-35, round 1: zoom_dagger 36-38, fine_dagger 39-41, round 2: zoom_dagger2 42-44, fine_dagger2 45-47; a
+    # checkpoint every 4 steps and at each stage's end), just after its checkpoint at step 28, in the middle of
+    # round 1's zoom stage (after the rollouts, at step 36), and at the end of round 2's zoom stage (step 44:
+    # the fine stage then reads both rounds' frames back), each time resumed
     cut = tmp_path / "cut"
     real = th.save_checkpoint
     calls = []
@@ -152,8 +156,12 @@ def test_every_part_trains_and_a_resumed_run_ends_with_the_same_weights(zoom_ds,
     with pytest.raises(KeyboardInterrupt):
         train(_cfg(zoom_ds, cut), resume=True)
     assert calls[-1] == 36 and 35 in calls and (cut / th.FRAMES_DIR / "done").is_file()
+    monkeypatch.setattr(th, "save_checkpoint", stop_after(44))
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(zoom_ds, cut), resume=True)  # round 1's frames read back, not rolled out again
+    assert calls[-1] == 44 and (cut / th.frames_dir(2) / "done").is_file()
     monkeypatch.setattr(th, "save_checkpoint", real)
-    train(_cfg(zoom_ds, cut), resume=True)  # the rollouts' frames read back, not rolled out again
+    train(_cfg(zoom_ds, cut), resume=True)
     want, got = net.state_dict(), load_handover(latest_checkpoint(cut)).state_dict()
     for k in want:
         torch.testing.assert_close(got[k], want[k], rtol=0, atol=0)

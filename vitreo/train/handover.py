@@ -2,12 +2,15 @@
 its four parts trained one after the other in one run, then DAgger on its two zoom heads.
 
 ``--steps N`` is the controller's (``mlp``) gradient steps at ``--batch-size``; the three image heads and the
-two DAgger stages get the fractions :data:`PART_STEPS` of N at :data:`HEAD_BATCH` images, so ``--steps 20000``
-is the recipe of README issue #14 points 6 and 8 (20,000 / 6000 / 3000 / 6000 steps, then 3000 / 3000). The run's step counts through the parts in
-the order of :data:`STAGES` (the four parts, then DAgger on the two zoom heads: the policy's rollouts, their
-frames labelled by the simulator, the heads fine-tuned); ``log.csv`` names the stage of every row. Each has
-its own AdamW optimizer, cosine schedule and batch generator (seeded from ``--seed`` and the part's
-place), so a run resumed from any checkpoint ends with the weights an uninterrupted run ends with.
+DAgger stages get the fractions :data:`PART_STEPS` of N at :data:`HEAD_BATCH` images, so ``--steps 20000``
+is the recipe of README issue #14 points 6, 8 and 9 (20,000 / 6000 / 3000 / 6000 steps, then 3000 / 3000 in
+each of :data:`HEAD_DAGGER_ROUNDS` rounds). The run's step counts through the stages in the order of
+:data:`STAGES` (the four parts, then the DAgger rounds on the two zoom heads: the policy's rollouts, their
+frames labelled by the simulator, the heads fine-tuned on every round's frames so far); ``log.csv`` names the
+stage of every row. The wide head is also taught where the target marker lies in its image
+(:data:`MARKER_WEIGHT`; ``log.csv``'s ``marker_ce``). Each stage has its own AdamW optimizer, cosine schedule
+and batch generator (seeded from ``--seed`` and the stage's place), so a run resumed from any checkpoint ends
+with the weights an uninterrupted run ends with.
 
 Options of the BC net that the hand-over policy has no use for (chunk, hidden, layers, loss, state input,
 image encoder, auxiliary head) are ignored: it predicts one action from its fixed inputs.
@@ -30,19 +33,43 @@ from vitreo.train.config import BCConfig
 # Each image head's gradient steps per controller step (chosen, README issue #14 point 6: with --steps 20000,
 # wide 6000, zoom 3000 and fine 6000 steps, where the heads' losses had levelled off on their training batches;
 # then 3000 steps each of the zoom heads' DAgger fine-tuning, point 8)
-PART_STEPS = {"mlp": 1.0, "wide": 0.3, "zoom": 0.15, "fine": 0.3, "zoom_dagger": 0.15, "fine_dagger": 0.15}
-# The training stages in order: the four parts, then DAgger on the zoom heads: the policy as trained so far is
-# rolled out, every frame it visits is labelled by the simulator's true goal - tip, and the zoom and fine heads
-# are fine-tuned on the demonstrations' frames and these together (README issue #14 point 8: the heads had
-# learnt the demonstrations' frames, not those of the states their own estimates lead to).
-STAGES = ("mlp", "wide", "zoom", "fine", "zoom_dagger", "fine_dagger")
-# DAgger on the heads (chosen, README point 8): the policy's rollouts (reach episodes with the dataset's target
-# region, seeds HEAD_DAGGER_SEED + HEAD_DAGGER_EPISODES * --seed onwards: none of the seeds the README
-# evaluates on) and the fine-tuning's learning rate as a fraction of --lr (a fine-tuning, from trained weights).
+# DAgger on the zoom heads, in HEAD_DAGGER_ROUNDS rounds: in each the policy as trained so far is rolled out,
+# every frame it visits is labelled by the simulator's true goal - tip, and the zoom and fine heads are
+# fine-tuned on the demonstrations' frames and every round's so far (README issue #14 point 8: the heads had
+# learnt the demonstrations' frames, not those of the states their own estimates lead to; point 9: a second
+# round, chosen after a scratch trial of it on training seed 2, 0.749 -> 0.882 on the grid)
+HEAD_DAGGER_ROUNDS = 2
+
+
+def dagger_stage(head: str, rnd: int) -> str:
+    """The stage name of round ``rnd`` (1, 2, ...) of the ``head``'s DAgger: ``zoom_dagger``, ``zoom_dagger2``."""
+    return f"{head}_dagger" + ("" if rnd == 1 else str(rnd))
+
+
+def stage_head_round(stage: str) -> tuple[str, int]:
+    """(head, DAgger round; 0 for the four parts) of a stage name."""
+    head, _, rest = stage.partition("_dagger")
+    return (head, 0) if head == stage else (head, int(rest or 1))
+
+
+DAGGER_STAGES = tuple(dagger_stage(h, r) for r in range(1, HEAD_DAGGER_ROUNDS + 1) for h in ("zoom", "fine"))
+PART_STEPS = {"mlp": 1.0, "wide": 0.3, "zoom": 0.15, "fine": 0.3} | {st: 0.15 for st in DAGGER_STAGES}
+# The training stages in order: the four parts, then the DAgger rounds on the zoom heads
+STAGES = ("mlp", "wide", "zoom", "fine", *DAGGER_STAGES)
+# DAgger on the heads (chosen, README point 8): the policy's rollouts per round (reach episodes with the dataset's
+# target region; round r's episode k of training seed s: seed HEAD_DAGGER_SEED + (r - 1) * ROUND_SEED_STRIDE +
+# HEAD_DAGGER_EPISODES * s + k, none of the seeds the README evaluates on) and the fine-tuning's learning rate
+# as a fraction of --lr (a fine-tuning, from trained weights).
 HEAD_DAGGER_EPISODES = 100
 HEAD_DAGGER_SEED = 20_000
+ROUND_SEED_STRIDE = 1_000_000
 FINETUNE_LR_FACTOR = 0.3
-FRAMES_DIR = "head_dagger"  # in the run folder: the rollouts' zoom frames and labels, kept for --resume
+FRAMES_DIR = "head_dagger"  # in the run folder: round 1's rollouts' zoom frames and labels, kept for --resume
+
+
+def frames_dir(rnd: int) -> str:
+    """The run's folder of round ``rnd``'s rollout frames (``head_dagger``, ``head_dagger2``, ...)."""
+    return FRAMES_DIR + ("" if rnd == 1 else str(rnd))
 # The wide head's marker keypoint (README issue #14 point 9): besides regressing the goal, the wide head is taught
 # where the target marker lies in its image: the softmax of its keypoint MARKER_KEYPOINT is fitted (cross-entropy)
 # to a Gaussian of MARKER_SIGMA_CELLS feature-map cells (chosen: one cell, about 0.3 mm on the retina) around
@@ -67,14 +94,19 @@ def part_plan(steps: int) -> list[tuple[str, int]]:
 
 
 def _part_seed(seed: int, k: int) -> int:
-    """The batch generator's seed of stage ``k`` (the four parts' as before the DAgger stages existed)."""
-    return seed * len(PARTS) + k if k < len(PARTS) else 1_000_000 + seed * len(PARTS) + k
+    """The batch generator's seed of stage ``k`` (the four parts' and round 1's as before later rounds existed)."""
+    if k < len(PARTS):
+        return seed * len(PARTS) + k
+    if k < len(PARTS) + 2:
+        return 1_000_000 + seed * len(PARTS) + k
+    return 2_000_000 + seed * len(STAGES) + k
 
 
-def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tuple[torch.Tensor, torch.Tensor]:
+def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path,
+                        rnd: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     """The zoom frames (uint8, N x 3 x H x W) and true (goal - tip)_xy of HEAD_DAGGER_EPISODES rollouts of the
-    policy ``net`` is now, written to ``out/FRAMES_DIR`` (atomically: a resumed run reads them back rather than
-    rolling out a policy whose heads are part-tuned)."""
+    policy ``net`` is now (DAgger round ``rnd``), written to ``out/frames_dir(rnd)`` (atomically: a resumed run
+    reads them back rather than rolling out a policy whose heads are part-tuned)."""
     import os
 
     import gymnasium as gym
@@ -85,7 +117,7 @@ def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tup
     from vitreo.envs.retinal_reach import DEFAULT_TARGET_REGION
     from vitreo.policies.handover import HandoverPolicy
 
-    folder = out / FRAMES_DIR
+    folder = out / frames_dir(rnd)
     if (folder / "done").is_file():
         return (torch.as_tensor(np.load(folder / "zoom.npy")), torch.as_tensor(np.load(folder / "g2t.npy")))
     side = read_sidecar(Path(cfg.dataset))
@@ -100,9 +132,9 @@ def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tup
     g2t_ix = net.ix_g2t.numpy()
     frames, labels = [], []
     try:
-        for k in tqdm(range(HEAD_DAGGER_EPISODES), desc="handover: rollouts for the heads", unit="ep",
+        for k in tqdm(range(HEAD_DAGGER_EPISODES), desc=f"handover: round {rnd}'s rollouts for the heads", unit="ep",
                       disable=not cfg.progress, leave=False):
-            obs, _ = env.reset(seed=HEAD_DAGGER_SEED + HEAD_DAGGER_EPISODES * cfg.seed + k)
+            obs, _ = env.reset(seed=HEAD_DAGGER_SEED + (rnd - 1) * ROUND_SEED_STRIDE + HEAD_DAGGER_EPISODES * cfg.seed + k)
             pol.reset()
             while True:
                 frames.append(np.ascontiguousarray(obs["pixels_zoom"].transpose(2, 0, 1)))
@@ -113,7 +145,7 @@ def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path) -> tup
     finally:
         env.close()
     zoom, g2t = np.stack(frames), np.stack(labels)
-    tmp = out / (FRAMES_DIR + ".tmp")
+    tmp = out / (frames_dir(rnd) + ".tmp")
     if tmp.exists():
         import shutil
 
@@ -234,19 +266,21 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
     a_mean, a_std = net.a_mean, net.a_std
     losses: dict[str, float] = {}
     start = 0
-    extra, log_rollouts = None, 0  # the demonstrations' and the rollouts' zoom frames and labels (DAgger stages)
+    # the demonstrations' and the rollouts' zoom frames and labels of the DAgger rounds so far
+    extra, extra_round, log_rollouts = None, 0, 0
     for k, (part, n) in enumerate(plan):
         end, first = start + n, start
         start = end
         if step >= end:
             continue
-        head = part.removesuffix("_dagger")
+        head, rnd = stage_head_round(part)
         module = getattr(net, head)
-        if part != head:  # DAgger on the zoom heads: the policy's own frames beside the demonstrations'
-            if extra is None:
-                r_zoom, r_g2t = collect_head_frames(cfg, net, data, out)
-                extra = (torch.cat([data.zoom_images, r_zoom]), torch.cat([st[:, ix["g2t"]], r_g2t]))
-                log_rollouts = len(r_zoom)
+        if rnd:  # DAgger on the zoom heads: the policy's own frames, every round's so far, beside the demos'
+            if extra_round < rnd:
+                rolled = [collect_head_frames(cfg, net, data, out, r) for r in range(1, rnd + 1)]
+                extra = (torch.cat([data.zoom_images, *(z for z, _ in rolled)]),
+                         torch.cat([st[:, ix["g2t"]], *(g for _, g in rolled)]))
+                extra_round, log_rollouts = rnd, sum(len(z) for z, _ in rolled)
             pools[part] = torch.nonzero(extra[1].norm(dim=-1) < POOL_MM[head]).flatten()
         lr = cfg.lr * (FINETUNE_LR_FACTOR if part != head else 1.0)
         opt = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=cfg.weight_decay)
@@ -303,6 +337,6 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
         module.eval()
     bar.close()
     log.close()
-    return {"run": str(out), "steps": step, "final_loss": losses.get("fine_dagger", float("nan")),
+    return {"run": str(out), "steps": step, "final_loss": losses.get(STAGES[-1], float("nan")),
             "part_losses": losses, "parts": dict(plan), "episodes": data.episodes, "frames": data.n,
             "rollout_frames": log_rollouts}
