@@ -79,8 +79,10 @@ def frames_dir(rnd: int) -> str:
 # (seed 2; seed 0 on 200 demos) no keypoint's position followed the marker's (R^2 <= 0.84, against 1.00 for one
 # keypoint of seeds 0 and 1), their softmaxes spread over the bright rim of the pupil and the tool. Weight
 # (chosen once, not tuned): 1; on seed 2's initialisation the goal loss after 1500 steps was 0.068 without it
-# and 0.0013 with it. (Taught to the zoom heads the same way it did not help: their marker's centre is under
-# the instrument tip as the tip closes in, and the keypoint's cross-entropy stayed at 3.4-3.5 over 750 steps.)
+# and 0.0013 with it. (Taught to the zoom head the same way it did not help, and is not done: on seed 1 its
+# cross-entropy stayed at 3.4-3.5 over 750 steps and its goal loss trailed the plain head's, 0.0071 against
+# 0.0027 at step 500; there the target dot is 0.5 mm = 8 cells across, far wider than the one-cell Gaussian,
+# and the instrument covers it as the tip closes in.)
 MARKER_WEIGHT = 1.0
 MARKER_SIGMA_CELLS = 1.0
 # Images per gradient step of an image head (chosen: 64 frames of two 128 x 128 views keep a step at about
