@@ -32,7 +32,7 @@ from vitreo.train.config import BCConfig
 
 # Each image head's gradient steps per controller step (chosen, README issue #14 point 6: with --steps 20000,
 # wide 6000, zoom 3000 and fine 6000 steps, where the heads' losses had levelled off on their training batches;
-# then 3000 steps each of the zoom heads' DAgger fine-tuning, point 8)
+# then 3000 steps each of the zoom heads' DAgger fine-tuning in every round, points 8 and 9)
 # DAgger on the zoom heads, in HEAD_DAGGER_ROUNDS rounds: in each the policy as trained so far is rolled out,
 # every frame it visits is labelled by the simulator's true goal - tip, and the zoom and fine heads are
 # fine-tuned on the demonstrations' frames and every round's so far (README issue #14 point 8: the heads had
@@ -70,6 +70,8 @@ FRAMES_DIR = "head_dagger"  # in the run folder: round 1's rollouts' zoom frames
 def frames_dir(rnd: int) -> str:
     """The run's folder of round ``rnd``'s rollout frames (``head_dagger``, ``head_dagger2``, ...)."""
     return FRAMES_DIR + ("" if rnd == 1 else str(rnd))
+
+
 # The wide head's marker keypoint (README issue #14 point 9): besides regressing the goal, the wide head is taught
 # where the target marker lies in its image: the softmax of its keypoint MARKER_KEYPOINT is fitted (cross-entropy)
 # to a Gaussian of MARKER_SIGMA_CELLS feature-map cells (chosen: one cell, about 0.3 mm on the retina) around
@@ -136,7 +138,8 @@ def collect_head_frames(cfg: BCConfig, net: HandoverNet, data, out: Path,
     try:
         for k in tqdm(range(HEAD_DAGGER_EPISODES), desc=f"handover: round {rnd}'s rollouts for the heads", unit="ep",
                       disable=not cfg.progress, leave=False):
-            obs, _ = env.reset(seed=HEAD_DAGGER_SEED + (rnd - 1) * ROUND_SEED_STRIDE + HEAD_DAGGER_EPISODES * cfg.seed + k)
+            obs, _ = env.reset(seed=HEAD_DAGGER_SEED + (rnd - 1) * ROUND_SEED_STRIDE
+                               + HEAD_DAGGER_EPISODES * cfg.seed + k)
             pol.reset()
             while True:
                 frames.append(np.ascontiguousarray(obs["pixels_zoom"].transpose(2, 0, 1)))
