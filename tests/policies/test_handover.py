@@ -198,3 +198,21 @@ def test_data_it_cannot_use_is_refused_by_name(tmp_path):
     with pytest.raises(ValueError, match="needs the microscope image and the zoom view"):
         train(_cfg(state_ds, tmp_path / "x"))
     assert not (tmp_path / "x" / "checkpoints").exists()
+
+
+def test_the_rounds_figure_is_drawn_from_eval_folders_and_a_missing_one_is_named(load_script, tmp_path):
+    """scripts/plot_pixel_rounds.py (README point 9's figure) reads `vitreo eval` folders' metrics.json."""
+    import json
+
+    plot = load_script("plot_pixel_rounds")
+    dirs = []
+    for k, rate in enumerate((0.7, 0.85, 0.93)):
+        d = tmp_path / f"eval{k}"
+        d.mkdir()
+        (d / "metrics.json").write_text(json.dumps({"success_rate": rate, "success_ci95": [rate - 0.05, rate + 0.04]}))
+        dirs.append(str(d))
+    out = tmp_path / "rounds.png"
+    plot.main([str(out), "seed 0=" + ",".join(dirs)])
+    assert out.stat().st_size > 5000 and out.read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(SystemExit, match="nowhere/metrics.json does not exist"):
+        plot.main([str(out), f"seed 0={dirs[0]},{tmp_path / 'nowhere'}"])
