@@ -62,13 +62,14 @@ STATE_NAMES = {"joints": ("theta1_rad", "theta2_rad", "d3_mm", "theta4_rad"),
 N_INPUTS = 11  # the controller's input: 4 joints, 3 tip, 2 goal_xy, 2 (goal - tip)_xy
 
 
-def state_slices(names: list[str]) -> dict[str, list[int]]:
-    """Indices of the entries the policy uses, by name; a clear error where the state is not the iORBIS reach's."""
-    missing = [n for group in STATE_NAMES.values() for n in group if n not in names]
+def state_slices(names: list[str], groups: dict = STATE_NAMES) -> dict[str, list[int]]:
+    """Indices of the entries of ``groups`` (the policy's by default), by name; a clear error where the state is
+    not the iORBIS reach's."""
+    missing = [n for group in groups.values() for n in group if n not in names]
     if missing:
         raise ValueError(f"--image-feed handover: the dataset's state has no entry {missing[0]!r}; the hand-over "
                          "policy is made for the iORBIS reach (vitreo/RetinalReach-iORBIS-v0)")
-    return {k: [names.index(n) for n in v] for k, v in STATE_NAMES.items()}
+    return {k: [names.index(n) for n in v] for k, v in groups.items()}
 
 
 def near_target(g2t: torch.Tensor) -> torch.Tensor:

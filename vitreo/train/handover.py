@@ -182,11 +182,7 @@ def wide_marker_xy(state: torch.Tensor, names: list[str]) -> torch.Tensor:
     from vitreo.envs.retinal_reach import STANDOFF_MM
     from vitreo.robots.iorbis.model import MICROSCOPE_FOVY_DEG, MICROSCOPE_HEIGHT_M
 
-    missing = [n for n in MARKER_STATE_NAMES if n not in names]
-    if missing:
-        raise ValueError(f"--image-feed handover: the dataset's state has no entry {missing[0]!r} (the target "
-                         "marker's place in the image is computed from the goal and the eye's rotation)")
-    s = np.asarray(state, dtype=np.float64)[:, [names.index(n) for n in MARKER_STATE_NAMES]]
+    s = np.asarray(state, dtype=np.float64)[:, state_slices(names, {"marker": MARKER_STATE_NAMES})["marker"]]
     goal = s[:, :3]
     target = goal * (1.0 + STANDOFF_MM / np.linalg.norm(goal, axis=1, keepdims=True))
     world = Rotation.from_rotvec(s[:, 3:]).apply(target)  # mm, from the eye centre
@@ -218,9 +214,8 @@ def check_data(cfg: BCConfig, data) -> dict[str, list[int]]:
         raise ValueError(f"--image-feed handover needs the microscope image and the zoom view: record {cfg.dataset} "
                          "with `vitreo demos --obs pixels --zoom-view` (README issue #14 point 6 adds "
                          "--target-marker crosshair --target-region visible)")
-    ix = state_slices(data.state_names)
-    wide_marker_xy(data.state[:1], data.state_names)  # the entries the marker's projection needs
-    return ix
+    state_slices(data.state_names, {"marker": MARKER_STATE_NAMES})  # what the marker's projection reads
+    return state_slices(data.state_names)
 
 
 def check_resumed_steps(out: Path, cfg: BCConfig) -> None:
@@ -281,11 +276,12 @@ def fit(cfg: BCConfig, data, out: Path, resume: bool) -> dict:
         head, rnd = stage_head_round(part)
         module = getattr(net, head)
         if rnd:  # DAgger on the zoom heads: the policy's own frames, every round's so far, beside the demos'
-            if extra_round < rnd:
-                rolled = [collect_head_frames(cfg, net, data, out, r) for r in range(1, rnd + 1)]
-                extra = (torch.cat([data.zoom_images, *(z for z, _ in rolled)]),
-                         torch.cat([st[:, ix["g2t"]], *(g for _, g in rolled)]))
-                extra_round, log_rollouts = rnd, sum(len(z) for z, _ in rolled)
+            while extra_round < rnd:  # the rounds not yet held: rolled out now, or read back on --resume
+                extra_round += 1
+                z, g = collect_head_frames(cfg, net, data, out, extra_round)
+                frames, labels = extra or (data.zoom_images, st[:, ix["g2t"]])
+                extra = (torch.cat([frames, z]), torch.cat([labels, g]))
+                log_rollouts += len(z)
             pools[part] = torch.nonzero(extra[1].norm(dim=-1) < POOL_MM[head]).flatten()
         lr = cfg.lr * (FINETUNE_LR_FACTOR if part != head else 1.0)
         opt = torch.optim.AdamW(module.parameters(), lr=lr, weight_decay=cfg.weight_decay)
