@@ -19,7 +19,6 @@ tolerant oracle would buy. It changes nothing of the task or its success rule.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
 
@@ -31,38 +30,27 @@ from vitreo.envs import tool_change as tc
 from vitreo.policies import tool_change_expert as tce
 
 ENV_ID = "vitreo/ToolChange-iORBIS-v0"
-# the --loose tolerances (chosen, see the docstring): name in tool_change_expert -> value
+# the --loose tolerances (chosen, see the docstring), as ToolChangeFeedbackExpert's tolerance attributes (the
+# oracle `vitreo train dagger` queries, vitreo.policies.tool_change_expert.ToolChangeTolerantOracle, has its own)
 LOOSE = {
-    "CLAMP_STAGE_TOL_M": 0.4e-3,
-    "CLAMP_JOINT_TOL": (2e-3, 2e-3, 0.2e-3, 2e-3),
-    "CORRIDOR_ENTRY_M": 0.4e-3,
-    "ENTRY_STAGE_TOL_M": 0.1e-3,
-    "ENTRY_JOINT_TOL": 2e-3,
+    "clamp_stage_tol_m": 0.4e-3,
+    "clamp_joint_tol": (2e-3, 2e-3, 0.2e-3, 2e-3),
+    "corridor_entry_m": 0.4e-3,
+    "entry_stage_tol_m": 0.1e-3,
+    "entry_joint_tol": 2e-3,
 }
 
 
-class TolerantOracle(tce.ToolChangeFeedbackExpert):
-    """The feedback law with its insertion solved about the RCM's actual position: the goal as seen from an
-    RCM that moved with the stage is the goal less the stage's offset from home."""
+class TolerantOracle(tce.ToolChangeTolerantOracle):
+    """The feedback law with the ``LOOSE`` tolerances and its insertion solved about the RCM's actual
+    position (the goal as seen from an RCM that moved with the stage is the goal less the stage's offset from
+    home)."""
 
-    def _goal_joints(self, s: list[float]) -> tuple[float, float, float]:
-        s = list(s)
-        for i in range(3):
-            s[27 + i] -= s[8 + i] - self._home[i] * 1e3  # mm
-        return super()._goal_joints(s)
-
-
-@contextlib.contextmanager
-def loose_tolerances():
-    """The oracle's tolerances widened to ``LOOSE`` inside the block, restored after it."""
-    saved = {name: getattr(tce, name) for name in LOOSE}
-    for name, value in LOOSE.items():
-        setattr(tce, name, value)
-    try:
-        yield TolerantOracle
-    finally:
-        for name, value in saved.items():
-            setattr(tce, name, value)
+    clamp_stage_tol_m = LOOSE["clamp_stage_tol_m"]
+    clamp_joint_tol = LOOSE["clamp_joint_tol"]
+    corridor_entry_m = LOOSE["corridor_entry_m"]
+    entry_stage_tol_m = LOOSE["entry_stage_tol_m"]
+    entry_joint_tol = LOOSE["entry_joint_tol"]
 
 
 def run(eps: float, episodes: int, oracle_class=tce.ToolChangeFeedbackExpert) -> dict:
@@ -109,11 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--eps takes comma-separated numbers, got {args.eps!r}")
     if args.episodes < 1 or any(not (0.0 <= e < 1.0) for e in eps):
         p.error("--episodes must be >= 1 and every --eps in [0, 1)")
-    if args.loose:
-        with loose_tolerances() as oracle:
-            rows = [run(e, args.episodes, oracle) for e in eps]
-    else:
-        rows = [run(e, args.episodes) for e in eps]
+    oracle = TolerantOracle if args.loose else tce.ToolChangeFeedbackExpert
+    rows = [run(e, args.episodes, oracle) for e in eps]
     print(f"oracle tolerances: {'loose' if args.loose else 'default'}")
     print("| ε (full scale) | success | failed episodes stopped in | median final tip error [mm] | faults |")
     print("|---|---|---|---|---|")

@@ -11,7 +11,8 @@ from vitreo.eval.config import (BenchBenchmarkConfig, BenchDemosConfig, BenchEnv
                                 DatasetViewConfig, EvalConfig)
 from vitreo.options import add_options, from_args
 from vitreo.quickstart import QuickstartConfig
-from vitreo.train.config import LOSS_HELP, BCConfig, DAggerConfig, LeRobotTrainConfig, SB3Config
+from vitreo.train.config import (DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS, LOSS_HELP, BCConfig, DAggerConfig,
+                                 LeRobotTrainConfig, SB3Config)
 
 # The subcommands import their (heavy: torch, LeRobot) modules when they run, so that `vitreo --help` and
 # `vitreo envs` start in a moment; the options come from the light configuration modules above.
@@ -182,6 +183,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--loss: only for bc and dagger (act and diffusion take LeRobot's own losses)")
     if algo not in ("bc", "dagger") and args.action_std_floor is not None:
         raise ValueError("--action-std-floor: only for bc and dagger")
+    if algo not in ("bc", "dagger") and args.fine_inputs is not None:
+        raise ValueError("--fine-inputs: only for bc and dagger")
     if algo not in ("ppo", "sac") and args.residual:
         raise ValueError("--residual: only for ppo and sac (a residual on the analytic expert's action)")
     if algo not in ("ppo", "sac", "dagger") and args.safety_filter:
@@ -216,6 +219,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from vitreo.train.dagger import train
 
         fixed = {"bc_steps": args.steps} if args.steps is not None else {}
+        # --safety-filter forces the filter on; without it, the task's default (on for the tool change's interlock)
+        fixed["safety_filter"] = True if args.safety_filter else None
         r = train(from_args(DAggerConfig, args, dataset=args.dataset or "", **fixed), resume=args.resume)
     elif algo in ("act", "diffusion"):
         from vitreo.train.lerobot_train import train
@@ -247,7 +252,7 @@ TRAIN_OPTION_ALGOS = {
     "residual": ("ppo", "sac"), "safety_filter": ("dagger", "ppo", "sac"), "safety_penalty": ("ppo", "sac"),
     "workers": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
     "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
-    "action_std_floor": ("bc", "dagger"), "loss": ("bc", "dagger"), "state_input": ("bc",), "image_encoder": ("bc",),
+    "action_std_floor": ("bc", "dagger"), "fine_inputs": ("bc", "dagger"), "loss": ("bc", "dagger"), "state_input": ("bc",), "image_encoder": ("bc",),
     "image_aux": ("bc",), "image_feed": ("bc",),
     "batch_size": ("bc", *_LEROBOT), "policy_options": _LEROBOT, "input_features": _LEROBOT,
     "data_workers": _LEROBOT, "data_reader": _LEROBOT,
@@ -420,7 +425,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--steps", type=int, default=None,
                    help=f"training steps (bc {BCConfig.steps}, act/diffusion {LeRobotTrainConfig.steps}; "
                         f"environment steps for ppo/sac, {SB3Config.steps}; dagger: BC steps per round, "
-                        f"{DAggerConfig.bc_steps})")
+                        f"{DAGGER_GENERAL_DEFAULTS['bc_steps']}, on the tool change "
+                        f"{DAGGER_TASK_DEFAULTS['vitreo/ToolChange-iORBIS-v0']['bc_steps']})")
     t.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--save-every", type=_positive_int, default=None, metavar="N",
@@ -441,6 +447,10 @@ def build_parser() -> argparse.ArgumentParser:
         "default": None, "help": f"bc, dagger: the smallest action standard deviation the loss normalizes by "
                                  f"(full-scale units; default {BCConfig.action_std_floor})"})
     add_options(t, BCConfig, ["loss"], loss={"default": None, "help": LOSS_HELP})
+    add_options(t, BCConfig, ["fine_inputs"], fine_inputs={
+        "default": None, "help": "bc, dagger: fine inputs beside the state, none or task (the task's FINE_INPUTS: "
+                                 "on the tool change the stage's offsets from its holders and home, log-compressed; "
+                                 "default: bc none, dagger task on the tool change and none elsewhere)"})
     add_options(t, BCConfig, ["state_input", "image_encoder", "batch_size"], batch_size={
         "default": None, "help": f"bc, act, diffusion: samples per gradient step (default: bc {BCConfig.batch_size}, "
                                  f"act/diffusion {LeRobotTrainConfig.batch_size})"}, state_input={

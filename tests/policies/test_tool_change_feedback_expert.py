@@ -121,3 +121,60 @@ def test_the_stage_interlock_zeroes_stage_commands_only_while_the_tool_is_in_the
             break
     assert info["is_success"] and info.get("fault") is None
     assert intervened_inside > 50 and far > 30.0  # mm: it went to the shelf
+
+
+def test_the_tolerant_oracle_changes_the_instrument_and_is_dagger_s():
+    """DAgger's oracle on the tool change is the feedback law with the tolerances of the task's physics: on
+    its own it changes the instrument as the law does."""
+    from vitreo.policies.tool_change_expert import ToolChangeTolerantOracle
+
+    env = make(ENV_ID)
+    oracle = make_oracle(ENV_ID, env)
+    assert type(oracle) is ToolChangeTolerantOracle and oracle.stateless
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        info, n = _finish(env, obs, oracle)
+        assert info["is_success"] and info.get("fault") is None, (seed, info.get("fault"))
+        assert n < 600
+
+
+def _stall_short_of_the_seat(env, law, short_m):
+    """Follow ``law`` into the first docking, then hold the stage ``short_m`` before the seat (a learner at rest
+    there): the observation there."""
+    obs, _ = env.reset(seed=5)
+    while law.phase != "dock":
+        obs, _, term, _, _ = env.step(law.act(obs))
+        assert not term
+    base = env.unwrapped
+    seat = base.shelf_stage_positions[base.ee_instrument()]
+    for _ in range(200):
+        a = law.act(obs)
+        if np.linalg.norm(np.asarray(obs[tc.S_STAGE]) * 1e-3 - seat) < short_m:
+            break
+        obs, _, term, _, _ = env.step(a)
+        assert not term
+    for _ in range(15):  # come to rest there: stage commands zero, the joints as the law says, no clamp
+        a = law.act(obs)
+        a[:3] = 0.0
+        a[7] = 0.0
+        obs, _, _, _, _ = env.step(a)
+    return obs
+
+
+def test_the_tolerant_oracle_closes_the_clips_where_the_law_would_dock_on():
+    """0.3 mm before the seat, inside the 1 mm capture radius: the feedback law (0.05 mm tolerance) says "go on
+    docking", the tolerant oracle (0.4 mm) "release" -- the label a learner at rest there can act on; after it
+    the holder has the instrument and the oracle finishes the change."""
+    from vitreo.policies.tool_change_expert import ToolChangeTolerantOracle
+
+    env = make(ENV_ID)
+    law, tolerant = ToolChangeFeedbackExpert(env), ToolChangeTolerantOracle(env)
+    obs = _stall_short_of_the_seat(env, law, 0.3e-3)
+    a_law, a_tol = law.act(obs), tolerant.act(obs)
+    assert law.phase == "dock" and a_law[7] == 0.0
+    assert tolerant.phase == "release" and a_tol[7] == -1.0
+    held = env.unwrapped.ee_instrument()
+    obs, _, term, _, _ = env.step(a_tol)
+    assert not term and env.unwrapped.ee_instrument() == -1 and env.unwrapped.holder_of[held] == held
+    info, _ = _finish(env, obs, tolerant)
+    assert info["is_success"] and info.get("fault") is None

@@ -27,9 +27,8 @@ def test_a_small_command_error_stalls_the_change_at_the_dock(precision):
     assert row["final_tip_error_mm_median"] > 10.0  # the tool never came back to the eye
 
 
-def test_widened_tolerances_are_restored(precision):
-    with precision.loose_tolerances() as oracle:
-        row = precision.run(0.001, 1, oracle)
+def test_widened_tolerances_belong_to_the_loose_oracle_alone(precision):
+    row = precision.run(0.001, 1, precision.TolerantOracle)
     assert row["successes"] == 1  # the widened oracle tolerates 0.001 of full scale ...
-    assert tce.CLAMP_STAGE_TOL_M == 0.05e-3  # ... and the module's own tolerances are back for other tests
+    assert tce.ToolChangeFeedbackExpert.clamp_stage_tol_m == tce.CLAMP_STAGE_TOL_M == 0.05e-3  # ... the law keeps its own
     assert precision.run(0.001, 1)["successes"] == 0

@@ -338,3 +338,41 @@ def test_image_feed_decides_what_the_action_loss_trains(feed):
     aux.square().sum().backward()  # the auxiliary loss reaches both encoders whatever the feed
     assert all(any(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
                for enc in (net.image, net.zoom))
+
+
+def test_fine_features_resolve_a_fraction_of_their_scale_near_the_offset():
+    from vitreo.policies.bc import fine_features
+
+    x = torch.tensor([[150.0], [150.01], [150.05], [149.95], [160.0], [250.0]])
+    f = fine_features(x, torch.tensor([0]), torch.tensor([150.0]), torch.tensor([0.05]))[:, 0]
+    assert f[0] == 0.0 and torch.isclose(f[2], -f[3])  # odd about the offset
+    assert 0.18 < f[1] < 0.19  # log(1.2): 0.01 mm moves it by a fifth of a unit, where the state's z-score moves 1e-3
+    assert 5.2 < f[4] < 5.4 and 7.5 < f[5] < 7.7  # 10 and 100 mm away: log(201), log(2001), a few units
+
+
+def test_bc_with_the_task_fine_inputs(demos_small, tmp_path):
+    """--fine-inputs task adds the task's FINE_INPUTS (the tool change: the stage's offsets from the holders and
+    home, ...) beside the state: the rows are in bc_config.json by state index, the policy's action follows a
+    0.02 mm stage offset near a holder, and a task that declares none is refused by name."""
+    from vitreo.datasets.demos import DemosConfig, run
+    from vitreo.envs import tool_change as tc
+
+    tc_id = "vitreo/ToolChange-iORBIS-v0"
+    data = tmp_path / "tc_demos"
+    run(DemosConfig(env_id=tc_id, root=str(data), episodes=2, progress=False))
+    out = tmp_path / "fine"
+    train(BCConfig(dataset=str(data), out=str(out), steps=30, fine_inputs="task", progress=False))
+    cfg = json.loads((latest_checkpoint(out) / "bc_config.json").read_text())
+    names = list(tc.STATE_LABELS)
+    assert [[names[int(i)], o, s] for i, o, s in cfg["fine_inputs"]] == [list(r) for r in tc.FINE_INPUTS]
+    assert len(cfg["fine_mean"]) == len(cfg["fine_std"]) == len(tc.FINE_INPUTS)
+    pol = load_policy(str(out))
+    obs, _ = gym.make(tc_id).reset(seed=0)
+    near = obs.copy()
+    near[8:11] = np.array(tc.tcm.SHELF_STAGE_POSITIONS_M[0]) * 1e3  # at holder 0's docking position ...
+    moved = near.copy()
+    moved[8] += 0.02  # ... and 0.02 mm beside it
+    assert not np.array_equal(pol.act(near), (pol.reset(), pol.act(moved))[1])
+    with pytest.raises(ValueError, match="declares no fine inputs"):
+        train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "reach"), steps=5, fine_inputs="task",
+                       progress=False))

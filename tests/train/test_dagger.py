@@ -240,17 +240,19 @@ def test_an_oracle_with_memory_is_refused_before_anything_is_written(tmp_path, m
 
 
 def test_dagger_on_the_tool_change_runs_behind_the_stage_interlock(tmp_path):
-    """The tool change's oracle is the expert's feedback-law twin; `--safety-filter` puts the learner behind
-    the stage interlock in the rollouts and in `vitreo eval` of the run. A barely trained policy moves the
-    stage with the tool in the eye (a fault within steps); the same policy behind the filter of its run
-    does not."""
+    """The tool change's oracle is the expert's feedback-law twin; by the task's default (the safety filter,
+    which is the stage interlock there) the learner runs behind the interlock in the rollouts and in `vitreo
+    eval` of the run, with the task's fine inputs. A barely trained policy moves the stage with the tool in
+    the eye (a fault within steps); the same policy behind the filter of its run does not."""
     from vitreo.policies.wrappers import SafetyFilterWrapper
 
     tc_id = "vitreo/ToolChange-iORBIS-v0"
     out = tmp_path / "tc"
     train(_small(out, env_id=tc_id, rounds=1, initial_episodes=1, episodes_per_round=1, bc_steps=20,
-                 eval_episodes=0, max_episode_steps=60, safety_filter=True))
-    assert json.loads((out / "config.json").read_text())["safety_filter"] is True
+                 eval_episodes=0, max_episode_steps=60))
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["safety_filter"] is True and saved["fine_inputs"] == "task" and saved["action_std_floor"] == 0.05
+    assert load_bc(latest_checkpoint(out)).cfg.fine_inputs  # every round's BC has them
     pol = load_policy(str(out))
     assert pol.wrap_env is SafetyFilterWrapper
 
@@ -270,7 +272,22 @@ def test_dagger_on_the_tool_change_runs_behind_the_stage_interlock(tmp_path):
     assert "stage_moved_with_tool_inserted" not in faults(pol.wrap_env(venvs.make(tc_id)))
     with pytest.raises(ValueError, match="safety_filter"):  # resuming it without the filter is refused
         train(_small(out, env_id=tc_id, rounds=2, initial_episodes=1, episodes_per_round=1, bc_steps=20,
-                     eval_episodes=0, max_episode_steps=60), resume=True)
+                     eval_episodes=0, max_episode_steps=60, safety_filter=False), resume=True)
+
+
+def test_the_tool_change_has_its_own_dagger_defaults_and_given_values_win():
+    from vitreo.train.dagger import with_task_defaults
+
+    keys = ("rounds", "beta", "beta_decay", "bc_steps", "safety_filter", "action_std_floor", "fine_inputs")
+    pick = lambda c: tuple(getattr(c, k) for k in keys)  # noqa: E731
+    assert pick(with_task_defaults(DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0"))) == \
+        (12, 0.5, 0.8, 8000, True, 0.05, "task")
+    for env_id in venvs.ENV_IDS:  # the other tasks: the general defaults, as before the tool change had its own
+        if env_id != "vitreo/ToolChange-iORBIS-v0":
+            assert pick(with_task_defaults(DAggerConfig(env_id=env_id))) == (8, 0.0, 0.5, 6000, False, 1e-3, "none")
+    given = DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0", rounds=3, beta=0.0, safety_filter=False,
+                         fine_inputs="none", action_std_floor=0.01, bc_steps=100, beta_decay=0.5)
+    assert pick(with_task_defaults(given)) == (3, 0.0, 0.5, 100, False, 0.01, "none")
 
 
 def test_resuming_a_finished_run_reports_its_last_round(small_run):

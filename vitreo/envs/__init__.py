@@ -30,6 +30,14 @@ def check_env_id(env_id: str) -> str:
     return env_id
 
 
+def env_class(env_id: str) -> type:
+    """The task class of a registered vitreo id (without making an environment)."""
+    import importlib
+
+    module, _, cls = ENV_IDS[check_env_id(env_id)].partition(":")
+    return getattr(importlib.import_module(module), cls)
+
+
 def make(env_id: str, **kwargs):
     """``gymnasium.make`` with a clear error for unknown vitreo ids."""
     return gym.make(check_env_id(env_id), **kwargs)

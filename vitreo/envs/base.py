@@ -418,6 +418,11 @@ class VitreoEnv(gym.Env):
     DEFAULT_ACTION_MODE = "joint"
     MAX_EPISODE_STEPS = 400  # 8 s of simulated time at 50 Hz
     GRID_TARGETS = True
+    # Fine inputs a learned policy may add to the state (BCConfig.fine_inputs "task"): (state label, offset,
+    # scale) rows, each the feature sign(x) log(1 + |x| / scale) of x = state[label] - offset, for targets that
+    # are fixed points of an absolute coordinate and must be reached far more finely than its range (the tool
+    # change's holders and home: 0.05 mm on a 100 mm stage travel). Empty: none.
+    FINE_INPUTS: tuple[tuple[str, float, float], ...] = ()
     ZOOM_VIEW = False  # whether the task offers zoom_view=True (ZoomRenderer: centred on site _tip_site)
     _marker_sitegroups: tuple = ()  # site groups the microscope shows besides the target dot's (reach: cross-hair)
     REWARD_WEIGHTS = RewardWeights()

@@ -83,6 +83,21 @@ S_JOINTS, S_JOINT_VEL, S_STAGE, S_STAGE_VEL = slice(0, 4), slice(4, 8), slice(8,
 S_EE_HOLDS, S_REQUESTED, S_HOLDER_OCCUPIED, I_INSERTED = slice(14, 17), slice(17, 20), slice(20, 23), 23
 S_TIP, S_GOAL, S_TIP_TO_GOAL = slice(24, 27), slice(27, 30), slice(30, 33)
 S_RCM, S_EYE_ROT = slice(33, 36), slice(36, 39)
+# Fine inputs of a learned policy (vitreo.envs.base.VitreoEnv.FINE_INPUTS): the stage's offset from each
+# holder's docking position and from home, the joints' from the docking pose, and goal - tip. Scales (chosen):
+# 0.05 mm on the stage (the feedback law's clamp tolerance and the stage's in-eye bound,
+# STAGE_MOVE_TOLERANCE_M), 1e-3 rad on theta1, theta2, theta4 and 0.05 mm on d3 (a tenth of the tolerant
+# oracle's 2e-3 rad and a quarter of its 0.2 mm, vitreo.policies.tool_change_expert), 0.02 mm on goal - tip
+# (below the 0.05 mm success bound). Measured (README, issue #14): without them a DAgger learner stalls
+# 0.2-1.3 mm before a holder's seat, with them 0.02-0.13 mm.
+_XYZ = ("x", "y", "z")
+FINE_INPUTS = (
+    *dict.fromkeys((f"stage_{ax}_mm", round(p * 1e3, 6), 0.05)  # the holders and home share some coordinates
+                   for h in (*tcm.SHELF_STAGE_POSITIONS_M, im.STAGE_HOME_M) for ax, p in zip(_XYZ, h)),
+    ("theta1_rad", tcm.DOCK_JOINTS[0], 1e-3), ("theta2_rad", tcm.DOCK_JOINTS[1], 1e-3),
+    ("d3_mm", tcm.DOCK_JOINTS[2] * 1e3, 0.05), ("theta4_rad", tcm.DOCK_JOINTS[3], 1e-3),
+    *((f"tip_to_goal_{ax}_mm", 0.0, 0.02) for ax in _XYZ),
+)
 _STAGE_ACTIONS = ("stage_x_vel_norm", "stage_y_vel_norm", "stage_z_vel_norm")
 ACTION_NAMES = {
     "joint": (*_STAGE_ACTIONS, *(f"{j}_vel_norm" for j in kin.JOINT_NAMES), "clamp_cmd"),
@@ -187,6 +202,7 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
     """
 
     STATE_LABELS = STATE_LABELS
+    FINE_INPUTS = FINE_INPUTS
     GRID_TARGETS = False  # no retinal target: the goal is the start tip position after the change
     ACTION_NAMES = ACTION_NAMES
     MAX_EPISODE_STEPS = MAX_EPISODE_STEPS

@@ -45,6 +45,12 @@ class BCNetConfig:
     image_feed: str = "features"
     # how the training images marked the target (the dataset's target_marker): the env eval makes shows the same
     target_marker: str = "dot"
+    # Fine inputs beside the state (BCConfig.fine_inputs; vitreo.envs.base.VitreoEnv.FINE_INPUTS): rows
+    # [state index, offset, scale], each the feature sign(x) log(1 + |x| / scale) of x = state[index] - offset,
+    # then normalized by fine_mean / fine_std (the training data's). Empty: none.
+    fine_inputs: list[list[float]] = field(default_factory=list)
+    fine_mean: list[float] = field(default_factory=list)
+    fine_std: list[float] = field(default_factory=list)
 
 
 class ImageEncoder(nn.Module):
@@ -115,6 +121,14 @@ class KeypointEncoder(nn.Module):
 IMAGE_ENCODERS = ("avgpool", "keypoints")
 
 
+def fine_features(state: torch.Tensor, index: torch.Tensor, offset: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """sign(x) log(1 + |x| / scale) of x = state[:, index] - offset (BCNetConfig.fine_inputs): linear within a
+    scale of the offset, logarithmic beyond, so a network resolves a fraction of ``scale`` near the offset
+    however far the coordinate ranges."""
+    x = state[:, index] - offset
+    return torch.sign(x) * torch.log1p(x.abs() / scale)
+
+
 class BCNet(nn.Module):
     def __init__(self, cfg: BCNetConfig) -> None:
         super().__init__()
@@ -139,7 +153,7 @@ class BCNet(nn.Module):
             self.aux = nn.Sequential(nn.Linear(n_img, 64), nn.GELU(), nn.Linear(64, len(cfg.aux_indices)))
         if cfg.image_feed != "features" and self.aux is None:
             raise ValueError(f"image_feed {cfg.image_feed!r} needs the auxiliary head (an image and aux_indices)")
-        d_in = cfg.state_dim + (0 if cfg.image_feed == "estimate" else n_img)
+        d_in = cfg.state_dim + (0 if cfg.image_feed == "estimate" else n_img) + len(cfg.fine_inputs)
         mods: list[nn.Module] = []
         for i in range(cfg.layers):
             mods += [nn.Linear(d_in if i == 0 else cfg.hidden, cfg.hidden), nn.GELU()]
@@ -157,6 +171,20 @@ class BCNet(nn.Module):
         else:
             self.state_mask = None
         self.register_buffer("aux_index", torch.tensor(cfg.aux_indices, dtype=torch.long), persistent=False)
+        self.fine = None
+        if cfg.fine_inputs:
+            rows = np.asarray(cfg.fine_inputs, dtype=np.float64).reshape(-1, 3)
+            if len(cfg.fine_mean) != len(rows) or len(cfg.fine_std) != len(rows):
+                raise ValueError(f"fine_inputs has {len(rows)} rows but fine_mean / fine_std "
+                                 f"{len(cfg.fine_mean)} / {len(cfg.fine_std)} entries")
+            if not ((rows[:, 0] >= 0) & (rows[:, 0] < cfg.state_dim)).all() or not (rows[:, 2] > 0).all():
+                raise ValueError("fine_inputs rows must be [state index, offset, scale > 0] within the state")
+            self.fine = True
+            self.register_buffer("fine_index", torch.tensor(rows[:, 0].astype(np.int64)), persistent=False)
+            for name, vals in (("fine_offset", rows[:, 1]), ("fine_scale", rows[:, 2]),
+                               ("fine_mean", cfg.fine_mean), ("fine_std", cfg.fine_std)):
+                self.register_buffer(name, torch.tensor(np.asarray(vals, dtype=np.float64)).float(),
+                                     persistent=False)
 
     @staticmethod
     def _encoder(cfg: BCNetConfig) -> nn.Module:
@@ -175,6 +203,9 @@ class BCNet(nn.Module):
         with ``image_feed`` "estimate"): the MLP gets the true entries rather than the estimate."""
         z = (state - self.state_mean) / self.state_std
         x = z * self.state_mask if self.state_mask is not None else z
+        if self.fine is not None:
+            x = torch.cat([x, (fine_features(state, self.fine_index, self.fine_offset, self.fine_scale)
+                               - self.fine_mean) / self.fine_std], dim=-1)
         aux = None
         if self.image is not None:
             feats = self.image(image)

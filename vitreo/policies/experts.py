@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from vitreo.envs import check_env_id
 from vitreo.policies.iorbis_expert import IORBISReachExpert
-from vitreo.policies.tool_change_expert import ToolChangeExpert, ToolChangeFeedbackExpert
+from vitreo.policies.tool_change_expert import ToolChangeExpert, ToolChangeTolerantOracle
 from vitreo.policies.tum_expert import TUMReachExpert
 from vitreo.policies.two_arm_expert import TwoArmExpert
 
@@ -28,9 +28,10 @@ def make_expert(env_id: str, env, **kwargs):
 
 # The oracle DAgger queries at a learner's states: the analytic expert itself where it is a function of the
 # observation, else its feedback-law twin (the tool change's expert is a state machine with set-points that
-# integrate its own commands; ToolChangeFeedbackExpert follows the same procedure from the observation alone).
+# integrate its own commands; ToolChangeFeedbackExpert follows the same procedure from the observation alone, and
+# ToolChangeTolerantOracle, the one queried, does so with the tolerances of the task's physics: README issue #14).
 ORACLES = {
-    "vitreo/ToolChange-iORBIS-v0": ToolChangeFeedbackExpert,
+    "vitreo/ToolChange-iORBIS-v0": ToolChangeTolerantOracle,
 }
 
 

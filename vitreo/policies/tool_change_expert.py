@@ -308,13 +308,20 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
 
     stateless = True
     stateless_reason = ""
+    # where the clips are closed, the corridor is entered and the incision is entered (the module's constants;
+    # ToolChangeTolerantOracle widens them)
+    clamp_stage_tol_m = CLAMP_STAGE_TOL_M
+    clamp_joint_tol = CLAMP_JOINT_TOL
+    corridor_entry_m = CORRIDOR_ENTRY_M
+    entry_stage_tol_m = ENTRY_STAGE_TOL_M
+    entry_joint_tol = ENTRY_JOINT_TOL
 
     def __init__(self, env) -> None:
         super().__init__(env)
         self._length = float(np.linalg.norm(self.approach))  # the docking corridor, seat to start
         self._u = self.approach / self._length
         self._u_list, self._shelf = self._u.tolist(), self.shelf.tolist()
-        self._clamp_tol = [CLAMP_STAGE_TOL_M] * 3 + list(CLAMP_JOINT_TOL)
+        self._clamp_tol = [self.clamp_stage_tol_m] * 3 + list(self.clamp_joint_tol)
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to reset: the expert is a function of the observation (``seed`` is for the interface)."""
@@ -334,7 +341,7 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
 
     def _in_corridor(self, stage: np.ndarray, holder: int) -> bool:
         along, off = self._corridor(stage, holder)
-        return off < CORRIDOR_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + CORRIDOR_ENTRY_M
+        return off < CORRIDOR_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + self.corridor_entry_m
 
     def _toward(self, pos, target) -> list[float]:
         """Velocity (7 axes, SI) of the proportional move toward ``target`` along a straight line."""
@@ -356,7 +363,7 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
                 return v, clamp_cmd, "release" if clamp_cmd < 0 else "grip"
             return v, 0.0, "dock"
         along, off = self._corridor(stage, holder)
-        if off < ZONE_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + CORRIDOR_ENTRY_M:
+        if off < ZONE_RADIUS_M and -CORRIDOR_RADIUS_M < along < self._length + self.corridor_entry_m:
             # beside the corridor (a learner drifted off it): straight back onto its line, where it stands
             h, u = self._shelf[holder], self._u_list
             line = [h[0] + along * u[0], h[1] + along * u[1], h[2] + along * u[2]]
@@ -398,9 +405,53 @@ class ToolChangeFeedbackExpert(ToolChangeExpert):
             else:
                 err = [abs(pos[i] - entry[i]) for i in range(7)]
                 ang = max(err[3], err[4], err[6])
-                if max(err[:3]) <= ENTRY_STAGE_TOL_M and ang <= ENTRY_JOINT_TOL:
+                if max(err[:3]) <= self.entry_stage_tol_m and ang <= self.entry_joint_tol:
                     v, phase = self._toward(pos, final), "insert"
                 else:
                     v, phase = self._toward(pos, entry), "to_entry"
         self.phase = phase
         return self._command(v, clamp, s)[0]
+
+
+# The tolerant oracle's tolerances (chosen from the task's physics, vitreo.envs.tool_change, rather than from
+# the feedback law's own precision). Clips closed with the stage within 0.4 mm of the docking position (0.4 of
+# the 1 mm capture radius, CAPTURE_RADIUS_M; within 0.2 mm HOLD_TOLERANCE_M once the weld has pulled the
+# coupler into its seat) and the joints within 2e-3 rad / 0.2 mm of the docking pose (0.2 mm at the
+# coupler, 100 mm from the tip); the corridor entered within 0.4 mm of its start. The incision entered with
+# the stage within 0.15 mm of home (half the trocar's 0.3 mm bore, TROCAR_ENTRY_RADIUS_M: a stage offset
+# moves the tool axis by as much at the incision, whatever the joints) and theta1, theta2, theta4 within
+# 0.02 rad of the entry pose (about the RCM the tool turns about the incision, so the angles do not move the
+# point of entry; the insertion then corrects them, 0.12 mm at the 6 mm deep tip at most).
+TOLERANT_CLAMP_STAGE_TOL_M = 0.4e-3
+TOLERANT_CLAMP_JOINT_TOL = (2e-3, 2e-3, 0.2e-3, 2e-3)  # rad, rad, m, rad
+TOLERANT_CORRIDOR_ENTRY_M = 0.4e-3
+TOLERANT_ENTRY_STAGE_TOL_M = 0.15e-3
+TOLERANT_ENTRY_JOINT_TOL = 0.02
+
+
+class ToolChangeTolerantOracle(ToolChangeFeedbackExpert):
+    """:class:`ToolChangeFeedbackExpert` with the tolerances the task's physics accepts (the
+    ``TOLERANT_*`` constants): the oracle ``vitreo train dagger`` queries on the tool change.
+
+    A learner comes to rest a little short of every docking and entry pose (its command error divided by the
+    law's gain: ``scripts/tool_change_precision.py``); the feedback law's own tolerances (0.05 mm, 1e-4 rad)
+    are tighter than a learner gets, so its labels there say "go on" to a learner already inside the
+    capture radius, and it never learns to close the clips (README, issue #14). This oracle closes them
+    wherever the holders would take the instrument with a margin, and enters the incision wherever the tool
+    passes inside the trocar's bore. Since the stage may then stand up to 0.15 mm from home, the insertion's
+    inverse kinematics is solved about where the RCM then is (the goal less the stage's offset from home).
+    On its own, from the task's start states, it changes the instrument as the feedback law does
+    (tests/policies/test_tool_change_feedback_expert.py).
+    """
+
+    clamp_stage_tol_m = TOLERANT_CLAMP_STAGE_TOL_M
+    clamp_joint_tol = TOLERANT_CLAMP_JOINT_TOL
+    corridor_entry_m = TOLERANT_CORRIDOR_ENTRY_M
+    entry_stage_tol_m = TOLERANT_ENTRY_STAGE_TOL_M
+    entry_joint_tol = TOLERANT_ENTRY_JOINT_TOL
+
+    def _goal_joints(self, s: list[float]) -> tuple[float, float, float]:
+        s = list(s)
+        for i in range(3):
+            s[27 + i] -= s[8 + i] - self._home[i] * 1e3  # the goal seen from the RCM that moved with the stage, mm
+        return super()._goal_joints(s)

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from vitreo.train.config import IMAGE_AUX, IMAGE_FEED, BCConfig  # noqa: F401  (BCConfig: the configuration of this entry point)
 from vitreo.datasets.columns import frame_columns
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY, ZOOM_IMAGE_KEY
-from vitreo.policies.bc import BCNet, BCNetConfig, save_bc
+from vitreo.policies.bc import BCNet, BCNetConfig, fine_features, save_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, load_latest_weights,
                                  prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state,
@@ -42,6 +42,7 @@ class InMemoryDemos:
         side = read_sidecar(root)
         repo_id = side.get("repo_id", f"local/{root.name}")
         self.target_marker = side.get("target_marker", "dot")  # how its images mark the target
+        self.env_id = side.get("env_id")
         ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
         cols = frame_columns(ds.hf_dataset, [STATE_KEY, "action", "episode_index"])
         self.state = torch.as_tensor(np.asarray(cols[STATE_KEY], dtype=np.float32))
@@ -102,7 +103,32 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
                        state_std=data.state_std.tolist(), action_mean=data.action_mean.tolist(),
                        action_std=data.action_std.tolist(), state_mask=state_mask(cfg, data),
                        aux_indices=aux_indices(cfg, data), zoom_view=data.zoom_images is not None,
-                       image_feed=cfg.image_feed, target_marker=data.target_marker)
+                       image_feed=cfg.image_feed, target_marker=data.target_marker, **fine_inputs(cfg, data))
+
+
+def fine_inputs(cfg: BCConfig, data: InMemoryDemos) -> dict:
+    """The net's fine-input rows and their normalization for ``cfg.fine_inputs`` (BCNetConfig.fine_inputs):
+    none, or the dataset's task's FINE_INPUTS, mapped to the state's entries by name."""
+    if cfg.fine_inputs == "none":
+        return {}
+    if cfg.fine_inputs != "task":
+        raise ValueError(f"--fine-inputs must be none or task, got {cfg.fine_inputs!r}")
+    from vitreo.envs import ENV_IDS, env_class
+
+    if data.env_id not in ENV_IDS:
+        raise ValueError(f"--fine-inputs task: the dataset names no known task (env_id {data.env_id!r})")
+    table = env_class(data.env_id).FINE_INPUTS
+    if not table:
+        raise ValueError(f"--fine-inputs task: {data.env_id} declares no fine inputs (FINE_INPUTS); use none")
+    missing = [name for name, _, _ in table if name not in data.state_names]
+    if missing:
+        raise ValueError(f"--fine-inputs task: the dataset's state has no {', '.join(dict.fromkeys(missing))} entry")
+    rows = [[float(data.state_names.index(name)), float(offset), float(scale)] for name, offset, scale in table]
+    t = torch.as_tensor(rows, dtype=torch.float64)
+    feats = fine_features(data.state.double(), t[:, 0].long(), t[:, 1], t[:, 2])
+    # the spread floor (chosen) keeps a feature the data never moves (a coordinate always at its offset) finite
+    return {"fine_inputs": rows, "fine_mean": feats.mean(0).tolist(),
+            "fine_std": feats.std(0).clamp_min(1e-3).tolist()}
 
 
 def aux_indices(cfg: BCConfig, data: InMemoryDemos) -> list[int]:
@@ -226,7 +252,7 @@ def _train_handover(cfg: BCConfig, resume: bool) -> dict:
 # the sampling); --steps may grow (config.json then records the new total), the bookkeeping may change
 RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor",
                "loss", "drop_velocities", "state_input", "image_encoder", "image_aux_weight",
-               "image_aux", "image_feed")
+               "image_aux", "image_feed", "fine_inputs")
 
 
 def _check_resumed(out: Path, cfg: BCConfig) -> None:
@@ -245,7 +271,8 @@ def _check_resumed(out: Path, cfg: BCConfig) -> None:
         raise ValueError(f"--resume: the run in {out} was trained on --dataset {was}, not {cfg.dataset}")
     # a key an older config lacks: the value it was trained with, its default then (image_aux: "hidden",
     # image_feed: "features", the only behaviours before the options)
-    defaults = {f.name: f.default for f in fields(BCConfig)} | {"image_aux": "hidden", "image_feed": "features"}
+    defaults = {f.name: f.default for f in fields(BCConfig)} | {"image_aux": "hidden", "image_feed": "features",
+                                                                "fine_inputs": "none"}
     check_resumed_config(out, rc, cfg, tuple(k for k in RESUME_KEYS if k != "dataset"), older=defaults)
     if rc.get("steps") != cfg.steps or moved:
         write_json(out / "config.json", {**rc, "steps": cfg.steps, "dataset": cfg.dataset})

@@ -21,6 +21,7 @@ LOSSES = ("mse", "huber")
 LOSS_HELP = "bc, dagger: the action loss, mse (default) or huber"
 IMAGE_AUX = ("hidden", "goal", "view")  # BCConfig.image_aux
 IMAGE_FEED = ("features", "detached", "estimate", "handover")  # BCConfig.image_feed
+FINE_INPUT_CHOICES = ("none", "task")  # BCConfig.fine_inputs, DAggerConfig.fine_inputs
 
 
 @dataclass
@@ -103,6 +104,14 @@ class BCConfig:
                              "alone), estimate (the auxiliary head's estimate of the hidden entries in their "
                              "place) or handover (the modular hand-over policy, iORBIS reach with the zoom view)",
                              choices=IMAGE_FEED)
+    # Fine inputs beside the state: "none" (default, the behaviour before the option) or "task", the task's
+    # FINE_INPUTS (vitreo.envs.base.VitreoEnv: a log-compressed offset of a coordinate from each fixed point it
+    # must be brought to; the tool change has them, the other tasks none). The state's entries are normalized by
+    # their spread over the data (the tool change's stage: tens of millimetres), so a network barely tells
+    # 0.05 mm from zero there. Measured (README, issue #14): a DAgger learner stalled 0.2-1.3 mm before the
+    # holder's seat without them, 0.02-0.13 mm with them.
+    fine_inputs: str = option("none", "bc: fine inputs beside the state: none, or task (the task's FINE_INPUTS: "
+                              "its holders' and home offsets on the tool change)", choices=FINE_INPUT_CHOICES)
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True
@@ -218,6 +227,22 @@ class SB3Config:
     torch_threads: int = 1
 
 
+# The DAgger options a task may set its own default of (DAggerConfig's fields left at None take the task's
+# value here, else the general one), recorded resolved in config.json.
+DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_steps": 6000, "safety_filter": False,
+                            "action_std_floor": 1e-3, "fine_inputs": "none"}
+# The tool change (chosen; README issue #14, the tool-change row, where each is measured): its learner must stop
+# within fractions of a millimetre of fixed points of a 100 mm stage travel, so it gets the task's fine inputs;
+# its stage axes Z and theta4 hardly move in the oracle's changes, so the action-std floor is 0.05 (see
+# DAggerConfig.action_std_floor); its rollouts run behind the stage interlock; and a learner that stalls in
+# one phase of the eleven would show the later ones to no round, so the expert takes half the steps of round 1
+# (beta 0.5, decaying by 0.8 a round) and there are 12 rounds of 8000 BC steps.
+DAGGER_TASK_DEFAULTS = {
+    "vitreo/ToolChange-iORBIS-v0": {"rounds": 12, "beta": 0.5, "beta_decay": 0.8, "bc_steps": 8000,
+                                    "safety_filter": True, "action_std_floor": 0.05, "fine_inputs": "task"},
+}
+
+
 @dataclass
 class DAggerConfig:
     """``vitreo train dagger`` (Ross, Gordon & Bagnell 2011, "A reduction of imitation learning and structured
@@ -234,15 +259,18 @@ class DAggerConfig:
     # measured there, 2000 steps per round left the policy at 0.6-0.9 success on 10 seeds after 7 rounds, and
     # retraining round 6's aggregate for 6000 steps instead lifted it from 15/20 to 19/20: the final approach,
     # 0.05 mm, needs the lower loss)
-    rounds: int = option(8, "DAgger rounds after the initial BC", minimum=0)
+    # None here and in the fields below: the task's default (vitreo.train.dagger.TASK_DEFAULTS: the tool change
+    # has its own), else the general one (vitreo.train.dagger.GENERAL_DEFAULTS: the values in these comments)
+    rounds: int | None = option(None, "DAgger rounds after the initial BC (default 8; the tool change 12)",
+                                minimum=0)
     episodes_per_round: int = option(20, "learner rollouts relabelled per round", minimum=1)
     initial_episodes: int = option(20, "expert episodes of round 0 when no --dataset is given", minimum=1)
     # beta_i = beta * beta_decay^(i-1) in round i >= 1: the probability that a step executes the expert's
     # action. 0 (chosen default) is the schedule Ross et al. 2011 found to work best in practice, beta_i =
     # I(i = 1): round 0's policy is trained on the expert's own rollouts, later rounds roll the learner alone.
-    beta: float = option(0.0, "round 1's probability of executing the expert's action (decays per round)",
-                         minimum=0.0)
-    beta_decay: float = 0.5
+    beta: float | None = option(None, "round 1's probability of executing the expert's action (decays per "
+                                "round; default 0; the tool change 0.5)", minimum=0.0)
+    beta_decay: float | None = None  # 0.5; the tool change 0.8
     # the reach tasks' target region of every rollout (None: the env's EXPERT_TARGET_REGION, where its analytic
     # expert reaches (nearly) every target: "visible", the region of the evaluation grid, on the iORBIS (338 of
     # its 338 points) and TUM (322: 16 lie past its actuators' travel) robots, "patch" on the two-arm robot;
@@ -250,7 +278,8 @@ class DAggerConfig:
     target_region: str | None = option(None, "reach tasks: where rollouts draw their targets (default: where "
                                        "the expert reaches (nearly) all: visible; the two-arm robot's patch)",
                                        choices=("patch", "visible"))
-    bc_steps: int = option(6000, "BC gradient steps per round (from scratch on the aggregate)", minimum=1)
+    bc_steps: int | None = option(None, "BC gradient steps per round (from scratch on the aggregate; default "
+                                  "6000; the tool change 8000)", minimum=1)
     eval_episodes: int = option(10, "episodes of each round's policy on fixed seeds, for log.csv", minimum=0)
     # the coarse grid of log.csv's eval_coverage (reach tasks; 0: not measured). Chosen: 9 degrees, a few
     # dozen targets on the default eye and a few seconds per round, where `vitreo eval --targets grid` uses
@@ -272,8 +301,13 @@ class DAggerConfig:
     # axes hardly move in the expert's changes (standard deviations 0.0008 and 0 of full scale): on round 2's
     # aggregate, with the floor at 1e-3 the loss stood at 0.43 (the learner's small Z / theta4 corrections,
     # divided by 1e-3, outweigh every other axis); at 0.05, 0.02-0.03
-    action_std_floor: float = option(1e-3, "bc, dagger: the smallest action standard deviation the loss "
-                                     "normalizes by (full-scale units)", minimum=1e-6)
+    action_std_floor: float | None = option(None, "bc, dagger: the smallest action standard deviation the loss "
+                                            "normalizes by (full-scale units; default 1e-3; the tool change 0.05)",
+                                            minimum=1e-6)
+    # Every round's BCConfig.fine_inputs ("none"; the tool change "task": its holders' and home offsets)
+    fine_inputs: str | None = option(None, "bc, dagger: fine inputs beside the state: none, or task (the task's "
+                                     "FINE_INPUTS; dagger's default: task on the tool change, else none)",
+                                     choices=FINE_INPUT_CHOICES)
     # Every round's BCConfig.loss (default "mse", the behaviour before the option, with which every DAgger row of
     # the README was measured). "huber" on the TUM reach in joint mode (README, issue #14's rows): BC retrained
     # with it on the final aggregates of the "mse" runs of seeds 0 and 1 reached 104 / 104 of the 104 grid
@@ -290,8 +324,10 @@ class DAggerConfig:
     final_loss: str = option("huber", "dagger: the loss of the last round's BC, the run's policy (default huber; "
                              "the rounds before it: --loss)", choices=LOSSES)
     # the safety filter around every rollout, the log's evaluation and `vitreo eval` of the run
-    # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock)
-    safety_filter: bool = False
+    # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock). None: off, on the
+    # tool change on (the stage interlock, as the iORBIS locks its stage during surgery: Chen et al. 2021,
+    # section 3.3)
+    safety_filter: bool | None = None
     hidden: int = 256
     layers: int = 3
     max_episode_steps: int | None = None  # None: the task's own

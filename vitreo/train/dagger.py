@@ -59,7 +59,8 @@ from vitreo.train.bc import is_velocity, train as train_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import CsvLog, check_resumed_config, save_checkpoint, write_json
 from vitreo.train.curves import learning_curve_png, read_csv_numbers
-from vitreo.train.config import BCConfig, DAggerConfig  # noqa: F401  (DAggerConfig: this entry point's)
+from vitreo.train.config import (DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS, BCConfig,  # noqa: F401
+                                 DAggerConfig)  # (DAggerConfig: this entry point's)
 
 # Seeds of the per-round evaluation in log.csv (chosen: far from the seeds 0.. that `vitreo demos` and
 # `vitreo eval` use by default, and fixed, so that every round is measured on the same episodes).
@@ -68,6 +69,14 @@ EVAL_SEED_BASE = 2_000_000_000
 COVERAGE_SEED_BASE = EVAL_SEED_BASE + 1_000_000
 LOG_FIELDS = ["round", "episodes", "frames", "beta", "rollout_success", "eval_success", "eval_coverage", "bc_loss",
               "seconds"]
+
+
+def with_task_defaults(cfg: DAggerConfig) -> DAggerConfig:
+    """``cfg`` with every field of ``DAGGER_GENERAL_DEFAULTS`` it leaves at None set to its task's default
+    (vitreo.train.config.DAGGER_TASK_DEFAULTS), else to the general one."""
+    task = DAGGER_TASK_DEFAULTS.get(cfg.env_id, {})
+    return replace(cfg, **{k: task.get(k, v) for k, v in DAGGER_GENERAL_DEFAULTS.items()
+                           if getattr(cfg, k) is None})
 
 
 def rollout_seed(seed: int, rnd: int, i: int) -> int:
@@ -137,10 +146,10 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
         check_resumed_config(out, rc, cfg, ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round",
                                             "target_region", "safety_filter", "obs_set", "action_mode", "loss",
-                                            "final_loss"),
+                                            "final_loss", "fine_inputs", "beta", "beta_decay", "action_std_floor"),
                              # older runs: what they ran with before the options
                              older={"safety_filter": False, "obs_set": "privileged", "loss": "mse",
-                                    "final_loss": "mse"})
+                                    "final_loss": "mse", "fine_inputs": "none"})
         return out
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
@@ -234,7 +243,7 @@ def _bc_config(cfg: DAggerConfig, data: Path, out: Path, rnd: int) -> BCConfig:
     return BCConfig(dataset=str(data), out=str(out), steps=cfg.bc_steps, seed=cfg.seed + rnd,
                     batch_size=cfg.batch_size, lr=cfg.lr, chunk=cfg.chunk, hidden=cfg.hidden, layers=cfg.layers,
                     drop_velocities=cfg.drop_velocities, torch_threads=cfg.torch_threads,
-                    action_std_floor=cfg.action_std_floor, loss=round_loss(cfg, rnd),
+                    action_std_floor=cfg.action_std_floor, fine_inputs=cfg.fine_inputs, loss=round_loss(cfg, rnd),
                     save_every=max(1, cfg.bc_steps // 4), progress=False)
 
 
@@ -300,6 +309,7 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
     from vitreo.options import check
 
     check(cfg)
+    cfg = with_task_defaults(cfg)
     _check(cfg)
     # the region actually used is what config.json records (`vitreo eval` reads it as the training region)
     cfg = replace(cfg, target_region=env_kwargs(cfg).get("target_region"))
