@@ -52,6 +52,14 @@ class TolerantOracle(tce.ToolChangeTolerantOracle):
     entry_stage_tol_m = LOOSE["entry_stage_tol_m"]
     entry_joint_tol = LOOSE["entry_joint_tol"]
 
+    def _goal_joints(self, s: list[float]) -> tuple[float, float, float]:
+        # the goal IK about the stage-shifted RCM, as these figures were measured (DAgger's tolerant oracle
+        # follows the measured goal - tip instead)
+        s = list(s)
+        for i in range(3):
+            s[27 + i] -= s[8 + i] - self._home[i] * 1e3  # mm
+        return tce.ToolChangeFeedbackExpert._goal_joints(self, s)
+
 
 def run(eps: float, episodes: int, oracle_class=tce.ToolChangeFeedbackExpert) -> dict:
     """Success, faults and where the failed episodes stopped, for the oracle plus an ε command error."""

@@ -178,3 +178,33 @@ def test_the_tolerant_oracle_closes_the_clips_where_the_law_would_dock_on():
     assert not term and env.unwrapped.ee_instrument() == -1 and env.unwrapped.holder_of[held] == held
     info, _ = _finish(env, obs, tolerant)
     assert info["is_success"] and info.get("fault") is None
+
+
+def test_the_tolerant_oracle_inserts_to_the_goal_from_an_entry_beside_home(load_script):
+    """A learner enters the incision with the stage a little off home (a constant stage command error: it comes
+    to rest ε v_max T from home, inside the tolerant entry's 0.15 mm), and the tool drags the eye as it goes in.
+    The tolerant oracle's insertion follows the measured goal - tip and ends inside the 0.05 mm bound; with
+    the goal IK about the stage-shifted RCM instead (the precision script's loose oracle's), the same oracle
+    comes to rest outside it."""
+    from vitreo.policies.tool_change_expert import ToolChangeTolerantOracle
+
+    old_ik = type("OldIK", (ToolChangeTolerantOracle,),
+                  {"_goal_joints": load_script("tool_change_precision").TolerantOracle._goal_joints})
+    ends = {}
+    for cls in (ToolChangeTolerantOracle, old_ik):
+        env = make(ENV_ID)
+        obs, _ = env.reset(seed=4)
+        oracle = cls(env)
+        while True:
+            a = oracle.act(obs)
+            if obs[tc.I_INSERTED] > 0.5:
+                a[:3] = 0.0  # the stage interlock
+            else:
+                a[0] = np.clip(a[0] + 0.005, -1, 1)  # 0.005 of full scale on stage X: rests 0.04 mm or more off
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        ends[cls] = info
+    good, old = ends[ToolChangeTolerantOracle], ends[old_ik]
+    assert good["is_success"] and good.get("fault") is None and good["tip_error_mm"] < 0.02
+    assert not old["is_success"] and old["tip_error_mm"] > tc.SUCCESS_TIP_ERROR_MM and old["inserted"]
