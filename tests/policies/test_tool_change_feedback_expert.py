@@ -82,10 +82,10 @@ def test_it_recovers_from_a_learner_that_stops_short_of_the_holder():
 
 def test_the_stage_interlock_zeroes_stage_commands_only_while_the_tool_is_in_the_eye():
     """`--safety-filter` on the tool change: the iORBIS's stage is locked while the tool is in the eye
-    (Chen et al. 2021, section 3.3). A policy that adds a 2 % stage command to the expert's while the tool
+    (Chen et al. 2021, section 3.3), and in the last millimetre before it enters. A policy that adds a 2 % stage command to the expert's while the tool
     is in the eye drags the sclera and faults within steps unfiltered; behind the filter it changes the
     instrument, and its stage commands outside the eye pass (the stage still travels to the shelf)."""
-    from vitreo.policies.wrappers import SafetyFilterWrapper
+    from vitreo.policies.wrappers import APPROACH_LOCK_MM, SafetyFilterWrapper
 
     class Drifting:
         def __init__(self, env):
@@ -113,9 +113,13 @@ def test_the_stage_interlock_zeroes_stage_commands_only_while_the_tool_is_in_the
     intervened_inside, far = 0, 0.0
     while True:
         inside = env.unwrapped.inserted
+        near = env.unwrapped._metrics["trocar_depth_mm"] > -APPROACH_LOCK_MM  # the tip about to enter
         obs, _, term, trunc, info = env.step(pol.act(obs))
         intervened_inside += bool(info["safety_intervened"]) and inside
-        assert info["safety_intervened"] == inside  # the drift is stopped inside, passes outside
+        if inside:
+            assert info["safety_intervened"]  # the drift is stopped inside ...
+        elif not near:
+            assert not info["safety_intervened"]  # ... and passes outside, away from the incision
         far = max(far, float(np.linalg.norm(np.array(obs[tc.S_STAGE]) - stage0)))
         if term or trunc:
             break
@@ -208,3 +212,36 @@ def test_the_tolerant_oracle_inserts_to_the_goal_from_an_entry_beside_home(load_
     good, old = ends[ToolChangeTolerantOracle], ends[old_ik]
     assert good["is_success"] and good.get("fault") is None and good["tip_error_mm"] < 0.02
     assert not old["is_success"] and old["tip_error_mm"] > tc.SUCCESS_TIP_ERROR_MM and old["inserted"]
+
+
+def test_the_interlock_stops_the_stage_before_the_tip_enters():
+    """A policy that still drives the stage as the tip reaches the incision (a learner's rushed entry: the
+    tolerant oracle with 2.5 % of full scale, 2.1 mm/s, added on stage Y in the last 0.3 mm before the tool is
+    in) makes the stage coast on past the 0.05 mm bound after entry when the stage is locked only with the tool
+    inside; locked from a millimetre before, it stands still and the change succeeds."""
+    from vitreo.policies import wrappers
+    from vitreo.policies.tool_change_expert import ToolChangeTolerantOracle
+
+    def run():
+        env = wrappers.SafetyFilterWrapper(make(ENV_ID))
+        oracle = ToolChangeTolerantOracle(env)
+        obs, _ = env.reset(seed=1)
+        left = False
+        while True:
+            a = oracle.act(obs)
+            left = left or obs[tc.I_INSERTED] < 0.5
+            if left and obs[tc.I_INSERTED] < 0.5 and env.unwrapped._metrics["trocar_depth_mm"] > -0.3:
+                a[1] = np.clip(a[1] + 0.025, -1, 1)
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                return info
+
+    saved = wrappers.APPROACH_LOCK_MM
+    try:
+        wrappers.APPROACH_LOCK_MM = 0.0  # locked only with the tool in the eye
+        late = run()
+    finally:
+        wrappers.APPROACH_LOCK_MM = saved
+    early = run()
+    assert late.get("fault") == tc.FAULT_STAGE_MOVED
+    assert early["is_success"] and early.get("fault") is None

@@ -27,6 +27,13 @@ MAX_RCM_ERROR_M = 0.1e-3
 # the goal (0/200 success, measured here, issue #15). 0.1 (chosen): ten steps corrected by one full-scale unit
 # cost as much as one millimetre of progress earns, far less than a fault's 20 and the success bonus's 10.
 SAFETY_CORRECTION_PENALTY = 0.1
+# The tool change's stage interlock also holds the stage while the held instrument's tip is within this distance
+# of the incision, outside the eye (chosen): the stage servos follow their integrated set-point with a lag, so a
+# stage still moving when the tip enters goes on by its speed times that lag after the lock, and the task counts
+# 0.05 mm of stage motion with the tool in the eye as a fault (STAGE_MOVE_TOLERANCE_M). Measured: DAgger
+# learners that entered with the stage at 0.6-1.7 mm/s coasted 0.050-0.070 mm on (5 of 200 episodes). The tip
+# needs at least 0.12 s for the last millimetre at d3's full 8.62 mm/s, several times the lag.
+APPROACH_LOCK_MM = 1.0
 
 
 def check_correction_penalty(value: float, what: str = "the safety filter's correction penalty") -> float:
@@ -78,10 +85,11 @@ class SafetyFilterWrapper(gym.Wrapper):
     inside the eye and clear of the retina.
 
     On the tool change (``ToolChange-iORBIS-v0``) the filter is the iORBIS's stage interlock: while the
-    task reports the tool in the eye, the three stage commands are set to zero. Chen et al. 2021 (section
-    3.3) move the 3-axis stage only to carry the robot between the eye and the instrument shelf; during
-    surgery it is locked (our reach env models it without stage joints), and the RCM there is the
-    parallelogram's. The joints and the clamp command pass unchanged.
+    task reports the tool in the eye, or its tip within ``APPROACH_LOCK_MM`` of the incision outside it, the
+    three stage commands are set to zero. Chen et al. 2021 (section 3.3) move the 3-axis stage only to carry
+    the robot between the eye and the instrument shelf; during surgery it is locked (our reach env models it
+    without stage joints), and the RCM there is the parallelogram's. The joints and the clamp command pass
+    unchanged.
 
     The prediction is the robot's (``vitreo.robots.<robot>.control``; the iORBIS's is
     :func:`~vitreo.robots.iorbis.control.one_step_safe`): the servo set-points move by ``a * vmax * dt``,
@@ -113,7 +121,8 @@ class SafetyFilterWrapper(gym.Wrapper):
 
     def filter(self, a: np.ndarray) -> np.ndarray:
         if self.stage_interlock:
-            if self.base.inserted and np.any(a[:3] != 0.0):
+            near = self.base._metrics.get("trocar_depth_mm", 0.0) > -APPROACH_LOCK_MM  # in, or about to enter
+            if (self.base.inserted or near) and np.any(a[:3] != 0.0):
                 a = a.copy()
                 a[:3] = 0.0
             return a
