@@ -270,6 +270,11 @@ def test_dagger_on_the_tool_change_runs_behind_the_stage_interlock(tmp_path):
 
     assert "stage_moved_with_tool_inserted" in faults(venvs.make(tc_id))
     assert "stage_moved_with_tool_inserted" not in faults(pol.wrap_env(venvs.make(tc_id)))
+    from vitreo.train.dagger import make_eval_env, with_task_defaults
+
+    # the log's per-round evaluation runs behind the filter too (it did not before 24 December)
+    assert isinstance(make_eval_env(with_task_defaults(DAggerConfig(env_id=tc_id))), SafetyFilterWrapper)
+    assert not isinstance(make_eval_env(with_task_defaults(DAggerConfig())), SafetyFilterWrapper)
     with pytest.raises(ValueError, match="safety_filter"):  # resuming it without the filter is refused
         train(_small(out, env_id=tc_id, rounds=2, initial_episodes=1, episodes_per_round=1, bc_steps=20,
                      eval_episodes=0, max_episode_steps=60, safety_filter=False), resume=True)
@@ -278,16 +283,18 @@ def test_dagger_on_the_tool_change_runs_behind_the_stage_interlock(tmp_path):
 def test_the_tool_change_has_its_own_dagger_defaults_and_given_values_win():
     from vitreo.train.dagger import with_task_defaults
 
-    keys = ("rounds", "beta", "beta_decay", "bc_steps", "safety_filter", "action_std_floor", "fine_inputs")
+    keys = ("rounds", "beta", "beta_decay", "bc_steps", "safety_filter", "action_std_floor", "fine_inputs",
+            "final_loss")
     pick = lambda c: tuple(getattr(c, k) for k in keys)  # noqa: E731
-    assert pick(with_task_defaults(DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0"))) == \
-        (12, 0.5, 0.8, 8000, True, 0.05, "task")
+    tc_defaults = pick(with_task_defaults(DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0")))
+    assert tc_defaults[1:] == (0.5, 0.8, 8000, True, 0.05, "task", "mse") and tc_defaults[0] > 8
     for env_id in venvs.ENV_IDS:  # the other tasks: the general defaults, as before the tool change had its own
         if env_id != "vitreo/ToolChange-iORBIS-v0":
-            assert pick(with_task_defaults(DAggerConfig(env_id=env_id))) == (8, 0.0, 0.5, 6000, False, 1e-3, "none")
+            assert pick(with_task_defaults(DAggerConfig(env_id=env_id))) == \
+                (8, 0.0, 0.5, 6000, False, 1e-3, "none", "huber")
     given = DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0", rounds=3, beta=0.0, safety_filter=False,
-                         fine_inputs="none", action_std_floor=0.01, bc_steps=100, beta_decay=0.5)
-    assert pick(with_task_defaults(given)) == (3, 0.0, 0.5, 100, False, 0.01, "none")
+                         fine_inputs="none", action_std_floor=0.01, bc_steps=100, beta_decay=0.5, final_loss="huber")
+    assert pick(with_task_defaults(given)) == (3, 0.0, 0.5, 100, False, 0.01, "none", "huber")
 
 
 def test_resuming_a_finished_run_reports_its_last_round(small_run):

@@ -230,16 +230,21 @@ class SB3Config:
 # The DAgger options a task may set its own default of (DAggerConfig's fields left at None take the task's
 # value here, else the general one), recorded resolved in config.json.
 DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_steps": 6000, "safety_filter": False,
-                            "action_std_floor": 1e-3, "fine_inputs": "none"}
+                            "action_std_floor": 1e-3, "fine_inputs": "none", "final_loss": "huber"}
 # The tool change (chosen; README issue #14, the tool-change row, where each is measured): its learner must stop
 # within fractions of a millimetre of fixed points of a 100 mm stage travel, so it gets the task's fine inputs;
 # its stage axes Z and theta4 hardly move in the oracle's changes, so the action-std floor is 0.05 (see
 # DAggerConfig.action_std_floor); its rollouts run behind the stage interlock; and a learner that stalls in
 # one phase of the eleven would show the later ones to no round, so the expert takes half the steps of round 1
-# (beta 0.5, decaying by 0.8 a round) and there are 12 rounds of 8000 BC steps.
+# (beta 0.5, decaying by 0.8 a round) and there are 12 rounds of 8000 BC steps. Its last round is fitted on the
+# mean square like the others: the clamp's +1 / -1 labels are 471 of the 115,090 frames of a 12-round aggregate,
+# 16 standard deviations out, which the Huber loss's linear tail discounts as outliers (measured: that fit's
+# policy 0/200, every change stalled at the first holder with its clamp command near 0; the same aggregate
+# fitted on the mean square 30/40).
 DAGGER_TASK_DEFAULTS = {
     "vitreo/ToolChange-iORBIS-v0": {"rounds": 12, "beta": 0.5, "beta_decay": 0.8, "bc_steps": 8000,
-                                    "safety_filter": True, "action_std_floor": 0.05, "fine_inputs": "task"},
+                                    "safety_filter": True, "action_std_floor": 0.05, "fine_inputs": "task",
+                                    "final_loss": "mse"},
 }
 
 
@@ -321,8 +326,9 @@ class DAggerConfig:
     # 314 with the mean square (0.940); with "huber" in every round too, 321, 319 and 310 (seeds 0-2): the
     # mean square's learners, which stall next to the unreachable band, collect the labels there that the
     # robust fit then uses (README, issue #14's rows).
-    final_loss: str = option("huber", "dagger: the loss of the last round's BC, the run's policy (default huber; "
-                             "the rounds before it: --loss)", choices=LOSSES)
+    # (None: the task's default, vitreo.train.config.DAGGER_TASK_DEFAULTS: "huber", on the tool change "mse")
+    final_loss: str | None = option(None, "dagger: the loss of the last round's BC, the run's policy (default huber, "
+                                    "the tool change mse; the rounds before it: --loss)", choices=LOSSES)
     # the safety filter around every rollout, the log's evaluation and `vitreo eval` of the run
     # (vitreo.policies.wrappers.SafetyFilterWrapper; on the tool change, the stage interlock). None: off, on the
     # tool change on (the stage interlock, as the iORBIS locks its stage during surgery: Chen et al. 2021,

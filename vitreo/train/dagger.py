@@ -123,6 +123,13 @@ def make_env_and_expert(cfg: DAggerConfig):
     return env, expert
 
 
+def make_eval_env(cfg: DAggerConfig):
+    """The environment of the log's per-round evaluation: the rollouts' (behind the safety filter where the run
+    has it, as `vitreo eval` of the run is)."""
+    env = venvs.make(cfg.env_id, **env_kwargs(cfg))
+    return SafetyFilterWrapper(env) if cfg.safety_filter else env
+
+
 def _check(cfg: DAggerConfig) -> None:
     if not 0.0 <= cfg.beta <= 1.0:
         raise ValueError(f"--beta must be in [0, 1], got {cfg.beta}")
@@ -335,7 +342,7 @@ def _train(cfg: DAggerConfig, resume: bool, env, expert) -> dict:
         for r in (r for r in done if r >= first):
             shutil.rmtree(out / "bc" / f"round-{r:02d}", ignore_errors=True)
         done = {r for r in done if r < first}
-    eval_env = venvs.make(cfg.env_id, **env_kwargs(cfg))
+    eval_env = make_eval_env(cfg)
     bar = tqdm(total=cfg.rounds + 1, initial=len(done & set(range(cfg.rounds + 1))), desc="dagger", unit="round",
                disable=not cfg.progress)
     policy, last = None, {}
