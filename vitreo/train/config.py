@@ -236,13 +236,15 @@ DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_step
 # its stage axes Z and theta4 hardly move in the oracle's changes, so the action-std floor is 0.05 (see
 # DAggerConfig.action_std_floor); its rollouts run behind the stage interlock; and a learner that stalls in
 # one phase of the eleven would show the later ones to no round, so the expert takes half the steps of round 1
-# (beta 0.5, decaying by 0.8 a round) and there are 12 rounds of 8000 BC steps. Its last round is fitted on the
+# (beta 0.5, decaying by 0.8 a round) and there are 20 rounds of 8000 BC steps (the log's 10 evaluation seeds:
+# 0.0-0.1 success after rounds 0-3, 0.5-0.9 after 5-11, 0.6-1.0 after 12-20; `vitreo eval` over 200 episodes:
+# README). Its last round is fitted on the
 # mean square like the others: the clamp's +1 / -1 labels are 471 of the 115,090 frames of a 12-round aggregate,
 # 16 standard deviations out, which the Huber loss's linear tail discounts as outliers (measured: that fit's
 # policy 0/200, every change stalled at the first holder with its clamp command near 0; the same aggregate
 # fitted on the mean square 30/40).
 DAGGER_TASK_DEFAULTS = {
-    "vitreo/ToolChange-iORBIS-v0": {"rounds": 12, "beta": 0.5, "beta_decay": 0.8, "bc_steps": 8000,
+    "vitreo/ToolChange-iORBIS-v0": {"rounds": 20, "beta": 0.5, "beta_decay": 0.8, "bc_steps": 8000,
                                     "safety_filter": True, "action_std_floor": 0.05, "fine_inputs": "task",
                                     "final_loss": "mse"},
 }
@@ -266,7 +268,7 @@ class DAggerConfig:
     # 0.05 mm, needs the lower loss)
     # None here and in the fields below: the task's default (vitreo.train.dagger.TASK_DEFAULTS: the tool change
     # has its own), else the general one (vitreo.train.dagger.GENERAL_DEFAULTS: the values in these comments)
-    rounds: int | None = option(None, "DAgger rounds after the initial BC (default 8; the tool change 12)",
+    rounds: int | None = option(None, "DAgger rounds after the initial BC (default 8; the tool change 20)",
                                 minimum=0)
     episodes_per_round: int = option(20, "learner rollouts relabelled per round", minimum=1)
     initial_episodes: int = option(20, "expert episodes of round 0 when no --dataset is given", minimum=1)
