@@ -405,3 +405,17 @@ def test_shipped_default_suite_holds_the_readme_rows():
     res = by_name["residual-iorbis-miscalibrated"]
     assert res.action_mode == "joint_stage" and res.train == {"obs_set": "sensors", "assembly_errors": "3,3",
                                                               "steps": 2_000_000}
+
+
+def test_a_dagger_cells_final_aggregate_follows_its_tasks_default_rounds(tmp_path):
+    """A cell that reads another's DAgger aggregate (data_from) finds its last round: the rounds the cell gives,
+    else its task's default (the tool change has its own, vitreo.train.config.DAGGER_TASK_DEFAULTS)."""
+    from vitreo.eval.benchmark import Cell, aggregate_dir
+    from vitreo.train.config import DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS
+
+    tc_id = "vitreo/ToolChange-iORBIS-v0"
+    cases = [(Cell("d", "vitreo/RetinalReach-iORBIS-v0", "dagger"), DAGGER_GENERAL_DEFAULTS["rounds"]),
+             (Cell("d", tc_id, "dagger"), DAGGER_TASK_DEFAULTS[tc_id]["rounds"]),
+             (Cell("d", tc_id, "dagger", train={"rounds": 3}), 3)]
+    for cell, rounds in cases:
+        assert aggregate_dir(tmp_path, cell, 0).name == f"round-{rounds:02d}"

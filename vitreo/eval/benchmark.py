@@ -635,9 +635,10 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
 
 def aggregate_dir(out: Path, source: Cell, seed: int) -> Path:
     """The final aggregate of a DAgger cell's training seed (``vitreo train dagger``'s ``data/round-RR``)."""
-    from vitreo.train.config import DAggerConfig
+    from vitreo.train.config import DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS
 
-    rounds = int(source.train.get("rounds", DAggerConfig.rounds))
+    default = DAGGER_TASK_DEFAULTS.get(source.env, {}).get("rounds", DAGGER_GENERAL_DEFAULTS["rounds"])
+    rounds = int(source.train.get("rounds") or default)  # the task's default where the cell gives none
     return (seed_dir(out, source, seed) / "run" / "data" / f"round-{rounds:02d}").resolve()
 
 
