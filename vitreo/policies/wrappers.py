@@ -31,7 +31,8 @@ SAFETY_CORRECTION_PENALTY = 0.1
 # of the incision, outside the eye (chosen): the stage servos follow their integrated set-point with a lag, so a
 # stage still moving when the tip enters goes on by its speed times that lag after the lock, and the task counts
 # 0.05 mm of stage motion with the tool in the eye as a fault (STAGE_MOVE_TOLERANCE_M). Measured: DAgger
-# learners that entered with the stage at 0.6-1.7 mm/s coasted 0.050-0.070 mm on (5 of 200 episodes). The tip
+# learners that entered with the stage at 0.6-1.7 mm/s coasted 0.050-0.070 mm on (the 5 of 6 such faults in 200
+# episodes that were looked at). The tip
 # needs at least 0.12 s for the last millimetre at d3's full 8.62 mm/s, several times the lag.
 APPROACH_LOCK_MM = 1.0
 

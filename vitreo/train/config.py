@@ -236,9 +236,9 @@ DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_step
 # its stage axes Z and theta4 hardly move in the oracle's changes, so the action-std floor is 0.05 (see
 # DAggerConfig.action_std_floor); its rollouts run behind the stage interlock; and a learner that stalls in
 # one phase of the eleven would show the later ones to no round, so the expert takes half the steps of round 1
-# (beta 0.5, decaying by 0.8 a round) and there are 20 rounds of 8000 BC steps (the log's 10 evaluation seeds:
-# 0.0-0.1 success after rounds 0-3, 0.5-0.9 after 5-11, 0.6-1.0 after 12-20; `vitreo eval` over 200 episodes:
-# README). Its last round is fitted on the
+# (beta 0.5, decaying by 0.8 a round) and there are 20 rounds of 8000 BC steps (`vitreo eval` over 200 episodes,
+# training seeds 0 and 1: 0.710 and 0.770 after round 12, 0.820 and 0.795 after round 20; seed 2 0.670; the
+# log's 10 fixed seeds are too few to rank the rounds: README). Its last round is fitted on the
 # mean square like the others: the clamp's +1 / -1 labels are 471 of the 115,090 frames of a 12-round aggregate,
 # 16 standard deviations out, which the Huber loss's linear tail discounts as outliers (measured: that fit's
 # policy 0/200, every change stalled at the first holder with its clamp command near 0; the same aggregate
