@@ -41,7 +41,7 @@ LOOSE = {
 }
 
 
-class TolerantOracle(tce.ToolChangeTolerantOracle):
+class TolerantOracle(tce.ToolChangeFeedbackExpert):
     """The feedback law with the ``LOOSE`` tolerances and its insertion solved about the RCM's actual
     position (the goal as seen from an RCM that moved with the stage is the goal less the stage's offset from
     home)."""
@@ -54,7 +54,7 @@ class TolerantOracle(tce.ToolChangeTolerantOracle):
 
     def _goal_joints(self, s: list[float]) -> tuple[float, float, float]:
         # the goal IK about the stage-shifted RCM, as these figures were measured (DAgger's tolerant oracle
-        # follows the measured goal - tip instead)
+        # follows the measured goal - tip instead); called explicitly so a test can lend it to another class
         s = list(s)
         for i in range(3):
             s[27 + i] -= s[8 + i] - self._home[i] * 1e3  # mm

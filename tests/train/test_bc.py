@@ -356,6 +356,7 @@ def test_bc_with_the_task_fine_inputs(demos_small, tmp_path):
     0.02 mm stage offset near a holder, and a task that declares none is refused by name."""
     from vitreo.datasets.demos import DemosConfig, run
     from vitreo.envs import tool_change as tc
+    from vitreo.policies.bc import fine_features
 
     tc_id = "vitreo/ToolChange-iORBIS-v0"
     data = tmp_path / "tc_demos"
@@ -372,6 +373,9 @@ def test_bc_with_the_task_fine_inputs(demos_small, tmp_path):
     near[8:11] = np.array(tc.tcm.SHELF_STAGE_POSITIONS_M[0]) * 1e3  # at holder 0's docking position ...
     moved = near.copy()
     moved[8] += 0.02  # ... and 0.02 mm beside it
+    net = pol.net
+    feats = fine_features(torch.as_tensor(np.stack([near, moved])), net.fine_index, net.fine_offset, net.fine_scale)
+    assert feats[0, 0] == 0.0 and abs(float(feats[1, 0]) - np.log1p(0.02 / 0.05)) < 1e-3  # what the network sees
     assert not np.array_equal(pol.act(near), (pol.reset(), pol.act(moved))[1])
     with pytest.raises(ValueError, match="declares no fine inputs"):
         train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "reach"), steps=5, fine_inputs="task",

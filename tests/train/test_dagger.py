@@ -287,7 +287,7 @@ def test_the_tool_change_has_its_own_dagger_defaults_and_given_values_win():
             "final_loss")
     pick = lambda c: tuple(getattr(c, k) for k in keys)  # noqa: E731
     tc_defaults = pick(with_task_defaults(DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0")))
-    assert tc_defaults[1:] == (0.5, 0.8, 8000, True, 0.05, "task", "mse") and tc_defaults[0] > 8
+    assert tc_defaults == (20, 0.5, 0.8, 8000, True, 0.05, "task", "mse")
     for env_id in venvs.ENV_IDS:  # the other tasks: the general defaults, as before the tool change had its own
         if env_id != "vitreo/ToolChange-iORBIS-v0":
             assert pick(with_task_defaults(DAggerConfig(env_id=env_id))) == \

@@ -72,10 +72,7 @@ class _StopFlag:
 
 def takes_target_region(env_id: str) -> bool:
     """Whether the task of ``env_id`` draws retinal targets from a region (the reach tasks)."""
-    module, _, cls = venvs.ENV_IDS[env_id].partition(":")
-    import importlib
-
-    return issubclass(getattr(importlib.import_module(module), cls), RetinalReachTask)
+    return issubclass(venvs.env_class(env_id), RetinalReachTask)
 
 
 def _env_kwargs(cfg: DemosConfig) -> dict:

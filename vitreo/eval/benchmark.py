@@ -130,15 +130,6 @@ def shipped_suite(name: str) -> Path:
     return Path(str(resources.files("vitreo.eval") / "suites" / f"{name}.toml"))
 
 
-def _env_class(env_id: str):
-    import importlib
-
-    import vitreo.envs as venvs
-
-    module, _, cls = venvs.ENV_IDS[env_id].partition(":")
-    return getattr(importlib.import_module(module), cls)
-
-
 def _train_config_class(family: str):
     from vitreo.train.config import BCConfig, DAggerConfig, LeRobotTrainConfig, SB3Config
 
@@ -237,7 +228,9 @@ def _check_cell(c: Cell, label: str) -> None:
         raise SuiteError(f"{label}: obs must be 'state' or 'pixels', got {c.obs!r}")
     if c.obs == "pixels" and c.family not in DEMO_FAMILIES:
         raise SuiteError(f"{label}: obs 'pixels' is for families trained on demonstrations ({', '.join(DEMO_FAMILIES)})")
-    cls = _env_class(c.env)
+    from vitreo.envs import env_class
+
+    cls = env_class(c.env)
     if c.action_mode is not None:
         if c.action_mode not in cls.ACTION_NAMES:
             raise SuiteError(f"{label}: {c.env} has no action mode {c.action_mode!r}; its modes: "

@@ -171,7 +171,6 @@ class BCNet(nn.Module):
         else:
             self.state_mask = None
         self.register_buffer("aux_index", torch.tensor(cfg.aux_indices, dtype=torch.long), persistent=False)
-        self.fine = None
         if cfg.fine_inputs:
             rows = np.asarray(cfg.fine_inputs, dtype=np.float64).reshape(-1, 3)
             if len(cfg.fine_mean) != len(rows) or len(cfg.fine_std) != len(rows):
@@ -179,7 +178,6 @@ class BCNet(nn.Module):
                                  f"{len(cfg.fine_mean)} / {len(cfg.fine_std)} entries")
             if not ((rows[:, 0] >= 0) & (rows[:, 0] < cfg.state_dim)).all() or not (rows[:, 2] > 0).all():
                 raise ValueError("fine_inputs rows must be [state index, offset, scale > 0] within the state")
-            self.fine = True
             self.register_buffer("fine_index", torch.tensor(rows[:, 0].astype(np.int64)), persistent=False)
             for name, vals in (("fine_offset", rows[:, 1]), ("fine_scale", rows[:, 2]),
                                ("fine_mean", cfg.fine_mean), ("fine_std", cfg.fine_std)):
@@ -203,7 +201,7 @@ class BCNet(nn.Module):
         with ``image_feed`` "estimate"): the MLP gets the true entries rather than the estimate."""
         z = (state - self.state_mean) / self.state_std
         x = z * self.state_mask if self.state_mask is not None else z
-        if self.fine is not None:
+        if self.cfg.fine_inputs:
             x = torch.cat([x, (fine_features(state, self.fine_index, self.fine_offset, self.fine_scale)
                                - self.fine_mean) / self.fine_std], dim=-1)
         aux = None

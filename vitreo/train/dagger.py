@@ -90,11 +90,7 @@ def beta_of(cfg: DAggerConfig, rnd: int) -> float:
 
 def env_kwargs(cfg: DAggerConfig) -> dict:
     """The environment arguments of every rollout (the reach tasks' target region; the episode length)."""
-    venvs.check_env_id(cfg.env_id)
-    module, _, cls = venvs.ENV_IDS[cfg.env_id].partition(":")
-    import importlib
-
-    env_cls = getattr(importlib.import_module(module), cls)
+    env_cls = venvs.env_class(cfg.env_id)
     reach = issubclass(env_cls, RetinalReachTask)
     kw: dict = {"obs_set": cfg.obs_set}
     if cfg.action_mode:
