@@ -185,6 +185,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--action-std-floor: only for bc and dagger")
     if algo not in ("bc", "dagger") and args.fine_inputs is not None:
         raise ValueError("--fine-inputs: only for bc and dagger")
+    if algo not in ("bc", "dagger") and args.fine_outputs is not None:
+        raise ValueError("--fine-outputs: only for bc and dagger")
     if algo not in ("ppo", "sac") and args.residual:
         raise ValueError("--residual: only for ppo and sac (a residual on the analytic expert's action)")
     if algo not in ("ppo", "sac", "dagger") and args.safety_filter:
@@ -252,7 +254,8 @@ TRAIN_OPTION_ALGOS = {
     "residual": ("ppo", "sac"), "safety_filter": ("dagger", "ppo", "sac"), "safety_penalty": ("ppo", "sac"),
     "workers": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
     "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
-    "action_std_floor": ("bc", "dagger"), "fine_inputs": ("bc", "dagger"), "loss": ("bc", "dagger"),
+    "action_std_floor": ("bc", "dagger"), "fine_inputs": ("bc", "dagger"), "fine_outputs": ("bc", "dagger"),
+    "loss": ("bc", "dagger"),
     "state_input": ("bc",), "image_encoder": ("bc",),
     "image_aux": ("bc",), "image_feed": ("bc",),
     "batch_size": ("bc", *_LEROBOT), "policy_options": _LEROBOT, "input_features": _LEROBOT,
@@ -452,6 +455,10 @@ def build_parser() -> argparse.ArgumentParser:
         "default": None, "help": "bc, dagger: fine inputs beside the state, none or task (the task's FINE_INPUTS: "
                                  "on the tool change the stage's offsets from its holders and home, log-compressed; "
                                  "default: bc none, dagger task on the tool change and none elsewhere)"})
+    add_options(t, BCConfig, ["fine_outputs"], fine_outputs={
+        "default": None, "metavar": "S", "help": "bc, dagger: fit the actions log-compressed, sign(a) log(1 + |a| / S) "
+                                 "(full-scale units; 0: the actions themselves; default: bc 0, dagger "
+                                 "0.002 on the tool change and 0 elsewhere)"})
     add_options(t, BCConfig, ["state_input", "image_encoder", "batch_size"], batch_size={
         "default": None, "help": f"bc, act, diffusion: samples per gradient step (default: bc {BCConfig.batch_size}, "
                                  f"act/diffusion {LeRobotTrainConfig.batch_size})"}, state_input={

@@ -98,6 +98,12 @@ def test_bc_errors_are_clear(demos_small, tmp_path):
     train(BCConfig(dataset=str(demos_small), out=str(out), steps=5, save_every=5, progress=False))
     with pytest.raises(ValueError, match="already holds a run"):
         train(BCConfig(dataset=str(demos_small), out=str(out), steps=5, progress=False))
+    with pytest.raises(ValueError, match="takes no --fine-inputs / --fine-outputs"):  # not silently ignored
+        train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "ho"), steps=5, image_feed="handover",
+                       fine_outputs=0.002, progress=False))
+    with pytest.raises(ValueError, match="--fine-outputs must be >= 0"):
+        train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "neg"), steps=5, fine_outputs=-0.1,
+                       progress=False))
     model = latest_checkpoint(out) / "model.safetensors"
     model.write_bytes(model.read_bytes()[:100])  # corrupt
     with pytest.raises(ValueError, match="unreadable"):
@@ -380,3 +386,57 @@ def test_bc_with_the_task_fine_inputs(demos_small, tmp_path):
     with pytest.raises(ValueError, match="declares no fine inputs"):
         train(BCConfig(dataset=str(demos_small), out=str(tmp_path / "reach"), steps=5, fine_inputs="task",
                        progress=False))
+    # fine outputs compress the velocity commands, not the clamp switch (ToolChangeTask.SWITCH_ACTIONS)
+    train(BCConfig(dataset=str(data), out=str(tmp_path / "fine_out"), steps=5, fine_outputs=0.002, progress=False))
+    cfg = json.loads((latest_checkpoint(tmp_path / "fine_out") / "bc_config.json").read_text())
+    clamp = list(tc.ACTION_NAMES["joint"]).index("clamp_cmd")
+    assert cfg["fine_outputs_mask"] == [0.0 if i == clamp else 1.0 for i in range(8)]
+    net = load_bc(latest_checkpoint(tmp_path / "fine_out"))
+    a = torch.tensor([[[0.0] * 7 + [-1.0]]])
+    assert float(net.unnormalize(net.action_target(a))[0, 0, clamp]) == pytest.approx(-1.0)
+    assert float(net.action_target(a)[0, 0, clamp]) == pytest.approx((-1.0 - cfg["action_mean"][clamp])
+                                                                    / cfg["action_std"][clamp])
+
+
+def test_compressed_actions_expand_back_and_resolve_small_labels():
+    from vitreo.policies.bc import compress_actions, expand_actions
+
+    a = torch.tensor([-1.0, -0.02, -0.002, 0.0, 0.0005, 0.002, 0.02, 1.0])
+    z = compress_actions(a, 0.002)
+    torch.testing.assert_close(expand_actions(z, 0.002), a)
+    assert torch.equal(compress_actions(-a, 0.002), -z)  # odd
+    # a fixed error on the compressed target is a fixed fraction of the action: 0.02 and 1.0 alike
+    for x in (0.02, 1.0):
+        y = compress_actions(torch.tensor([x]), 0.002)
+        assert 0.05 < float(expand_actions(y + 0.05, 0.002) / x) - 1 < 0.06
+
+
+def test_bc_with_fine_outputs_fits_the_small_actions(demos_small, tmp_path):
+    """--fine-outputs S: the net fits log-compressed actions (bc_config.json records S, and its action_mean /
+    action_std are the compressed targets'), its actions are expanded back, and on the demonstrations' action
+    entries under 0.01 of full scale (the final approach) its error relative to the command is smaller than
+    with the actions themselves."""
+    from vitreo.policies.bc import BCNet, BCNetConfig, compress_actions
+    from vitreo.train.bc import InMemoryDemos
+
+    data = InMemoryDemos(demos_small, chunk=1)
+    acts = data.actions[:, 0]
+    small = (acts.abs() > 1e-4) & (acts.abs() < 0.01)
+    assert int(small.sum()) > 50
+    rel = {}
+    for scale in (0.0, 0.002):
+        out = tmp_path / f"s{scale}"
+        train(BCConfig(dataset=str(demos_small), out=str(out), steps=1500, chunk=1, drop_velocities=True,
+                       fine_outputs=scale, progress=False))
+        cfg = json.loads((latest_checkpoint(out) / "bc_config.json").read_text())
+        assert cfg["fine_outputs"] == scale
+        net = load_bc(latest_checkpoint(out))
+        if scale:
+            z = compress_actions(acts.double(), scale)
+            np.testing.assert_allclose(cfg["action_mean"], z.mean(0).numpy(), rtol=1e-5, atol=1e-9)
+        with torch.no_grad():
+            pred = net.unnormalize(net(data.state))[:, 0]
+        rel[scale] = float(((pred - acts).abs() / acts.abs())[small].median())
+    assert rel[0.002] < 0.8 * rel[0.0], rel  # measured over run seeds 0-3: 0.54-0.69 of it
+    with pytest.raises(ValueError, match="fine_outputs must be a scale"):
+        BCNet(BCNetConfig(state_dim=3, action_dim=2, fine_outputs=-1.0))

@@ -252,7 +252,9 @@ def test_dagger_on_the_tool_change_runs_behind_the_stage_interlock(tmp_path):
                  eval_episodes=0, max_episode_steps=60))
     saved = json.loads((out / "config.json").read_text())
     assert saved["safety_filter"] is True and saved["fine_inputs"] == "task" and saved["action_std_floor"] == 0.05
+    assert saved["fine_outputs"] == 0.002
     assert load_bc(latest_checkpoint(out)).cfg.fine_inputs  # every round's BC has them
+    assert load_bc(latest_checkpoint(out)).cfg.fine_outputs == 0.002  # and the fine outputs
     pol = load_policy(str(out))
     assert pol.wrap_env is SafetyFilterWrapper
 
@@ -284,17 +286,18 @@ def test_the_tool_change_has_its_own_dagger_defaults_and_given_values_win():
     from vitreo.train.dagger import with_task_defaults
 
     keys = ("rounds", "beta", "beta_decay", "bc_steps", "safety_filter", "action_std_floor", "fine_inputs",
-            "final_loss")
+            "fine_outputs", "final_loss")
     pick = lambda c: tuple(getattr(c, k) for k in keys)  # noqa: E731
     tc_defaults = pick(with_task_defaults(DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0")))
-    assert tc_defaults == (20, 0.5, 0.8, 8000, True, 0.05, "task", "mse")
+    assert tc_defaults == (20, 0.5, 0.8, 8000, True, 0.05, "task", 0.002, "mse")
     for env_id in venvs.ENV_IDS:  # the other tasks: the general defaults, as before the tool change had its own
         if env_id != "vitreo/ToolChange-iORBIS-v0":
             assert pick(with_task_defaults(DAggerConfig(env_id=env_id))) == \
-                (8, 0.0, 0.5, 6000, False, 1e-3, "none", "huber")
+                (8, 0.0, 0.5, 6000, False, 1e-3, "none", 0.0, "huber")
     given = DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0", rounds=3, beta=0.0, safety_filter=False,
-                         fine_inputs="none", action_std_floor=0.01, bc_steps=100, beta_decay=0.5, final_loss="huber")
-    assert pick(with_task_defaults(given)) == (3, 0.0, 0.5, 100, False, 0.01, "none", "huber")
+                         fine_inputs="none", fine_outputs=0.0, action_std_floor=0.01, bc_steps=100, beta_decay=0.5,
+                         final_loss="huber")
+    assert pick(with_task_defaults(given)) == (3, 0.0, 0.5, 100, False, 0.01, "none", 0.0, "huber")
 
 
 def test_resuming_a_finished_run_reports_its_last_round(small_run):

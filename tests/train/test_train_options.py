@@ -12,7 +12,7 @@ VALUES = {
     "safety_penalty": "0.1", "workers": "2", "lr_schedule": "constant", "obs_set": "sensors",
     "action_mode": "joint", "assembly_errors": "1,1", "drop_velocities": None, "action_std_floor": "0.05",
     "loss": "huber", "state_input": "robot", "image_encoder": "keypoints", "image_aux": "goal", "image_feed": "estimate",
-    "batch_size": "8", "fine_inputs": "task",
+    "batch_size": "8", "fine_inputs": "task", "fine_outputs": "0.002",
     "policy_options": "dim_model=64", "input_features": "environment_state", "data_workers": "0",
     "data_reader": "cached", "rounds": "2", "episodes_per_round": "2", "initial_episodes": "2", "beta": "0.5",
     "target_region": "visible", "eval_episodes": "1", "coverage_spacing_deg": "9", "final_loss": "mse",

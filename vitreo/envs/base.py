@@ -423,6 +423,11 @@ class VitreoEnv(gym.Env):
     # are fixed points of an absolute coordinate and must be reached far more finely than its range (the tool
     # change's holders and home: 0.05 mm on a 100 mm stage travel). Empty: none.
     FINE_INPUTS: tuple[tuple[str, float, float], ...] = ()
+    # Action entries that are switches, thresholded by the task rather than integrated as rates (the tool
+    # change's clamp command). A learned policy's fine outputs (BCConfig.fine_outputs) fit these as they are:
+    # log-compressed, a rare +-1 label among zeros is averaged in the logarithm and comes out a small fraction of
+    # itself, below the threshold. Empty: none.
+    SWITCH_ACTIONS: tuple[str, ...] = ()
     ZOOM_VIEW = False  # whether the task offers zoom_view=True (ZoomRenderer: centred on site _tip_site)
     _marker_sitegroups: tuple = ()  # site groups the microscope shows besides the target dot's (reach: cross-hair)
     REWARD_WEIGHTS = RewardWeights()

@@ -9,6 +9,7 @@ closed loop as tight as the expert's).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -51,6 +52,12 @@ class BCNetConfig:
     fine_inputs: list[list[float]] = field(default_factory=list)
     fine_mean: list[float] = field(default_factory=list)
     fine_std: list[float] = field(default_factory=list)
+    # Fine outputs (BCConfig.fine_outputs): > 0, the network predicts each action entry a that
+    # fine_outputs_mask marks (1; empty: every entry) as sign(a) log(1 + |a| / fine_outputs), normalized by
+    # action_mean / action_std (then that compressed target's), and unnormalize expands it back; 0: the
+    # actions themselves.
+    fine_outputs: float = 0.0
+    fine_outputs_mask: list[float] = field(default_factory=list)
 
 
 class ImageEncoder(nn.Module):
@@ -129,6 +136,18 @@ def fine_features(state: torch.Tensor, index: torch.Tensor, offset: torch.Tensor
     return torch.sign(x) * torch.log1p(x.abs() / scale)
 
 
+def compress_actions(a: torch.Tensor, scale: float) -> torch.Tensor:
+    """sign(a) log(1 + |a| / scale) (BCNetConfig.fine_outputs): a network's error of a fixed size on this is a
+    fixed fraction of the action, so a label of a hundredth of full scale is fitted as closely, relatively, as one
+    of full scale."""
+    return torch.sign(a) * torch.log1p(a.abs() / scale)
+
+
+def expand_actions(y: torch.Tensor, scale: float) -> torch.Tensor:
+    """The inverse of :func:`compress_actions`."""
+    return torch.sign(y) * scale * torch.expm1(y.abs())
+
+
 class BCNet(nn.Module):
     def __init__(self, cfg: BCNetConfig) -> None:
         super().__init__()
@@ -137,6 +156,11 @@ class BCNet(nn.Module):
             raise ValueError(f"image_encoder must be one of {', '.join(IMAGE_ENCODERS)}, got {cfg.image_encoder!r}")
         if cfg.image_feed not in ("features", "detached", "estimate"):
             raise ValueError(f"image_feed must be features, detached or estimate, got {cfg.image_feed!r}")
+        if not (math.isfinite(cfg.fine_outputs) and cfg.fine_outputs >= 0):
+            raise ValueError(f"fine_outputs must be a scale >= 0 (0: none), got {cfg.fine_outputs!r}")
+        if cfg.fine_outputs_mask and len(cfg.fine_outputs_mask) != cfg.action_dim:
+            raise ValueError(f"fine_outputs_mask has {len(cfg.fine_outputs_mask)} entries for an action of "
+                             f"{cfg.action_dim}")
         self.image = self.zoom = None
         if cfg.image_size:
             self.image = self._encoder(cfg)
@@ -164,6 +188,8 @@ class BCNet(nn.Module):
             n = cfg.state_dim if name.startswith("state") else cfg.action_dim
             v = torch.tensor(vals if vals else ([0.0] * n if name.endswith("mean") else [1.0] * n))
             self.register_buffer(name, v.float())
+        mask = cfg.fine_outputs_mask or [1.0] * cfg.action_dim
+        self.register_buffer("fine_out_mask", torch.tensor(mask).bool(), persistent=False)
         if cfg.state_mask:
             if len(cfg.state_mask) != cfg.state_dim:
                 raise ValueError(f"state_mask has {len(cfg.state_mask)} entries for a state of {cfg.state_dim}")
@@ -222,7 +248,18 @@ class BCNet(nn.Module):
         return self.mlp(x).view(-1, self.cfg.chunk, self.cfg.action_dim), aux
 
     def unnormalize(self, a: torch.Tensor) -> torch.Tensor:
-        return a * self.action_std + self.action_mean
+        """The network's normalized output as actions (expanded from the compressed target with fine outputs)."""
+        a = a * self.action_std + self.action_mean
+        if self.cfg.fine_outputs > 0:
+            a = torch.where(self.fine_out_mask, expand_actions(a, self.cfg.fine_outputs), a)
+        return a
+
+    def action_target(self, a: torch.Tensor) -> torch.Tensor:
+        """What the network is trained to output for the actions ``a`` (normalized; compressed first with
+        fine outputs): the inverse of :meth:`unnormalize`."""
+        if self.cfg.fine_outputs > 0:
+            a = torch.where(self.fine_out_mask, compress_actions(a, self.cfg.fine_outputs), a)
+        return (a - self.action_mean) / self.action_std
 
 
 def save_bc(net: BCNet, folder: Path) -> None:

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from vitreo.train.config import IMAGE_AUX, IMAGE_FEED, BCConfig  # noqa: F401  (BCConfig: the configuration of this entry point)
 from vitreo.datasets.columns import frame_columns
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY, ZOOM_IMAGE_KEY
-from vitreo.policies.bc import BCNet, BCNetConfig, fine_features, save_bc
+from vitreo.policies.bc import BCNet, BCNetConfig, compress_actions, fine_features, save_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, load_latest_weights,
                                  prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state,
@@ -47,6 +47,7 @@ class InMemoryDemos:
         cols = frame_columns(ds.hf_dataset, [STATE_KEY, "action", "episode_index"])
         self.state = torch.as_tensor(np.asarray(cols[STATE_KEY], dtype=np.float32))
         self.state_names = list(ds.meta.features[STATE_KEY].get("names") or [])
+        self.action_names = list(ds.meta.features["action"].get("names") or [])
         actions = np.asarray(cols["action"], dtype=np.float32)
         ep = np.asarray(cols["episode_index"], dtype=np.int64)
         n, self.action_dim = actions.shape
@@ -100,10 +101,35 @@ def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
                        image_size=int(data.images.shape[-1]) if data.images is not None else None,
                        image_encoder=cfg.image_encoder,
                        n_action_steps=cfg.n_action_steps, state_mean=data.state_mean.tolist(),
-                       state_std=data.state_std.tolist(), action_mean=data.action_mean.tolist(),
-                       action_std=data.action_std.tolist(), state_mask=state_mask(cfg, data),
+                       state_std=data.state_std.tolist(), state_mask=state_mask(cfg, data),
                        aux_indices=aux_indices(cfg, data), zoom_view=data.zoom_images is not None,
-                       image_feed=cfg.image_feed, target_marker=data.target_marker, **fine_inputs(cfg, data))
+                       image_feed=cfg.image_feed, target_marker=data.target_marker, **fine_inputs(cfg, data),
+                       **action_stats(cfg, data))
+
+
+def action_stats(cfg: BCConfig, data: InMemoryDemos) -> dict:
+    """The net's action normalization: the dataset's action mean and spread (floored at
+    ``cfg.action_std_floor``), or with ``cfg.fine_outputs`` those of the compressed actions over the frames
+    (the floor compressed alike)."""
+    if cfg.fine_outputs <= 0:
+        return {"action_mean": data.action_mean.tolist(), "action_std": data.action_std.tolist()}
+    mask = fine_outputs_mask(data)
+    z = compress_actions(data.actions[:, 0].double(), cfg.fine_outputs)
+    floor = math.log1p(cfg.action_std_floor / cfg.fine_outputs)
+    mean = [float(m) if k else float(r) for k, m, r in zip(mask, z.mean(0), data.action_mean)]
+    std = [max(float(sd), floor) if k else float(r) for k, sd, r in zip(mask, z.std(0), data.action_std)]
+    return {"action_mean": mean, "action_std": std, "fine_outputs": float(cfg.fine_outputs),
+            "fine_outputs_mask": [float(k) for k in mask]}
+
+
+def fine_outputs_mask(data: InMemoryDemos) -> list[bool]:
+    """Which action entries fine outputs compress: all but the task's switches (VitreoEnv.SWITCH_ACTIONS, by
+    the dataset's action names; every entry for a dataset of no known task)."""
+    from vitreo.envs import ENV_IDS, env_class
+
+    switches = env_class(data.env_id).SWITCH_ACTIONS if data.env_id in ENV_IDS else ()
+    names = data.action_names or [""] * data.action_dim
+    return [n not in switches for n in names]
 
 
 def fine_inputs(cfg: BCConfig, data: InMemoryDemos) -> dict:
@@ -214,6 +240,8 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         raise ValueError("--steps must be at least 1")
     if cfg.save_every < 1 or cfg.log_every < 1:
         raise ValueError("--save-every and log_every must be at least 1")
+    if not (math.isfinite(cfg.fine_outputs) and cfg.fine_outputs >= 0):
+        raise ValueError(f"--fine-outputs must be >= 0 (a scale in full-scale units; 0: none), got {cfg.fine_outputs}")
     if cfg.image_aux != "hidden" and cfg.state_input != "robot":
         raise ValueError(f"--image-aux {cfg.image_aux} needs --state-input robot (with every state entry in the "
                          "policy's input there is no hidden entry for the image's head to predict)")
@@ -252,7 +280,7 @@ def _train_handover(cfg: BCConfig, resume: bool) -> dict:
 # the sampling); --steps may grow (config.json then records the new total), the bookkeeping may change
 RESUME_KEYS = ("dataset", "seed", "batch_size", "lr", "weight_decay", "chunk", "hidden", "layers", "action_std_floor",
                "loss", "drop_velocities", "state_input", "image_encoder", "image_aux_weight",
-               "image_aux", "image_feed", "fine_inputs")
+               "image_aux", "image_feed", "fine_inputs", "fine_outputs")
 
 
 def _check_resumed(out: Path, cfg: BCConfig) -> None:
@@ -272,7 +300,7 @@ def _check_resumed(out: Path, cfg: BCConfig) -> None:
     # a key an older config lacks: the value it was trained with, its default then (image_aux: "hidden",
     # image_feed: "features", the only behaviours before the options)
     defaults = {f.name: f.default for f in fields(BCConfig)} | {"image_aux": "hidden", "image_feed": "features",
-                                                                "fine_inputs": "none"}
+                                                                "fine_inputs": "none", "fine_outputs": 0.0}
     check_resumed_config(out, rc, cfg, tuple(k for k in RESUME_KEYS if k != "dataset"), older=defaults)
     if rc.get("steps") != cfg.steps or moved:
         write_json(out / "config.json", {**rc, "steps": cfg.steps, "dataset": cfg.dataset})
@@ -335,8 +363,6 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
                     "rng": rng_state(), "step": step}, folder / "trainer.pt")
 
     aux_idx = torch.as_tensor(net.cfg.aux_indices, dtype=torch.long)
-    a_mean = torch.as_tensor(data.action_mean, dtype=torch.float32)
-    a_std = torch.as_tensor(data.action_std, dtype=torch.float32)
     t_data = t_total = 0.0
     samples = 0
     loss_val = aux_val = float("nan")
@@ -347,7 +373,7 @@ def _train(cfg: BCConfig, resume: bool) -> dict:
         idx = torch.randint(0, data.n, (cfg.batch_size,), generator=gen)
         state, img, zoom, act, mask = data.batch(idx)
         t1 = time.perf_counter()
-        target = (act - a_mean) / a_std
+        target = net.action_target(act)
         pred, aux = net.forward_with_aux(state, img, zoom, teacher=True)
         loss = (action_loss(pred, target, cfg.loss) * mask).sum() / mask.sum()
         if aux is not None:

@@ -112,6 +112,15 @@ class BCConfig:
     # holder's seat without them, 0.02-0.13 mm with them.
     fine_inputs: str = option("none", "bc: fine inputs beside the state: none, or task (the task's FINE_INPUTS: "
                               "its holders' and home offsets on the tool change)", choices=FINE_INPUT_CHOICES)
+    # Fine outputs: 0 (default, the behaviour before the option) or a scale s in full-scale action units; the
+    # network then fits sign(a) log(1 + |a| / s) of each action entry a rather than a itself
+    # (vitreo.policies.bc.compress_actions), so its error is a fraction of the action wherever |a| > s, not
+    # a fraction of the actions' spread. A feedback label is proportional to what remains of a move, and a
+    # policy comes to rest where its error on the label is as large as the label: with the actions themselves
+    # the tool change's learner stalled 0.15-0.25 mm from the stage's home (README, issue #14), where the
+    # label is 0.02 of full scale and the stage's actions spread over 0.3.
+    fine_outputs: float = option(0.0, "bc: fit log-compressed actions, sign(a) log(1 + |a| / S), with this scale "
+                                 "S (full-scale units; 0: the actions themselves)", minimum=0.0)
     save_every: int = 1000
     log_every: int = 100
     progress: bool = True
@@ -230,7 +239,8 @@ class SB3Config:
 # The DAgger options a task may set its own default of (DAggerConfig's fields left at None take the task's
 # value here, else the general one), recorded resolved in config.json.
 DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_steps": 6000, "safety_filter": False,
-                            "action_std_floor": 1e-3, "fine_inputs": "none", "final_loss": "huber"}
+                            "action_std_floor": 1e-3, "fine_inputs": "none", "fine_outputs": 0.0,
+                            "final_loss": "huber"}
 # The tool change (chosen; README issue #14, the tool-change row, where each is measured): its learner must stop
 # within fractions of a millimetre of fixed points of a 100 mm stage travel, so it gets the task's fine inputs;
 # its stage axes Z and theta4 hardly move in the oracle's changes, so the action-std floor is 0.05 (see
@@ -243,10 +253,15 @@ DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_step
 # 16 standard deviations out, which the Huber loss's linear tail discounts as outliers (measured: that fit's
 # policy 0/200, every change stalled at the first holder with its clamp command near 0; the same aggregate
 # fitted on the mean square 30/40).
+# Its actions are fitted log-compressed (BCConfig.fine_outputs) with the scale TC_FINE_OUTPUT_SCALE (chosen):
+# 0.002 of full scale is the stage's label 0.02 mm from home (0.02 mm / APPROACH_TIME_S = 0.2 mm/s of Table 4's
+# 84 mm/s), a tenth of the 0.15 mm within which the oracle enters the incision; the network's error is then a
+# fraction of the label down to there.
+TC_FINE_OUTPUT_SCALE = 0.002
 DAGGER_TASK_DEFAULTS = {
     "vitreo/ToolChange-iORBIS-v0": {"rounds": 20, "beta": 0.5, "beta_decay": 0.8, "bc_steps": 8000,
                                     "safety_filter": True, "action_std_floor": 0.05, "fine_inputs": "task",
-                                    "final_loss": "mse"},
+                                    "fine_outputs": TC_FINE_OUTPUT_SCALE, "final_loss": "mse"},
 }
 
 
@@ -315,6 +330,10 @@ class DAggerConfig:
     fine_inputs: str | None = option(None, "bc, dagger: fine inputs beside the state: none, or task (the task's "
                                      "FINE_INPUTS; dagger's default: task on the tool change, else none)",
                                      choices=FINE_INPUT_CHOICES)
+    # Every round's BCConfig.fine_outputs (0: the actions themselves; the tool change TC_FINE_OUTPUT_SCALE)
+    fine_outputs: float | None = option(None, "bc, dagger: fit log-compressed actions with this scale (full-scale "
+                                        "units; 0: the actions themselves; dagger's default: "
+                                        "0.002 on the tool change, else 0)", minimum=0.0)
     # Every round's BCConfig.loss (default "mse", the behaviour before the option, with which every DAgger row of
     # the README was measured). "huber" on the TUM reach in joint mode (README, issue #14's rows): BC retrained
     # with it on the final aggregates of the "mse" runs of seeds 0 and 1 reached 104 / 104 of the 104 grid

@@ -131,6 +131,8 @@ def _check(cfg: DAggerConfig) -> None:
         raise ValueError(f"--beta must be in [0, 1], got {cfg.beta}")
     if not 0.0 <= cfg.beta_decay <= 1.0:
         raise ValueError(f"beta_decay must be in [0, 1], got {cfg.beta_decay}")
+    if not cfg.fine_outputs >= 0:
+        raise ValueError(f"--fine-outputs must be >= 0 (a scale in full-scale units; 0: none), got {cfg.fine_outputs}")
     if cfg.dataset and not is_dataset(Path(cfg.dataset)):
         raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
     if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("obs_set", "privileged") != cfg.obs_set:
@@ -149,10 +151,11 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
             raise CheckpointError(f"--resume: {out} holds no DAgger run (config.json of kind DAggerConfig missing)")
         check_resumed_config(out, rc, cfg, ("env_id", "seed", "dataset", "initial_episodes", "episodes_per_round",
                                             "target_region", "safety_filter", "obs_set", "action_mode", "loss",
-                                            "final_loss", "fine_inputs", "beta", "beta_decay", "action_std_floor"),
+                                            "final_loss", "fine_inputs", "fine_outputs", "beta", "beta_decay",
+                                            "action_std_floor"),
                              # older runs: what they ran with before the options
                              older={"safety_filter": False, "obs_set": "privileged", "loss": "mse",
-                                    "final_loss": "mse", "fine_inputs": "none"})
+                                    "final_loss": "mse", "fine_inputs": "none", "fine_outputs": 0.0})
         return out
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
@@ -246,7 +249,8 @@ def _bc_config(cfg: DAggerConfig, data: Path, out: Path, rnd: int) -> BCConfig:
     return BCConfig(dataset=str(data), out=str(out), steps=cfg.bc_steps, seed=cfg.seed + rnd,
                     batch_size=cfg.batch_size, lr=cfg.lr, chunk=cfg.chunk, hidden=cfg.hidden, layers=cfg.layers,
                     drop_velocities=cfg.drop_velocities, torch_threads=cfg.torch_threads,
-                    action_std_floor=cfg.action_std_floor, fine_inputs=cfg.fine_inputs, loss=round_loss(cfg, rnd),
+                    action_std_floor=cfg.action_std_floor, fine_inputs=cfg.fine_inputs, fine_outputs=cfg.fine_outputs,
+                    loss=round_loss(cfg, rnd),
                     save_every=max(1, cfg.bc_steps // 4), progress=False)
 
 

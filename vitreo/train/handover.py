@@ -210,6 +210,9 @@ def marker_loss(logits: torch.Tensor, marker_xy: torch.Tensor) -> torch.Tensor:
 
 def check_data(cfg: BCConfig, data) -> dict[str, list[int]]:
     """The state indices the policy uses; a clear error where the dataset (an ``InMemoryDemos``) cannot train it."""
+    if cfg.fine_inputs != "none" or cfg.fine_outputs > 0:
+        raise ValueError("--image-feed handover takes no --fine-inputs / --fine-outputs (its controller has its own "
+                         "inputs, vitreo.policies.handover)")
     if data.images is None or data.zoom_images is None:
         raise ValueError(f"--image-feed handover needs the microscope image and the zoom view: record {cfg.dataset} "
                          "with `vitreo demos --obs pixels --zoom-view` (README issue #14 point 6 adds "
