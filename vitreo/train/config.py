@@ -256,7 +256,9 @@ DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_step
 # Its actions are fitted log-compressed (BCConfig.fine_outputs) with the scale TC_FINE_OUTPUT_SCALE (chosen):
 # 0.002 of full scale is the stage's label 0.02 mm from home (0.02 mm / APPROACH_TIME_S = 0.2 mm/s of Table 4's
 # 84 mm/s), a tenth of the 0.15 mm within which the oracle enters the incision; the network's error is then a
-# fraction of the label down to there.
+# fraction of the label down to there. Measured (README, issue #14 tool change point 8; 200 episodes each):
+# training seeds 0-2 1.000 / 0.990 / 1.000 with it, 0.820 / 0.795 / 0.670 without (the learners stalled with
+# every command at zero 0.04-0.27 mm from the entry pose, where the stage's label is 0.005-0.03).
 TC_FINE_OUTPUT_SCALE = 0.002
 DAGGER_TASK_DEFAULTS = {
     "vitreo/ToolChange-iORBIS-v0": {"rounds": 20, "beta": 0.5, "beta_decay": 0.8, "bc_steps": 8000,
