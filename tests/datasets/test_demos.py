@@ -321,3 +321,31 @@ def test_state_episodes_skip_the_embedding_pass_and_print_no_hf_bars(tmp_path, c
     assert dataset_writer.embed_images(ds) is ds
     img = datasets.Dataset.from_dict({"im": [None]}, features=datasets.Features({"im": Image()}))
     assert dataset_writer.embed_images(img) is not img
+
+
+def test_episode_tables_skip_the_content_hash_and_write_the_same_bytes(tmp_path, monkeypatch):
+    """Issue #16: inside DatasetStore.add's save_episode a new Hugging Face dataset gets a random fingerprint
+    (two identical tables, two fingerprints) rather than a content hash (outside: one); the parquet files
+    written are byte for byte those written with the hash."""
+    import contextlib
+
+    import datasets
+
+    from vitreo.datasets import store
+
+    from datasets import arrow_dataset
+
+    drawn = []
+    random_fp = arrow_dataset.generate_random_fingerprint
+    monkeypatch.setattr(arrow_dataset, "generate_random_fingerprint", lambda: drawn.append(1) or random_fp())
+    run(DemosConfig(root=str(tmp_path / "a"), episodes=2, obs="state", progress=False))
+    assert len(drawn) >= 2  # one episode table each, at least
+    with store.unhashed_episode_tables():
+        inside = {datasets.Dataset.from_dict({"x": [1, 2]})._fingerprint for _ in range(2)}
+    outside = {datasets.Dataset.from_dict({"x": [1, 2]})._fingerprint for _ in range(2)}
+    assert len(inside) == 2 and len(outside) == 1
+    monkeypatch.setattr(store, "unhashed_episode_tables", contextlib.nullcontext)
+    run(DemosConfig(root=str(tmp_path / "b"), episodes=2, obs="state", progress=False))
+    files = {r: sorted((tmp_path / r / "data").glob("*/*.parquet")) for r in ("a", "b")}
+    assert len(files["a"]) == len(files["b"]) > 0
+    assert [f.read_bytes() for f in files["a"]] == [f.read_bytes() for f in files["b"]]

@@ -25,6 +25,7 @@ import contextlib
 import json
 import os
 import shutil
+import threading
 import time
 from pathlib import Path
 
@@ -181,6 +182,45 @@ def _skip_needless_embedding() -> None:
     dataset_writer.embed_images = embed_images
 
 
+_UNHASHED = threading.local()  # .on: inside DatasetStore.add's save_episode (see unhashed_episode_tables)
+
+
+def _skip_episode_fingerprints() -> None:
+    """Let the tables LeRobot's writer builds for one episode skip Hugging Face's content hash.
+
+    ``DatasetWriter._save_episode_data`` turns each episode into a ``datasets.Dataset.from_dict`` only to write
+    its Arrow table to the parquet file and drop it. ``Dataset.__init__`` fingerprints every new dataset by
+    pickling its whole state with dill and hashing it (``datasets.fingerprint.generate_fingerprint``), a key
+    for caching ``map`` results that this throw-away table never uses (under cProfile, 2.5 s of the 8.4 s that
+    100 iORBIS episodes' ``save_episode`` took; `vitreo bench demos`, written ÷ rollout frames/s, 5 runs
+    alternating with and without it: 0.28-0.30 against 0.23-0.26). While :func:`unhashed_episode_tables` is on, the fingerprint is
+    the random one ``datasets`` itself gives a dataset it cannot hash (``generate_random_fingerprint``);
+    outside it the hash is computed as before. The bytes written are the same."""
+    from datasets import arrow_dataset
+
+    hashed = arrow_dataset.generate_fingerprint
+    if getattr(hashed, "_vitreo_skips_episode_tables", False):
+        return
+
+    def generate_fingerprint(dataset):
+        if getattr(_UNHASHED, "on", False):
+            return arrow_dataset.generate_random_fingerprint()
+        return hashed(dataset)
+
+    generate_fingerprint._vitreo_skips_episode_tables = True
+    arrow_dataset.generate_fingerprint = generate_fingerprint
+
+
+@contextlib.contextmanager
+def unhashed_episode_tables():
+    """Within it (this thread), a new ``datasets.Dataset`` gets a random fingerprint, not a content hash."""
+    _UNHASHED.on = True
+    try:
+        yield
+    finally:
+        _UNHASHED.on = False
+
+
 class DatasetStore:
     """Append episodes to a LeRobotDataset at ``root`` with atomic commits (see the module docstring)."""
 
@@ -191,6 +231,7 @@ class DatasetStore:
 
         _quiet_hf_datasets()  # one progress bar (vitreo's), not one per episode
         _skip_needless_embedding()
+        _skip_episode_fingerprints()
 
         self._LeRobotDataset = LeRobotDataset
         self.root = Path(root).resolve()
@@ -269,8 +310,8 @@ class DatasetStore:
             frame["task"] = ep.task
             ds.add_frame(frame)
         try:
-            with kept_scheduling():  # the video encoder may raise this thread to real-time priority
-                ds.save_episode()
+            with kept_scheduling(), unhashed_episode_tables():  # (the video encoder may raise this thread to
+                ds.save_episode()                                   # real-time priority)
         except BaseException:
             # a failed write (a full disk, say) leaves LeRobot's writer half-way (its episode buffer, open
             # files), so nothing staged can be committed safely: drop it; the root keeps its last commit
