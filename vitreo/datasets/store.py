@@ -182,6 +182,11 @@ def _skip_needless_embedding() -> None:
     dataset_writer.embed_images = embed_images
 
 
+# Episode metadata rows LeRobot's writer buffers before it writes them (a commit's finalize flushes the rest;
+# chosen: 10, LeRobot's own default, the one its resume, which takes no such argument, always used; a new
+# dataset was written a row at a time before 24 December). Measured (`vitreo bench
+# demos`, written / rollout frames, 3 runs alternating): 0.326-0.343 against 0.285-0.317 a row at a time.
+METADATA_BUFFER = 10
 _UNHASHED = threading.local()  # .on: inside DatasetStore.add's save_episode (see unhashed_episode_tables)
 
 
@@ -293,7 +298,7 @@ class DatasetStore:
         else:
             self._ds = self._LeRobotDataset.create(self.repo_id, fps=self.fps, features=self.features,
                                                    root=self.stage, robot_type=self.robot_type,
-                                                   use_videos=True, metadata_buffer_size=1, **kw)
+                                                   use_videos=True, metadata_buffer_size=METADATA_BUFFER, **kw)
         _quiet_hf_datasets()  # LeRobot's loading turned them back on
         return self._ds
 
