@@ -184,8 +184,8 @@ def _skip_needless_embedding() -> None:
 
 # Episode metadata rows LeRobot's writer buffers before it writes them (a commit's finalize flushes the rest;
 # chosen: 10, LeRobot's own default, the one its resume, which takes no such argument, always used; a new
-# dataset was written a row at a time before 24 December). Measured (`vitreo bench
-# demos`, written / rollout frames, 3 runs alternating): 0.326-0.343 against 0.285-0.317 a row at a time.
+# dataset was written a row at a time before 24 December). Measured (`vitreo bench demos`, written / rollout
+# frames, 3 runs alternating): 0.326-0.343 against 0.285-0.317 a row at a time.
 METADATA_BUFFER = 10
 _UNHASHED = threading.local()  # .on: inside DatasetStore.add's save_episode (see unhashed_episode_tables)
 
@@ -198,9 +198,10 @@ def _skip_episode_fingerprints() -> None:
     pickling its whole state with dill and hashing it (``datasets.fingerprint.generate_fingerprint``), a key
     for caching ``map`` results that this throw-away table never uses (under cProfile, 2.5 s of the 8.4 s that
     100 iORBIS episodes' ``save_episode`` took; `vitreo bench demos`, written ÷ rollout frames/s, 5 runs
-    alternating with and without it: 0.28-0.30 against 0.23-0.26). While :func:`unhashed_episode_tables` is on, the fingerprint is
-    the random one ``datasets`` itself gives a dataset it cannot hash (``generate_random_fingerprint``);
-    outside it the hash is computed as before. The bytes written are the same."""
+    alternating with and without it: 0.28-0.30 against 0.23-0.26). While :func:`unhashed_episode_tables` is
+    on, the fingerprint is the random one ``datasets`` itself gives a dataset it cannot hash
+    (``generate_random_fingerprint``); outside it the hash is computed as before. The bytes written are the
+    same."""
     from datasets import arrow_dataset
 
     hashed = arrow_dataset.generate_fingerprint
@@ -315,8 +316,9 @@ class DatasetStore:
             frame["task"] = ep.task
             ds.add_frame(frame)
         try:
-            with kept_scheduling(), unhashed_episode_tables():  # (the video encoder may raise this thread to
-                ds.save_episode()                                   # real-time priority)
+            # kept_scheduling: the video encoder may raise this thread to real-time priority
+            with kept_scheduling(), unhashed_episode_tables():
+                ds.save_episode()
         except BaseException:
             # a failed write (a full disk, say) leaves LeRobot's writer half-way (its episode buffer, open
             # files), so nothing staged can be committed safely: drop it; the root keeps its last commit
