@@ -438,5 +438,5 @@ def test_bc_with_fine_outputs_fits_the_small_actions(demos_small, tmp_path):
             pred = net.unnormalize(net(data.state))[:, 0]
         rel[scale] = float(((pred - acts).abs() / acts.abs())[small].median())
     assert rel[0.002] < 0.8 * rel[0.0], rel  # measured over run seeds 0-3: 0.54-0.69 of it
-    with pytest.raises(ValueError, match="fine_outputs must be a scale"):
+    with pytest.raises(ValueError, match="fine_outputs must be >= 0"):
         BCNet(BCNetConfig(state_dim=3, action_dim=2, fine_outputs=-1.0))

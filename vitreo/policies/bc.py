@@ -136,6 +136,12 @@ def fine_features(state: torch.Tensor, index: torch.Tensor, offset: torch.Tensor
     return torch.sign(x) * torch.log1p(x.abs() / scale)
 
 
+def check_fine_outputs(scale: float, name: str = "fine_outputs") -> None:
+    """A clear error where a fine-outputs scale (BCNetConfig.fine_outputs) is negative or not finite."""
+    if not (math.isfinite(scale) and scale >= 0):
+        raise ValueError(f"{name} must be >= 0 (a scale in full-scale units; 0: none), got {scale!r}")
+
+
 def compress_actions(a: torch.Tensor, scale: float) -> torch.Tensor:
     """sign(a) log(1 + |a| / scale) (BCNetConfig.fine_outputs): a network's error of a fixed size on this is a
     fixed fraction of the action, so a label of a hundredth of full scale is fitted as closely, relatively, as one
@@ -156,8 +162,7 @@ class BCNet(nn.Module):
             raise ValueError(f"image_encoder must be one of {', '.join(IMAGE_ENCODERS)}, got {cfg.image_encoder!r}")
         if cfg.image_feed not in ("features", "detached", "estimate"):
             raise ValueError(f"image_feed must be features, detached or estimate, got {cfg.image_feed!r}")
-        if not (math.isfinite(cfg.fine_outputs) and cfg.fine_outputs >= 0):
-            raise ValueError(f"fine_outputs must be a scale >= 0 (0: none), got {cfg.fine_outputs!r}")
+        check_fine_outputs(cfg.fine_outputs)
         if cfg.fine_outputs_mask and len(cfg.fine_outputs_mask) != cfg.action_dim:
             raise ValueError(f"fine_outputs_mask has {len(cfg.fine_outputs_mask)} entries for an action of "
                              f"{cfg.action_dim}")

@@ -19,7 +19,8 @@ from tqdm import tqdm
 from vitreo.train.config import IMAGE_AUX, IMAGE_FEED, BCConfig  # noqa: F401  (BCConfig: the configuration of this entry point)
 from vitreo.datasets.columns import frame_columns
 from vitreo.datasets.features import IMAGE_KEY, STATE_KEY, ZOOM_IMAGE_KEY
-from vitreo.policies.bc import BCNet, BCNetConfig, compress_actions, fine_features, save_bc
+from vitreo.policies.bc import (BCNet, BCNetConfig, check_fine_outputs, compress_actions, fine_features,
+                               save_bc)
 from vitreo.locks import folder_lock
 from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, load_latest_weights,
                                  prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state,
@@ -240,8 +241,7 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         raise ValueError("--steps must be at least 1")
     if cfg.save_every < 1 or cfg.log_every < 1:
         raise ValueError("--save-every and log_every must be at least 1")
-    if not (math.isfinite(cfg.fine_outputs) and cfg.fine_outputs >= 0):
-        raise ValueError(f"--fine-outputs must be >= 0 (a scale in full-scale units; 0: none), got {cfg.fine_outputs}")
+    check_fine_outputs(cfg.fine_outputs, "--fine-outputs")
     if cfg.image_aux != "hidden" and cfg.state_input != "robot":
         raise ValueError(f"--image-aux {cfg.image_aux} needs --state-input robot (with every state entry in the "
                          "policy's input there is no hidden entry for the image's head to predict)")

@@ -52,7 +52,7 @@ from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sid
 from vitreo.envs.retinal_reach import RetinalReachTask, in_region
 from vitreo.eye import visible_target_grid
 from vitreo.policies import make_oracle
-from vitreo.policies.bc import BCPolicy
+from vitreo.policies.bc import BCPolicy, check_fine_outputs
 from vitreo.policies.wrappers import SafetyFilterWrapper
 from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
 from vitreo.train.bc import is_velocity, train as train_bc
@@ -131,8 +131,7 @@ def _check(cfg: DAggerConfig) -> None:
         raise ValueError(f"--beta must be in [0, 1], got {cfg.beta}")
     if not 0.0 <= cfg.beta_decay <= 1.0:
         raise ValueError(f"beta_decay must be in [0, 1], got {cfg.beta_decay}")
-    if not cfg.fine_outputs >= 0:
-        raise ValueError(f"--fine-outputs must be >= 0 (a scale in full-scale units; 0: none), got {cfg.fine_outputs}")
+    check_fine_outputs(cfg.fine_outputs, "--fine-outputs")
     if cfg.dataset and not is_dataset(Path(cfg.dataset)):
         raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
     if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("obs_set", "privileged") != cfg.obs_set:
