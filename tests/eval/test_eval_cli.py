@@ -126,6 +126,9 @@ def test_bench_env_all_reports_every_env(tmp_path, capsys):
     r = json.loads(out.read_text())
     assert [e["env_id"] for e in r["envs"]] == list(ENV_IDS)
     assert all(e["env_over_raw"] > 0 and e["expert_act_ms"]["n"] > 0 for e in r["envs"])
+    # the timed commands keep every episode going: the figure times steps, not resets (random stage
+    # commands ended the tool change after 3.6 steps on average, 11 resets in these 40 steps)
+    assert all(e["resets_during_run"] == 0 for e in r["envs"]), [e["resets_during_run"] for e in r["envs"]]
     assert r["goals_met"] == all(e["goals_met"] for e in r["envs"])
     text = capsys.readouterr().out
     assert all(env_id in text for env_id in ENV_IDS)

@@ -40,6 +40,11 @@ def run(cfg: BenchEnvConfig) -> dict:
     rng = np.random.default_rng(cfg.seed)
     # gentle random joint commands: enough to exercise the dynamics without ending episodes early
     actions = rng.uniform(-0.05, 0.05, size=(cfg.control_steps, *env.action_space.shape)).astype(np.float32)
+    # the stage commands held at zero: the tool change starts with the tool in the eye, where any stage
+    # motion is its stage_moved_with_tool_inserted fault, so random stage commands ended its episodes
+    # after 3.6 steps on average and the figure timed resets (1,096 in 4,000 steps) instead of steps
+    stage = [i for i, n in enumerate(base.ACTION_NAMES[base.action_mode]) if n.startswith("stage_")]
+    actions[:, stage] = 0.0
     env.reset(seed=cfg.seed)
     for a in actions[:50]:
         env.step(a)  # warm-up
