@@ -80,11 +80,12 @@ def episode_plan(cfg: EvalConfig) -> list[tuple[int, dict | None]]:
     raise ValueError(f"--targets must be 'random' or 'grid', got {cfg.targets!r}")
 
 
-def _make(cfg: EvalConfig, spec: str):
-    """Environment and policy for ``spec`` (the environment is made to suit the policy)."""
-    policy, env_kwargs = None, dict(cfg.env_kwargs)
+def _make(cfg: EvalConfig, spec: str, policy=None):
+    """Environment and policy for ``spec`` (the environment is made to suit the policy; ``policy``: the
+    policy of ``spec`` where it is loaded already)."""
+    env_kwargs = dict(cfg.env_kwargs)
     if spec != "analytic":
-        policy = load_policy(spec)
+        policy = policy if policy is not None else load_policy(spec)
         env_kwargs.setdefault("obs_mode", policy.obs_mode)
         for k, v in getattr(policy, "env_kwargs", {}).items():
             env_kwargs.setdefault(k, v)
@@ -149,13 +150,37 @@ def policy_env_kwargs(spec: str) -> dict:
     kw = {}
     if rc.get("kind") in ("SB3Config", "DAggerConfig"):
         kw["obs_set"] = rc.get("obs_set", "privileged")
-        if rc.get("action_mode"):
-            kw["action_mode"] = rc["action_mode"]
+        mode = rc.get("action_mode")
+        if not mode and rc.get("env_id") in venvs.ENV_IDS:  # a run left at its task's default mode
+            mode = venvs.env_class(rc["env_id"]).DEFAULT_ACTION_MODE
+        if mode:
+            kw["action_mode"] = mode
         return kw
     ds = rc.get("dataset")
     if isinstance(ds, str) and ds and is_dataset(Path(ds)):
-        kw["obs_set"] = read_sidecar(Path(ds)).get("obs_set", "privileged")
+        side = read_sidecar(Path(ds))
+        kw["obs_set"] = side.get("obs_set", "privileged")
+        mode = dataset_action_mode(Path(ds), side.get("env_id"))
+        if mode:
+            kw["action_mode"] = mode
     return kw
+
+
+def dataset_action_mode(root: Path, env_id: str | None) -> str | None:
+    """The action mode a dataset of ``env_id`` was recorded in: the mode whose action names its
+    ``meta/info.json`` lists for ``action`` (None where the env or the names tell none)."""
+    if env_id not in venvs.ENV_IDS:
+        return None
+    try:
+        names = json.loads((root / "meta" / "info.json").read_text())["features"]["action"]["names"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if isinstance(names, dict):  # LeRobot's {"motors": [...]} form
+        names = next(iter(names.values()), None)
+    for mode, mode_names in venvs.env_class(env_id).ACTION_NAMES.items():
+        if list(mode_names) == list(names or []):
+            return mode
+    return None
 
 
 def policy_env_id(spec: str) -> str | None:
@@ -260,7 +285,7 @@ def run(cfg: EvalConfig) -> dict:
             shown = ", ".join(tabs if len(tabs) <= 4 else tabs[:2] + ["...", tabs[-1]])
             raise ValueError(f"--rerun-tab: no tab {cfg.rerun_tab!r}; the dashboard's tabs: {shown}")
     if cfg.policy != "analytic":
-        load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
+        policy = load_policy(cfg.policy)  # fail fast, before any episode runs, on a missing or broken checkpoint
         trained_on = policy_env_id(cfg.policy)
         if trained_on is not None and trained_on != cfg.env_id:
             raise ValueError(f"{cfg.policy} was trained on {trained_on}, not {cfg.env_id}: pass --env {trained_on} "
@@ -282,10 +307,41 @@ def run(cfg: EvalConfig) -> dict:
             if cfg.env_id != "vitreo/RetinalReach-iORBIS-v0":
                 raise ValueError(f"--assembly-errors: {cfg.env_id} has no assembly-error model (the iORBIS reach has)")
             cfg.env_kwargs["assembly_error_range"] = list(r)
+    if cfg.policy != "analytic":
+        check_policy_fits(cfg, policy)
     from vitreo.locks import folder_lock
 
     with folder_lock(cfg.out, "vitreo eval"):  # a second evaluation into the same --out is refused at once
         return _run(cfg)
+
+
+def check_policy_fits(cfg: EvalConfig, policy) -> None:
+    """One action of ``policy`` on the first episode's observation, before any episode runs: a policy whose
+    inputs or outputs do not match the environment (trained on another env whose run no longer tells which,
+    e.g. a BC run whose dataset is gone) is a ValueError naming the sizes, not a tensor error mid-run. The
+    global random states are restored, so the evaluation's episodes are those of a run without the check."""
+    import torch
+
+    env, policy = _make(cfg, cfg.policy, policy)
+    torch_state, np_state = torch.get_rng_state(), np.random.get_state()
+    try:
+        obs, _ = env.reset(seed=cfg.seed)
+        shape = {k: tuple(np.shape(v)) for k, v in obs.items()} if isinstance(obs, dict) else tuple(np.shape(obs))
+        try:
+            policy.reset(cfg.seed)
+            action = policy.act(obs)
+        except (RuntimeError, ValueError, IndexError, KeyError) as exc:
+            raise ValueError(f"{cfg.policy} does not fit {cfg.env_id} (its observation: {shape}): "
+                             f"{type(exc).__name__}: {exc}; evaluate it with --env of the environment it was "
+                             "trained on") from None
+        if tuple(np.shape(action)) != env.action_space.shape:
+            raise ValueError(f"{cfg.policy} gives actions of shape {tuple(np.shape(action))}; {cfg.env_id} "
+                             f"(action mode {env.unwrapped.action_mode!r}) takes {env.action_space.shape}: evaluate "
+                             "it on the environment and action mode it was trained on")
+    finally:
+        torch.set_rng_state(torch_state)
+        np.random.set_state(np_state)
+        env.close()
 
 
 def _run(cfg: EvalConfig) -> dict:
