@@ -285,6 +285,9 @@ def _train_help(argv: list[str]) -> bool:
     return True
 
 
+RRD_MAGIC = b"RRF"  # the first bytes of a rerun recording file (rerun-sdk 0.41 writes "RRF2")
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     import os
     import shutil
@@ -292,6 +295,13 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     if not Path(args.file).is_file():
         raise FileNotFoundError(f"no such recording: {args.file}")
+    with open(args.file, "rb") as f:
+        if not f.read(len(RRD_MAGIC)) == RRD_MAGIC:
+            raise ValueError(f"{args.file} is not a rerun recording (an .rrd file starts with {RRD_MAGIC!r})")
+    if not args.web and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                                  or os.environ.get("WAYLAND_DISPLAY")):
+        raise ValueError("no display to open the native viewer on (neither DISPLAY nor WAYLAND_DISPLAY is set); "
+                         f"use `vitreo view {args.file} --web` and open the URL it prints in a browser")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     if not Path(exe).is_file():
         raise FileNotFoundError(f"the rerun viewer executable was not found ({exe}); is rerun-sdk installed?")

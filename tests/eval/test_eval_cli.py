@@ -220,6 +220,26 @@ def test_view_needs_an_existing_recording(tmp_path, capsys):
     assert "no such recording" in capsys.readouterr().err
 
 
+def test_view_refuses_a_file_that_is_no_recording_and_a_missing_display(tmp_path, capsys, monkeypatch):
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not a recording")
+    assert main(["view", str(junk)]) == 2
+    assert "is not a rerun recording" in capsys.readouterr().err
+    import rerun as rr
+
+    rec = tmp_path / "ok.rrd"
+    stream = rr.RecordingStream("vitreo_test")
+    stream.save(str(rec))
+    stream.log("x", rr.Points3D([[0.0, 0.0, 0.0]]))
+    stream.disconnect()
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if sys.platform.startswith("linux"):  # before: rerun's own winit error after the viewer started
+        assert main(["view", str(rec)]) == 2
+        err = capsys.readouterr().err
+        assert "no display" in err and "--web" in err
+
+
 def _reject_nan(name):
     raise AssertionError(f"non-standard JSON constant {name}")
 
