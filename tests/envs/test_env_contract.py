@@ -61,6 +61,10 @@ def _bad_action(kind: str, n: int):
         return np.zeros(n - 1)
     if kind == "column":
         return np.zeros((n, 1))
+    if kind == "none":
+        return None
+    if kind == "complex":
+        return np.zeros(n, dtype=complex)
     a = np.zeros(n)
     a[0 if kind == "nan0" else 2] = np.nan if kind == "nan0" else np.inf
     return a
@@ -73,6 +77,8 @@ def _bad_action(kind: str, n: int):
     ("short", "shape"),
     ("column", "shape"),
     ("string", "numeric array"),
+    ("none", "real numeric array .* got NoneType"),  # before: "got shape ()" (None became NaN)
+    ("complex", "got ndarray \\(complex\\)"),  # before: accepted, numpy's ComplexWarning
 ])
 def test_bad_actions_raise_a_clear_value_error(env_id, kind, match):
     env = gym.make(env_id)

@@ -180,6 +180,10 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
         v = action.tolist()
         if math.isfinite(sum(v)):
             return np.array([-1.0 if x < -1.0 else 1.0 if x > 1.0 else x for x in v])
+    if action is None or isinstance(action, (str, bytes)) or np.iscomplexobj(action):
+        # numpy would turn None into NaN, a numeric string into a number and drop a complex part with a warning
+        raise ValueError(f"action must be a real numeric array of shape {shape}, got "
+                         f"{type(action).__name__}{' (complex)' if np.iscomplexobj(action) else ''}")
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
