@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from collections import defaultdict
@@ -57,42 +58,90 @@ def require_intact(root: str | Path, what: str = "--dataset") -> None:
         raise ValueError(f"{what} {root} is damaged: {first}{more}; `vitreo dataset check {root}` lists it all")
 
 
+def _episode_files(eps, column: str, root: Path, template: str, **fmt) -> dict[Path, list[int]]:
+    """The files the episode table names through its ``{column}/chunk_index`` and ``{column}/file_index``
+    columns (formatted into ``template``, a path of ``meta/info.json``), each with the episodes it holds."""
+    files: dict[Path, list[int]] = defaultdict(list)
+    chunks, nums = eps.column(f"{column}/chunk_index").to_pylist(), eps.column(f"{column}/file_index").to_pylist()
+    episodes = eps.column("episode_index").to_pylist() if "episode_index" in eps.column_names else range(len(nums))
+    for e, ch, fl in zip(episodes, chunks, nums):
+        files[root / template.format(chunk_index=ch, file_index=fl, **fmt)].append(e)
+    return files
+
+
+# episodes named in a missing file's problem line (the rest as "...": a file may hold thousands)
+EPISODES_NAMED = 5
+
+
+def _episodes_text(episodes: list[int]) -> str:
+    shown = ", ".join(map(str, episodes[:EPISODES_NAMED]))
+    return f"episode{'s' if len(episodes) > 1 else ''} {shown}{', ...' if len(episodes) > EPISODES_NAMED else ''}"
+
+
 def file_problems(root: Path, info: dict) -> list[str]:
     """What can be checked without loading the dataset through LeRobot (which, when files are missing or
     counts disagree, goes looking for them on the Hub and fails, offline, without saying what is wrong):
-    every parquet file is readable, ``meta/info.json`` agrees with ``meta/episodes``, video files exist."""
+    the episode table exists and every parquet file is readable, ``meta/info.json`` agrees with it and with
+    the data files' row counts, and every data, task and video file it names exists."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     problems = []
-    files = sorted((root / "data").rglob("*.parquet")) + sorted((root / "meta" / "episodes").rglob("*.parquet"))
-    if not files:
-        return ["no parquet files under data/ and meta/episodes/"]
-    for p in files:
+    data_files = sorted((root / "data").rglob("*.parquet"))
+    ep_files = sorted((root / "meta" / "episodes").rglob("*.parquet"))
+    if not ep_files:
+        problems.append("meta/episodes/ holds no episode table (no parquet file under it): the dataset's "
+                        "episodes are unknown")
+    for p in data_files + ep_files:
         try:
             pq.read_metadata(p)
         except Exception as exc:  # noqa: BLE001 - any failure to read is the finding
             problems.append(f"{p.relative_to(root)} is not a readable parquet file ({type(exc).__name__}: "
                             f"{' '.join(str(exc).split())})")
-    if problems:
+    if problems or not ep_files:
         return problems
-    eps = pa.concat_tables([pq.read_table(p) for p in sorted((root / "meta" / "episodes").rglob("*.parquet"))])
+    eps = pa.concat_tables([pq.read_table(p) for p in ep_files])
     if info.get("total_episodes") != eps.num_rows:
         problems.append(f"info.json total_episodes={info.get('total_episodes')} but meta/episodes has "
                         f"{eps.num_rows} rows")
     if "length" in eps.column_names and info.get("total_frames") != sum(eps.column("length").to_pylist()):
         problems.append(f"info.json total_frames={info.get('total_frames')} but the episodes' lengths add up to "
                         f"{sum(eps.column('length').to_pylist())}")
+    if "data/chunk_index" in eps.column_names and "data_path" in info:
+        for path, episodes in sorted(_episode_files(eps, "data", root, info["data_path"]).items()):
+            if not path.is_file():
+                problems.append(f"data file {path.relative_to(root)} ({_episodes_text(episodes)}) is missing")
+    if not data_files and not problems:  # (a table that names its data files has named the missing ones)
+        problems.append("data/ holds no data file (no parquet file under it)")
+    rows = sum(pq.read_metadata(p).num_rows for p in data_files)
+    if not problems and info.get("total_frames") != rows:
+        problems.append(f"info.json total_frames={info.get('total_frames')} but the data files hold {rows} rows")
+    if info.get("total_tasks", 0) > 0 and not (root / "meta" / "tasks.parquet").is_file():
+        problems.append("meta/tasks.parquet (the episodes' task names) is missing")
     for key, ft in info.get("features", {}).items():
         col = f"videos/{key}/chunk_index"
         if ft.get("dtype") != "video" or col not in eps.column_names or "video_path" not in info:
             continue
-        pairs = set(zip(eps.column(col).to_pylist(), eps.column(f"videos/{key}/file_index").to_pylist()))
-        for ch, fl in sorted(pairs):
-            path = root / info["video_path"].format(video_key=key, chunk_index=ch, file_index=fl)
+        files = _episode_files(eps, f"videos/{key}", root, info["video_path"], video_key=key)
+        for path, _ in sorted(files.items()):
             if not path.is_file():
                 problems.append(f"video file {path.relative_to(root)} is missing")
     return problems
+
+
+@contextlib.contextmanager
+def local_only():
+    """Within the block, Hugging Face Hub requests fail at once (``huggingface_hub``'s offline mode):
+    LeRobot, loading a dataset whose local files fall short of what its metadata promises, asks the Hub for
+    them; a vitreo dataset is local, and reading one must never reach for the network."""
+    from huggingface_hub import constants
+
+    old = constants.HF_HUB_OFFLINE
+    constants.HF_HUB_OFFLINE = True
+    try:
+        yield
+    finally:
+        constants.HF_HUB_OFFLINE = old
 
 
 def check_dataset(root: str | Path, repo_id: str | None = None,
@@ -119,9 +168,15 @@ def check_dataset(root: str | Path, repo_id: str | None = None,
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from huggingface_hub.errors import OfflineModeIsEnabled
+
     try:
-        ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
+        with local_only():
+            ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
         hf = ds.hf_dataset
+    except OfflineModeIsEnabled:
+        return [f"LeRobotDataset({repo_id!r}, root={str(root)!r}) finds its local files incomplete (it asked the "
+                "Hub for more; vitreo datasets are local only)"], summary
     except Exception as exc:  # noqa: BLE001 - any failure to load is the finding
         return [f"LeRobotDataset({repo_id!r}, root={str(root)!r}) does not load: {type(exc).__name__}: {exc}"], summary
 

@@ -36,6 +36,7 @@ import vitreo.envs as venvs
 from vitreo.datasets.demos import dataset_card
 from vitreo.datasets.features import ENV_STATE_KEY, ENV_STATE_SLICE, STATE_KEY, features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, Episode, is_clean, record_episode, slot_seed
+from vitreo.datasets.check import require_intact
 from vitreo.datasets.store import DatasetStore, is_dataset, read_sidecar
 from vitreo.policies import make_expert
 
@@ -141,6 +142,8 @@ def _run(cfg: CombinedDemosConfig) -> dict:
                              "has one fps")
         layout = common_layout(envs)
         root = Path(cfg.root).resolve()
+        if is_dataset(root):  # resumed: damage is named before anything is written
+            require_intact(cfg.root, "--root")
         root.parent.mkdir(parents=True, exist_ok=True)
         done = read_sidecar(root).get("episodes", []) if is_dataset(root) else []
         have = {e["slot"] for e in done}

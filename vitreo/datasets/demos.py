@@ -27,6 +27,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from vitreo.datasets.check import require_intact
 from vitreo.datasets.config import DemosConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
@@ -367,6 +368,8 @@ def _check_config(cfg: DemosConfig) -> None:
 
 def _run(cfg: DemosConfig) -> dict:
     root = Path(cfg.root).resolve()
+    if is_dataset(root):  # resumed: damage is named before anything (shards of a killed run included) is merged
+        require_intact(cfg.root, "--root")
     root.parent.mkdir(parents=True, exist_ok=True)
     recovered = merge_shards(root, cfg.resolved_repo_id())  # shards a killed multi-worker run left behind
     if (is_dataset(root) and "target_region" not in read_sidecar(root) and takes_target_region(cfg.env_id)

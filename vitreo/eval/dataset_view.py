@@ -114,14 +114,17 @@ def run(cfg: DatasetViewConfig) -> Path:
     """Write the dashboard of the dataset's episodes; return the path of the ``.rrd``."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from vitreo.datasets.check import local_only, require_intact
     from vitreo.datasets.store import read_sidecar
 
     root = Path(cfg.dir)
     if not (root / "meta" / "info.json").is_file():
         raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    require_intact(root, "dataset")  # `vitreo dataset check`'s findings, before LeRobot reads it
     side = read_sidecar(root)
     repo_id = side.get("repo_id") or f"local/{root.resolve().name}"
-    probe = LeRobotDataset(repo_id, root=root, video_backend="pyav", episodes=[0])
+    with local_only():
+        probe = LeRobotDataset(repo_id, root=root, video_backend="pyav", episodes=[0])
     total = probe.meta.total_episodes
     if cfg.episode is not None:
         if not 0 <= cfg.episode < total:
@@ -129,7 +132,8 @@ def run(cfg: DatasetViewConfig) -> Path:
         wanted = [cfg.episode]
     else:
         wanted = list(range(min(total, cfg.max_episodes)))
-    ds = LeRobotDataset(repo_id, root=root, video_backend="pyav", episodes=wanted)
+    with local_only():
+        ds = LeRobotDataset(repo_id, root=root, video_backend="pyav", episodes=wanted)
     names = list(ds.meta.features["observation.state"]["names"])
     act_names = list(ds.meta.features["action"]["names"] or [])
     fps = float(ds.meta.fps)

@@ -46,6 +46,7 @@ import torch
 from tqdm import tqdm
 
 import vitreo.envs as venvs
+from vitreo.datasets.check import require_intact
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import record_episode
 from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
@@ -140,6 +141,8 @@ def _check(cfg: DAggerConfig) -> None:
     if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("env_id") not in (None, cfg.env_id):
         raise ValueError(f"--dataset {cfg.dataset} holds episodes of {read_sidecar(Path(cfg.dataset))['env_id']!r}, "
                          f"not {cfg.env_id!r}")
+    if cfg.dataset:
+        require_intact(cfg.dataset)  # the user's folder named, before the run folder (and round 0's copy) is made
 
 
 def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
