@@ -54,6 +54,62 @@ def policy_options(options: list[str]) -> list[tuple[str, str]]:
     return out
 
 
+# the fields of LeRobot's policy configuration that vitreo sets itself (another option of its own, or the run's
+# device and offline use): a --policy-option of one would be overridden or contradict it
+_SET_BY_VITREO = {"device": "vitreo trains on the CPU", "push_to_hub": "runs stay local",
+                  "input_features": "use --input-features", "output_features": "the dataset's action"}
+
+
+def _policy_config_class(policy: str):
+    if policy == "act":
+        from lerobot.policies.act.configuration_act import ACTConfig
+
+        return ACTConfig
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    return DiffusionConfig
+
+
+def _type_name(t) -> str:
+    return t.__name__ if isinstance(t, type) else str(t).replace("typing.", "")
+
+
+def check_policy_options(policy: str, options: list[str]) -> None:
+    """``ValueError`` naming the first ``--policy-option`` that is not a field of LeRobot's configuration of
+    ``policy`` (ACTConfig, DiffusionConfig; listing its fields), one vitreo sets itself, or whose value does
+    not parse as the field's type -- parsed as lerobot-train parses it (draccus), so that these fail here
+    at once, not after lerobot-train has started (pages of its usage, or an error naming no field)."""
+    pairs = policy_options(options)
+    if not pairs:
+        return
+    import dataclasses
+    import typing
+
+    from draccus.cfgparsing import parse_string
+    from draccus.parsers.decoding import decode
+
+    cls = _policy_config_class(policy)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls) if f.init}
+    for name, value in pairs:
+        if name in _SET_BY_VITREO:
+            raise ValueError(f"--policy-option {name}: set by vitreo itself ({_SET_BY_VITREO[name]})")
+        if name not in fields:
+            import difflib
+
+            close = difflib.get_close_matches(name, sorted(fields), n=1)
+            hint = f"did you mean {close[0]}? " if close else ""
+            valid = ", ".join(sorted(fields - set(_SET_BY_VITREO)))
+            raise ValueError(f"--policy-option {name}: not a field of LeRobot's {cls.__name__} ({hint}its fields: "
+                             f"{valid})")
+        try:
+            decode(hints[name], parse_string(value))
+        except Exception as exc:  # noqa: BLE001  (draccus raises DecodingError, or others on a wrong shape)
+            why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ValueError(f"--policy-option {name}={value}: {cls.__name__}.{name} is "
+                             f"{_type_name(hints[name])}, and {value!r} is not one ({why})") from None
+
+
 def input_features(cfg: LeRobotTrainConfig) -> dict:
     """The policy's input features for ``cfg.input_features="environment_state"``, as LeRobot's
     ``PolicyFeature`` fields (type, shape) from the dataset's ``meta/info.json``."""
@@ -150,7 +206,7 @@ def train(cfg: LeRobotTrainConfig, resume: bool = False) -> dict:
     from vitreo.options import check
 
     check(cfg)  # the fields' minimums (--steps) and choices (--input-features), as the command line checks them
-    policy_options(cfg.policy_options)
+    check_policy_options(cfg.policy, cfg.policy_options)  # before anything runs: names and types
     resolved_lr_schedule(cfg)  # --lr-schedule on Diffusion is refused before anything runs
     if cfg.input_features == "environment_state" and cfg.policy != "act":
         raise ValueError(f"--input-features environment_state: only for act (LeRobot's {cfg.policy} conditions "
