@@ -514,6 +514,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_output_paths(args: argparse.Namespace) -> None:
+    """Refuse at once an output path with the wrong kind of thing in the way: a file where a command writes
+    its --out folder (every command's --out but `dataset view`'s, a recording file), a folder where
+    `dataset view --out` or `bench --json` writes a file -- not after the run, with an OSError naming
+    neither the path's option nor the problem."""
+    from pathlib import Path
+
+    out = getattr(args, "out", None)
+    if out is not None:
+        if args.command == "dataset":  # dataset view --out FILE.rrd
+            if Path(out).is_dir():
+                raise IsADirectoryError(f"--out {out}: a folder is there, not a recording file; choose another "
+                                        "--out")
+        elif Path(out).exists() and not Path(out).is_dir():
+            raise NotADirectoryError(f"--out {out}: a file is there, not a folder; choose another --out or remove "
+                                     "the file")
+    js = getattr(args, "json", None)
+    if js and Path(js).is_dir():
+        raise IsADirectoryError(f"--json {js}: a folder is there, not a file; choose another --json")
+
+
 def _close_progress_bars() -> None:
     if "tqdm" in sys.modules:
         from tqdm import tqdm
@@ -530,6 +551,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     args = build_parser().parse_args(argv)
     try:
+        _check_output_paths(args)
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as exc:  # OSError: unreadable input, unwritable --out, ...
         _close_progress_bars()  # so that the error is the last line, not a progress bar redrawn at exit
