@@ -11,8 +11,8 @@ from vitreo.eval.config import (BenchBenchmarkConfig, BenchDemosConfig, BenchEnv
                                 DatasetViewConfig, EvalConfig)
 from vitreo.options import add_options, from_args
 from vitreo.quickstart import QuickstartConfig
-from vitreo.train.config import (DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS, LOSS_HELP, BCConfig, DAggerConfig,
-                                 LeRobotTrainConfig, SB3Config)
+from vitreo.train.config import (DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS, LOSS_HELP, PPO_ROLLOUT_STEPS, BCConfig,
+                                 DAggerConfig, LeRobotTrainConfig, SB3Config)
 
 # The subcommands import their (heavy: torch, LeRobot) modules when they run, so that `vitreo --help` and
 # `vitreo envs` start in a moment; the options come from the light configuration modules above.
@@ -428,7 +428,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
     t.add_argument("--steps", type=int, default=None,
                    help=f"training steps (bc {BCConfig.steps}, act/diffusion {LeRobotTrainConfig.steps}; "
-                        f"environment steps for ppo/sac, {SB3Config.steps}; dagger: BC steps per round, "
+                        f"environment steps for ppo/sac, {SB3Config.steps}, rounded up to whole rollouts (ppo: "
+                        f"a multiple of {PPO_ROLLOUT_STEPS * SB3Config.n_envs}, {PPO_ROLLOUT_STEPS} steps x "
+                        f"{SB3Config.n_envs} environments; sac: a multiple of {SB3Config.n_envs}; a note says so); "
+                        f"dagger: BC steps per round, "
                         f"{DAGGER_GENERAL_DEFAULTS['bc_steps']}, on the tool change "
                         f"{DAGGER_TASK_DEFAULTS['vitreo/ToolChange-iORBIS-v0']['bc_steps']})")
     t.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")

@@ -189,6 +189,12 @@ class LeRobotTrainConfig:
                               "lerobot (LeRobot's reader as it is)", choices=("cached", "lerobot"))
 
 
+# PPO's rollout, per environment (chosen, with its updates: see vitreo.train.sb3._new_model). SB3 trains whole
+# rollouts, so a PPO run's environment steps are a multiple of PPO_ROLLOUT_STEPS x n_envs (a SAC run's of
+# n_envs): --steps is rounded up to one, and the run says so (vitreo.train.sb3.steps_that_run)
+PPO_ROLLOUT_STEPS = 256
+
+
 @dataclass
 class SB3Config:
     algo: str = "ppo"

@@ -8,6 +8,7 @@ the run reports how often and how much it intervened.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vitreo.train.config import SB3Config  # noqa: F401  (the configuration of this entry point)
+from vitreo.train.config import PPO_ROLLOUT_STEPS, SB3Config  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
 from vitreo.locks import folder_lock
 from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
@@ -115,11 +116,30 @@ def resolved_config(cfg: SB3Config, resume: bool = False) -> SB3Config:
     return replace(cfg, **{k: v if getattr(cfg, k) is None else getattr(cfg, k) for k, v in defaults.items()})
 
 
+def steps_unit(cfg: SB3Config) -> tuple[int, str]:
+    """The environment steps SB3 trains in whole multiples of, and what they are: one PPO rollout
+    (PPO_ROLLOUT_STEPS x n_envs), one step of every environment for SAC."""
+    if cfg.algo == "ppo":
+        return PPO_ROLLOUT_STEPS * cfg.n_envs, (f"PPO trains whole rollouts of {PPO_ROLLOUT_STEPS} steps x "
+                                                f"{cfg.n_envs} environments")
+    return cfg.n_envs, f"SAC steps all {cfg.n_envs} environments at once"
+
+
+def steps_that_run(cfg: SB3Config, done: int = 0) -> int:
+    """The step a run at step ``done`` ends at for ``cfg.steps``: ``cfg.steps`` rounded up to whole units
+    (:func:`steps_unit`) beyond ``done``; ``done`` itself where it has reached ``cfg.steps``."""
+    unit, _ = steps_unit(cfg)
+    remaining = cfg.steps - done
+    return done + (-(-remaining // unit) * unit if remaining > 0 else 0)
+
+
 def learning_rate(cfg: SB3Config):
     """The run's learning rate: a constant, or SB3's schedule of the remaining progress (1 at the start, 0 at
-    ``cfg.steps``; a resumed run continues it, SB3 computing the progress from ``num_timesteps / steps``)."""
+    ``cfg.steps``; a resumed run continues it, SB3 computing the progress from ``num_timesteps / steps``).
+    The rate is 0 from ``cfg.steps`` on: the last rollout may end past it (:func:`steps_that_run`), where SB3's
+    progress is negative (at --steps 10, -101: a rate of -0.03, gradient ascent)."""
     if (cfg.lr_schedule or DEFAULT_LR_SCHEDULE[cfg.algo]) == "linear":  # a configuration not resolved: its default
-        return lambda progress_remaining: LEARNING_RATE * progress_remaining
+        return lambda progress_remaining: LEARNING_RATE * max(progress_remaining, 0.0)
     return LEARNING_RATE
 
 
@@ -129,7 +149,7 @@ def _new_model(cfg: SB3Config, venv):
     if cfg.algo == "ppo":
         # 256 steps x n_envs per rollout, 4 epochs of minibatches of 256: a fast-updating setting for
         # short CPU budgets (chosen)
-        return PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=4, learning_rate=learning_rate(cfg),
+        return PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT_STEPS, batch_size=256, n_epochs=4, learning_rate=learning_rate(cfg),
                    gamma=0.99, gae_lambda=0.95, ent_coef=0.0, seed=cfg.seed, verbose=0, device="cpu")
     return SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000,
                learning_rate=learning_rate(cfg), train_freq=1, gradient_steps=1, gamma=0.99, seed=cfg.seed, verbose=0,
@@ -250,6 +270,10 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
     if not resume:
         save_checkpoint(out, 0, write_ck)  # the initial policy, for before/after comparisons
     remaining = cfg.steps - model.num_timesteps
+    ends_at = steps_that_run(cfg, model.num_timesteps)
+    if ends_at > cfg.steps:  # SB3 trains whole rollouts: say how many steps run (config.json keeps --steps)
+        print(f"vitreo train {cfg.algo}: note: --steps {cfg.steps} ends at step {ends_at}: {steps_unit(cfg)[1]}",
+              file=sys.stderr)
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=Progress(), reset_num_timesteps=False, progress_bar=False)
     _log_row()
