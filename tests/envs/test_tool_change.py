@@ -275,13 +275,26 @@ def test_repeatability_analysis_writes_its_tables(tmp_path):
 
     from vitreo.cli import main
 
-    assert main(["analyze", "tool-change-repeatability", "--episodes", "4", "--out", str(tmp_path)]) == 0
+    assert main(["analyze", "tool-change-repeatability", "--episodes", "6", "--out", str(tmp_path)]) == 0
     r = json.loads((tmp_path / "tool-change-repeatability.json").read_text())
-    assert r["success_rate"] == 1.0 and r["episodes"] == 4
+    assert r["success_rate"] == 1.0 and r["episodes"] == 6
+    # the requests cycle over the holders: the fewest episodes (6) give each two changes, so no sigma is nan
+    assert {h: v["seat"]["n"] for h, v in r["per_holder"].items()} == {"0": 2, "1": 2, "2": 2}
+    assert all(math.isfinite(x) for v in r["per_holder"].values() for w in ("seat", "final")
+               for x in v[w].values())
     assert 0.0 <= r["max_sigma_mm"] < 0.1  # Table 5's bound (Chen et al. 2021): below 0.1 mm
     for name in ("tool-change-repeatability.md", "repeatability.png", "config.json"):
         assert (tmp_path / name).stat().st_size > 0
     assert all(len(e["seat_offset_mm"]) == 3 for e in r["per_episode"])
+
+
+def test_repeatability_refuses_fewer_changes_than_two_per_holder(tmp_path, capsys):
+    from vitreo.cli import main
+
+    assert main(["analyze", "tool-change-repeatability", "--episodes", "5", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--episodes must be at least 6, got 5" in err[0] and "3 holders" in err[0], err
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_retinal_target_option_is_a_clear_error():

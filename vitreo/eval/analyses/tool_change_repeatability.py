@@ -1,8 +1,10 @@
 """``vitreo analyze tool-change-repeatability``: repeatability of the iORBIS automatic instrument changer in
 simulation (Chen et al. 2021, section 4.4, Table 5).
 
-Runs the analytic expert of ``vitreo/ToolChange-iORBIS-v0`` over seeded changes (random start pose, start
-instrument and request) and, for each holder the requested instrument is picked up from, reports the
+Runs the analytic expert of ``vitreo/ToolChange-iORBIS-v0`` over seeded changes (random start pose and start
+instrument; the requests cycle over the holders, change i asking for instrument i mod 3, so that every holder
+has its share of the changes: at least 2 each, the fewest a standard deviation needs, from
+``--episodes`` 6 on) and, for each holder the requested instrument is picked up from, reports the
 standard deviations of the tool-tip position over the repeated changes — σ(p_x), σ(p_y), σ(p_z),
 σ(‖p_tip‖) as in the paper's Table 5 — two ways:
 
@@ -31,16 +33,22 @@ import vitreo.envs as venvs
 from vitreo.eval.analyses import figure_png, write_outputs
 from vitreo.options import add_options, from_args, option
 from vitreo.policies import make_expert
+from vitreo.robots.iorbis.toolchange_model import N_INSTRUMENTS
 
 NAME = "tool-change-repeatability"
 ENV_ID = "vitreo/ToolChange-iORBIS-v0"
+MIN_CHANGES_PER_HOLDER = 2  # the fewest a standard deviation (Table 5's sigma) needs
+# the requests cycle over the holders: this many changes give each holder MIN_CHANGES_PER_HOLDER
+MIN_EPISODES = MIN_CHANGES_PER_HOLDER * N_INSTRUMENTS
 
 
 @dataclass
 class RepeatabilityConfig:
     """Configuration of one repeatability run (saved as ``config.json``)."""
 
-    episodes: int = option(100, "seeded changes by the analytic expert (at least 2)", minimum=2)
+    episodes: int = option(100, f"seeded changes by the analytic expert, the requests cycling over the "
+                                f"{N_INSTRUMENTS} holders (at least {MIN_EPISODES}: {MIN_CHANGES_PER_HOLDER} per "
+                                "holder)")
     seed: int = option(0, "seed of the first change (change i uses seed + i)", minimum=0)
     out: str = "outputs/tc_repeatability"
     progress: bool = True
@@ -51,7 +59,16 @@ def add_arguments(parser) -> None:
 
 
 def config_from_args(args) -> RepeatabilityConfig:
-    return from_args(RepeatabilityConfig, args)
+    cfg = from_args(RepeatabilityConfig, args)
+    _check(cfg)
+    return cfg
+
+
+def _check(cfg: RepeatabilityConfig) -> None:
+    if cfg.episodes < MIN_EPISODES:  # (not the option's minimum: its error would not say why)
+        raise ValueError(f"--episodes must be at least {MIN_EPISODES}, got {cfg.episodes}: the requests cycle over "
+                         f"the {N_INSTRUMENTS} holders, and a holder's standard deviation needs "
+                         f"{MIN_CHANGES_PER_HOLDER} changes")
 
 
 def _sigma(rows: np.ndarray) -> dict[str, float]:
@@ -66,15 +83,17 @@ def _sigma(rows: np.ndarray) -> dict[str, float]:
 
 def run(cfg: RepeatabilityConfig) -> dict:
     """Run the changes, write the outputs, return the results."""
-    if cfg.episodes < 2:
-        raise ValueError("episodes must be at least 2 (a standard deviation needs two changes)")
+    _check(cfg)
     env = venvs.make(ENV_ID)
     base = env.unwrapped
     expert = make_expert(ENV_ID, env)
     per_ep = []
     for i in tqdm(range(cfg.episodes), desc="tool changes", unit="change", disable=not cfg.progress):
         seed = cfg.seed + i
-        obs, info = env.reset(seed=seed)
+        request = i % N_INSTRUMENTS  # every holder its share (MIN_EPISODES)
+        others = [k for k in range(N_INSTRUMENTS) if k != request]
+        start = others[int(np.random.default_rng(seed).integers(len(others)))]
+        obs, info = env.reset(seed=seed, options={"start_instrument": start, "request": request})
         expert.reset(seed)
         steps, rcm_in = 0, 0.0
         while True:
@@ -106,6 +125,8 @@ def run(cfg: RepeatabilityConfig) -> dict:
                          "final": _sigma([e["final_tip_error_mm"] for e in eps]),
                          "seat_mean_mm": np.mean([e["seat_offset_mm"] for e in eps], axis=0).tolist() if eps else None}
     times = [e["time_s"] for e in ok]
+    sigmas = [v[w][s] for v in table.values() for w in ("seat", "final")
+              for s in ("sigma_x_mm", "sigma_y_mm", "sigma_z_mm", "sigma_norm_mm") if math.isfinite(v[w][s])]
     result = {
         "env_id": ENV_ID, "episodes": len(per_ep), "success_rate": len(ok) / len(per_ep),
         "time_per_change_s": {"mean": float(np.mean(times)) if times else math.nan,
@@ -113,8 +134,7 @@ def run(cfg: RepeatabilityConfig) -> dict:
         "rcm_inside_max_mm": float(max(e["rcm_inside_max_mm"] for e in per_ep)),
         "faults": sorted({e["fault"] for e in per_ep if e["fault"]}),
         "per_holder": table,
-        "max_sigma_mm": float(np.nanmax([v[w][s] for v in table.values() for w in ("seat", "final")
-                                         for s in ("sigma_x_mm", "sigma_y_mm", "sigma_z_mm", "sigma_norm_mm")])),
+        "max_sigma_mm": max(sigmas) if sigmas else math.nan,  # nan: no holder with two successful changes
         "per_episode": per_ep,
     }
     write_outputs(cfg.out, NAME, cfg, result, render(result), {"repeatability.png": _plot(per_ep)})
