@@ -61,10 +61,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                "benchmark": (BenchBenchmarkConfig, bench.run_benchmark, bench.format_benchmark, {}),
                "train": (BenchTrainConfig, bench.run_train, bench.format_train,
                          {"substeps_sweep": list(args.substeps_sweep or [])})}
-    if args.what != "train" and (args.workers is not None or args.scaling_only):
-        raise ValueError("--workers and --scaling-only: only for `vitreo bench train`")
     if args.what not in benches:
         raise ValueError(f"unknown benchmark {args.what!r}")
+    wrong = [f"{_BENCH_FLAGS[n]}: only for `vitreo bench {' / '.join(whats)}`"
+             for n, whats in BENCH_OPTION_WHATS.items() if args.what not in whats and getattr(args, n) not in (None, False)]
+    if wrong:
+        raise ValueError("; ".join(wrong))
+    if args.all_envs and args.env_id is not None:
+        raise ValueError("--env: not with --all (which benches every registered environment)")
     cls, fn, fmt, extra = benches[args.what]
     cfg = from_args(cls, args, **extra)  # checks the options before anything is written
 
@@ -82,6 +86,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         with folder_lock(args.json, f"vitreo bench {args.what}"):  # one writer of the --json file
             return measure()
     return measure()
+
+
+# Which `vitreo bench` options each bench takes (the others refuse them, by name, in _cmd_bench); --json: every
+# bench. These options have no default on the command line (None), so that one given is told from one left out.
+BENCH_OPTION_WHATS = {"env_id": ("env", "demos", "train"), "control_steps": ("env",), "expert_episodes": ("env",),
+                      "all_envs": ("env",), "speedup_episodes": ("demos",), "scaling_only": ("train",),
+                      "workers": ("train",), "substeps_sweep": ("train",)}
+_BENCH_FLAGS = {"env_id": "--env", "control_steps": "--steps", "expert_episodes": "--expert-episodes",
+                "all_envs": "--all", "speedup_episodes": "--episodes", "scaling_only": "--scaling-only",
+                "workers": "--workers", "substeps_sweep": "--substeps-sweep"}
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
@@ -373,9 +387,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
-    b.add_argument("what", choices=["env", "demos", "train", "benchmark"])
-    add_options(b, BenchEnvConfig, ["env_id", "control_steps", "expert_episodes", "all_envs"])
-    add_options(b, BenchDemosConfig, ["speedup_episodes"])
+    b.add_argument("what", choices=["env", "demos", "train", "benchmark"],
+                   help="the benchmark (each option below says which it is for; the others refuse it)")
+    # no default here (None): a bench given another's option refuses it (the defaults are the configs')
+    add_options(b, BenchEnvConfig, ["env_id", "control_steps", "expert_episodes", "all_envs"],
+                env_id={"default": None, "help": f"env, demos, train: environment id (see `vitreo envs`; default "
+                                                 f"{DEFAULT_ENV})"},
+                control_steps={"default": None}, expert_episodes={"default": None})
+    add_options(b, BenchDemosConfig, ["speedup_episodes"], speedup_episodes={"default": None})
     add_options(b, BenchTrainConfig, ["scaling_only"])
     b.add_argument("--workers", type=int, default=None, metavar="K",
                    help="train: environment processes of the PPO scaling figure (default: one per core)")

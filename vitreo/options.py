@@ -34,14 +34,16 @@ def _default(f: dataclasses.Field):
 
 
 def check(cfg) -> None:
-    """``ValueError`` naming the first field below its ``minimum`` or outside its ``choices``."""
+    """``ValueError`` naming the first field below its ``minimum`` or outside its ``choices`` (by its option's
+    name: its ``flag`` where it has one, e.g. ``steps`` for ``control_steps``)."""
     for f in dataclasses.fields(cfg):
         v = getattr(cfg, f.name)
         lo, choices = f.metadata.get("minimum"), f.metadata.get("choices")
+        name = (f.metadata.get("flag") or f.name).replace("_", "-")
         if lo is not None and v is not None and v < lo:
-            raise ValueError(f"{f.name.replace('_', '-')} must be at least {lo}, got {v}")
+            raise ValueError(f"{name} must be at least {lo}, got {v}")
         if choices and v is not None and v not in choices:
-            raise ValueError(f"{f.name.replace('_', '-')} must be one of {', '.join(map(str, choices))}, got {v!r}")
+            raise ValueError(f"{name} must be one of {', '.join(map(str, choices))}, got {v!r}")
 
 
 def _annotated_type(f: dataclasses.Field, default):

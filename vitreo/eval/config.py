@@ -39,11 +39,11 @@ class EvalConfig:
 @dataclass
 class BenchEnvConfig:
     env_id: str = option(DEFAULT_ENV_ID, _ENV, flag="env")
-    control_steps: int = option(4000, "control steps to time", minimum=1, flag="steps")
-    expert_episodes: int = option(20, "expert episodes whose act() calls are timed", minimum=1)
+    control_steps: int = option(4000, "env: control steps to time", minimum=1, flag="steps")
+    expert_episodes: int = option(20, "env: expert episodes whose act() calls are timed", minimum=1)
     seed: int = 0
-    # env: every registered environment, one after the other (--env is then ignored)
-    all_envs: bool = option(False, "env: every registered environment (instead of --env)", flag="all")
+    # env: every registered environment, one after the other (--env is then refused)
+    all_envs: bool = option(False, "env: every registered environment (not with --env)", flag="all")
 
 
 @dataclass
@@ -52,7 +52,8 @@ class BenchDemosConfig:
     rollout_episodes: int = 20
     state_episodes: int = 20
     pixel_episodes: int = 4
-    speedup_episodes: int = option(100, "episodes of the 1- vs 2-worker runs", minimum=1, flag="episodes")
+    speedup_episodes: int = option(100, "demos: episodes of the 1- vs 2-worker runs", minimum=1,
+                                   flag="episodes")
     seed: int = 0
 
 
