@@ -149,8 +149,8 @@ def _new_model(cfg: SB3Config, venv):
     if cfg.algo == "ppo":
         # 256 steps x n_envs per rollout, 4 epochs of minibatches of 256: a fast-updating setting for
         # short CPU budgets (chosen)
-        return PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT_STEPS, batch_size=256, n_epochs=4, learning_rate=learning_rate(cfg),
-                   gamma=0.99, gae_lambda=0.95, ent_coef=0.0, seed=cfg.seed, verbose=0, device="cpu")
+        return PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT_STEPS, batch_size=256, n_epochs=4,
+                   learning_rate=learning_rate(cfg), gamma=0.99, gae_lambda=0.95, ent_coef=0.0, seed=cfg.seed, verbose=0, device="cpu")
     return SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000,
                learning_rate=learning_rate(cfg), train_freq=1, gradient_steps=1, gamma=0.99, seed=cfg.seed, verbose=0,
                device="cpu")
