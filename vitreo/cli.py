@@ -64,7 +64,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what not in benches:
         raise ValueError(f"unknown benchmark {args.what!r}")
     wrong = [f"{_BENCH_FLAGS[n]}: only for `vitreo bench {' / '.join(whats)}`"
-             for n, whats in BENCH_OPTION_WHATS.items() if args.what not in whats and getattr(args, n) not in (None, False)]
+             for n, whats in BENCH_OPTION_WHATS.items()
+             if args.what not in whats and getattr(args, n) not in (None, False)]
     if wrong:
         raise ValueError("; ".join(wrong))
     if args.all_envs and args.env_id is not None:
@@ -425,10 +426,10 @@ def build_parser() -> argparse.ArgumentParser:
     ds = sub.add_parser("dataset", help="dataset tools")
     ds_sub = ds.add_subparsers(dest="dataset_command", required=True)
     chk = ds_sub.add_parser("check", help="verify a LeRobotDataset folder")
-    chk.add_argument("dir")
+    chk.add_argument("dir", help="the dataset folder (a `vitreo demos --root`)")
     chk.set_defaults(func=_cmd_dataset)
     dv = ds_sub.add_parser("view", help="open a dataset's episodes in the evaluation dashboard's layout (rerun)")
-    dv.add_argument("dir")
+    dv.add_argument("dir", help="the dataset folder (a `vitreo demos --root`)")
     add_options(dv, DatasetViewConfig, ["episode", "max_episodes", "out"], out={"metavar": "FILE.rrd"})
     dv.add_argument("--no-open", action="store_true", help="only write the recording")
     dv.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
@@ -511,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_cmd_train)
 
     vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")
-    vw.add_argument("file")
+    vw.add_argument("file", help="the recording (.rrd), e.g. one of `vitreo eval --rerun` or `vitreo dataset view`")
     vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
     vw.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
     vw.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")

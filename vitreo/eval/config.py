@@ -19,7 +19,8 @@ class EvalConfig:
     policy: str = option("analytic", "'analytic' (the environment's expert), a `vitreo train` run folder or a "
                                      "LeRobot checkpoint")
     # e.g. "analytic": evaluated on the same seeds and targets
-    baseline: str | None = option(None, "also evaluate the analytic expert on the same seeds and targets",
+    baseline: str | None = option(None, "also evaluate the analytic expert on the same seeds and targets "
+                                        "(default: none)",
                                   choices=("analytic", "none"))
     episodes: int = option(50, "episodes (random targets)", minimum=1)
     seed: int = option(0, "seed of episode 0 (episode i uses seed + i)", minimum=0)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from vitreo.policies.experts import EXPERTS, ORACLES, make_expert, make_oracle  # noqa: F401
-from vitreo.runs import latest_checkpoint, run_config
+from vitreo.runs import LAST, latest_checkpoint, run_config
 
 
 def load_policy(spec: str):
@@ -25,6 +25,7 @@ def load_policy(spec: str):
     p = Path(spec)
     if not p.exists():
         raise ValueError(f"policy {spec!r} is neither 'analytic' nor an existing run folder or checkpoint")
+    p = _resolve_last(p)
     above = run_config(p.parent.parent).get("kind") if p.parent.name == "checkpoints" else None
     if above == "SB3Config":
         from vitreo.policies.sb3 import SB3Policy  # one checkpoint of an SB3 run: runs/NAME/checkpoints/step-N
@@ -49,6 +50,21 @@ def load_policy(spec: str):
     if "observation.images.microscope_zoom" in pol.input_features:
         pol.env_kwargs = {"zoom_view": True}  # the observations it needs besides obs_mode
     return pol
+
+
+def _resolve_last(p: Path) -> Path:
+    """``runs/NAME/checkpoints/last`` of a bc / dagger / ppo / sac run, a text file naming the newest complete
+    checkpoint: that checkpoint's folder (a LeRobot run's ``last`` is a link to its folder: ``p`` as it is)."""
+    if p.name != LAST or p.parent.name != "checkpoints" or not p.is_file():
+        return p
+    try:
+        name = p.read_text().strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"checkpoint pointer {p} is unreadable ({exc})") from None
+    folder = p.parent / name
+    if not name or "/" in name or not folder.is_dir():
+        raise ValueError(f"{p} names {name!r}, which is not a checkpoint folder beside it")
+    return folder
 
 
 def _bc_policy(run: Path, checkpoint: Path):
