@@ -11,8 +11,8 @@ from vitreo.eval.config import (BenchBenchmarkConfig, BenchDemosConfig, BenchEnv
                                 DatasetViewConfig, EvalConfig)
 from vitreo.options import add_options, from_args
 from vitreo.quickstart import QuickstartConfig
-from vitreo.train.config import (DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS, LOSS_HELP, BCConfig, DAggerConfig,
-                                 LeRobotTrainConfig, SB3Config)
+from vitreo.train.config import (DAGGER_GENERAL_DEFAULTS, DAGGER_TASK_DEFAULTS, LOSS_HELP, PPO_ROLLOUT_STEPS, BCConfig,
+                                 DAggerConfig, LeRobotTrainConfig, SB3Config)
 
 # The subcommands import their (heavy: torch, LeRobot) modules when they run, so that `vitreo --help` and
 # `vitreo envs` start in a moment; the options come from the light configuration modules above.
@@ -61,10 +61,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                "benchmark": (BenchBenchmarkConfig, bench.run_benchmark, bench.format_benchmark, {}),
                "train": (BenchTrainConfig, bench.run_train, bench.format_train,
                          {"substeps_sweep": list(args.substeps_sweep or [])})}
-    if args.what != "train" and (args.workers is not None or args.scaling_only):
-        raise ValueError("--workers and --scaling-only: only for `vitreo bench train`")
     if args.what not in benches:
         raise ValueError(f"unknown benchmark {args.what!r}")
+    wrong = [f"{_BENCH_FLAGS[n]}: only for `vitreo bench {' / '.join(whats)}`"
+             for n, whats in BENCH_OPTION_WHATS.items()
+             if args.what not in whats and getattr(args, n) not in (None, False)]
+    if wrong:
+        raise ValueError("; ".join(wrong))
+    if args.all_envs and args.env_id is not None:
+        raise ValueError("--env: not with --all (which benches every registered environment)")
     cls, fn, fmt, extra = benches[args.what]
     cfg = from_args(cls, args, **extra)  # checks the options before anything is written
 
@@ -82,6 +87,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         with folder_lock(args.json, f"vitreo bench {args.what}"):  # one writer of the --json file
             return measure()
     return measure()
+
+
+# Which `vitreo bench` options each bench takes (the others refuse them, by name, in _cmd_bench); --json: every
+# bench. These options have no default on the command line (None), so that one given is told from one left out.
+BENCH_OPTION_WHATS = {"env_id": ("env", "demos", "train"), "control_steps": ("env",), "expert_episodes": ("env",),
+                      "all_envs": ("env",), "speedup_episodes": ("demos",), "scaling_only": ("train",),
+                      "workers": ("train",), "substeps_sweep": ("train",)}
+_BENCH_FLAGS = {"env_id": "--env", "control_steps": "--steps", "expert_episodes": "--expert-episodes",
+                "all_envs": "--all", "speedup_episodes": "--episodes", "scaling_only": "--scaling-only",
+                "workers": "--workers", "substeps_sweep": "--substeps-sweep"}
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
@@ -383,9 +398,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_eval)
 
     b = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)")
-    b.add_argument("what", choices=["env", "demos", "train", "benchmark"])
-    add_options(b, BenchEnvConfig, ["env_id", "control_steps", "expert_episodes", "all_envs"])
-    add_options(b, BenchDemosConfig, ["speedup_episodes"])
+    b.add_argument("what", choices=["env", "demos", "train", "benchmark"],
+                   help="the benchmark (each option below says which it is for; the others refuse it)")
+    # no default here (None): a bench given another's option refuses it (the defaults are the configs')
+    add_options(b, BenchEnvConfig, ["env_id", "control_steps", "expert_episodes", "all_envs"],
+                env_id={"default": None, "help": f"env, demos, train: environment id (see `vitreo envs`; default "
+                                                 f"{DEFAULT_ENV})"},
+                control_steps={"default": None}, expert_episodes={"default": None})
+    add_options(b, BenchDemosConfig, ["speedup_episodes"], speedup_episodes={"default": None})
     add_options(b, BenchTrainConfig, ["scaling_only"])
     b.add_argument("--workers", type=int, default=None, metavar="K",
                    help="train: environment processes of the PPO scaling figure (default: one per core)")
@@ -416,10 +436,10 @@ def build_parser() -> argparse.ArgumentParser:
     ds = sub.add_parser("dataset", help="dataset tools")
     ds_sub = ds.add_subparsers(dest="dataset_command", required=True)
     chk = ds_sub.add_parser("check", help="verify a LeRobotDataset folder")
-    chk.add_argument("dir")
+    chk.add_argument("dir", help="the dataset folder (a `vitreo demos --root`)")
     chk.set_defaults(func=_cmd_dataset)
     dv = ds_sub.add_parser("view", help="open a dataset's episodes in the evaluation dashboard's layout (rerun)")
-    dv.add_argument("dir")
+    dv.add_argument("dir", help="the dataset folder (a `vitreo demos --root`)")
     add_options(dv, DatasetViewConfig, ["episode", "max_episodes", "out"], out={"metavar": "FILE.rrd"})
     dv.add_argument("--no-open", action="store_true", help="only write the recording")
     dv.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
@@ -438,7 +458,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True, help="run folder, e.g. runs/NAME")
     t.add_argument("--steps", type=int, default=None,
                    help=f"training steps (bc {BCConfig.steps}, act/diffusion {LeRobotTrainConfig.steps}; "
-                        f"environment steps for ppo/sac, {SB3Config.steps}; dagger: BC steps per round, "
+                        f"environment steps for ppo/sac, {SB3Config.steps}, rounded up to whole rollouts (ppo: "
+                        f"a multiple of {PPO_ROLLOUT_STEPS * SB3Config.n_envs}, {PPO_ROLLOUT_STEPS} steps x "
+                        f"{SB3Config.n_envs} environments; sac: a multiple of {SB3Config.n_envs}; a note says so); "
+                        f"dagger: BC steps per round, "
                         f"{DAGGER_GENERAL_DEFAULTS['bc_steps']}, on the tool change "
                         f"{DAGGER_TASK_DEFAULTS['vitreo/ToolChange-iORBIS-v0']['bc_steps']})")
     t.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")
@@ -499,7 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_cmd_train)
 
     vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")
-    vw.add_argument("file")
+    vw.add_argument("file", help="the recording (.rrd), e.g. one of `vitreo eval --rerun` or `vitreo dataset view`")
     vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
     vw.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
     vw.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")
@@ -524,6 +547,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_output_paths(args: argparse.Namespace) -> None:
+    """Refuse at once an output path with the wrong kind of thing in the way: a file where a command writes
+    its --out folder (every command's --out but `dataset view`'s, a recording file), a folder where
+    `dataset view --out` or `bench --json` writes a file -- not after the run, with an OSError naming
+    neither the path's option nor the problem."""
+    from pathlib import Path
+
+    out = getattr(args, "out", None)
+    if out is not None:
+        if args.command == "dataset":  # dataset view --out FILE.rrd
+            if Path(out).is_dir():
+                raise IsADirectoryError(f"--out {out}: a folder is there, not a recording file; choose another "
+                                        "--out")
+        elif Path(out).exists() and not Path(out).is_dir():
+            raise NotADirectoryError(f"--out {out}: a file is there, not a folder; choose another --out or remove "
+                                     "the file")
+    js = getattr(args, "json", None)
+    if js and Path(js).is_dir():
+        raise IsADirectoryError(f"--json {js}: a folder is there, not a file; choose another --json")
+
+
 def _close_progress_bars() -> None:
     if "tqdm" in sys.modules:
         from tqdm import tqdm
@@ -540,6 +584,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     args = build_parser().parse_args(argv)
     try:
+        _check_output_paths(args)
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as exc:  # OSError: unreadable input, unwritable --out, ...
         _close_progress_bars()  # so that the error is the last line, not a progress bar redrawn at exit
