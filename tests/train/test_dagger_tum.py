@@ -8,14 +8,7 @@ each of 20 targets over the visible region with the RCM held to the row's bounds
 final tip error 0.03-0.56 mm, 3 of 20 inside the 0.05 mm success bound, RCM error max 0.008 mm).
 """
 
-import numpy as np
 import pytest
-
-import vitreo.envs as venvs
-from vitreo.eval.config import EvalConfig
-from vitreo.eval.run import run
-from vitreo.train.config import DAggerConfig
-from vitreo.train.dagger import train
 
 TUM_ID = "vitreo/RetinalReach-TUM-v0"
 EVAL_SEED, EPISODES = 1000, 20  # random visible-region targets; none a rollout or log seed of the run
@@ -25,16 +18,8 @@ RCM_P95_MM, RCM_MAX_MM = 0.05, 0.2  # the issue's bounds for the row
 
 
 @pytest.mark.slow
-def test_a_small_joint_mode_dagger_run_holds_the_software_rcm_while_it_reaches(tmp_path):
-    out = tmp_path / "tum"
-    train(DAggerConfig(env_id=TUM_ID, out=str(out), rounds=2, bc_steps=2000, episodes_per_round=10,
-                       initial_episodes=10, eval_episodes=0, progress=False))
-    m = run(EvalConfig(env_id=TUM_ID, policy=str(out), baseline=None, episodes=EPISODES, seed=EVAL_SEED,
-                       out=str(tmp_path / "eval"), progress=False))
-    env = venvs.make(TUM_ID, target_region="visible")
-    ix = [list(env.unwrapped.STATE_LABELS).index(f"tip_to_goal_{a}_mm") for a in "xyz"]
-    start = [float(np.linalg.norm(env.reset(seed=e["seed"])[0][ix])) for e in m["per_episode"]]
-    final = [e["final_tip_error_mm"] for e in m["per_episode"]]
+def test_a_small_joint_mode_dagger_run_holds_the_software_rcm_while_it_reaches(small_dagger_reach):
+    m, start, final = small_dagger_reach(TUM_ID, eval_seed=EVAL_SEED, episodes=EPISODES, target_region="visible")
     assert min(start) > 5 * MAX_FINAL_TIP_MM, start  # the tool travels, so holding the RCM means something
     assert max(final) <= MAX_FINAL_TIP_MM, final
     assert m["success_rate"] >= MIN_SUCCESS, m["success_rate"]

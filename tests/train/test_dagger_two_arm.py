@@ -13,12 +13,6 @@ seeds 0 / 1 / 2: final tip error max 0.71 / 0.49 / 0.63 mm, mean 0.42 / 0.18 / 0
 import numpy as np
 import pytest
 
-import vitreo.envs as venvs
-from vitreo.eval.config import EvalConfig
-from vitreo.eval.run import run
-from vitreo.train.config import DAggerConfig
-from vitreo.train.dagger import train
-
 TWO_ARM_ID = "vitreo/RetinalReach-TwoArm-v0"
 EVAL_SEED, EPISODES = 1000, 20  # random targets in the task's patch; none a rollout or log seed of the run
 MIN_START_MM = 4.5  # the targets' start distances: 4.9-5.8 mm
@@ -29,16 +23,8 @@ MAX_RETINA_CONTACTS = 3  # of 20; measured 0-2 (the row's full run: none)
 
 
 @pytest.mark.slow
-def test_a_small_dagger_run_on_the_two_arm_robot_carries_the_tip_to_its_targets(tmp_path):
-    out = tmp_path / "two_arm"
-    train(DAggerConfig(env_id=TWO_ARM_ID, out=str(out), rounds=2, bc_steps=2000, episodes_per_round=10,
-                       initial_episodes=10, eval_episodes=0, progress=False))
-    m = run(EvalConfig(env_id=TWO_ARM_ID, policy=str(out), baseline=None, episodes=EPISODES, seed=EVAL_SEED,
-                       out=str(tmp_path / "eval"), progress=False))
-    env = venvs.make(TWO_ARM_ID)
-    ix = [list(env.unwrapped.STATE_LABELS).index(f"tip_to_goal_{a}_mm") for a in "xyz"]
-    start = [float(np.linalg.norm(env.reset(seed=e["seed"])[0][ix])) for e in m["per_episode"]]
-    final = [e["final_tip_error_mm"] for e in m["per_episode"]]
+def test_a_small_dagger_run_on_the_two_arm_robot_carries_the_tip_to_its_targets(small_dagger_reach):
+    m, start, final = small_dagger_reach(TWO_ARM_ID, eval_seed=EVAL_SEED, episodes=EPISODES)
     assert min(start) > MIN_START_MM, start  # the tool travels, so holding the incisions means something
     assert max(final) <= MAX_FINAL_TIP_MM, final
     assert float(np.mean(final)) <= MAX_MEAN_FINAL_TIP_MM, final
