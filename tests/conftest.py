@@ -9,10 +9,13 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 # The suite runs on two pytest-xdist workers (pyproject's addopts: -n 2 --dist loadfile), one test file
 # per worker at a time. These files take the longest (seconds on the 2-core development machine,
-# December 2026: 213, 172, 140, 115, 113, 97, 89, 77); started first, they no longer leave one worker
-# running the last of them while the other idles. Only the order of files changes, never their tests'.
+# December 2026: 213, 172, 140, 115, 113, 97, 89, 77; the two small DAgger runs added later, the tool
+# change's and the two-arm reach's, 180 and 145 s while a benchmark held both cores); started first, they no
+# longer leave one worker running the last of them while the other idles. Only the order of files changes,
+# never their tests'.
 LONGEST_FIRST = (
-    "eval/test_benchmark.py", "train/test_lerobot_policies.py", "datasets/test_demos.py", "train/test_bc.py",
+    "eval/test_benchmark.py", "train/test_lerobot_policies.py", "train/test_dagger_tool_change.py",
+    "train/test_dagger_two_arm.py", "datasets/test_demos.py", "train/test_bc.py",
     "eval/test_eval_cli.py", "train/test_dagger.py", "datasets/test_lerobot_training.py",
     "faults/test_interrupts.py",
 )
