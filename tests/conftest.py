@@ -1,11 +1,28 @@
+import atexit
 import importlib.util
 import os
+import shutil
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+# Every LeRobot dataset load goes through datasets.Dataset.from_parquet, which writes an Arrow copy of the
+# parquet files into HF_DATASETS_CACHE (~/.cache/huggingface/datasets unless set) and never removes it: the
+# suite's few hundred loads per run had left 10,121 such copies, 7.7 GB, in the home folder by 24 December
+# 2026. The tests get their own cache, removed when the run ends. The first process to import this file
+# (pytest's controller, before it starts the xdist workers, which inherit the variable) creates it.
+if not os.environ.get("VITREO_TEST_DATASETS_CACHE"):
+    _cache = tempfile.mkdtemp(prefix="vitreo-test-hf-datasets-")
+    os.environ["VITREO_TEST_DATASETS_CACHE"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+os.environ["HF_DATASETS_CACHE"] = os.environ["VITREO_TEST_DATASETS_CACHE"]
+if "datasets" in sys.modules:  # imported already (by a plugin): it read the variable at import
+    sys.modules["datasets"].config.HF_DATASETS_CACHE = Path(os.environ["HF_DATASETS_CACHE"])
 
 # The suite runs on two pytest-xdist workers (pyproject's addopts: -n 2 --dist loadfile), one test file
 # per worker at a time. These files take the longest (seconds on the 2-core development machine,

@@ -30,5 +30,8 @@ def train(dataset, policy, out, extra=()):
 @pytest.mark.slow
 @pytest.mark.parametrize("policy", ["act", "diffusion"])
 def test_lerobot_trains_on_the_pixels_dataset(policy, pixels_dataset, tmp_path):
-    # offline: no ImageNet weights can be downloaded, so the ResNet backbone starts from scratch
-    train(pixels_dataset, policy, tmp_path / policy, ["--policy.pretrained_backbone_weights=null"])
+    # offline: no ImageNet weights can be downloaded, so the ResNet backbone starts from scratch.
+    # Diffusion's default UNet would write a 3 GB checkpoint (tests/train/test_lerobot_policies.py); a
+    # quarter as wide is the same policy, smaller.
+    small = ["--policy.down_dims=[128,256,512]"] if policy == "diffusion" else []
+    train(pixels_dataset, policy, tmp_path / policy, ["--policy.pretrained_backbone_weights=null", *small])

@@ -17,8 +17,10 @@ ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
 @pytest.mark.parametrize("policy", ["act", "diffusion"])
 def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
     out = tmp_path / policy
-    # Diffusion denoises 100 times per prediction by default (~1 min on 2 CPU cores); 5 keeps the test short
-    extra = ["--policy.num_inference_steps=5"] if policy == "diffusion" else []
+    # Diffusion denoises 100 times per prediction by default (~1 min on 2 CPU cores); 5 keeps the test short.
+    # Its default UNet (down_dims 512/1024/2048, ~250M parameters) writes 953 MB of weights and 1.9 GB of
+    # optimizer state per checkpoint; a UNet a quarter as wide is the same policy at ~1/16 of the size.
+    extra = ["--policy.num_inference_steps=5", "--policy.down_dims=[128,256,512]"] if policy == "diffusion" else []
     r = train(LeRobotTrainConfig(policy=policy, dataset=str(demos_small), out=str(out), steps=4, save_every=2,
                                  batch_size=4, progress=False, extra_args=extra))
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
