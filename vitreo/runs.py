@@ -49,7 +49,8 @@ PROVENANCE_PACKAGES = ("mujoco", "torch", "lerobot", "stable-baselines3", "gymna
 
 def provenance() -> dict:
     """Where a result was computed: vitreo's git commit (``None`` outside a git checkout) and whether tracked
-    files differed from it, the versions of the libraries that decide the figures, and the machine. A
+    files differed from it, the versions of the libraries that decide the figures, and the machine (its name,
+CPUs, processor model and the instruction set torch's kernels use). A
     benchmark that runs for hours across several invocations records it per cell, so a table assembled from
     cells run at different commits says so."""
     import os
@@ -75,4 +76,31 @@ def provenance() -> dict:
         except metadata.PackageNotFoundError:
             versions[name] = None
     return {"commit": commit, "dirty": dirty, "versions": versions, "python": platform.python_version(),
-            "host": platform.node(), "machine": platform.machine(), "cpus": os.cpu_count()}
+            "host": platform.node(), "machine": platform.machine(), "cpus": os.cpu_count(),
+            "cpu": cpu_model(), "torch_cpu_capability": torch_cpu_capability()}
+
+
+def cpu_model() -> str | None:
+    """The processor's model name (Linux's /proc/cpuinfo; elsewhere what ``platform.processor()`` says)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip() or None
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def torch_cpu_capability() -> str | None:
+    """The instruction set torch's CPU kernels use here (``"AVX512"``, ``"AVX2"``, ...; the environment variable
+    ATEN_CPU_CAPABILITY lowers it). Recorded because learning runs can depend on it: the same DAgger run on
+    the TUM reach, same code and seed, covered 296/338 grid targets with torch's AVX-512 kernels and 320/338
+    with its AVX2 ones (README, "TUM joint-mode DAgger")."""
+    try:
+        import torch
+
+        return str(torch.backends.cpu.get_cpu_capability())
+    except (ImportError, AttributeError):
+        return None

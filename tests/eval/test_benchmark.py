@@ -179,7 +179,11 @@ def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path):
                           cwd=Path(__file__).parent).stdout.strip()
     prov = json.loads((out / "cells" / "analytic-after" / "seed-0" / DONE).read_text())["provenance"]
     assert prov["commit"] == (head or None) and prov["versions"]["mujoco"] and prov["cpus"] == os.cpu_count()
+    import torch
+
+    assert prov["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert f"at vitreo commit `{(head or 'unknown')[:12]}" in md
+    assert f"torch's {prov['torch_cpu_capability']} kernels" in md and (prov["cpu"] or "") in md
     # again: the failed cell is tried again, the finished ones are not
     marks = {p: p.stat().st_mtime_ns for p in out.glob(f"cells/*/seed-*/{DONE}")}
     err_before = (bad / "error.json").stat().st_mtime_ns

@@ -325,7 +325,11 @@ def _provenance_lines(rows: list[dict]) -> list[str]:
             p = e.get("provenance") or {}
             commit = f"`{(p.get('commit') or 'unknown')[:12]}`" + (" with uncommitted changes" if p.get("dirty") else "")
             versions = ", ".join(f"{k} {v}" for k, v in (p.get("versions") or {}).items() if v)
-            machine = f"{p.get('host', '?')}, {p.get('cpus', '?')} CPUs" if p else "unknown machine"
+            machine = (", ".join([f"{p.get('host', '?')}", f"{p.get('cpus', '?')} CPUs",
+                                  *([p["cpu"]] if p.get("cpu") else []),
+                                  *([f"torch's {p['torch_cpu_capability']} kernels"]
+                                    if p.get("torch_cpu_capability") else [])])
+                       if p else "unknown machine")
             by_code.setdefault((commit, versions, machine), []).append(f"{r['name']}/{s}")
     if not by_code:
         return ["Code: no finished runs."]
