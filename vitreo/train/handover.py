@@ -59,7 +59,7 @@ STAGES = ("mlp", "wide", "zoom", "fine", *DAGGER_STAGES)
 # DAgger on the heads (chosen, README point 8): the policy's rollouts per round (reach episodes with the dataset's
 # target region; round r's episode k of training seed s: seed HEAD_DAGGER_SEED + (r - 1) * ROUND_SEED_STRIDE +
 # HEAD_DAGGER_EPISODES * s + k, none of the seeds the README evaluates on) and the fine-tuning's learning rate
-# as a fraction of --lr (a fine-tuning, from trained weights).
+# as a fraction of BC's learning rate (BCConfig.lr; a fine-tuning, from trained weights).
 HEAD_DAGGER_EPISODES = 100
 HEAD_DAGGER_SEED = 20_000
 ROUND_SEED_STRIDE = 1_000_000
