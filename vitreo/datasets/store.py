@@ -227,6 +227,120 @@ def unhashed_episode_tables():
         _UNHASHED.on = False
 
 
+_DEFERRED = threading.local()  # .on: inside DatasetStore.add's save_episode (see deferred_meta_files)
+
+
+def _defer_meta_files() -> None:
+    """Let LeRobot's per-episode rewrite of ``meta/info.json`` and ``meta/stats.json`` wait for the commit.
+
+    ``LeRobotDatasetMetadata.save_episode`` writes both files whole after every episode (the counters, and
+    the stats aggregated over all episodes so far, as indented JSON). A :class:`DatasetStore` writes into a
+    staging copy that a killed run throws away and a commit replaces the dataset with, so only the files as
+    they stand at the commit are ever read; under cProfile these two writes were 0.87 s of the 3.4 s that
+    40 iORBIS episodes' ``save_episode`` took. While :func:`deferred_meta_files` is on (this thread), the
+    module's ``write_info`` / ``write_stats`` do nothing and :meth:`DatasetStore.commit` writes them once,
+    from the same in-memory info and stats, before it finalizes; outside it they write as before. The
+    bytes committed are the same."""
+    from lerobot.datasets import dataset_metadata
+
+    for name in ("write_info", "write_stats"):
+        write = getattr(dataset_metadata, name)
+        if getattr(write, "_vitreo_deferred", False):
+            continue
+
+        def deferred(obj, root, _write=write):
+            if getattr(_DEFERRED, "on", False):
+                return None
+            return _write(obj, root)
+
+        deferred._vitreo_deferred = True
+        deferred._vitreo_writes = write
+        setattr(dataset_metadata, name, deferred)
+
+
+@contextlib.contextmanager
+def deferred_meta_files():
+    """Within it (this thread), LeRobot's metadata does not rewrite info.json / stats.json (see above)."""
+    _DEFERRED.on = True
+    try:
+        yield
+    finally:
+        _DEFERRED.on = False
+
+
+def _write_meta_files(meta) -> None:
+    """Write ``meta``'s info.json and stats.json as LeRobot's own ``save_episode`` does."""
+    from lerobot.datasets import dataset_metadata
+
+    for name, obj in (("write_info", meta.info), ("write_stats", meta.stats)):
+        if obj is None:
+            continue
+        write = getattr(dataset_metadata, name)
+        getattr(write, "_vitreo_writes", write)(obj, meta.root)
+
+
+def _one_cumsum_per_histogram() -> None:
+    """Make LeRobot's running statistics sum each histogram once for all its quantiles.
+
+    ``RunningQuantileStats._compute_quantiles`` (each episode's stats: every feature dimension has a
+    5000-bin histogram) calls ``_compute_single_quantile`` per quantile and dimension, and that takes
+    ``np.cumsum`` of the whole histogram each time: five identical sums per dimension (under cProfile 0.21 s
+    of the 1.4 s that 40 iORBIS episodes' ``save_episode`` took once the meta files were deferred). This
+    replacement takes the sum once per dimension and then does what ``_compute_single_quantile`` does with
+    it, step for step (the same searchsorted, bin edges and interpolation), so every quantile is the same
+    float. Applied once per process."""
+    import numpy as np
+    from lerobot.datasets import compute_stats
+
+    cls = compute_stats.RunningQuantileStats
+    if getattr(cls._compute_quantiles, "_vitreo_one_cumsum", False):
+        return
+
+    def quantile(cumsum, edges, target_count):
+        idx = np.searchsorted(cumsum, target_count)
+        if idx == 0:
+            return edges[0]
+        if idx >= len(cumsum):
+            return edges[-1]
+        count_before = cumsum[idx - 1]
+        count_in_bin = cumsum[idx] - count_before
+        if count_in_bin == 0:
+            return edges[idx]
+        fraction = (target_count - count_before) / count_in_bin
+        return edges[idx] + fraction * (edges[idx + 1] - edges[idx])
+
+    def _compute_quantiles(self) -> list:
+        sums = [np.cumsum(hist) for hist in self._histograms]
+        return [np.array([quantile(c, edges, q * self._count) for c, edges in zip(sums, self._bin_edges, strict=True)])
+                for q in self._quantile_list]
+
+    _compute_quantiles._vitreo_one_cumsum = True
+    _compute_quantiles._vitreo_replaces = cls._compute_quantiles
+    cls._compute_quantiles = _compute_quantiles
+
+
+def _memo_task_index(meta) -> None:
+    """Remember ``meta.get_task_index``'s answers for this metadata object.
+
+    LeRobot's writer looks up every frame's task index in the tasks table (a pandas ``.loc`` per frame,
+    ~90 us each under cProfile: 0.36 s of 40 iORBIS episodes' ``save_episode``), though a task's index never
+    changes once assigned. Only found indices are kept (a task not yet registered is looked up again)."""
+    if getattr(meta.get_task_index, "_vitreo_memo", False):
+        return
+    lookup, known = meta.get_task_index, {}
+
+    def get_task_index(task: str) -> int | None:
+        index = known.get(task)
+        if index is None:
+            index = lookup(task)
+            if index is not None:
+                known[task] = index
+        return index
+
+    get_task_index._vitreo_memo = True
+    meta.get_task_index = get_task_index
+
+
 class DatasetStore:
     """Append episodes to a LeRobotDataset at ``root`` with atomic commits (see the module docstring)."""
 
@@ -238,6 +352,8 @@ class DatasetStore:
         _quiet_hf_datasets()  # one progress bar (vitreo's), not one per episode
         _skip_needless_embedding()
         _skip_episode_fingerprints()
+        _defer_meta_files()
+        _one_cumsum_per_histogram()
 
         self._LeRobotDataset = LeRobotDataset
         self.root = Path(root).resolve()
@@ -301,6 +417,7 @@ class DatasetStore:
                                                    root=self.stage, robot_type=self.robot_type,
                                                    use_videos=True, metadata_buffer_size=METADATA_BUFFER, **kw)
         _quiet_hf_datasets()  # LeRobot's loading turned them back on
+        _memo_task_index(self._ds.meta)
         return self._ds
 
     # -------------------------------------------------------------- writing
@@ -317,7 +434,7 @@ class DatasetStore:
             ds.add_frame(frame)
         try:
             # kept_scheduling: the video encoder may raise this thread to real-time priority
-            with kept_scheduling(), unhashed_episode_tables():
+            with kept_scheduling(), unhashed_episode_tables(), deferred_meta_files():
                 ds.save_episode()
         except BaseException:
             # a failed write (a full disk, say) leaves LeRobot's writer half-way (its episode buffer, open
@@ -343,6 +460,8 @@ class DatasetStore:
         ds, self._ds = self._ds, None
         if ds.has_pending_frames():
             ds.clear_episode_buffer()
+        if self._pending:
+            _write_meta_files(ds.meta)  # deferred by add (deferred_meta_files)
         with kept_scheduling():
             ds.finalize()
         if self._pending == 0:
