@@ -1,7 +1,7 @@
 """The shortcuts vitreo's dataset store takes through LeRobot's writer (vitreo.datasets.store) write what
 LeRobot would: meta/info.json and meta/stats.json, written once per commit instead of after every episode,
 cover every committed episode; the quantiles summed once per histogram are LeRobot's own, float for float;
-the remembered task index is the table's."""
+the remembered task index is the table's; the episode table read into memory is the one LeRobot reads."""
 
 import json
 
@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from vitreo.datasets.demos import DemosConfig, run
-from vitreo.datasets.store import _memo_task_index, _one_cumsum_per_histogram
+from vitreo.datasets.store import _episode_tables_in_memory, _memo_task_index, _one_cumsum_per_histogram
 
 
 def test_info_and_stats_cover_every_episode_across_commits_and_a_resume(tmp_path):
@@ -72,3 +72,20 @@ def test_a_remembered_task_index_is_the_tables_and_a_new_task_is_looked_up_again
     assert meta.lookups == 2  # the miss, then one lookup for the five
     meta.table["change"] = 1
     assert meta.get_task_index("change") == 1 and meta.get_task_index("reach") == 0
+
+
+@pytest.mark.parametrize("obs", ["state", "pixels"])
+def test_the_episode_table_read_into_memory_is_the_one_lerobot_reads(obs, tmp_path):
+    from lerobot.datasets import dataset_metadata, io_utils
+
+    root = tmp_path / obs
+    run(DemosConfig(root=str(root), episodes=3, obs=obs, progress=False))
+    _episode_tables_in_memory()
+    ours = io_utils.load_episodes
+    assert dataset_metadata.load_episodes is ours
+    a, b = ours(root), ours._vitreo_replaces(root)
+    assert a.features == b.features and a.column_names == b.column_names and a.num_rows == b.num_rows == 3
+    assert not any(c.startswith("stats/") for c in a.column_names)
+    assert [a[i] for i in range(3)] == [b[i] for i in range(3)]
+    assert a.to_pandas().equals(b.to_pandas())
+    assert a.cache_files == []  # nothing written to the datasets cache

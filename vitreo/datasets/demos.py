@@ -32,8 +32,8 @@ from vitreo.datasets.config import DemosConfig  # noqa: F401  (the configuration
 import vitreo.envs as venvs
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import MAX_ATTEMPTS, NoisyCommands, is_clean, record_episode, slot_seed
-from vitreo.datasets.store import (SIDECAR, DatasetStore, _exchange, check_recorded_facts, is_dataset, read_sidecar,
-                                   staging_path)
+from vitreo.datasets.store import (SIDECAR, DatasetStore, _episode_tables_in_memory, _exchange, check_recorded_facts,
+                                   is_dataset, read_sidecar, staging_path)
 from vitreo.locks import folder_lock
 from vitreo.envs.retinal_reach import DEFAULT_TARGET_REGION, RetinalReachTask
 from vitreo.policies import make_expert
@@ -310,6 +310,7 @@ def merge_shards(root: Path, repo_id: str) -> int:
         return 0
     from lerobot.datasets.aggregate import aggregate_datasets
 
+    _episode_tables_in_memory()  # each source's metadata load (and the result's) skips the Arrow cache
     sources = ([root] if is_dataset(root) else []) + shards
     shutil.rmtree(stage, ignore_errors=True)
     with _quiet_aggregate():

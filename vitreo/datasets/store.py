@@ -319,6 +319,43 @@ def _one_cumsum_per_histogram() -> None:
     cls._compute_quantiles = _compute_quantiles
 
 
+def _episode_tables_in_memory() -> None:
+    """Make LeRobot read a dataset's episode table (meta/episodes/) straight into memory.
+
+    ``io_utils.load_episodes`` (every ``LeRobotDatasetMetadata`` load: each shard and the result of a
+    merge, the writer after each finalize) reads the whole table with ``datasets.Dataset.from_parquet``, which
+    first writes an Arrow copy of it into the ``datasets`` cache folder (~/.cache/huggingface/datasets,
+    never removed), and then drops the ``stats/`` columns: ~140 of the ~150 columns of a vitreo dataset.
+    This replacement reads only the columns kept, with pyarrow, into an in-memory ``datasets.Dataset``: the
+    same features, columns and rows (checked in tests/datasets/test_writer_shortcuts.py), ~0.06 s instead of
+    0.3-0.6 s per load measured under load, and nothing left in the cache. The table is one row per
+    episode, so memory is no concern. Applied once per process, to the name in each module that imported it."""
+    from lerobot.datasets import dataset_metadata, dataset_writer, io_utils
+
+    if getattr(io_utils.load_episodes, "_vitreo_in_memory", False):
+        return
+    original = io_utils.load_episodes
+
+    def load_episodes(local_dir: Path):
+        import datasets as hf_datasets
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        folder = Path(local_dir) / "meta" / "episodes"
+        paths = sorted(folder.glob("*/*.parquet"))
+        if not paths:
+            return original(local_dir)  # LeRobot's own error for a missing table
+        keep = [n for n in pq.read_schema(paths[0]).names if not n.startswith("stats/")]
+        tables = [pq.read_table(p, columns=keep) for p in paths]
+        return hf_datasets.Dataset(pa.concat_tables(tables) if len(tables) > 1 else tables[0])
+
+    load_episodes._vitreo_in_memory = True
+    load_episodes._vitreo_replaces = original
+    for module in (io_utils, dataset_metadata, dataset_writer):
+        if getattr(module, "load_episodes", None) is original:
+            module.load_episodes = load_episodes
+
+
 def _memo_task_index(meta) -> None:
     """Remember ``meta.get_task_index``'s answers for this metadata object.
 
@@ -354,6 +391,7 @@ class DatasetStore:
         _skip_episode_fingerprints()
         _defer_meta_files()
         _one_cumsum_per_histogram()
+        _episode_tables_in_memory()
 
         self._LeRobotDataset = LeRobotDataset
         self.root = Path(root).resolve()
