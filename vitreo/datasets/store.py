@@ -239,8 +239,9 @@ def _defer_meta_files() -> None:
     they stand at the commit are ever read; under cProfile these two writes were 0.87 s of the 3.4 s that
     40 iORBIS episodes' ``save_episode`` took. While :func:`deferred_meta_files` is on (this thread), the
     module's ``write_info`` / ``write_stats`` do nothing and :meth:`DatasetStore.commit` writes them once,
-    from the same in-memory info and stats, before it finalizes; outside it they write as before. The
-    bytes committed are the same."""
+    from the same in-memory info and stats, before it finalizes; outside it they write as before. What is
+    committed is the same (stats.json's key order differs from one process to the next with LeRobot's
+    own writes too)."""
     from lerobot.datasets import dataset_metadata
 
     for name in ("write_info", "write_stats"):
