@@ -50,7 +50,7 @@ PROVENANCE_PACKAGES = ("mujoco", "torch", "lerobot", "stable-baselines3", "gymna
 def provenance() -> dict:
     """Where a result was computed: vitreo's git commit (``None`` outside a git checkout) and whether tracked
     files differed from it, the versions of the libraries that decide the figures, and the machine (its name,
-CPUs, processor model and the instruction set torch's kernels use). A
+    CPUs, processor model and the instruction set torch's kernels use). A
     benchmark that runs for hours across several invocations records it per cell, so a table assembled from
     cells run at different commits says so."""
     import os
