@@ -227,6 +227,17 @@ def unhashed_episode_tables():
         _UNHASHED.on = False
 
 
+def _replace_once(owner, name: str, make) -> None:
+    """Set ``owner.<name>`` to ``make(original)`` once per process; the replacement keeps the original as its
+    ``_vitreo_replaces`` (the shortcuts below call it, and the tests compare the two)."""
+    original = getattr(owner, name)
+    if getattr(original, "_vitreo_replaces", None) is not None:
+        return
+    replacement = make(original)
+    replacement._vitreo_replaces = original
+    setattr(owner, name, replacement)
+
+
 _DEFERRED = threading.local()  # .on: inside DatasetStore.add's save_episode (see deferred_meta_files)
 
 
@@ -244,19 +255,16 @@ def _defer_meta_files() -> None:
     own writes too)."""
     from lerobot.datasets import dataset_metadata
 
-    for name in ("write_info", "write_stats"):
-        write = getattr(dataset_metadata, name)
-        if getattr(write, "_vitreo_deferred", False):
-            continue
-
-        def deferred(obj, root, _write=write):
+    def make(write):
+        def deferred(obj, root):
             if getattr(_DEFERRED, "on", False):
                 return None
-            return _write(obj, root)
+            return write(obj, root)
 
-        deferred._vitreo_deferred = True
-        deferred._vitreo_writes = write
-        setattr(dataset_metadata, name, deferred)
+        return deferred
+
+    for name in ("write_info", "write_stats"):
+        _replace_once(dataset_metadata, name, make)
 
 
 @contextlib.contextmanager
@@ -277,7 +285,7 @@ def _write_meta_files(meta) -> None:
         if obj is None:
             continue
         write = getattr(dataset_metadata, name)
-        getattr(write, "_vitreo_writes", write)(obj, meta.root)
+        (getattr(write, "_vitreo_replaces", None) or write)(obj, meta.root)
 
 
 def _one_cumsum_per_histogram() -> None:
@@ -293,9 +301,6 @@ def _one_cumsum_per_histogram() -> None:
     import numpy as np
     from lerobot.datasets import compute_stats
 
-    cls = compute_stats.RunningQuantileStats
-    if getattr(cls._compute_quantiles, "_vitreo_one_cumsum", False):
-        return
 
     def quantile(cumsum, edges, target_count):
         idx = np.searchsorted(cumsum, target_count)
@@ -315,9 +320,7 @@ def _one_cumsum_per_histogram() -> None:
         return [np.array([quantile(c, edges, q * self._count) for c, edges in zip(sums, self._bin_edges, strict=True)])
                 for q in self._quantile_list]
 
-    _compute_quantiles._vitreo_one_cumsum = True
-    _compute_quantiles._vitreo_replaces = cls._compute_quantiles
-    cls._compute_quantiles = _compute_quantiles
+    _replace_once(compute_stats.RunningQuantileStats, "_compute_quantiles", lambda original: _compute_quantiles)
 
 
 def _episode_tables_in_memory() -> None:
@@ -333,9 +336,9 @@ def _episode_tables_in_memory() -> None:
     episode, so memory is no concern. Applied once per process, to the name in each module that imported it."""
     from lerobot.datasets import dataset_metadata, dataset_writer, io_utils
 
-    if getattr(io_utils.load_episodes, "_vitreo_in_memory", False):
-        return
     original = io_utils.load_episodes
+    if getattr(original, "_vitreo_replaces", None) is not None:
+        return
 
     def load_episodes(local_dir: Path):
         import datasets as hf_datasets
@@ -350,11 +353,9 @@ def _episode_tables_in_memory() -> None:
         tables = [pq.read_table(p, columns=keep) for p in paths]
         return hf_datasets.Dataset(pa.concat_tables(tables) if len(tables) > 1 else tables[0])
 
-    load_episodes._vitreo_in_memory = True
-    load_episodes._vitreo_replaces = original
-    for module in (io_utils, dataset_metadata, dataset_writer):
+    for module in (io_utils, dataset_metadata, dataset_writer):  # each module that imported the name
         if getattr(module, "load_episodes", None) is original:
-            module.load_episodes = load_episodes
+            _replace_once(module, "load_episodes", lambda _: load_episodes)
 
 
 def _memo_task_index(meta) -> None:
