@@ -37,9 +37,15 @@ def test_ppo_improves_the_return_within_a_short_budget(tmp_path):
     assert final >= initial + PPO_MARGIN, (initial, final)
 
 
-def test_sac_checkpoint_resume_restores_buffer_normalization_and_step(tmp_path):
+def test_sac_checkpoint_resume_restores_buffer_normalization_and_step(tmp_path, monkeypatch):
+    import tempfile
+
     from stable_baselines3 import SAC
 
+    # SB3's default logger would make an empty SB3-<date-time> folder in the temporary folder per learn()
+    systmp = tmp_path / "systmp"
+    systmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(systmp))
     out = tmp_path / "sac"
     cfg = SB3Config(algo="sac", out=str(out), steps=1200, save_every=1200, n_envs=2, progress=False)
     train(cfg)
@@ -59,6 +65,7 @@ def test_sac_checkpoint_resume_restores_buffer_normalization_and_step(tmp_path):
     assert int(next(iter(st.values()))["step"]) == 300
     rows = (out / "log.csv").read_text().strip().splitlines()
     assert rows[-1].startswith("1600,")
+    assert list(systmp.glob("SB3-*")) == []  # neither the new run nor the resumed one left a folder behind
     # save -> load -> same actions
     a, b = SB3Policy.load(out), SB3Policy.load(out)
     obs, _ = gym.make(ENV_ID).reset(seed=4)

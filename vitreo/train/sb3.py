@@ -143,17 +143,28 @@ def learning_rate(cfg: SB3Config):
     return LEARNING_RATE
 
 
+def _silent_logger(model):
+    """Give ``model`` a logger that writes nothing. Without one, each ``learn()`` call makes SB3 configure its
+    default logger, which creates an empty folder ``SB3-<date-time>`` in the system's temporary folder (and
+    never removes it) even with ``verbose=0``; vitreo writes its own log (log.csv) into the run folder."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def _new_model(cfg: SB3Config, venv):
     from stable_baselines3 import PPO, SAC
 
     if cfg.algo == "ppo":
         # 256 steps x n_envs per rollout, 4 epochs of minibatches of 256: a fast-updating setting for
         # short CPU budgets (chosen)
-        return PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT_STEPS, batch_size=256, n_epochs=4,
-                   learning_rate=learning_rate(cfg), gamma=0.99, gae_lambda=0.95, ent_coef=0.0, seed=cfg.seed, verbose=0, device="cpu")
-    return SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000,
-               learning_rate=learning_rate(cfg), train_freq=1, gradient_steps=1, gamma=0.99, seed=cfg.seed, verbose=0,
-               device="cpu")
+        return _silent_logger(PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT_STEPS, batch_size=256, n_epochs=4,
+                                  learning_rate=learning_rate(cfg), gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
+                                  seed=cfg.seed, verbose=0, device="cpu"))
+    return _silent_logger(SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000,
+                              learning_rate=learning_rate(cfg), train_freq=1, gradient_steps=1, gamma=0.99,
+                              seed=cfg.seed, verbose=0, device="cpu"))
 
 
 def _load_model(cfg: SB3Config, folder: Path, venv):
@@ -166,7 +177,7 @@ def _load_model(cfg: SB3Config, folder: Path, venv):
             model.load_replay_buffer(folder / "replay_buffer.pkl")
     except Exception as exc:  # noqa: BLE001
         raise CheckpointError(f"checkpoint {folder} is unreadable: {type(exc).__name__}: {exc}") from exc
-    return model
+    return _silent_logger(model)
 
 
 def train(cfg: SB3Config, resume: bool = False) -> dict:
