@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -100,3 +101,4 @@ class Launcher:
                 c.signal(9)
         self.proc.stdin.close()
         self.proc.wait(timeout=120)
+        shutil.rmtree(self.dir, ignore_errors=True)  # the children's captured output (read by the tests by now)
