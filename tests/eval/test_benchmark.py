@@ -423,3 +423,19 @@ def test_a_dagger_cells_final_aggregate_follows_its_tasks_default_rounds(tmp_pat
              (Cell("d", tc_id, "dagger", train={"rounds": 3}), 3)]
     for cell, rounds in cases:
         assert aggregate_dir(tmp_path, cell, 0).name == f"round-{rounds:02d}"
+
+
+def test_the_table_names_the_observation_set_and_assembly_errors_of_a_cell():
+    from vitreo.eval.benchmark_report import _env_label
+
+    cells = {c.name: c for c in load_suite(shipped_suite("default")).cells}
+
+    def label(name):
+        c = cells[name]
+        return _env_label({"env": c.env, "action_mode": c.action_mode, "obs": c.obs,
+                           "spec": {"train": c.train, "demos": c.demos}})
+
+    assert label("ppo-iorbis") == "`RetinalReach-iORBIS-v0` (default, state)"
+    assert label("ppo-iorbis-sensors") == "`RetinalReach-iORBIS-v0` (default, state, sensors)"
+    assert label("residual-iorbis-miscalibrated") == (
+        "`RetinalReach-iORBIS-v0` (joint_stage, state, sensors, assembly errors ≤ 3° / 3 mm)")

@@ -255,6 +255,22 @@ def _target_text(row: dict) -> str:
     return f"{'; '.join(parts)}: {verdict}"
 
 
+def _env_label(row: dict) -> str:
+    """The table's env column: the id, the action mode and what the policy observes (state or pixels, and the
+    sensors-only observation set where the cell's training or demos choose it), and the assembly errors of a
+    miscalibrated robot: two cells of one env that differ only in these are told apart."""
+    spec = row.get("spec") or {}
+    train, demos = spec.get("train") or {}, spec.get("demos") or {}
+    parts = [row["action_mode"] or "default", row["obs"]]
+    if "sensors" in (train.get("obs_set"), demos.get("obs_set")):
+        parts.append("sensors")
+    if train.get("assembly_errors"):  # PHI_MAX_DEG,OFFSET_MAX_MM (vitreo train --assembly-errors)
+        bounds = [x.strip() for x in str(train["assembly_errors"]).split(",")]
+        parts.append(f"assembly errors ≤ {bounds[0]}° / {bounds[1]} mm" if len(bounds) == 2
+                     else f"assembly errors {train['assembly_errors']}")
+    return f"`{row['env'].split('/')[-1]}` ({', '.join(parts)})"
+
+
 def render_markdown(result: dict) -> str:
     if result.get("status_only"):  # `vitreo benchmark --status`: a look at a folder, maybe while it runs
         c = result["counts"]
@@ -278,7 +294,7 @@ def render_markdown(result: dict) -> str:
         a, b = r["aggregate"], r["baseline"]
         done = [s for s, e in r["seeds"].items() if e["status"] == "finished"]
         seeds = f"{len(done)}/{len(r['seeds'])}"
-        env = f"`{r['env'].split('/')[-1]}` ({r['action_mode'] or 'default'}, {r['obs']})"
+        env = _env_label(r)
         if not a:
             errs = "; ".join(f"seed {s}: {e['status']}" + (f" ({e['error'][:120]})" if e.get("error") else "")
                              for s, e in r["seeds"].items())
