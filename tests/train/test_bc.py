@@ -398,6 +398,33 @@ def test_bc_with_the_task_fine_inputs(demos_small, tmp_path):
                                                                     / cfg["action_std"][clamp])
 
 
+def test_the_tum_reach_fine_inputs_resolve_goal_minus_tip_and_the_rcm_error(tmp_path):
+    """The TUM reach declares fine inputs (goal - tip, the RCM error vector its joint-mode policy must hold
+    itself): a BC run with --fine-inputs task maps them to the state by name, and what the network sees of a
+    0.01 mm step of goal - tip near the goal is a sizeable fraction of a unit."""
+    from vitreo.datasets.demos import DemosConfig, run
+    from vitreo.envs.retinal_reach import TUM_FINE_INPUTS, TUM_STATE_LABELS
+    from vitreo.policies.bc import fine_features
+
+    env_id = "vitreo/RetinalReach-TUM-v0"
+    data = tmp_path / "tum_demos"
+    run(DemosConfig(env_id=env_id, root=str(data), episodes=2, progress=False))
+    out = tmp_path / "fine"
+    train(BCConfig(dataset=str(data), out=str(out), steps=10, fine_inputs="task", progress=False))
+    cfg = json.loads((latest_checkpoint(out) / "bc_config.json").read_text())
+    names = list(TUM_STATE_LABELS)
+    assert [names[int(i)] for i, _, _ in cfg["fine_inputs"]] == [
+        *(f"tip_to_goal_{ax}_mm" for ax in "xyz"), *(f"rcm_err_{ax}_mm" for ax in "xyz")]
+    assert [[names[int(i)], o, s] for i, o, s in cfg["fine_inputs"]] == [list(r) for r in TUM_FINE_INPUTS]
+    net = load_policy(str(out)).net
+    obs, _ = gym.make(env_id).reset(seed=0)
+    at, near = obs.copy(), obs.copy()
+    at[16:19] = 0.0  # at the goal ...
+    near[16:19] = (0.01, 0.0, 0.0)  # ... and 0.01 mm from it
+    feats = fine_features(torch.as_tensor(np.stack([at, near])), net.fine_index, net.fine_offset, net.fine_scale)
+    assert feats[0, 0] == 0.0 and abs(float(feats[1, 0]) - np.log1p(0.01 / 0.02)) < 1e-6
+
+
 def test_compressed_actions_expand_back_and_resolve_small_labels():
     from vitreo.policies.bc import compress_actions, expand_actions
 

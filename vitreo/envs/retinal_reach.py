@@ -484,6 +484,16 @@ TUM_STATE_LABELS = (
     "eye_rotvec_x_rad", "eye_rotvec_y_rad", "eye_rotvec_z_rad",
 )
 
+# Fine inputs of a learned policy on the TUM reach (vitreo.envs.base.VitreoEnv.FINE_INPUTS; used with
+# `--fine-inputs task`): goal - tip, scale 0.02 mm (chosen, as the tool change's: below the 0.05 mm success
+# bound, SUCCESS_TIP_ERROR_MM), and the RCM error vector, which a joint-mode policy must hold at zero itself,
+# scale 0.01 mm (chosen: a fifth of the 0.05 mm RCM p95 bound of the benchmark's TUM cell). Normalized by their
+# spread over the data (goal - tip spans ~10 mm), 0.05 mm is a few thousandths of an input; the measured
+# stall of a DAgger learner 0.1-0.3 mm short of grid targets is the pattern these features were made for on
+# the tool change (README, issue #14).
+TUM_FINE_INPUTS = (*((f"tip_to_goal_{ax}_mm", 0.0, 0.02) for ax in "xyz"),
+                   *((f"rcm_err_{ax}_mm", 0.0, 0.01) for ax in "xyz"))
+
 TUM_ACTION_NAMES = {
     "joint": tuple(f"{n}_vel_norm" for n in tkin.ACTUATOR_NAMES),
     "tip": ("tip_vx_norm", "tip_vy_norm", "tip_vz_norm"),
@@ -598,6 +608,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     SENSOR_LABELS = TUM_SENSOR_LABELS
     ZOOM_VIEW = True
     ACTION_NAMES = TUM_ACTION_NAMES
+    FINE_INPUTS = TUM_FINE_INPUTS
     robot = "tum"
     tip_speed_max = TUM_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 
