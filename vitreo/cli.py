@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from vitreo.datasets.config import DemosConfig
@@ -485,9 +486,10 @@ def build_parser() -> argparse.ArgumentParser:
                                  f"(full-scale units; default {BCConfig.action_std_floor})"})
     add_options(t, BCConfig, ["loss"], loss={"default": None, "help": LOSS_HELP})
     add_options(t, BCConfig, ["fine_inputs"], fine_inputs={
-        "default": None, "help": "bc, dagger: fine inputs beside the state, none or task (the task's FINE_INPUTS: "
-                                 "on the tool change the stage's offsets from its holders and home, log-compressed; "
-                                 "default: bc none, dagger task on the tool change and none elsewhere)"})
+        "default": None, "help": "bc, dagger: fine inputs beside the state, none or task (the task's FINE_INPUTS, "
+                                 "log-compressed: on the tool change the stage's offsets from its holders and home, "
+                                 "on the TUM reach goal - tip and the RCM error; default: bc none, dagger task on "
+                                 "the tool change and the TUM reach (privileged state), none elsewhere)"})
     add_options(t, BCConfig, ["fine_outputs"], fine_outputs={
         "default": None, "metavar": "S", "help": "bc, dagger: fit the actions log-compressed, sign(a) log(1 + |a| / S) "
                                  "(full-scale units; 0: the actions themselves; default: bc 0, dagger "
@@ -554,18 +556,62 @@ def _check_output_paths(args: argparse.Namespace) -> None:
     neither the path's option nor the problem."""
     from pathlib import Path
 
+    from vitreo.runs import folder_kind
+
     out = getattr(args, "out", None)
     if out is not None:
         if args.command == "dataset":  # dataset view --out FILE.rrd
             if Path(out).is_dir():
                 raise IsADirectoryError(f"--out {out}: a folder is there, not a recording file; choose another "
                                         "--out")
+            _check_output_file("--out", out, ".rrd")
         elif Path(out).exists() and not Path(out).is_dir():
             raise NotADirectoryError(f"--out {out}: a file is there, not a folder; choose another --out or remove "
                                      "the file")
+        elif args.command != "train" and folder_kind(out) is not None:
+            # eval / analyze / benchmark / quickstart write their config.json, reports and plots into --out:
+            # into a run they would replace the run's config.json (the run could no longer be evaluated or
+            # resumed), into a dataset they would add files LeRobot does not expect (train checks its own --out)
+            raise ValueError(f"--out {out} is {folder_kind(out)}; `vitreo {args.command}` writes its own files "
+                             "there: choose another --out")
+    rerun = getattr(args, "rerun", None)
+    if rerun:
+        if Path(rerun).is_dir():
+            raise IsADirectoryError(f"--rerun {rerun}: a folder is there, not a recording file; choose another "
+                                    "--rerun")
+        _check_output_file("--rerun", rerun, ".rrd")
     js = getattr(args, "json", None)
     if js and Path(js).is_dir():
         raise IsADirectoryError(f"--json {js}: a folder is there, not a file; choose another --json")
+    if js:
+        _check_output_file("--json", js, ".json")
+
+
+def _check_output_file(option: str, path: str, suffix: str) -> None:
+    """An output file's path, before the command runs: its folder must exist (or be creatable: it is made), and
+    an existing file there is replaced only when it is one of the command's own kind (``suffix``) and not part
+    of a dataset or a training run (``vitreo dataset view --out D/meta/info.json`` would destroy the dataset)."""
+    from pathlib import Path
+
+    from vitreo.runs import enclosing_kind
+
+    p = Path(path)
+    if p.exists():
+        inside = enclosing_kind(p)
+        if inside is not None:
+            raise ValueError(f"{option} {path}: the file is part of {inside[1]} ({inside[0]}); choose another "
+                             f"{option}")
+        if p.suffix != suffix:
+            raise ValueError(f"{option} {path}: a file is there that is not a {suffix} file; choose another "
+                             f"{option} or remove it")
+    parent = p.absolute().parent
+    for folder in (parent, *parent.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise NotADirectoryError(f"{option} {path}: {folder} is a file, not a folder")
+            if not os.access(folder, os.W_OK):
+                raise PermissionError(f"{option} {path}: {folder} is not writable")
+            break
 
 
 def _close_progress_bars() -> None:

@@ -26,7 +26,7 @@ def latest_checkpoint(run_dir: str | Path, required: tuple[str, ...] = ()) -> Pa
         raise CheckpointError(f"{run_dir} has no checkpoint (checkpoints/{LAST} is missing)")
     folder = ck / last.read_text().strip()
     if not folder.is_dir():
-        raise CheckpointError(f"checkpoints/{LAST} names {folder.name}, which does not exist")
+        raise CheckpointError(f"{run_dir}: checkpoints/{LAST} names {folder.name}, which does not exist")
     for f in required:
         if not (folder / f).is_file():
             raise CheckpointError(f"checkpoint {folder} is incomplete: {f} is missing")
@@ -42,6 +42,51 @@ def run_config(run_dir: str | Path) -> dict:
         return json.loads(p.read_text())
     except json.JSONDecodeError:
         return {}
+
+
+def folder_kind(folder: str | Path) -> str | None:
+    """What ``folder`` holds that a command writing its output there would damage: ``"a training run"``
+    (``checkpoints/``, or a ``config.json`` with a training configuration's ``kind``; LeRobot runs:
+    ``checkpoints/``), ``"a LeRobotDataset"`` (``meta/info.json``), or ``None``."""
+    folder = Path(folder)
+    if (folder / "meta" / "info.json").is_file():
+        return "a LeRobotDataset"
+    if (folder / "checkpoints").is_dir() or str(run_config(folder).get("kind", "")).endswith("Config"):
+        return "a training run"
+    return None
+
+
+def enclosing_kind(path: str | Path, levels: int = 6) -> tuple[Path, str] | None:
+    """The nearest folder above ``path`` (at most ``levels`` up) that :func:`folder_kind` names, with its kind;
+    ``None`` where there is none."""
+    for parent in list(Path(path).absolute().parents)[:levels]:
+        kind = folder_kind(parent)
+        if kind is not None:
+            return parent, kind
+    return None
+
+
+def check_new_run_folder(out: str | Path) -> None:
+    """A new training run's ``--out``: missing or empty, or left by a start that was refused before anything
+    ran (its ``config.json`` alone, which the new run replaces). Otherwise a ``ValueError`` saying what is
+    there: a run (use ``--resume``), a dataset, or other files."""
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ValueError(f"--out {out}: a file is there, not a folder; choose another --out")
+    names = sorted(p.name for p in out.iterdir())
+    if not names:
+        return
+    kind = folder_kind(out)
+    if names == ["config.json"] and kind == "a training run":
+        return  # a refused start (e.g. an option the environment refused): nothing ran, nothing to keep
+    if kind == "a training run":
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    if kind is not None:
+        raise ValueError(f"--out {out} is {kind}, not a run folder; choose another --out")
+    shown = ", ".join(names[:5]) + (", ..." if len(names) > 5 else "")
+    raise ValueError(f"--out {out} is not empty (it holds {shown}); a new run needs an empty or new folder")
 
 
 PROVENANCE_PACKAGES = ("mujoco", "torch", "lerobot", "stable-baselines3", "gymnasium", "numpy")

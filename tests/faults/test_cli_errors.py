@@ -90,11 +90,29 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("at least 1", ["bench", "demos", "--episodes", "0"]),
         ("at least 1", ["quickstart", "--episodes", "0", "--out", new]),
         ("invalid choice", ["frobnicate"]),
+        # a run or a dataset given as another command's --out (its config.json would be replaced, the run lost)
+        ("is a training run", ["eval", "--policy", str(bc), "--episodes", "1", "--out", str(bc)]),
+        ("is a LeRobotDataset", ["eval", "--episodes", "1", "--out", str(ds)]),
+        ("is a training run", ["analyze", "rcm-sensitivity", "--out", str(bc)]),
+        ("is a training run", ["benchmark", "--quick", "--out", str(bc)]),
+        ("is a LeRobotDataset, not a run folder", ["train", "bc", "--dataset", str(ds), "--out", str(ds)]),
+        # a file output that would overwrite part of a dataset or a run
+        ("part of a LeRobotDataset", ["dataset", "view", str(ds), "--no-open", "--out",
+                                      str(ds / "meta" / "info.json")]),
+        ("part of a training run", ["eval", "--episodes", "1", "--out", new, "--rerun", str(bc / "config.json")]),
+        ("part of a LeRobotDataset", ["bench", "env", "--steps", "5", "--json", str(ds / "meta" / "info.json")]),
+        ("has no assembly-error model", ["train", "ppo", "--env", "vitreo/RetinalReach-TUM-v0", "--assembly-errors",
+                                         "1,1", "--out", new]),
     ]
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def test_bad_arguments_exit_2_with_one_line(fault_ds, bc_run, launcher, tmp_path):
     table = _cases(fault_ds, bc_run, tmp_path)
+    before = _files(fault_ds), _files(bc_run)
     rows, bad = [], []
     for expect, argv in table:
         t0 = time.perf_counter()
@@ -111,6 +129,7 @@ def test_bad_arguments_exit_2_with_one_line(fault_ds, bc_run, launcher, tmp_path
     assert not (tmp_path / "new").exists(), "a refused command wrote its output folder"
     leftovers = sorted(p.name for p in tmp_path.iterdir())
     assert leftovers == ["a_file.txt"], leftovers
+    assert (_files(fault_ds), _files(bc_run)) == before, "a refused command changed the dataset or the run"
 
 
 def test_bad_benchmark_arguments_exit_2_with_one_line(launcher, tmp_path):

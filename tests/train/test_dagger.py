@@ -290,8 +290,16 @@ def test_the_tool_change_has_its_own_dagger_defaults_and_given_values_win():
     pick = lambda c: tuple(getattr(c, k) for k in keys)  # noqa: E731
     tc_defaults = pick(with_task_defaults(DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0")))
     assert tc_defaults == (20, 0.5, 0.8, 8000, True, 0.05, "task", 0.002, "mse")
+    tum = "vitreo/RetinalReach-TUM-v0"  # the TUM reach: its fine inputs, with the privileged state only
+    assert pick(with_task_defaults(DAggerConfig(env_id=tum))) == (8, 0.0, 0.5, 6000, False, 1e-3, "task", 0.0, "huber")
+    assert with_task_defaults(DAggerConfig(env_id=tum, obs_set="sensors")).fine_inputs == "none"
+    # a resumed run keeps what it was started with where the command leaves an option out (a default changed
+    # since, as the TUM reach's fine inputs on 24 December, does not stop it from resuming)
+    assert with_task_defaults(DAggerConfig(env_id=tum), {"fine_inputs": "none", "rounds": 9}).fine_inputs == "none"
+    assert with_task_defaults(DAggerConfig(env_id=tum), {"rounds": 9}).rounds == 9
+    assert with_task_defaults(DAggerConfig(env_id=tum, rounds=10), {"rounds": 9}).rounds == 10
     for env_id in venvs.ENV_IDS:  # the other tasks: the general defaults, as before the tool change had its own
-        if env_id != "vitreo/ToolChange-iORBIS-v0":
+        if env_id not in ("vitreo/ToolChange-iORBIS-v0", tum):
             assert pick(with_task_defaults(DAggerConfig(env_id=env_id))) == \
                 (8, 0.0, 0.5, 6000, False, 1e-3, "none", 0.0, "huber")
     given = DAggerConfig(env_id="vitreo/ToolChange-iORBIS-v0", rounds=3, beta=0.0, safety_filter=False,

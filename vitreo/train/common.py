@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from vitreo import fileio
-from vitreo.runs import LAST, CheckpointError, latest_checkpoint  # noqa: F401  (the run-folder layout)
+from vitreo.runs import LAST, CheckpointError, check_new_run_folder, latest_checkpoint  # noqa: F401  (the run-folder layout)
 
 def prepare_run_dir(out: str | Path, resume: bool, config) -> Path:
     """Create ``out`` for a new run (refusing to overwrite one) or check it for ``--resume``."""
@@ -28,8 +28,7 @@ def prepare_run_dir(out: str | Path, resume: bool, config) -> Path:
             print(f"--resume: {out} has no checkpoint yet; starting it from step 0", file=sys.stderr)
             write_json(out / "config.json", {"kind": type(config).__name__, **asdict(config)})
         return out
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    check_new_run_folder(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", {"kind": type(config).__name__, **asdict(config)})
     return out

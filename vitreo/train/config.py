@@ -266,7 +266,12 @@ DAGGER_GENERAL_DEFAULTS = {"rounds": 8, "beta": 0.0, "beta_decay": 0.5, "bc_step
 # training seeds 0-2 1.000 / 0.990 / 1.000 with it, 0.820 / 0.795 / 0.670 without (the learners stalled with
 # every command at zero 0.04-0.27 mm from the entry pose, where the stage's label is 0.005-0.03).
 TC_FINE_OUTPUT_SCALE = 0.002
+# The TUM reach (chosen; README, the TUM joint-mode DAgger row, where it is measured): the task's fine inputs
+# (goal - tip and the RCM error vector, vitreo.envs.retinal_reach.TUM_FINE_INPUTS), with which training seeds
+# 0-2 covered 322 / 318 / 322 of the 338 grid targets on the development machine against 296 / 322 / 322
+# without (the learner that stalled 0.1-0.3 mm short of 26 targets reached them).
 DAGGER_TASK_DEFAULTS = {
+    "vitreo/RetinalReach-TUM-v0": {"fine_inputs": "task"},
     "vitreo/ToolChange-iORBIS-v0": {"rounds": 20, "beta": 0.5, "beta_decay": 0.8, "bc_steps": 8000,
                                     "safety_filter": True, "action_std_floor": 0.05, "fine_inputs": "task",
                                     "fine_outputs": TC_FINE_OUTPUT_SCALE, "final_loss": "mse"},
@@ -334,9 +339,11 @@ class DAggerConfig:
     action_std_floor: float | None = option(None, "bc, dagger: the smallest action standard deviation the loss "
                                             "normalizes by (full-scale units; default 1e-3; the tool change 0.05)",
                                             minimum=1e-6)
-    # Every round's BCConfig.fine_inputs ("none"; the tool change "task": its holders' and home offsets)
+    # Every round's BCConfig.fine_inputs ("none"; the tool change "task": its holders' and home offsets; the TUM
+    # reach "task": goal - tip and the RCM error, with the privileged state)
     fine_inputs: str | None = option(None, "bc, dagger: fine inputs beside the state: none, or task (the task's "
-                                     "FINE_INPUTS; dagger's default: task on the tool change, else none)",
+                                     "FINE_INPUTS; dagger's default: task on the tool change and the TUM reach "
+                                     "(privileged state), else none)",
                                      choices=FINE_INPUT_CHOICES)
     # Every round's BCConfig.fine_outputs (0: the actions themselves; the tool change TC_FINE_OUTPUT_SCALE)
     fine_outputs: float | None = option(None, "bc, dagger: fit log-compressed actions with this scale (full-scale "

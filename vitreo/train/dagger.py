@@ -55,7 +55,7 @@ from vitreo.eye import visible_target_grid
 from vitreo.policies import make_oracle
 from vitreo.policies.bc import BCPolicy, check_fine_outputs
 from vitreo.policies.wrappers import SafetyFilterWrapper
-from vitreo.runs import LAST, CheckpointError, latest_checkpoint, run_config
+from vitreo.runs import LAST, CheckpointError, check_new_run_folder, latest_checkpoint, run_config
 from vitreo.train.bc import is_velocity, train as train_bc
 from vitreo.locks import folder_lock
 from vitreo.train.common import CsvLog, check_resumed_config, save_checkpoint, write_json
@@ -72,12 +72,19 @@ LOG_FIELDS = ["round", "episodes", "frames", "beta", "rollout_success", "eval_su
               "seconds"]
 
 
-def with_task_defaults(cfg: DAggerConfig) -> DAggerConfig:
-    """``cfg`` with every field of ``DAGGER_GENERAL_DEFAULTS`` it leaves at None set to its task's default
-    (vitreo.train.config.DAGGER_TASK_DEFAULTS), else to the general one."""
+def with_task_defaults(cfg: DAggerConfig, saved: dict | None = None) -> DAggerConfig:
+    """``cfg`` with every field of ``DAGGER_GENERAL_DEFAULTS`` it leaves at None set to the resumed run's
+    value (``saved``, its config.json: a default changed since the run started does not stop it from
+    resuming), else to its task's default (vitreo.train.config.DAGGER_TASK_DEFAULTS), else to the general one.
+    A task's fine inputs are entries of its privileged state: with ``obs_set="sensors"`` their default is
+    none."""
     task = DAGGER_TASK_DEFAULTS.get(cfg.env_id, {})
-    return replace(cfg, **{k: task.get(k, v) for k, v in DAGGER_GENERAL_DEFAULTS.items()
-                           if getattr(cfg, k) is None})
+    saved = saved or {}
+    left = [k for k in DAGGER_GENERAL_DEFAULTS if getattr(cfg, k) is None]
+    out = replace(cfg, **{k: saved[k] if k in saved else task.get(k, DAGGER_GENERAL_DEFAULTS[k]) for k in left})
+    if "fine_inputs" in left and "fine_inputs" not in saved and out.obs_set == "sensors":
+        out = replace(out, fine_inputs="none")
+    return out
 
 
 def rollout_seed(seed: int, rnd: int, i: int) -> int:
@@ -159,8 +166,7 @@ def _prepare(cfg: DAggerConfig, resume: bool) -> Path:
                              older={"safety_filter": False, "obs_set": "privileged", "loss": "mse",
                                     "final_loss": "mse", "fine_inputs": "none", "fine_outputs": 0.0})
         return out
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    check_new_run_folder(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", {"kind": "DAggerConfig", **asdict(cfg)})
     return out
@@ -318,7 +324,8 @@ def train(cfg: DAggerConfig, resume: bool = False) -> dict:
     from vitreo.options import check
 
     check(cfg)
-    cfg = with_task_defaults(cfg)
+    saved = run_config(cfg.out) if resume else {}
+    cfg = with_task_defaults(cfg, saved if saved.get("kind") == "DAggerConfig" else None)
     _check(cfg)
     # the region actually used is what config.json records (`vitreo eval` reads it as the training region)
     cfg = replace(cfg, target_region=env_kwargs(cfg).get("target_region"))

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from dataclasses import asdict
@@ -17,7 +18,7 @@ from pathlib import Path
 
 from vitreo.train.config import LeRobotTrainConfig  # noqa: F401  (the configuration of this entry point)
 from vitreo.keys import ENV_STATE_KEY
-from vitreo.train.common import CheckpointError, CsvLog, available_cores, write_json
+from vitreo.train.common import CheckpointError, CsvLog, available_cores, check_new_run_folder, write_json
 
 POLICIES = ("act", "diffusion")
 _STEP_LINE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
@@ -229,10 +230,9 @@ def _train(cfg: LeRobotTrainConfig, resume: bool) -> dict:
     else:
         if not cfg.dataset or not (Path(cfg.dataset) / "meta" / "info.json").is_file():
             raise ValueError(f"{cfg.policy} needs --dataset DIR, a LeRobotDataset (got {cfg.dataset!r})")
-        if out.exists() and any(out.iterdir()):
-            raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        check_new_run_folder(out)
         if out.exists():
-            out.rmdir()  # LeRobot creates its output folder itself
+            shutil.rmtree(out)  # empty, or a refused start's config.json alone: LeRobot creates the folder itself
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = lerobot_train_command(cfg, resume)
     env = dict(os.environ, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1")
