@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from typing import Any
 
 
@@ -34,12 +35,14 @@ def _default(f: dataclasses.Field):
 
 
 def check(cfg) -> None:
-    """``ValueError`` naming the first field below its ``minimum`` or outside its ``choices`` (by its option's
-    name: its ``flag`` where it has one, e.g. ``steps`` for ``control_steps``)."""
+    """``ValueError`` naming the first field that is a float but not finite, below its ``minimum`` or outside its
+    ``choices`` (by its option's name: its ``flag`` where it has one, e.g. ``steps`` for ``control_steps``)."""
     for f in dataclasses.fields(cfg):
         v = getattr(cfg, f.name)
         lo, choices = f.metadata.get("minimum"), f.metadata.get("choices")
         name = (f.metadata.get("flag") or f.name).replace("_", "-")
+        if isinstance(v, float) and not math.isfinite(v):  # NaN passes every comparison, inf every minimum
+            raise ValueError(f"{name} must be a finite number, got {v}")
         if lo is not None and v is not None and v < lo:
             raise ValueError(f"{name} must be at least {lo}, got {v}")
         if choices and v is not None and v not in choices:

@@ -294,6 +294,14 @@ _DAGGER_D = _IORBIS_CELL.format("d", "dagger")
      "has no training seed(s) [1]"),
     (_IORBIS_CELL.format("a", "bc") + 'demos = { episodes = 2, obs_set = "truth" }\n',
      "demos obs_set must be 'privileged' or 'sensors'"),
+    (_IORBIS_CELL.format("a", "bc") + 'demos = { episodes = 2, action_noise = nan }\n',
+     "demos action-noise must be a finite number, got nan"),
+    (_IORBIS_CELL.format("a", "bc") + 'demos = { episodes = 2, commit_every = 0 }\n',
+     "demos commit-every must be at least 1"),
+    ('[[cells]]\nname = "a"\nenv = "vitreo/ToolChange-iORBIS-v0"\nfamily = "bc"\n'
+     'demos = { episodes = 2, obs_set = "sensors" }\n', "has no sensors observation set"),
+    (_IORBIS_CELL.format("a", "bc") + 'demos = { episodes = 2 }\ntrain = { action_std_floor = nan }\n',
+     "action-std-floor must be a finite number, got nan"),
     ("[[cells]\n", "not valid TOML"),
 ])
 def test_bad_suites_are_one_line_errors(tmp_path, body, message):

@@ -101,6 +101,9 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
                                       str(ds / "meta" / "info.json")]),
         ("part of a training run", ["eval", "--episodes", "1", "--out", new, "--rerun", str(bc / "config.json")]),
         ("part of a LeRobotDataset", ["bench", "env", "--steps", "5", "--json", str(ds / "meta" / "info.json")]),
+        ("action-noise must be a finite number, got nan", ["demos", "--action-noise", "nan", "--root", new]),
+        ("action-std-floor must be a finite number, got inf", ["train", "bc", "--dataset", str(ds), "--out", new,
+                                                               "--action-std-floor", "inf"]),
         ("has no assembly-error model", ["train", "ppo", "--env", "vitreo/RetinalReach-TUM-v0", "--assembly-errors",
                                          "1,1", "--out", new]),
     ]

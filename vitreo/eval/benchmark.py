@@ -274,6 +274,17 @@ def _check_cell(c: Cell, label: str) -> None:
             raise SuiteError(f"{label}: demos target_region must be 'patch' or 'visible'")
         if c.demos.get("obs_set", "privileged") not in ("privileged", "sensors"):
             raise SuiteError(f"{label}: demos obs_set must be 'privileged' or 'sensors'")
+        from vitreo.envs import env_class
+
+        if c.demos.get("obs_set") == "sensors" and env_class(c.env).SENSOR_LABELS is None:
+            raise SuiteError(f"{label}: demos obs_set 'sensors': {c.env} has no sensors observation set")
+        from vitreo.datasets.config import DemosConfig
+        from vitreo.options import check
+
+        try:  # the bounds the command line enforces (a finite action_noise >= 0, commit_every >= 1, ...)
+            check(DemosConfig(env_id=c.env, obs=c.obs, **c.demos))
+        except (TypeError, ValueError) as exc:
+            raise SuiteError(f"{label}: demos {exc}") from None
     elif c.demos:
         raise SuiteError(f"{label}: {c.family} takes no demos table (only {', '.join(DEMO_FAMILIES)} do)")
     cfg_cls = _train_config_class(c.family)
