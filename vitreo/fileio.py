@@ -63,3 +63,18 @@ def json_text(obj, default=None, indent: int = 2) -> str:
 def write_json(path: str | Path, obj, default=None) -> Path:
     """:func:`atomic_write` of :func:`json_text`."""
     return atomic_write(path, json_text(obj, default=default))
+
+
+def read_json(path: str | Path, shown: str | None = None):
+    """The JSON document in ``path``, or a ``ValueError`` naming the file (as ``shown``, default the path) where
+    it is not one (empty, truncated, not UTF-8): the decoder's own message names neither the file nor what was
+    expected."""
+    path = Path(path)
+    name = shown or str(path)
+    try:
+        return json.loads(path.read_text())
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{name} is not a JSON file (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name} is not valid JSON ({'empty' if not exc.doc.strip() else exc}); it may have been "
+                         "cut short or damaged") from None

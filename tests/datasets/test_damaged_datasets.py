@@ -36,11 +36,22 @@ def _drop_episodes(root: Path) -> None:
     shutil.rmtree(root / "meta" / "episodes")
 
 
+def _cut_sidecar(root: Path) -> None:
+    p = root / "meta" / "vitreo.json"
+    p.write_text(p.read_text()[:40])  # a write cut short
+
+
+def _binary_info(root: Path) -> None:
+    (root / "meta" / "info.json").write_bytes(b"\x89PNG\r\n\x1a\n\xad\x00")
+
+
 DAMAGES = {  # name: (damage, what the problem line says)
     "truncated data parquet": (_truncate_data, "data/chunk-000/file-000.parquet is not a readable parquet file"),
     "missing data parquet": (_drop_data, "data file data/chunk-000/file-000.parquet (episodes 0, 1, 2, 3) is missing"),
     "wrong total_episodes": (_wrong_total, "info.json total_episodes=6 but meta/episodes has 4 rows"),
     "no meta/episodes": (_drop_episodes, "meta/episodes/ holds no episode table"),
+    "truncated meta/vitreo.json": (_cut_sidecar, "meta/vitreo.json is not valid JSON"),
+    "binary meta/info.json": (_binary_info, "meta/info.json is not a JSON file (not UTF-8 text"),
 }
 
 

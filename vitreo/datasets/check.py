@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vitreo import fileio
 from vitreo.datasets.columns import frame_columns
-from vitreo.datasets.store import read_sidecar
+from vitreo.datasets.store import SIDECAR, read_sidecar
 
 
 def _finite(x) -> bool:
@@ -157,9 +158,11 @@ def check_dataset(root: str | Path, repo_id: str | None = None,
     if not info_path.is_file():
         return [f"{root} is not a LeRobotDataset: meta/info.json is missing"], summary
     try:
-        info = json.loads(info_path.read_text())
-    except json.JSONDecodeError as exc:
-        return [f"meta/info.json is not valid JSON: {exc}"], summary
+        info = fileio.read_json(info_path, "meta/info.json")
+        if (root / SIDECAR).is_file():
+            fileio.read_json(root / SIDECAR, SIDECAR)  # vitreo's record of the episodes
+    except ValueError as exc:
+        return [str(exc)], summary
     side = read_sidecar(root)
     repo_id = repo_id or side.get("repo_id") or f"local/{root.resolve().name}"
     early = file_problems(root, info)

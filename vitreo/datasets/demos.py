@@ -27,6 +27,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from vitreo import fileio
 from vitreo.datasets.check import require_intact
 from vitreo.datasets.config import DemosConfig  # noqa: F401  (the configuration of this entry point)
 import vitreo.envs as venvs
@@ -162,7 +163,7 @@ _OBS_SET_TEXT = {
 
 def dataset_card(sidecar: dict, root: Path) -> str:
     """The dataset card (README.md of the dataset folder) for the dataset at ``root``."""
-    info = json.loads((root / "meta" / "info.json").read_text())
+    info = fileio.read_json(root / "meta" / "info.json")
     eps = sidecar["episodes"]
     kept = sum(1 for e in eps if e.get("kept_failure"))
     feats = "\n".join(f"| `{k}` | {v['dtype']} | {tuple(v['shape'])} |" for k, v in info["features"].items())

@@ -29,6 +29,7 @@ import threading
 import time
 from pathlib import Path
 
+from vitreo import fileio
 from vitreo.datasets.features import IMAGE_KEY
 from vitreo.datasets.rollout import Episode, check_finite
 
@@ -81,7 +82,7 @@ def is_dataset(root: Path) -> bool:
 
 def read_sidecar(root: Path) -> dict:
     p = root / SIDECAR
-    return json.loads(p.read_text()) if p.is_file() else {}
+    return fileio.read_json(p) if p.is_file() else {}
 
 
 def _link_tree(src: Path, dst: Path) -> None:
@@ -434,7 +435,7 @@ class DatasetStore:
         return self.sidecar["episodes"]
 
     def _check_features(self) -> None:
-        info = json.loads((self.root / "meta" / "info.json").read_text())
+        info = fileio.read_json(self.root / "meta" / "info.json")
         have = set(info["features"]) - {"timestamp", "frame_index", "episode_index", "index", "task_index"}
         if have != set(self.features):
             raise ValueError(f"{self.root} has features {sorted(have)}, but this run writes "

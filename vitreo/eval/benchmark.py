@@ -559,7 +559,7 @@ def status(cfg: BenchmarkConfig) -> dict:
                 e["status"] = "running"  # started, no marker or error yet (or killed mid-cell)
     counts = {k: sum(e["status"] == k for r in rows for e in r["seeds"].values())
               for k in ("finished", "failed", "running", "stale", "not run")}
-    ran = json.loads((out / "config.json").read_text())
+    ran = fileio.read_json(out / "config.json")
     result = {"suite": suite.path, "backend": ran.get("backend", "?"), "workers": ran.get("workers", "?"),
               "status_only": True, "counts": counts, "finished": counts["finished"], "failed": counts["failed"],
               "not_run": counts["not run"] + counts["stale"] + counts["running"], "cells": rows, "plots": []}

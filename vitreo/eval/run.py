@@ -172,7 +172,7 @@ def dataset_action_mode(root: Path, env_id: str | None) -> str | None:
     if env_id not in venvs.ENV_IDS:
         return None
     try:
-        names = json.loads((root / "meta" / "info.json").read_text())["features"]["action"]["names"]
+        names = fileio.read_json(root / "meta" / "info.json")["features"]["action"]["names"]
     except (OSError, ValueError, KeyError, TypeError):
         return None
     if isinstance(names, dict):  # LeRobot's {"motors": [...]} form

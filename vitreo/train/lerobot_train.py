@@ -16,6 +16,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
+from vitreo import fileio
 from vitreo.train.config import LeRobotTrainConfig  # noqa: F401  (the configuration of this entry point)
 from vitreo.keys import ENV_STATE_KEY
 from vitreo.train.common import CheckpointError, CsvLog, available_cores, check_new_run_folder, write_json
@@ -114,7 +115,7 @@ def check_policy_options(policy: str, options: list[str]) -> None:
 def input_features(cfg: LeRobotTrainConfig) -> dict:
     """The policy's input features for ``cfg.input_features="environment_state"``, as LeRobot's
     ``PolicyFeature`` fields (type, shape) from the dataset's ``meta/info.json``."""
-    info = json.loads((Path(cfg.dataset) / "meta" / "info.json").read_text())
+    info = fileio.read_json(Path(cfg.dataset) / "meta" / "info.json")
     feats = info.get("features", {})
     if ENV_STATE_KEY not in feats:
         raise ValueError(f"--input-features environment_state: {cfg.dataset} has no {ENV_STATE_KEY} feature")
