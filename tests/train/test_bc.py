@@ -111,6 +111,25 @@ def test_bc_errors_are_clear(demos_small, tmp_path):
 
 
 @pytest.mark.slow
+def test_resume_refuses_a_dataset_of_the_same_episodes_with_another_state(tmp_path):
+    """The same seeds recorded with obs_set sensors are another dataset (another state): --resume on it is
+    refused by name before the run's config.json is touched (a size mismatch deep in torch before)."""
+    from vitreo.datasets.demos import DemosConfig, run
+
+    priv, sens = tmp_path / "priv", tmp_path / "sens"
+    run(DemosConfig(root=str(priv), episodes=2, progress=False))
+    run(DemosConfig(root=str(sens), episodes=2, obs_set="sensors", progress=False))
+    out = tmp_path / "bc"
+    train(BCConfig(dataset=str(sens), out=str(out), steps=10, save_every=10, progress=False))
+    before = (out / "config.json").read_text()
+    with pytest.raises(ValueError, match=f"was trained on --dataset {sens}, not {priv}"):
+        train(BCConfig(dataset=str(priv), out=str(out), steps=20, save_every=10, progress=False), resume=True)
+    assert (out / "config.json").read_text() == before
+    copy = tmp_path / "sens_copy"  # a copy of the same data (a moved dataset) still resumes
+    shutil.copytree(sens, copy)
+    train(BCConfig(dataset=str(copy), out=str(out), steps=20, save_every=10, progress=False), resume=True)
+
+
 def test_killed_bc_run_resumes_from_its_last_checkpoint(demos_small, tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "vitreo.cli", "train", "bc", "--dataset", str(demos_small), "--out", str(out),

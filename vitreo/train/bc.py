@@ -307,14 +307,20 @@ def _check_resumed(out: Path, cfg: BCConfig) -> None:
 
 
 def _episodes_of(dataset: str) -> tuple | None:
-    """What identifies a dataset's content: its env and each episode's seed, slot and length (None where the
+    """What identifies a dataset's content: its env, observation set, features (names and shapes: a sensors
+    dataset of the same seeds has another state) and each episode's seed, slot and length (None where the
     folder holds no vitreo dataset)."""
+    from vitreo import fileio
     from vitreo.datasets.store import is_dataset, read_sidecar
 
     if not is_dataset(Path(dataset)):
         return None
     side = read_sidecar(Path(dataset))
-    return side.get("env_id"), [(e.get("seed"), e.get("slot"), e.get("length")) for e in side.get("episodes", [])]
+    feats = fileio.read_json(Path(dataset) / "meta" / "info.json").get("features", {})
+    return (side.get("env_id"), side.get("obs_set", "privileged"),
+            sorted((k, tuple(v.get("shape", ())), tuple(v.get("names") or ()) if isinstance(v.get("names"), list)
+                    else None) for k, v in feats.items()),
+            [(e.get("seed"), e.get("slot"), e.get("length")) for e in side.get("episodes", [])])
 
 
 # The quadratic zone of the "huber" loss (BCConfig.loss), in units of the action's standard deviation over the
