@@ -203,3 +203,22 @@ def test_pulling_the_tool_out_is_tool_left_eye_not_retina_contact(env_id, retrac
             break
     assert term and info["fault"] == "tool_left_eye", info
     assert info["trocar_depth_mm"] <= 0.0
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_a_misspelt_or_malformed_reset_option_is_a_clear_error(env_id):
+    """A reset option the task does not take ("targets" for "target") would draw a random target without a
+    word; a malformed target is named with the value given (not numpy's or an unpacking error)."""
+    env = make(env_id)
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) 'targets' for \w+; it takes '"):
+        env.reset(seed=0, options={"targets": [0.0, 0.0, -1.0]})
+    if env_id == "vitreo/ToolChange-iORBIS-v0":  # no retinal target: refused by name
+        with pytest.raises(ValueError, match="has no retinal target to choose"):
+            env.reset(seed=0, options={"target": [0.0, 0.0, -1.0]})
+        env.reset(seed=0, options={"start_instrument": 0, "request": 1})
+        return
+    with pytest.raises(ValueError, match=r"options\['target'\] must be .* got 'x'"):
+        env.reset(seed=0, options={"target": "x"})
+    with pytest.raises(ValueError, match=r"options\['target_angles'\] must be two finite angles .* got \(0.1,\)"):
+        env.reset(seed=0, options={"target_angles": (0.1,)})
+    env.reset(seed=0, options={"target_angles": (0.1, 0.2)})

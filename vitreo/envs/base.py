@@ -391,14 +391,27 @@ def choose_target(eye: eyemod.EyeParams, rng: np.random.Generator, options: dict
     onto the retina), ``options["target_angles"]`` (θ, φ) or, by default, drawn uniformly by area among
     the visible points of the patch around ``center``."""
     if "target" in options:
-        t = np.asarray(options["target"], dtype=float)
-        if t.shape != (3,) or not np.isfinite(t).all() or np.linalg.norm(t) == 0:
-            raise ValueError(f"options['target'] must be a finite, non-zero eye-frame point (3,), got {t!r}")
+        try:
+            t = np.asarray(options["target"], dtype=float)
+        except (TypeError, ValueError):
+            t = None
+        if t is None or t.shape != (3,) or not np.isfinite(t).all() or np.linalg.norm(t) == 0:
+            raise ValueError(f"options['target'] must be a finite, non-zero eye-frame point (3,), got "
+                             f"{options['target']!r}")
         return t / np.linalg.norm(t) * eye.retina_radius_m
     if "target_angles" in options:
-        th, ph = options["target_angles"]
+        try:
+            th, ph = (float(x) for x in options["target_angles"])
+        except (TypeError, ValueError):
+            th = ph = float("nan")
+        if not (math.isfinite(th) and math.isfinite(ph)):
+            raise ValueError(f"options['target_angles'] must be two finite angles (theta, phi) [rad], got "
+                             f"{options['target_angles']!r}")
         return eyemod.retina_point(eye, th, ph)
     return eyemod.sample_retinal_targets(eye, rng, 1, patch_half_angle_rad, center=center)[0]
+
+
+TARGET_OPTIONS = ("target", "target_angles")  # reset options of the retinal target (choose_target)
 
 
 class VitreoEnv(gym.Env):
@@ -427,6 +440,10 @@ class VitreoEnv(gym.Env):
     # are fixed points of an absolute coordinate and must be reached far more finely than its range (the tool
     # change's holders and home: 0.05 mm on a 100 mm stage travel). Empty: none.
     FINE_INPUTS: tuple[tuple[str, float, float], ...] = ()
+    # The keys ``reset(options=...)`` takes (any other is a ValueError, but TARGET_OPTIONS, which a task without
+    # a retinal target refuses by name): the retinal target, as a point or as angles; a task with more adds its
+    # own.
+    RESET_OPTIONS: tuple[str, ...] = TARGET_OPTIONS
     # Action entries that are switches, thresholded by the task rather than integrated as rates (the tool
     # change's clamp command). A learned policy's fine outputs (BCConfig.fine_outputs) fit these as they are:
     # log-compressed, a rare +-1 label among zeros is averaged in the logarithm and comes out a small fraction of
@@ -555,6 +572,10 @@ class VitreoEnv(gym.Env):
 
     # ------------------------------------------------------------------ the templates
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        unknown = [k for k in (options or {}) if k not in self.RESET_OPTIONS + TARGET_OPTIONS]
+        if unknown:  # a misspelt option ("targets") would otherwise draw a random target without a word
+            raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))} for {type(self).__name__}; "
+                             f"it takes {', '.join(map(repr, self.RESET_OPTIONS))}")
         super().reset(seed=seed)
         mujoco.mj_resetDataKeyframe(self.model, self.data, self._key_home)
         self._reset_episode(dict(options or {}))  # leaves MjData consistent (mj_forward)

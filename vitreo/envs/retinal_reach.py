@@ -326,6 +326,7 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
     SENSOR_LABELS = IORBIS_SENSOR_LABELS
     ZOOM_VIEW = True
     ACTION_NAMES = IORBIS_ACTION_NAMES
+    RESET_OPTIONS = ("target", "target_angles", "stage_offset_m")
     robot = "iorbis"
     tip_speed_max = IORBIS_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 

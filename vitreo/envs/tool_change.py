@@ -203,6 +203,7 @@ class ToolChangeIORBISEnv(common.VitreoEnv):
 
     STATE_LABELS = STATE_LABELS
     FINE_INPUTS = FINE_INPUTS
+    RESET_OPTIONS = ("start_instrument", "request")  # a retinal target is refused by name (_reset_episode)
     SWITCH_ACTIONS = ("clamp_cmd",)  # thresholded at +-CLAMP_THRESHOLD
     GRID_TARGETS = False  # no retinal target: the goal is the start tip position after the change
     ACTION_NAMES = ACTION_NAMES
