@@ -444,8 +444,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(dv, DatasetViewConfig, ["episode", "max_episodes", "out"], out={"metavar": "FILE.rrd"})
     dv.add_argument("--no-open", action="store_true", help="only write the recording")
     dv.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
-    dv.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
-    dv.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")
+    dv.add_argument("--port", type=_port, default=9090, help="web viewer port (with --web; default 9090)")
+    dv.add_argument("--grpc-port", type=_port, default=9876, help="port the recording is streamed from (with --web; default 9876)")
     dv.set_defaults(func=_cmd_dataset_view)
 
     t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env; "
@@ -526,8 +526,8 @@ def build_parser() -> argparse.ArgumentParser:
     vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")
     vw.add_argument("file", help="the recording (.rrd), e.g. one of `vitreo eval --rerun` or `vitreo dataset view`")
     vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
-    vw.add_argument("--port", type=int, default=9090, help="web viewer port (with --web)")
-    vw.add_argument("--grpc-port", type=int, default=9876, help="port the recording is streamed from (with --web)")
+    vw.add_argument("--port", type=_port, default=9090, help="web viewer port (with --web; default 9090)")
+    vw.add_argument("--grpc-port", type=_port, default=9876, help="port the recording is streamed from (with --web; default 9876)")
     vw.set_defaults(func=_cmd_view)
 
     an = sub.add_parser("analyze", help="reproduce a paper's analysis (writes JSON, Markdown tables, PNG plots)")
@@ -547,6 +547,17 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("envs", help="list the registered environment ids")
     v.set_defaults(func=_cmd_envs)
     return p
+
+
+def _port(text: str) -> int:
+    """A TCP port number (argparse type): 1-65535, or argparse's one-line error."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 1 <= n <= 65535:
+        raise argparse.ArgumentTypeError(f"a port number is 1-65535, got {n}")
+    return n
 
 
 def _check_output_paths(args: argparse.Namespace) -> None:

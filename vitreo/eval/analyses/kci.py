@@ -89,7 +89,7 @@ class KCIConfig:
     l_p_mm: float = kin.LINK_LENGTH_M * 1e3  # section IV: L_p, the adjustable link
     l_s_mm: float = kin.BEND_RADIUS_M * 1e3  # section IV: L_s, the bending radius r
     arm: int = 0  # which arm scans (0: the arm set up on the scan centre)
-    sensitivity: bool = option(True, "the sensitivity table over the unstated parameters (off: skip it)",
+    sensitivity: bool = option(True, "skip the sensitivity table over the unstated parameters (made by default)",
                                flag="no-sensitivity")
     sensitivity_grid: int = option(SENS_GRID, "grid points per axis of each sensitivity scan", minimum=2)
     progress: bool = True
@@ -97,7 +97,7 @@ class KCIConfig:
 
 def add_arguments(parser) -> None:
     add_options(parser, KCIConfig, ["grid", "half_range_deg", "bend_deg", "sensitivity", "sensitivity_grid"])
-    parser.add_argument("--no-progress", dest="progress", action="store_false")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
 
 
 def config_from_args(args) -> KCIConfig:
