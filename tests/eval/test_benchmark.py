@@ -158,7 +158,7 @@ family = "analytic"
 """
 
 
-def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path):
+def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path, capsys):
     suite = tmp_path / "suite.toml"
     suite.write_text(SUITE_WITH_A_FAILURE)
     out = tmp_path / "out"
@@ -195,8 +195,12 @@ def test_a_failed_cell_is_recorded_and_the_others_go_on(tmp_path):
     suite.write_text(SUITE_WITH_A_FAILURE.replace('env = "vitreo/RetinalReach-TUM-v0"\nfamily = "analytic"',
                                                   'env = "vitreo/RetinalReach-TUM-v0"\nfamily = "analytic"\n'
                                                   'eval = { episodes = 2 }'))
+    capsys.readouterr()
     r3 = run(cfg)
     assert r3["cells_run"] == 2  # ppo-broken again, analytic-after with 2 episodes
+    # the finished run it replaces is named (the failed one had nothing to lose)
+    assert "1 finished run(s) of changed cells are run afresh, their earlier results replaced: analytic-after/0" \
+        in capsys.readouterr().err
     after = out / "cells" / "analytic-after" / "seed-0"
     assert json.loads((after / "eval" / "metrics.json").read_text())["episodes"] == 2
     first = out / "cells" / "analytic-first" / "seed-0" / DONE

@@ -60,6 +60,7 @@ import math
 import os
 import re
 import shutil
+import sys
 import time
 import tomllib
 import traceback
@@ -613,6 +614,11 @@ def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
     jobs = [(c, s) for c in cells for s in c.seeds]
     by_name = {c.name: c for c in suite.cells}
     pending = [(c, s) for c, s in jobs if finished(out, c, s, by_name) is None]
+    redone = [f"{c.name}/{s}" for c, s in pending if read_done(seed_dir(out, c, s)) is not None]
+    if redone:  # finished with another spec of the cell (or an older source aggregate): their results go
+        print(f"vitreo benchmark: note: {len(redone)} finished run(s) of changed cells are run afresh, their "
+              f"earlier results replaced: {', '.join(redone[:8])}{', ...' if len(redone) > 8 else ''}",
+              file=sys.stderr)
     demo_specs: dict[str, dict] = {}
     for c, s in pending:
         spec = demos_spec(c, s)
