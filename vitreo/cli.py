@@ -309,6 +309,9 @@ def _cmd_view(args: argparse.Namespace) -> int:
     import shutil
     from pathlib import Path
 
+    if Path(args.file).is_dir():
+        raise IsADirectoryError(f"{args.file} is a folder, not a recording (an .rrd file: `vitreo eval --rerun "
+                                "FILE.rrd` or `vitreo dataset view DIR --out FILE.rrd` writes one)")
     if not Path(args.file).is_file():
         raise FileNotFoundError(f"no such recording: {args.file}")
     with open(args.file, "rb") as f:

@@ -30,7 +30,9 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("is a file, not a dataset folder", ["dataset", "check", str(afile)]),
         ("required", ["dataset", "check"]),
         ("pass --dataset", ["train", "bc", "--out", new]),
-        ("not a LeRobotDataset", ["train", "bc", "--dataset", str(tmp / "missing"), "--out", new]),
+        ("--dataset " + str(tmp / "missing") + ": no such dataset folder", ["train", "bc", "--dataset",
+                                                                        str(tmp / "missing"), "--out", new]),
+        ("is a folder, not a recording", ["view", str(ds)]),
         ("not a LeRobotDataset", ["train", "bc", "--dataset", str(bc), "--out", new]),  # a run, not a dataset
         ("at least 1", ["train", "bc", "--dataset", str(ds), "--out", new, "--steps", "-5"]),
         ("already holds a run", ["train", "bc", "--dataset", str(ds), "--out", str(bc)]),
@@ -102,6 +104,7 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
         ("part of a training run", ["eval", "--episodes", "1", "--out", new, "--rerun", str(bc / "config.json")]),
         ("part of a LeRobotDataset", ["bench", "env", "--steps", "5", "--json", str(ds / "meta" / "info.json")]),
         ("action-noise must be a finite number, got nan", ["demos", "--action-noise", "nan", "--root", new]),
+        ("--ray-address needs --backend ray", ["demos", "--ray-address", "10.0.0.1:6379", "--root", new]),
         ("action-std-floor must be a finite number, got inf", ["train", "bc", "--dataset", str(ds), "--out", new,
                                                                "--action-std-floor", "inf"]),
         ("has no assembly-error model", ["train", "ppo", "--env", "vitreo/RetinalReach-TUM-v0", "--assembly-errors",

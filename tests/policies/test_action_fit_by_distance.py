@@ -50,4 +50,4 @@ def test_the_expert_fits_its_own_labels_and_a_still_policy_does_not(fitmod, tmp_
 
 def test_a_folder_that_is_no_dataset_is_a_clear_error(fitmod, tmp_path, capsys):
     assert fitmod.main([str(tmp_path), "analytic"]) == 2
-    assert "is not a LeRobotDataset" in capsys.readouterr().err
+    assert "not a LeRobotDataset" in capsys.readouterr().err

@@ -355,6 +355,8 @@ def _check_config(cfg: DemosConfig) -> None:
         raise ValueError("--workers must be at least 1")
     if cfg.backend not in ("local", "ray"):
         raise ValueError(f"--backend must be 'local' or 'ray', got {cfg.backend!r}")
+    if cfg.ray_address and cfg.backend != "ray":  # it would run locally without a word
+        raise ValueError("--ray-address needs --backend ray")
     if cfg.env_id not in venvs.ENV_IDS:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
     if cfg.commit_every < 1:

@@ -39,7 +39,8 @@ class InMemoryDemos:
 
         root = Path(root)
         if not (root / "meta" / "info.json").is_file():
-            raise ValueError(f"--dataset {root} is not a LeRobotDataset (meta/info.json is missing)")
+            raise ValueError(f"--dataset {root}: " + ("no such dataset folder" if not Path(root).exists()
+                                                      else "not a LeRobotDataset (meta/info.json is missing)"))
         side = read_sidecar(root)
         repo_id = side.get("repo_id", f"local/{root.name}")
         self.target_marker = side.get("target_marker", "dot")  # how its images mark the target
@@ -253,7 +254,8 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
     from vitreo.datasets.check import require_intact
 
     if not (Path(cfg.dataset) / "meta" / "info.json").is_file():
-        raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
+        raise ValueError(f"--dataset {cfg.dataset}: " + ("no such dataset folder" if not Path(cfg.dataset).exists()
+                                                          else "not a LeRobotDataset (meta/info.json is missing)"))
     require_intact(cfg.dataset)  # name any damage before the run folder is touched
     with folder_lock(cfg.out, "vitreo train bc"):
         if cfg.image_feed == "handover":

@@ -141,7 +141,8 @@ def _check(cfg: DAggerConfig) -> None:
         raise ValueError(f"beta_decay must be in [0, 1], got {cfg.beta_decay}")
     check_fine_outputs(cfg.fine_outputs, "--fine-outputs")
     if cfg.dataset and not is_dataset(Path(cfg.dataset)):
-        raise ValueError(f"--dataset {cfg.dataset} is not a LeRobotDataset (meta/info.json is missing)")
+        raise ValueError(f"--dataset {cfg.dataset}: " + ("no such dataset folder" if not Path(cfg.dataset).exists()
+                                                          else "not a LeRobotDataset (meta/info.json is missing)"))
     if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("obs_set", "privileged") != cfg.obs_set:
         raise ValueError(f"--dataset {cfg.dataset} was recorded with obs_set "
                          f"{read_sidecar(Path(cfg.dataset)).get('obs_set', 'privileged')!r}, not {cfg.obs_set!r}")
