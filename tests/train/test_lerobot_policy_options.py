@@ -56,5 +56,15 @@ def test_a_field_vitreo_sets_itself_is_refused(option):
 
 def test_valid_options_pass():
     check_policy_options("act", ["dim_model=64", "optimizer_lr=3e-4", "use_vae=false", "temporal_ensemble_coeff=null",
-                                 "chunk_size=1"])
+                                 "chunk_size=1", "n_action_steps=1"])
     check_policy_options("diffusion", ["down_dims=[64,128]", "crop_shape=null", "drop_n_last_frames=0"])
+
+
+def test_options_the_policy_configuration_refuses_together_are_named():
+    """Each value of its type, but not together: LeRobot's ACTConfig refuses more action steps than its chunk
+    (lerobot-train said only "Couldn't instantiate class ACTConfig", twice); its reason comes at once."""
+    with pytest.raises(ValueError, match=r"n_action_steps=500: LeRobot's ACTConfig refuses it: The chunk size is "
+                                         r"the upper bound .* Got 500 for `n_action_steps` and 100"):
+        check_policy_options("act", ["n_action_steps=500"])
+    with pytest.raises(ValueError, match="chunk_size=1: LeRobot's ACTConfig refuses it"):
+        check_policy_options("act", ["chunk_size=1"])  # its n_action_steps stays at 100

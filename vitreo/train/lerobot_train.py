@@ -93,6 +93,7 @@ def check_policy_options(policy: str, options: list[str]) -> None:
     cls = _policy_config_class(policy)
     hints = typing.get_type_hints(cls)
     fields = {f.name for f in dataclasses.fields(cls) if f.init}
+    decoded: dict = {}
     for name, value in pairs:
         if name in _SET_BY_VITREO:
             raise ValueError(f"--policy-option {name}: set by vitreo itself ({_SET_BY_VITREO[name]})")
@@ -105,11 +106,17 @@ def check_policy_options(policy: str, options: list[str]) -> None:
             raise ValueError(f"--policy-option {name}: not a field of LeRobot's {cls.__name__} ({hint}its fields: "
                              f"{valid})")
         try:
-            decode(hints[name], parse_string(value))
+            decoded[name] = decode(hints[name], parse_string(value))
         except Exception as exc:  # noqa: BLE001  (draccus raises DecodingError, or others on a wrong shape)
             why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise ValueError(f"--policy-option {name}={value}: {cls.__name__}.{name} is "
                              f"{_type_name(hints[name])}, and {value!r} is not one ({why})") from None
+    try:  # the configuration's own checks of the values together (ACT: n_action_steps <= chunk_size, ...)
+        cls(**{"device": "cpu", **decoded})  # the device vitreo sets (None: a warning that it switches to CPU)
+    except ValueError as exc:  # lerobot-train would say only "Couldn't instantiate class ACTConfig"
+        given = " ".join(f"{n}={v}" for n, v in pairs)
+        raise ValueError(f"--policy-option {given}: LeRobot's {cls.__name__} refuses it: "
+                         f"{' '.join(str(exc).split())}") from None
 
 
 def input_features(cfg: LeRobotTrainConfig) -> dict:
