@@ -207,11 +207,14 @@ def test_pulling_the_tool_out_is_tool_left_eye_not_retina_contact(env_id, retrac
 
 @pytest.mark.parametrize("env_id", ALL_IDS)
 def test_a_misspelt_or_malformed_reset_option_is_a_clear_error(env_id):
-    """A reset option the task does not take ("targets" for "target") would draw a random target without a
-    word; a malformed target is named with the value given (not numpy's or an unpacking error)."""
+    """A misspelt reset option ("targets" for "target") would draw a random target without a word; a malformed
+    target is named with the value given (not numpy's or an unpacking error); other software's options
+    (LeRobot's evaluation passes one) are left alone."""
     env = make(env_id)
-    with pytest.raises(ValueError, match=r"unknown reset option\(s\) 'targets' for \w+; it takes '"):
+    with pytest.raises(ValueError, match=r"unknown reset option 'targets' for \w+ \(did you mean '\w+'\?\); "
+                                         r"it takes '"):
         env.reset(seed=0, options={"targets": [0.0, 0.0, -1.0]})
+    env.reset(seed=0, options={"lerobot_new_rollout": True})  # another program's option: left alone
     if env_id == "vitreo/ToolChange-iORBIS-v0":  # no retinal target: refused by name
         with pytest.raises(ValueError, match="has no retinal target to choose"):
             env.reset(seed=0, options={"target": [0.0, 0.0, -1.0]})

@@ -440,9 +440,9 @@ class VitreoEnv(gym.Env):
     # are fixed points of an absolute coordinate and must be reached far more finely than its range (the tool
     # change's holders and home: 0.05 mm on a 100 mm stage travel). Empty: none.
     FINE_INPUTS: tuple[tuple[str, float, float], ...] = ()
-    # The keys ``reset(options=...)`` takes (any other is a ValueError, but TARGET_OPTIONS, which a task without
-    # a retinal target refuses by name): the retinal target, as a point or as angles; a task with more adds its
-    # own.
+    # The keys ``reset(options=...)`` takes (a key close to one of them is a ValueError, see _check_reset_options;
+    # TARGET_OPTIONS a task without a retinal target refuses by name): the retinal target, as a point or as
+    # angles; a task with more adds its own.
     RESET_OPTIONS: tuple[str, ...] = TARGET_OPTIONS
     # Action entries that are switches, thresholded by the task rather than integrated as rates (the tool
     # change's clamp command). A learned policy's fine outputs (BCConfig.fine_outputs) fit these as they are:
@@ -572,10 +572,7 @@ class VitreoEnv(gym.Env):
 
     # ------------------------------------------------------------------ the templates
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        unknown = [k for k in (options or {}) if k not in self.RESET_OPTIONS + TARGET_OPTIONS]
-        if unknown:  # a misspelt option ("targets") would otherwise draw a random target without a word
-            raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))} for {type(self).__name__}; "
-                             f"it takes {', '.join(map(repr, self.RESET_OPTIONS))}")
+        self._check_reset_options(options or {})
         super().reset(seed=seed)
         mujoco.mj_resetDataKeyframe(self.model, self.data, self._key_home)
         self._reset_episode(dict(options or {}))  # leaves MjData consistent (mj_forward)
@@ -586,6 +583,21 @@ class VitreoEnv(gym.Env):
         self._update_metrics()
         self._prev_progress = self._progress_value()
         return self._observation(), self._info({}, None)
+
+    def _check_reset_options(self, options: dict) -> None:
+        """A misspelt reset option ("targets" for "target") would draw a random target without a word: a key
+        close to one the task takes is a ValueError naming those it takes. Keys like none of them are
+        other software's and are left alone (LeRobot's evaluation passes ``lerobot_new_rollout``)."""
+        import difflib
+
+        known = self.RESET_OPTIONS + TARGET_OPTIONS
+        for k in options:
+            if k in known or not isinstance(k, str):
+                continue
+            close = difflib.get_close_matches(k, known, n=1, cutoff=0.6)
+            if close:
+                raise ValueError(f"unknown reset option {k!r} for {type(self).__name__} (did you mean {close[0]!r}?); "
+                                 f"it takes {', '.join(map(repr, self.RESET_OPTIONS))}")
 
     def step(self, action):
         a = check_action(action, self.action_space.shape)
