@@ -375,20 +375,26 @@ def test_fine_features_resolve_a_fraction_of_their_scale_near_the_offset():
     assert 5.2 < f[4] < 5.4 and 7.5 < f[5] < 7.7  # 10 and 100 mm away: log(201), log(2001), a few units
 
 
+def _fine_input_run(env_id, tmp_path, steps):
+    """2 expert episodes of ``env_id`` and a BC run on them with --fine-inputs task: (data, run, bc_config)."""
+    from vitreo.datasets.demos import DemosConfig, run
+
+    data = tmp_path / "demos"
+    run(DemosConfig(env_id=env_id, root=str(data), episodes=2, progress=False))
+    out = tmp_path / "fine"
+    train(BCConfig(dataset=str(data), out=str(out), steps=steps, fine_inputs="task", progress=False))
+    return data, out, json.loads((latest_checkpoint(out) / "bc_config.json").read_text())
+
+
 def test_bc_with_the_task_fine_inputs(demos_small, tmp_path):
     """--fine-inputs task adds the task's FINE_INPUTS (the tool change: the stage's offsets from the holders and
     home, ...) beside the state: the rows are in bc_config.json by state index, the policy's action follows a
     0.02 mm stage offset near a holder, and a task that declares none is refused by name."""
-    from vitreo.datasets.demos import DemosConfig, run
     from vitreo.envs import tool_change as tc
     from vitreo.policies.bc import fine_features
 
     tc_id = "vitreo/ToolChange-iORBIS-v0"
-    data = tmp_path / "tc_demos"
-    run(DemosConfig(env_id=tc_id, root=str(data), episodes=2, progress=False))
-    out = tmp_path / "fine"
-    train(BCConfig(dataset=str(data), out=str(out), steps=30, fine_inputs="task", progress=False))
-    cfg = json.loads((latest_checkpoint(out) / "bc_config.json").read_text())
+    data, out, cfg = _fine_input_run(tc_id, tmp_path, steps=30)
     names = list(tc.STATE_LABELS)
     assert [[names[int(i)], o, s] for i, o, s in cfg["fine_inputs"]] == [list(r) for r in tc.FINE_INPUTS]
     assert len(cfg["fine_mean"]) == len(cfg["fine_std"]) == len(tc.FINE_INPUTS)
@@ -421,16 +427,11 @@ def test_the_tum_reach_fine_inputs_resolve_goal_minus_tip_and_the_rcm_error(tmp_
     """The TUM reach declares fine inputs (goal - tip, the RCM error vector its joint-mode policy must hold
     itself): a BC run with --fine-inputs task maps them to the state by name, and what the network sees of a
     0.01 mm step of goal - tip near the goal is a sizeable fraction of a unit."""
-    from vitreo.datasets.demos import DemosConfig, run
     from vitreo.envs.retinal_reach import TUM_FINE_INPUTS, TUM_STATE_LABELS
     from vitreo.policies.bc import fine_features
 
     env_id = "vitreo/RetinalReach-TUM-v0"
-    data = tmp_path / "tum_demos"
-    run(DemosConfig(env_id=env_id, root=str(data), episodes=2, progress=False))
-    out = tmp_path / "fine"
-    train(BCConfig(dataset=str(data), out=str(out), steps=10, fine_inputs="task", progress=False))
-    cfg = json.loads((latest_checkpoint(out) / "bc_config.json").read_text())
+    _, out, cfg = _fine_input_run(env_id, tmp_path, steps=10)
     names = list(TUM_STATE_LABELS)
     assert [names[int(i)] for i, _, _ in cfg["fine_inputs"]] == [
         *(f"tip_to_goal_{ax}_mm" for ax in "xyz"), *(f"rcm_err_{ax}_mm" for ax in "xyz")]
