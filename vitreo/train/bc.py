@@ -98,6 +98,9 @@ class InMemoryDemos:
 
 
 def _net_config(cfg: BCConfig, data: InMemoryDemos) -> BCNetConfig:
+    if data.images is None and cfg.image_encoder != BCConfig.image_encoder:  # it would be ignored without a word
+        raise ValueError(f"--image-encoder {cfg.image_encoder}: the dataset has no microscope images (record them "
+                         "with `vitreo demos --obs pixels`)")
     return BCNetConfig(state_dim=data.state.shape[1], action_dim=data.action_dim, chunk=cfg.chunk,
                        hidden=cfg.hidden, layers=cfg.layers,
                        image_size=int(data.images.shape[-1]) if data.images is not None else None,
@@ -344,12 +347,13 @@ def action_loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Te
 def _train(cfg: BCConfig, resume: bool) -> dict:
     torch.set_num_threads(max(1, int(cfg.torch_threads)))
     data = InMemoryDemos(cfg.dataset, cfg.chunk, cfg.action_std_floor)
+    net_cfg = _net_config(cfg, data)  # its checks against the data (inputs, encoder) before the run folder is made
     out = prepare_run_dir(cfg.out, resume, cfg)
     resume = resume and has_checkpoint(out)
     if resume:
         _check_resumed(out, cfg)
     seed_everything(cfg.seed)
-    net = BCNet(_net_config(cfg, data))
+    net = BCNet(net_cfg)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     step = 0
