@@ -575,41 +575,34 @@ def _check_output_paths(args: argparse.Namespace) -> None:
     out = getattr(args, "out", None)
     if out is not None:
         if args.command == "dataset":  # dataset view --out FILE.rrd
-            if Path(out).is_dir():
-                raise IsADirectoryError(f"--out {out}: a folder is there, not a recording file; choose another "
-                                        "--out")
-            _check_output_file("--out", out, ".rrd")
+            _check_output_file("--out", out, ".rrd", "a recording file")
         elif Path(out).exists() and not Path(out).is_dir():
             raise NotADirectoryError(f"--out {out}: a file is there, not a folder; choose another --out or remove "
                                      "the file")
-        elif args.command != "train" and folder_kind(out) is not None:
+        elif args.command != "train" and (kind := folder_kind(out)) is not None:
             # eval / analyze / benchmark / quickstart write their config.json, reports and plots into --out:
             # into a run they would replace the run's config.json (the run could no longer be evaluated or
             # resumed), into a dataset they would add files LeRobot does not expect (train checks its own --out)
-            raise ValueError(f"--out {out} is {folder_kind(out)}; `vitreo {args.command}` writes its own files "
-                             "there: choose another --out")
-    rerun = getattr(args, "rerun", None)
-    if rerun:
-        if Path(rerun).is_dir():
-            raise IsADirectoryError(f"--rerun {rerun}: a folder is there, not a recording file; choose another "
-                                    "--rerun")
-        _check_output_file("--rerun", rerun, ".rrd")
-    js = getattr(args, "json", None)
-    if js and Path(js).is_dir():
-        raise IsADirectoryError(f"--json {js}: a folder is there, not a file; choose another --json")
-    if js:
-        _check_output_file("--json", js, ".json")
+            raise ValueError(f"--out {out} is {kind}; `vitreo {args.command}` writes its own files there: choose "
+                             "another --out")
+    if getattr(args, "rerun", None):
+        _check_output_file("--rerun", args.rerun, ".rrd", "a recording file")
+    if getattr(args, "json", None):
+        _check_output_file("--json", args.json, ".json", "a file")
 
 
-def _check_output_file(option: str, path: str, suffix: str) -> None:
-    """An output file's path, before the command runs: its folder must exist (or be creatable: it is made), and
-    an existing file there is replaced only when it is one of the command's own kind (``suffix``) and not part
-    of a dataset or a training run (``vitreo dataset view --out D/meta/info.json`` would destroy the dataset)."""
+def _check_output_file(option: str, path: str, suffix: str, what: str) -> None:
+    """An output file's path (``what`` it is), before the command runs: not a folder; its nearest existing
+    folder a writable folder; and an existing file there replaced only when it is one of the command's own kind
+    (``suffix``) and not part of a dataset or a training run (``vitreo dataset view --out D/meta/info.json``
+    would destroy the dataset)."""
     from pathlib import Path
 
     from vitreo.runs import enclosing_kind
 
     p = Path(path)
+    if p.is_dir():
+        raise IsADirectoryError(f"{option} {path}: a folder is there, not {what}; choose another {option}")
     if p.exists():
         inside = enclosing_kind(p)
         if inside is not None:

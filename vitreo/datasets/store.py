@@ -80,6 +80,15 @@ def is_dataset(root: Path) -> bool:
     return (root / "meta" / "info.json").is_file()
 
 
+def require_dataset(root: str | Path, option: str = "--dataset") -> None:
+    """A ``ValueError`` where ``root`` is no LeRobotDataset, saying whether the folder is missing or lacks
+    ``meta/info.json``."""
+    root = Path(root)
+    if not is_dataset(root):
+        why = "not a LeRobotDataset (meta/info.json is missing)" if root.exists() else "no such dataset folder"
+        raise ValueError(f"{option} {root}: {why}")
+
+
 def read_sidecar(root: Path) -> dict:
     p = root / SIDECAR
     return fileio.read_json(p) if p.is_file() else {}

@@ -201,6 +201,15 @@ def sensor_task_entries(env, tip_rel_m, axis_w) -> list[float]:
     return [*gm, gm[0] - tm_[0], gm[1] - tm_[1], gm[2] - tm_[2], *f, *axis_w]
 
 
+ASSEMBLY_ERROR_ENV_ID = "vitreo/RetinalReach-iORBIS-v0"  # the one task with an assembly-error model
+
+
+def check_assembly_error_env(env_id: str) -> None:
+    """``--assembly-errors`` on another task than the iORBIS reach: a ``ValueError`` naming it."""
+    if env_id != ASSEMBLY_ERROR_ENV_ID:
+        raise ValueError(f"--assembly-errors: {env_id} has no assembly-error model (the iORBIS reach has)")
+
+
 def check_assembly_error_range(r) -> tuple[float, float] | None:
     """``(phi_max_deg, offset_max_mm)`` of the iORBIS's per-episode assembly errors (None: none drawn), checked."""
     if r is None:

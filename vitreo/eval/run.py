@@ -299,13 +299,12 @@ def run(cfg: EvalConfig) -> dict:
         # the baseline meets the same environment as the policy; by default the robots it was trained on
         cfg.env_kwargs = {**policy_env_defaults(cfg.policy), **cfg.env_kwargs, **trained}
     if cfg.env_kwargs.get("assembly_error_range") is not None:
-        from vitreo.envs.retinal_reach import check_assembly_error_range
+        from vitreo.envs.retinal_reach import check_assembly_error_env, check_assembly_error_range
 
         r = check_assembly_error_range(cfg.env_kwargs["assembly_error_range"])
         cfg.env_kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "assembly_error_range"}
         if r is not None:
-            if cfg.env_id != "vitreo/RetinalReach-iORBIS-v0":
-                raise ValueError(f"--assembly-errors: {cfg.env_id} has no assembly-error model (the iORBIS reach has)")
+            check_assembly_error_env(cfg.env_id)
             cfg.env_kwargs["assembly_error_range"] = list(r)
     if cfg.policy != "analytic":
         check_policy_fits(cfg, policy)

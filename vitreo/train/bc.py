@@ -35,12 +35,10 @@ class InMemoryDemos:
     def __init__(self, root: str | Path, chunk: int, action_std_floor: float = 1e-3) -> None:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-        from vitreo.datasets.store import read_sidecar
+        from vitreo.datasets.store import read_sidecar, require_dataset
 
         root = Path(root)
-        if not (root / "meta" / "info.json").is_file():
-            raise ValueError(f"--dataset {root}: " + ("no such dataset folder" if not Path(root).exists()
-                                                      else "not a LeRobotDataset (meta/info.json is missing)"))
+        require_dataset(root)
         side = read_sidecar(root)
         repo_id = side.get("repo_id", f"local/{root.name}")
         self.target_marker = side.get("target_marker", "dot")  # how its images mark the target
@@ -255,10 +253,9 @@ def train(cfg: BCConfig, resume: bool = False) -> dict:
         raise ValueError(f"--image-feed {cfg.image_feed} trains the image's encoder by its auxiliary head's loss, on "
                          "the hidden entries: it needs --state-input robot (and image_aux_weight > 0)")
     from vitreo.datasets.check import require_intact
+    from vitreo.datasets.store import require_dataset
 
-    if not (Path(cfg.dataset) / "meta" / "info.json").is_file():
-        raise ValueError(f"--dataset {cfg.dataset}: " + ("no such dataset folder" if not Path(cfg.dataset).exists()
-                                                          else "not a LeRobotDataset (meta/info.json is missing)"))
+    require_dataset(cfg.dataset)
     require_intact(cfg.dataset)  # name any damage before the run folder is touched
     with folder_lock(cfg.out, "vitreo train bc"):
         if cfg.image_feed == "handover":
@@ -323,8 +320,7 @@ def _episodes_of(dataset: str) -> tuple | None:
     side = read_sidecar(Path(dataset))
     feats = fileio.read_json(Path(dataset) / "meta" / "info.json").get("features", {})
     return (side.get("env_id"), side.get("obs_set", "privileged"),
-            sorted((k, tuple(v.get("shape", ())), tuple(v.get("names") or ()) if isinstance(v.get("names"), list)
-                    else None) for k, v in feats.items()),
+            sorted((k, str(v.get("shape")), str(v.get("names"))) for k, v in feats.items()),
             [(e.get("seed"), e.get("slot"), e.get("length")) for e in side.get("episodes", [])])
 
 

@@ -49,7 +49,7 @@ import vitreo.envs as venvs
 from vitreo.datasets.check import require_intact
 from vitreo.datasets.features import features_for
 from vitreo.datasets.rollout import record_episode
-from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar
+from vitreo.datasets.store import DatasetStore, _link_tree, is_dataset, read_sidecar, require_dataset
 from vitreo.envs.retinal_reach import RetinalReachTask, in_region
 from vitreo.eye import visible_target_grid
 from vitreo.policies import make_oracle
@@ -140,9 +140,8 @@ def _check(cfg: DAggerConfig) -> None:
     if not 0.0 <= cfg.beta_decay <= 1.0:
         raise ValueError(f"beta_decay must be in [0, 1], got {cfg.beta_decay}")
     check_fine_outputs(cfg.fine_outputs, "--fine-outputs")
-    if cfg.dataset and not is_dataset(Path(cfg.dataset)):
-        raise ValueError(f"--dataset {cfg.dataset}: " + ("no such dataset folder" if not Path(cfg.dataset).exists()
-                                                          else "not a LeRobotDataset (meta/info.json is missing)"))
+    if cfg.dataset:
+        require_dataset(cfg.dataset)
     if cfg.dataset and read_sidecar(Path(cfg.dataset)).get("obs_set", "privileged") != cfg.obs_set:
         raise ValueError(f"--dataset {cfg.dataset} was recorded with obs_set "
                          f"{read_sidecar(Path(cfg.dataset)).get('obs_set', 'privileged')!r}, not {cfg.obs_set!r}")

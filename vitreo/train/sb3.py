@@ -186,10 +186,9 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
     if cfg.env_id not in venvs.ENV_IDS:
         raise ValueError(f"unknown environment id {cfg.env_id!r}; known: {', '.join(sorted(venvs.ENV_IDS))}")
     if cfg.assembly_errors is not None:
-        import inspect
+        from vitreo.envs.retinal_reach import check_assembly_error_env
 
-        if "assembly_error_range" not in inspect.signature(venvs.env_class(cfg.env_id).__init__).parameters:
-            raise ValueError(f"--assembly-errors: {cfg.env_id} has no assembly-error model (the iORBIS reach has)")
+        check_assembly_error_env(cfg.env_id)
     if cfg.steps < 1:
         raise ValueError("--steps must be at least 1")
     if cfg.torch_threads < 1:
