@@ -263,6 +263,7 @@ _DAGGER_OPTIONS = ("rounds", "episodes_per_round", "initial_episodes", "beta", "
 
 TRAIN_ALGOS = ("bc", "dagger", "act", "diffusion", "ppo", "sac")
 _LEROBOT = ("act", "diffusion")
+DATASET_ALGOS = ("bc", *_LEROBOT)  # the algorithms that train on a dataset alone (DAgger: round 0's, optional)
 # Which `vitreo train` options each algorithm takes (the others refuse them, by name, in _cmd_train; a test
 # checks the two agree): `vitreo train ALGO --help` lists only ALGO's.
 TRAIN_OPTION_ALGOS = {
@@ -293,6 +294,8 @@ def _train_help(argv: list[str]) -> bool:
             a.help = argparse.SUPPRESS
         if a.dest == "algo":
             a.help = argparse.SUPPRESS
+        if a.dest == "dataset" and algo in DATASET_ALGOS:  # the usage line shows it without brackets
+            a.required = True
     t.prog = f"{t.prog} {algo}"
     t.usage = None
     t.description = (f"the options of `vitreo train {algo}` (another algorithm's: vitreo train ALGO --help, ALGO "
@@ -301,6 +304,7 @@ def _train_help(argv: list[str]) -> bool:
     return True
 
 
+WEB_VIEWER_PORT, RECORDING_PORT = 9090, 9876  # rerun's own defaults for --serve-web's two ports
 RRD_MAGIC = b"RRF"  # the first bytes of a rerun recording file (rerun-sdk 0.41 writes "RRF2")
 
 
@@ -447,8 +451,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(dv, DatasetViewConfig, ["episode", "max_episodes", "out"], out={"metavar": "FILE.rrd"})
     dv.add_argument("--no-open", action="store_true", help="only write the recording")
     dv.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
-    dv.add_argument("--port", type=_port, default=9090, help="web viewer port (with --web; default 9090)")
-    dv.add_argument("--grpc-port", type=_port, default=9876, help="port the recording is streamed from (with --web; default 9876)")
+    dv.add_argument("--port", type=_port, default=None, help=f"web viewer port (with --web; default {WEB_VIEWER_PORT})")
+    dv.add_argument("--grpc-port", type=_port, default=None, help=f"port the recording is streamed from (with --web; default {RECORDING_PORT})")
     dv.set_defaults(func=_cmd_dataset_view)
 
     t = sub.add_parser("train", help="train a policy (bc, act, diffusion from a dataset; ppo, sac on an env; "
@@ -529,8 +533,8 @@ def build_parser() -> argparse.ArgumentParser:
     vw = sub.add_parser("view", help="open a rerun recording in the rerun viewer")
     vw.add_argument("file", help="the recording (.rrd), e.g. one of `vitreo eval --rerun` or `vitreo dataset view`")
     vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead")
-    vw.add_argument("--port", type=_port, default=9090, help="web viewer port (with --web; default 9090)")
-    vw.add_argument("--grpc-port", type=_port, default=9876, help="port the recording is streamed from (with --web; default 9876)")
+    vw.add_argument("--port", type=_port, default=None, help=f"web viewer port (with --web; default {WEB_VIEWER_PORT})")
+    vw.add_argument("--grpc-port", type=_port, default=None, help=f"port the recording is streamed from (with --web; default {RECORDING_PORT})")
     vw.set_defaults(func=_cmd_view)
 
     an = sub.add_parser("analyze", help="reproduce a paper's analysis (writes JSON, Markdown tables, PNG plots)")
@@ -591,6 +595,19 @@ def _check_output_paths(args: argparse.Namespace) -> None:
         _check_output_file("--json", args.json, ".json", "a file")
 
 
+def _check_viewer_ports(args: argparse.Namespace) -> None:
+    """``--port`` / ``--grpc-port`` (`vitreo view`, `dataset view`) are the web viewer's: without ``--web`` the
+    native viewer opens and they would be ignored without a word. Refused then; with --web, their defaults."""
+    if not hasattr(args, "grpc_port"):
+        return
+    given = [name for name, value in (("--port", args.port), ("--grpc-port", args.grpc_port)) if value is not None]
+    if given and not args.web:
+        raise ValueError(f"{' and '.join(given)} set the web viewer's ports: add --web (the native viewer "
+                         "takes none)")
+    args.port = WEB_VIEWER_PORT if args.port is None else args.port
+    args.grpc_port = RECORDING_PORT if args.grpc_port is None else args.grpc_port
+
+
 def _check_output_file(option: str, path: str, suffix: str, what: str) -> None:
     """An output file's path (``what`` it is), before the command runs: not a folder; its nearest existing
     folder a writable folder; and an existing file there replaced only when it is one of the command's own kind
@@ -618,6 +635,13 @@ def _check_output_file(option: str, path: str, suffix: str, what: str) -> None:
                 raise NotADirectoryError(f"{option} {path}: {folder} is a file, not a folder")
             if not os.access(folder, os.W_OK):
                 raise PermissionError(f"{option} {path}: {folder} is not writable")
+            try:  # root passes os.access everywhere; a file made and removed at once is the real test
+                import tempfile
+
+                tempfile.TemporaryFile(dir=folder).close()
+            except OSError as exc:
+                raise PermissionError(f"{option} {path}: no file can be made in {folder} "
+                                      f"({exc.strerror or exc})") from None
             break
 
 
@@ -638,6 +662,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         _check_output_paths(args)
+        _check_viewer_ports(args)
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as exc:  # OSError: unreadable input, unwritable --out, ...
         _close_progress_bars()  # so that the error is the last line, not a progress bar redrawn at exit

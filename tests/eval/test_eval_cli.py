@@ -220,6 +220,28 @@ def test_view_needs_an_existing_recording(tmp_path, capsys):
     assert "no such recording" in capsys.readouterr().err
 
 
+def test_viewer_ports_need_the_web_viewer(tmp_path, capsys):
+    rec = tmp_path / "x.rrd"
+    rec.write_bytes(b"RRF2")
+    # before: the native viewer opened and --port was ignored without a word
+    assert main(["view", str(rec), "--port", "9191"]) == 2
+    err = capsys.readouterr().err
+    assert "--port set the web viewer's ports: add --web" in err
+    assert main(["view", str(rec), "--grpc-port", "9877", "--port", "9191"]) == 2
+    assert "--port and --grpc-port" in capsys.readouterr().err
+    # `dataset view` refuses them before it writes its recording
+    assert main(["dataset", "view", str(tmp_path / "missing"), "--out", str(tmp_path / "d.rrd"),
+                 "--port", "9191"]) == 2
+    assert "add --web" in capsys.readouterr().err and not (tmp_path / "d.rrd").exists()
+
+
+def test_train_help_marks_the_dataset_required_where_it_is(capsys):
+    for algo, required in (("bc", True), ("act", True), ("dagger", False)):
+        assert main(["train", algo, "--help"]) == 0
+        usage = capsys.readouterr().out.split("\n\n")[0]
+        assert ("[--dataset DATASET]" not in usage and "--dataset DATASET" in usage) == required, usage
+
+
 def test_view_refuses_a_file_that_is_no_recording_and_a_missing_display(tmp_path, capsys, monkeypatch):
     junk = tmp_path / "junk.rrd"
     junk.write_bytes(b"not a recording")

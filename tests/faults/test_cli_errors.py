@@ -103,6 +103,10 @@ def _cases(ds: Path, bc: Path, tmp: Path) -> list[tuple[str, list[str], str]]:
                                       str(ds / "meta" / "info.json")]),
         ("part of a training run", ["eval", "--episodes", "1", "--out", new, "--rerun", str(bc / "config.json")]),
         ("part of a LeRobotDataset", ["bench", "env", "--steps", "5", "--json", str(ds / "meta" / "info.json")]),
+        # an output file where no file can be made (as root os.access says yes even in /proc): before the run
+        ("no file can be made in /proc", ["eval", "--episodes", "1", "--out", new, "--rerun", "/proc/x.rrd"]),
+        ("no file can be made in /proc", ["bench", "env", "--steps", "5", "--json", "/proc/x.json"]),
+        ("set the web viewer's ports: add --web", ["view", str(tmp / "missing.rrd"), "--port", "9191"]),
         ("action-noise must be a finite number, got nan", ["demos", "--action-noise", "nan", "--root", new]),
         ("--ray-address needs --backend ray", ["demos", "--ray-address", "10.0.0.1:6379", "--root", new]),
         ("--image-encoder keypoints: the dataset has no microscope images", ["train", "bc", "--dataset", str(ds),
