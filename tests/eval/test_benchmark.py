@@ -451,3 +451,75 @@ def test_the_table_names_the_observation_set_and_assembly_errors_of_a_cell():
     assert label("ppo-iorbis-sensors") == "`RetinalReach-iORBIS-v0` (default, state, sensors)"
     assert label("residual-iorbis-miscalibrated") == (
         "`RetinalReach-iORBIS-v0` (joint_stage, state, sensors, assembly errors ≤ 3° / 3 mm)")
+
+
+SUITE_TO_RESUME = """
+[[cells]]
+name = "bc"
+env = "vitreo/RetinalReach-iORBIS-v0"
+family = "bc"
+seeds = [0]
+demos = { episodes = 2 }
+train = { steps = 1500, save_every = 100 }
+eval = { episodes = 2 }
+"""
+
+
+def _figures(seed_folder: Path) -> dict:
+    m = json.loads((seed_folder / "eval" / "metrics.json").read_text())
+    return {k: m[k] for k in ("success_rate", "rcm_error_mm", "scleral_force_mN", "per_episode")}
+
+
+def test_a_cell_killed_mid_training_resumes_from_its_checkpoint_to_the_uninterrupted_result(tmp_path):
+    """Before: a killed cell started afresh, so a cell longer than the machine's sessions (the default suite's
+    pixel BC, its 2M-step PPO) could never finish. Now its training goes on from the latest checkpoint."""
+    from vitreo.eval.benchmark import ATTEMPTS, TRAINED
+
+    suite = tmp_path / "suite.toml"
+    suite.write_text(SUITE_TO_RESUME)
+    out = tmp_path / "out"
+    env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "vitreo.cli", "benchmark", "--suite", str(suite), "--out",
+                             str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    d = out / "cells" / "bc" / "seed-0"
+    last = d / "run" / "checkpoints" / "last"
+    t0 = time.monotonic()
+    while not (last.is_file() and last.read_text().strip() >= "step-000000300"):
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        assert time.monotonic() - t0 < 300, "the benchmark did not reach its third checkpoint"
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    proc.stderr.close()
+    assert not (d / DONE).exists() and not (d / TRAINED).exists()  # killed mid-training
+    kept = last.read_text().strip()
+    kept_mtime = (d / "run" / "checkpoints" / kept).stat().st_mtime_ns
+    r = run(BenchmarkConfig(suite=str(suite), out=str(out), progress=False))
+    assert (r["finished"], r["failed"]) == (1, 0)
+    attempts = json.loads((d / ATTEMPTS).read_text())["attempts"]
+    assert [a["resumed"] for a in attempts] == [None, "train"]
+    assert attempts[0]["train_s_kept"] > 0  # the first attempt's training up to its checkpoint is counted
+    assert (d / "run" / "checkpoints" / kept).stat().st_mtime_ns == kept_mtime  # not trained again
+    steps = [int(row.split(",")[0]) for row in (d / "run" / "log.csv").read_text().splitlines()[1:]]
+    assert steps == sorted(set(steps)) and steps[-1] == 1500  # every logged step once
+    done = json.loads((d / DONE).read_text())
+    assert done["attempts"] == 2 and done["train_s"] >= attempts[0]["train_s_kept"]
+    # the same suite run without a kill: the same evaluation
+    ref = tmp_path / "ref"
+    run(BenchmarkConfig(suite=str(suite), out=str(ref), progress=False))
+    ref_d = ref / "cells" / "bc" / "seed-0"
+    assert _figures(d) == _figures(ref_d)
+    # killed after its training finished (the marker and the evaluation not yet written): evaluated again,
+    # the training not run again
+    (ref_d / DONE).unlink()
+    before = {p: p.stat().st_mtime_ns for p in (ref_d / "run").rglob("*")}
+    figures = _figures(ref_d)
+    run(BenchmarkConfig(suite=str(suite), out=str(ref), progress=False))
+    assert {p: p.stat().st_mtime_ns for p in (ref_d / "run").rglob("*")} == before
+    assert [a["resumed"] for a in json.loads((ref_d / ATTEMPTS).read_text())["attempts"]] == [None, "eval"]
+    assert _figures(ref_d) == figures and (ref_d / DONE).is_file()
+    # a cell whose spec changed since (here its seed list's data) starts afresh
+    suite.write_text(SUITE_TO_RESUME.replace("episodes = 2 }\ntrain", "episodes = 3 }\ntrain"))
+    (ref_d / DONE).unlink()
+    run(BenchmarkConfig(suite=str(suite), out=str(ref), progress=False))
+    assert [a["resumed"] for a in json.loads((ref_d / ATTEMPTS).read_text())["attempts"]] == [None]

@@ -32,7 +32,11 @@ inherits (tables are merged key by key); each ``[[cells]]`` entry is one cell:
 Each (cell, training seed) runs in ``DIR/cells/<name>/seed-<s>/``: ``run/`` (the training run folder),
 ``eval/`` (``vitreo eval``'s outputs: ``metrics.json``, ``report.md``, ...), ``cell.json`` (its spec) and,
 written atomically once everything else is complete, the completion marker ``done.json`` (timings and the
-training's result). A cell with a marker is not run again; a cell without one (killed, failed) is started
+training's result). A cell with a marker is not run again. A killed one resumes where it was stopped, when
+its ``cell.json`` is the same spec, seed and data: a finished training (``trained.json``) is evaluated again,
+an unfinished one continues from its latest checkpoint (each trainer's ``--resume``, which ends as the
+uninterrupted run would), and ``attempts.json`` records each attempt and the training time it kept (the
+marker's ``train_s`` adds them up). A failed cell, or one killed before its first checkpoint, is started
 afresh. A failed cell writes ``error.txt`` (message and traceback) and ``error.json``; the others go on.
 Demonstrations are shared between cells: ``DIR/demos/<key>/`` where the key is the environment, the
 options, the number of episodes and the seed.
@@ -409,28 +413,65 @@ def _seed_all(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def _train(cell: Cell, seed: int, run_dir: Path, dataset: str | None) -> dict:
+def _train(cell: Cell, seed: int, run_dir: Path, dataset: str | None, resume: bool = False) -> dict:
     cls = _train_config_class(cell.family)
     kw = dict(cell.train, out=str(run_dir), progress=False)
     if cell.family == "bc":
         from vitreo.train.bc import train
 
-        return train(cls(dataset=dataset, seed=seed, **kw))
+        return train(cls(dataset=dataset, seed=seed, **kw), resume=resume)
     if cell.family == "dagger":
         from vitreo.train.dagger import train
 
-        return train(cls(env_id=cell.env, seed=seed, action_mode=cell.action_mode, **kw))
+        return train(cls(env_id=cell.env, seed=seed, action_mode=cell.action_mode, **kw), resume=resume)
     if cell.family in ("act", "diffusion"):
         from vitreo.train.lerobot_train import train
 
         kw.setdefault("data_workers", max(0, int(cell.cpus) - 1))  # the cell's CPUs: the training and its loaders
-        return train(cls(policy=cell.family, dataset=dataset, seed=seed, **kw))
+        return train(cls(policy=cell.family, dataset=dataset, seed=seed, **kw), resume=resume)
     from vitreo.train.sb3 import train
 
     n_envs = int(kw.get("n_envs", cls.n_envs))
     return train(cls(algo="sac" if cell.family == "sac" else "ppo", residual=cell.family == "residual",
                      env_id=cell.env, seed=DEMO_SEED_BASE * (1 + seed), action_mode=cell.action_mode,
-                     workers=max(1, min(int(cell.cpus), n_envs)), **kw))
+                     workers=max(1, min(int(cell.cpus), n_envs)), **kw), resume=resume)
+
+
+ATTEMPTS = "attempts.json"  # in a seed's folder: each attempt's start and the training time it kept
+TRAINED = "trained.json"  # in a seed's folder: the training's result, written when it returned
+
+
+def _resumable(d: Path, spec: dict) -> str | None:
+    """How an interrupted attempt in ``d`` goes on: ``"eval"`` (its training finished), ``"train"`` (from the
+    run's latest checkpoint), or None (start afresh: nothing there, a failure, another spec, no checkpoint)."""
+    from vitreo.train.common import has_checkpoint
+
+    if not d.is_dir() or (d / "error.json").exists() or not (d / ATTEMPTS).is_file():
+        return None
+    try:
+        same = fileio.read_json(d / "cell.json") == json.loads(json.dumps(spec, default=str))
+        fileio.read_json(d / ATTEMPTS)
+        if (d / TRAINED).is_file():
+            fileio.read_json(d / TRAINED)
+    except ValueError:  # a file cut short by the kill
+        return None
+    if not same:
+        return None
+    if (d / TRAINED).is_file():
+        return "eval"
+    return "train" if has_checkpoint(d / "run") else None
+
+
+def _kept_train_s(attempt: dict, run_dir: Path) -> float:
+    """The training time an interrupted attempt kept: from its training's start to the latest checkpoint,
+    when that checkpoint is its own (the steps after it are trained again)."""
+    from vitreo.runs import LAST
+
+    last = run_dir / "checkpoints" / LAST
+    started = attempt.get("train_started")
+    if started is None or not last.is_file():
+        return 0.0
+    return max(0.0, last.stat().st_mtime - started)
 
 
 def _eval_config(cell: Cell, policy: str, out: Path):
@@ -454,16 +495,32 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
     start = time.time()
     cell = Cell(**cell_dict)
     d = Path(seed_dir)
-    if d.exists():  # an earlier attempt that did not finish (killed, failed): start afresh
-        shutil.rmtree(d)
-    d.mkdir(parents=True)
-    fileio.write_json(d / "cell.json", {"cell": cell_dict, "seed": seed, "dataset": dataset})
+    spec = {"cell": cell_dict, "seed": seed, "dataset": dataset}
+    how = _resumable(d, spec) if cell.family != "analytic" else None
+    attempts: list[dict] = []
+    if how is None:
+        if d.exists():  # an earlier attempt that failed, or was killed before anything could be kept
+            shutil.rmtree(d)
+        d.mkdir(parents=True)
+        fileio.write_json(d / "cell.json", spec)
+    else:  # killed: its training goes on from where it was, its evaluation is made again
+        attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
+        if how == "train" and attempts:
+            attempts[-1]["train_s_kept"] = _kept_train_s(attempts[-1], d / "run")
+        if (d / "eval").exists():
+            shutil.rmtree(d / "eval")
+    attempts.append({"started": start, "resumed": how})
+    fileio.write_json(d / ATTEMPTS, {"attempts": attempts})
     timings: dict = {}
     try:
         with _threads(cell.cpus):
             train_result = None
             policy = "analytic"
-            if cell.family != "analytic":
+            if how == "eval":
+                trained = fileio.read_json(d / TRAINED)
+                train_result, timings["train_s"] = trained["train_result"], trained["train_s"]
+                policy = str(d / "run")
+            elif cell.family != "analytic":
                 if cell.family in DEMO_FAMILIES and not dataset:
                     raise RuntimeError("no demonstrations for this cell")
                 if cell.data_from:
@@ -474,8 +531,12 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
                                            f"{dataset} (did that cell finish?)")
                 _seed_all(seed)
                 t = time.perf_counter()
-                train_result = _train(cell, seed, d / "run", dataset)
-                timings["train_s"] = time.perf_counter() - t
+                attempts[-1]["train_started"] = time.time()
+                fileio.write_json(d / ATTEMPTS, {"attempts": attempts})
+                train_result = _train(cell, seed, d / "run", dataset, resume=how == "train")
+                timings["train_s"] = time.perf_counter() - t + sum(a.get("train_s_kept", 0.0) for a in attempts)
+                fileio.write_json(d / TRAINED, {"train_result": train_result, "train_s": timings["train_s"]},
+                                  default=str)
                 policy = str(d / "run")
             from vitreo.eval.run import run as run_eval
 
@@ -492,7 +553,7 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
                 "ended": time.time()}
     marker = {"status": "finished", "cell": cell.name, "seed": seed, "started": start, "ended": time.time(),
               **timings, "wall_s": time.time() - start, "train_result": train_result, "dataset": dataset,
-              "provenance": runs.provenance()}
+              "provenance": runs.provenance(), "attempts": len(attempts)}
     fileio.write_json(d / DONE, marker, default=str)  # last: everything above is complete
     return marker
 
