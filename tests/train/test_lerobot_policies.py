@@ -1,5 +1,7 @@
 """`vitreo train act|diffusion` run LeRobot's training; the checkpoints load and act in the env."""
 
+import tempfile
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -15,7 +17,7 @@ ENV_ID = "vitreo/RetinalReach-iORBIS-v0"
 
 @pytest.mark.slow
 @pytest.mark.parametrize("policy", ["act", "diffusion"])
-def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
+def test_train_load_act_and_same_actions(policy, demos_small, tmp_path, monkeypatch):
     out = tmp_path / policy
     # Diffusion denoises 100 times per prediction by default (~1 min on 2 CPU cores); 5 keeps the test short.
     # Its default UNet (down_dims 512/1024/2048, ~250M parameters) writes 953 MB of weights and 1.9 GB of
@@ -42,6 +44,13 @@ def test_train_load_act_and_same_actions(policy, demos_small, tmp_path):
     if policy != "act":
         return  # the LeRobot-side checks below are the same for both policies; ACT is the cheaper one
     _lerobot_eval(out, tmp_path)
+    # LeRobot's config loader leaves a temporary JSON file per load (550 gathered in /tmp); vitreo's load none
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    with monkeypatch.context() as m:
+        m.setattr(tempfile, "tempdir", str(scratch))
+        load_policy(str(out))
+    assert list(scratch.iterdir()) == []
     # resume continues LeRobot's run to the new step budget
     train(LeRobotTrainConfig(policy=policy, dataset=str(demos_small), out=str(out), steps=6, save_every=2,
                              batch_size=4, progress=False), resume=True)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vitreo import fileio
 from vitreo.keys import ENV_STATE_KEY, IMAGE_KEY, REACH_TASK, STATE_KEY, ZOOM_IMAGE_KEY, env_state
 
 
@@ -30,11 +31,13 @@ class LeRobotPolicy:
 
         self.path = resolve_pretrained(path)
         try:
-            cfg = PreTrainedConfig.from_pretrained(str(self.path))
-            cfg.device = "cpu"
-            self.policy = get_policy_class(cfg.type).from_pretrained(str(self.path), config=cfg)
-            self.pre, self.post = make_pre_post_processors(
-                cfg, pretrained_path=str(self.path), preprocessor_overrides={"device_processor": {"device": "cpu"}})
+            with fileio.scratch_tempdir():  # LeRobot's config loader leaves a temporary file per load
+                cfg = PreTrainedConfig.from_pretrained(str(self.path))
+                cfg.device = "cpu"
+                self.policy = get_policy_class(cfg.type).from_pretrained(str(self.path), config=cfg)
+                self.pre, self.post = make_pre_post_processors(
+                    cfg, pretrained_path=str(self.path),
+                    preprocessor_overrides={"device_processor": {"device": "cpu"}})
         except Exception as exc:  # noqa: BLE001 - broken checkpoints must be a clear error
             raise ValueError(f"LeRobot checkpoint {self.path} does not load: {type(exc).__name__}: {exc}") from exc
         self.policy.eval()
