@@ -504,6 +504,8 @@ def test_a_cell_killed_mid_training_resumes_from_its_checkpoint_to_the_uninterru
     assert steps == sorted(set(steps)) and steps[-1] == 1500  # every logged step once
     done = json.loads((d / DONE).read_text())
     assert done["attempts"] == 2 and done["train_s"] >= attempts[0]["train_s_kept"]
+    assert "Resumed after a kill" in (out / "benchmark.md").read_text() and "bc/0 (2 attempts)" in (
+        out / "benchmark.md").read_text()
     # the same suite run without a kill: the same evaluation
     ref = tmp_path / "ref"
     run(BenchmarkConfig(suite=str(suite), out=str(ref), progress=False))

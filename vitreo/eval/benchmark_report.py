@@ -189,7 +189,7 @@ def collect(out: Path, cells, timing: dict) -> list[dict]:
                 entry.update(status="finished", figures=_seed_figures(metrics),
                              train_wall_s=done.get("train_s"), eval_wall_s=done.get("eval_s"),
                              wall_s=done.get("wall_s"), train_result=done.get("train_result"),
-                             provenance=done.get("provenance"))
+                             provenance=done.get("provenance"), attempts=done.get("attempts", 1))
                 figs.append(entry["figures"])
                 if done.get("train_s") is not None:
                     train_s.append(done["train_s"])
@@ -321,6 +321,12 @@ def render_markdown(result: dict) -> str:
     errors = [f"- **{r['name']}** seed {s}: {e['error']} (`{e['error_file']}`)"
               for r in result["cells"] for s, e in r["seeds"].items() if e["status"] == "failed"]
     lines += ["", *_provenance_lines(result["cells"])]
+    resumed = [f"{r['name']}/{s} ({e['attempts']} attempts)" for r in result["cells"] for s, e in r["seeds"].items()
+               if e["status"] == "finished" and e.get("attempts", 1) > 1]
+    if resumed:  # BC and DAgger resume exactly; SB3 restarts its envs' episodes and LeRobot its data order there
+        lines += ["", "Resumed after a kill from the run's latest checkpoint (BC and DAgger runs resume exactly; PPO / "
+                  "SAC start their environments' episodes again there, and ACT / Diffusion their data order): "
+                  + ", ".join(resumed)]
     if notes:
         lines += ["", "Notes:", *notes]
     if errors:
