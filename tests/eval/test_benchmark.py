@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from vitreo.eval.bench import same_figures, speedup_anatomy
-from vitreo.eval.benchmark import DONE, FAMILIES, SuiteError, load_suite, run, shipped_suite, status
+from vitreo.eval.benchmark import DONE, FAMILIES, SuiteError, _last_checkpoint, load_suite, run, shipped_suite, status
 from vitreo.eval.config import BenchmarkConfig
 
 # the quick suite's cells that train in this process (no lerobot-train start-up): the local run of the
@@ -49,6 +49,8 @@ def test_quick_suite_on_ray_runs_every_family(quick_ray):
             assert f["rcm_error_mm"]["max"] is not None
             if row["family"] != "analytic":
                 assert (d / "run").is_dir() and e["train_wall_s"] > 0
+                # a kill mid-training would resume from it: every trainer's layout, LeRobot's link included
+                assert _last_checkpoint(d / "run") is not None, row["name"]
                 assert f["baseline"] == "analytic" and f["baseline_summary"]["episodes"] == f["episodes"]
         agg = row["aggregate"]
         assert agg["seeds"] == len(row["seeds"]) and agg["episodes"] == sum(

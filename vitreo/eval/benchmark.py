@@ -445,8 +445,6 @@ TRAINED = "trained.json"  # in a seed's folder: the training's result, written w
 def _resumable(d: Path, spec: dict) -> str | None:
     """How an interrupted attempt in ``d`` goes on: ``"eval"`` (its training finished), ``"train"`` (from the
     run's latest checkpoint), or None (start afresh: nothing there, a failure, another spec, no checkpoint)."""
-    from vitreo.train.common import has_checkpoint
-
     if not d.is_dir() or (d / "error.json").exists() or not (d / ATTEMPTS).is_file():
         return None
     try:
@@ -460,19 +458,28 @@ def _resumable(d: Path, spec: dict) -> str | None:
         return None
     if (d / TRAINED).is_file():
         return "eval"
-    return "train" if has_checkpoint(d / "run") else None
+    return "train" if _last_checkpoint(d / "run") is not None else None
+
+
+def _last_checkpoint(run_dir: Path) -> Path | None:
+    """What points at a run's latest checkpoint: vitreo's ``checkpoints/last`` file (BC, DAgger, SB3), or
+    LeRobot's ``checkpoints/last`` link to its newest checkpoint folder (ACT, Diffusion); None before the first."""
+    from vitreo.runs import LAST
+
+    last = run_dir / "checkpoints" / LAST
+    if last.is_file() or (last / "pretrained_model" / "train_config.json").is_file():
+        return last
+    return None
 
 
 def _kept_train_s(attempt: dict, run_dir: Path) -> float:
     """The training time an interrupted attempt kept: from its training's start to the latest checkpoint,
     when that checkpoint is its own (the steps after it are trained again)."""
-    from vitreo.runs import LAST
-
-    last = run_dir / "checkpoints" / LAST
+    last = _last_checkpoint(run_dir)
     started = attempt.get("train_started")
-    if started is None or not last.is_file():
+    if started is None or last is None:
         return 0.0
-    return max(0.0, last.stat().st_mtime - started)
+    return max(0.0, last.stat().st_mtime - started)  # LeRobot's link: its checkpoint folder's time
 
 
 def _eval_config(cell: Cell, policy: str, out: Path):
