@@ -670,8 +670,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:  # Ctrl-C where no handler of the command's own caught it: one line, no traceback
         _close_progress_bars()
-        print(f"vitreo {args.command}: interrupted; what was committed is kept (run the same command again to "
-              "resume: `vitreo train` with --resume, from its last checkpoint)", file=sys.stderr)
+        again = ("the same command with --resume continues from the run's last checkpoint" if args.command == "train"
+                 else "run the same command again to resume")
+        print(f"vitreo {args.command}: interrupted; what was committed is kept ({again})", file=sys.stderr)
         return 130
 
 

@@ -183,7 +183,8 @@ def folder_lock(folder: str | Path, command: str = "vitreo"):
                    "running": "whose pid runs but no longer holds the lock (a reused pid?)",
                    "unknown": "on another host, which cannot be checked from here; its lock was free"}[state]
             print(f"vitreo: warning: taking over the write lock of {folder} from {describe(old)}, {why}; "
-                  "what it committed is kept, its unfinished work is discarded", file=sys.stderr, flush=True)
+                  "what it committed is kept and resumed from (episodes, checkpoints, finished cells); what it "
+                  "had not committed is done again", file=sys.stderr, flush=True)
         fileio.write_json(info, holder_record(command))
         with _HELD_LOCK:
             _HELD[folder] = 1

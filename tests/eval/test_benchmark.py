@@ -365,6 +365,17 @@ def test_a_cell_trains_on_a_dagger_cells_aggregate(tmp_path):
     r = run(cfg)
     assert r["cells_run"] == 2 and r["failed"] == 0
     assert json.loads((src / DONE).read_text())["ended"] <= json.loads((dst / DONE).read_text())["started"]
+
+    def resumed(d):
+        return [a["resumed"] for a in json.loads((d / "attempts.json").read_text())["attempts"]]
+
+    # killed after its training (no marker yet): only evaluated again while its source is unchanged...
+    (dst / DONE).unlink()
+    assert run(cfg)["cells_run"] == 1 and resumed(dst) == [None, "eval"]
+    # ...and trained afresh where the source ran again meanwhile (before: evaluated, on the older aggregate)
+    (dst / DONE).unlink()
+    (src / DONE).unlink()
+    assert run(cfg)["cells_run"] == 2 and resumed(dst) == [None]
     # a source that fails: the cell is recorded as failed because of it, without running
     suite.write_text(SUITE_DATA_FROM.replace("rounds = 1,", "rounds = 1, beta = 2.0,"))
     r = run(cfg)
@@ -506,8 +517,8 @@ def test_a_cell_killed_mid_training_resumes_from_its_checkpoint_to_the_uninterru
     assert steps == sorted(set(steps)) and steps[-1] == 1500  # every logged step once
     done = json.loads((d / DONE).read_text())
     assert done["attempts"] == 2 and done["train_s"] >= attempts[0]["train_s_kept"]
-    assert "Resumed after a kill" in (out / "benchmark.md").read_text() and "bc/0 (2 attempts)" in (
-        out / "benchmark.md").read_text()
+    md = (out / "benchmark.md").read_text()
+    assert "Training resumed after a kill" in md and "bc/0 (1 time(s))" in md
     # the same suite run without a kill: the same evaluation
     ref = tmp_path / "ref"
     run(BenchmarkConfig(suite=str(suite), out=str(ref), progress=False))

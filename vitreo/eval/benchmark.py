@@ -442,20 +442,25 @@ ATTEMPTS = "attempts.json"  # in a seed's folder: each attempt's start and the t
 TRAINED = "trained.json"  # in a seed's folder: the training's result, written when it returned
 
 
-def _resumable(d: Path, spec: dict) -> str | None:
+def _resumable(d: Path, spec: dict, cell: Cell) -> str | None:
     """How an interrupted attempt in ``d`` goes on: ``"eval"`` (its training finished), ``"train"`` (from the
-    run's latest checkpoint), or None (start afresh: nothing there, a failure, another spec, no checkpoint)."""
+    run's latest checkpoint), or None (start afresh: nothing there, a failure, another spec, no checkpoint, or
+    a ``data_from`` cell whose source has run again since its first attempt: trained on an older aggregate)."""
     if not d.is_dir() or (d / "error.json").exists() or not (d / ATTEMPTS).is_file():
         return None
     try:
         same = fileio.read_json(d / "cell.json") == json.loads(json.dumps(spec, default=str))
-        fileio.read_json(d / ATTEMPTS)
+        attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
         if (d / TRAINED).is_file():
             fileio.read_json(d / TRAINED)
-    except ValueError:  # a file cut short by the kill
+    except (ValueError, KeyError, TypeError):  # a file cut short or not ours
         return None
-    if not same:
+    if not same or not attempts:
         return None
+    if cell.data_from:  # the source's seed folder beside this cell's: cells/<source>/seed-<s>
+        src = read_done(d.parent.parent / cell.data_from / d.name)
+        if src is None or float(src.get("ended", math.inf)) > float(attempts[0].get("started", -math.inf)):
+            return None
     if (d / TRAINED).is_file():
         return "eval"
     return "train" if _last_checkpoint(d / "run") is not None else None
@@ -504,7 +509,7 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
     cell = Cell(**cell_dict)
     d = Path(seed_dir)
     spec = {"cell": cell_dict, "seed": seed, "dataset": dataset}
-    how = _resumable(d, spec) if cell.family != "analytic" else None
+    how = _resumable(d, spec, cell) if cell.family != "analytic" else None
     attempts: list[dict] = []
     if how is None:
         if d.exists():  # an earlier attempt that failed, or was killed before anything could be kept
@@ -561,7 +566,8 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
                 "ended": time.time()}
     marker = {"status": "finished", "cell": cell.name, "seed": seed, "started": start, "ended": time.time(),
               **timings, "wall_s": time.time() - start, "train_result": train_result, "dataset": dataset,
-              "provenance": runs.provenance(), "attempts": len(attempts)}
+              "provenance": runs.provenance(), "attempts": len(attempts),
+              "resumed": [a["resumed"] for a in attempts[1:]], "first_started": attempts[0]["started"]}
     fileio.write_json(d / DONE, marker, default=str)  # last: everything above is complete
     return marker
 

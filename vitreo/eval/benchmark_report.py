@@ -96,7 +96,9 @@ def finished(out: Path, cell, seed: int, by_name: dict | None = None) -> dict | 
         if by_name is None or source not in by_name:
             return None
         src = finished(out, by_name[source], seed, by_name)
-        if src is None or float(src.get("ended", math.inf)) > float(rec.get("started", -math.inf)):
+        # the first attempt's start (a resumed cell read its data then)
+        started = rec.get("first_started", rec.get("started", -math.inf))
+        if src is None or float(src.get("ended", math.inf)) > float(started):
             return None
     return rec
 
@@ -189,7 +191,8 @@ def collect(out: Path, cells, timing: dict) -> list[dict]:
                 entry.update(status="finished", figures=_seed_figures(metrics),
                              train_wall_s=done.get("train_s"), eval_wall_s=done.get("eval_s"),
                              wall_s=done.get("wall_s"), train_result=done.get("train_result"),
-                             provenance=done.get("provenance"), attempts=done.get("attempts", 1))
+                             provenance=done.get("provenance"), attempts=done.get("attempts", 1),
+                             resumed=done.get("resumed", []))
                 figs.append(entry["figures"])
                 if done.get("train_s") is not None:
                     train_s.append(done["train_s"])
@@ -321,12 +324,12 @@ def render_markdown(result: dict) -> str:
     errors = [f"- **{r['name']}** seed {s}: {e['error']} (`{e['error_file']}`)"
               for r in result["cells"] for s, e in r["seeds"].items() if e["status"] == "failed"]
     lines += ["", *_provenance_lines(result["cells"])]
-    resumed = [f"{r['name']}/{s} ({e['attempts']} attempts)" for r in result["cells"] for s, e in r["seeds"].items()
-               if e["status"] == "finished" and e.get("attempts", 1) > 1]
+    resumed = [f"{r['name']}/{s} ({e['resumed'].count('train')} time(s))" for r in result["cells"]
+               for s, e in r["seeds"].items() if e["status"] == "finished" and "train" in e.get("resumed", [])]
     if resumed:  # BC and DAgger resume exactly; SB3 restarts its envs' episodes and LeRobot its data order there
-        lines += ["", "Resumed after a kill from the run's latest checkpoint (BC and DAgger runs resume exactly; PPO / "
-                  "SAC start their environments' episodes again there, and ACT / Diffusion their data order): "
-                  + ", ".join(resumed)]
+        lines += ["", "Training resumed after a kill from the run's latest checkpoint (BC and DAgger runs resume "
+                  "exactly; PPO / SAC start their environments' episodes again there, and ACT / Diffusion their data "
+                  "order): " + ", ".join(resumed)]
     if notes:
         lines += ["", "Notes:", *notes]
     if errors:
