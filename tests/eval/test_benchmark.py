@@ -234,22 +234,31 @@ eval = { episodes = 6 }
 """
 
 
-def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
+def _kill_benchmark_when(tmp_path: Path, suite_text: str, ready, what: str, limit_s: float, poll_s: float):
+    """Start `vitreo benchmark --suite` (the text) as a process, SIGKILL it once ``ready(out)`` holds (within
+    ``limit_s``, or fail naming ``what`` it did not reach); return the suite's path and the --out folder."""
     suite = tmp_path / "suite.toml"
-    suite.write_text(SUITE_TO_KILL)
+    suite.write_text(suite_text)
     out = tmp_path / "out"
     env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1")
     proc = subprocess.Popen([sys.executable, "-m", "vitreo.cli", "benchmark", "--suite", str(suite), "--out",
                              str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
-    short, long_ = out / "cells" / "short" / "seed-0", out / "cells" / "long" / "seed-0"
     t0 = time.monotonic()
-    while not (long_ / "cell.json").is_file():  # the long cell has started
+    while not ready(out):
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-        assert time.monotonic() - t0 < 120, "the benchmark did not reach its second cell"
-        time.sleep(0.05)
+        assert time.monotonic() - t0 < limit_s, f"the benchmark did not reach {what}"
+        time.sleep(poll_s)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     proc.stderr.close()
+    return suite, out
+
+
+def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
+    suite, out = _kill_benchmark_when(tmp_path, SUITE_TO_KILL,
+                                      lambda out: (out / "cells" / "long" / "seed-0" / "cell.json").is_file(),
+                                      "its second cell", 120, 0.05)  # killed once the long cell has started
+    short, long_ = out / "cells" / "short" / "seed-0", out / "cells" / "long" / "seed-0"
     assert (short / DONE).is_file() and not (long_ / DONE).exists()  # killed mid-cell
     mark = (short / DONE).stat().st_mtime_ns
     # --status reads the folder as it stands (the suite's copy in it), without running or writing anything
@@ -488,22 +497,13 @@ def test_a_cell_killed_mid_training_resumes_from_its_checkpoint_to_the_uninterru
     pixel BC, its 2M-step PPO) could never finish. Now its training goes on from the latest checkpoint."""
     from vitreo.eval.benchmark import ATTEMPTS, TRAINED
 
-    suite = tmp_path / "suite.toml"
-    suite.write_text(SUITE_TO_RESUME)
-    out = tmp_path / "out"
-    env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), OMP_NUM_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-m", "vitreo.cli", "benchmark", "--suite", str(suite), "--out",
-                             str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    def third_checkpoint(out):
+        last = out / "cells" / "bc" / "seed-0" / "run" / "checkpoints" / "last"
+        return last.is_file() and last.read_text().strip() >= "step-000000300"
+
+    suite, out = _kill_benchmark_when(tmp_path, SUITE_TO_RESUME, third_checkpoint, "its third checkpoint", 300, 0.02)
     d = out / "cells" / "bc" / "seed-0"
     last = d / "run" / "checkpoints" / "last"
-    t0 = time.monotonic()
-    while not (last.is_file() and last.read_text().strip() >= "step-000000300"):
-        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-        assert time.monotonic() - t0 < 300, "the benchmark did not reach its third checkpoint"
-        time.sleep(0.02)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    proc.stderr.close()
     assert not (d / DONE).exists() and not (d / TRAINED).exists()  # killed mid-training
     kept = last.read_text().strip()
     kept_mtime = (d / "run" / "checkpoints" / kept).stat().st_mtime_ns
