@@ -87,8 +87,8 @@ def scratch_tempdir(prefix: str = "vitreo-tmp-"):
     """A private temporary folder that :mod:`tempfile` uses inside the block, removed with whatever was left
     in it when the block ends. (Not passed on as a child process's ``TMPDIR``: its longer path broke
     multiprocessing's sockets in lerobot-train, whose AF_UNIX paths are limited to 108 bytes.) For
-    third-party code that leaves files behind: LeRobot's ``PreTrainedConfig.from_pretrained`` writes its parsed config to a
-    ``NamedTemporaryFile(delete=False)`` on every load and never removes it (lerobot 0.6.1,
+    third-party code that leaves files behind: LeRobot's ``PreTrainedConfig.from_pretrained`` writes its
+    parsed config to a ``NamedTemporaryFile(delete=False)`` on every load and never removes it (lerobot 0.6.1,
     ``configs/policies.py``; 550 such files gathered in /tmp here). Not for threads that use tempfile meanwhile."""
     folder = tempfile.mkdtemp(prefix=prefix)
     before = tempfile.tempdir

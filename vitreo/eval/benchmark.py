@@ -35,10 +35,11 @@ written atomically once everything else is complete, the completion marker ``don
 training's result). A cell with a marker is not run again. A killed one resumes where it was stopped, when
 its ``cell.json`` is the same spec, seed and data: a finished training (``trained.json``) is evaluated again,
 an unfinished one continues from its latest checkpoint (each trainer's ``--resume``: BC and DAgger end as
-the uninterrupted run would; PPO / SAC start their environments' episodes again there and ACT / Diffusion their
-data order, and ``benchmark.md`` lists the runs that were resumed), and ``attempts.json`` records each attempt and the training time it kept (the
-marker's ``train_s`` adds them up). A failed cell, or one killed before its first checkpoint, is started
-afresh. A failed cell writes ``error.txt`` (message and traceback) and ``error.json``; the others go on.
+the uninterrupted run would; PPO / SAC start their environments' episodes again there and ACT / Diffusion
+their data order, and ``benchmark.md`` lists the runs that were resumed), and ``attempts.json`` records each
+attempt and the training time it kept (the marker's ``train_s`` adds them up). A failed cell, one killed
+before its first checkpoint, and a ``data_from`` cell whose source has run again since are started afresh.
+A failed cell writes ``error.txt`` (message and traceback) and ``error.json``; the others go on.
 Demonstrations are shared between cells: ``DIR/demos/<key>/`` where the key is the environment, the
 options, the number of episodes and the seed.
 
