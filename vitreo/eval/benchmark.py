@@ -76,7 +76,8 @@ from pathlib import Path
 
 from vitreo import fileio, runs
 from vitreo.eval import benchmark_report
-from vitreo.eval.benchmark_report import DONE, TARGETS, finished, read_done, seed_dir  # noqa: F401  (the layout)
+from vitreo.eval.benchmark_report import (DONE, TARGETS, finished, read_done, seed_dir,  # noqa: F401  (the layout)
+                                          stale_against)
 from vitreo.eval.config import BenchmarkConfig  # noqa: F401  (the configuration of this entry point)
 
 FAMILIES = ("analytic", "bc", "dagger", "act", "diffusion", "ppo", "sac", "residual")
@@ -443,28 +444,28 @@ ATTEMPTS = "attempts.json"  # in a seed's folder: each attempt's start and the t
 TRAINED = "trained.json"  # in a seed's folder: the training's result, written when it returned
 
 
-def _resumable(d: Path, spec: dict, cell: Cell) -> str | None:
+def _resumable(d: Path, spec: dict, cell: Cell) -> tuple[str | None, list[dict], dict | None]:
     """How an interrupted attempt in ``d`` goes on: ``"eval"`` (its training finished), ``"train"`` (from the
     run's latest checkpoint), or None (start afresh: nothing there, a failure, another spec, no checkpoint, or
-    a ``data_from`` cell whose source has run again since its first attempt: trained on an older aggregate)."""
+    a ``data_from`` cell whose source has run again since its first attempt: trained on an older aggregate);
+    with the attempts so far and ``trained.json`` (None where training had not returned)."""
+    afresh = None, [], None
     if not d.is_dir() or (d / "error.json").exists() or not (d / ATTEMPTS).is_file():
-        return None
+        return afresh
     try:
         same = fileio.read_json(d / "cell.json") == json.loads(json.dumps(spec, default=str))
         attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
-        if (d / TRAINED).is_file():
-            fileio.read_json(d / TRAINED)
+        trained = fileio.read_json(d / TRAINED) if (d / TRAINED).is_file() else None
     except (ValueError, KeyError, TypeError):  # a file cut short or not ours
-        return None
+        return afresh
     if not same or not attempts:
-        return None
+        return afresh
     if cell.data_from:  # the source's seed folder beside this cell's: cells/<source>/seed-<s>
-        src = read_done(d.parent.parent / cell.data_from / d.name)
-        if src is None or float(src.get("ended", math.inf)) > float(attempts[0].get("started", -math.inf)):
-            return None
-    if (d / TRAINED).is_file():
-        return "eval"
-    return "train" if _last_checkpoint(d / "run") is not None else None
+        if stale_against(read_done(d.parent.parent / cell.data_from / d.name), attempts[0].get("started")):
+            return afresh
+    if trained is not None:
+        return "eval", attempts, trained
+    return ("train", attempts, None) if _last_checkpoint(d / "run") is not None else afresh
 
 
 def _last_checkpoint(run_dir: Path) -> Path | None:
@@ -510,16 +511,14 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
     cell = Cell(**cell_dict)
     d = Path(seed_dir)
     spec = {"cell": cell_dict, "seed": seed, "dataset": dataset}
-    how = _resumable(d, spec, cell) if cell.family != "analytic" else None
-    attempts: list[dict] = []
+    how, attempts, trained = _resumable(d, spec, cell) if cell.family != "analytic" else (None, [], None)
     if how is None:
         if d.exists():  # an earlier attempt that failed, or was killed before anything could be kept
             shutil.rmtree(d)
         d.mkdir(parents=True)
         fileio.write_json(d / "cell.json", spec)
     else:  # killed: its training goes on from where it was, its evaluation is made again
-        attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
-        if how == "train" and attempts:
+        if how == "train":
             attempts[-1]["train_s_kept"] = _kept_train_s(attempts[-1], d / "run")
         if (d / "eval").exists():
             shutil.rmtree(d / "eval")
@@ -531,7 +530,6 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
             train_result = None
             policy = "analytic"
             if how == "eval":
-                trained = fileio.read_json(d / TRAINED)
                 train_result, timings["train_s"] = trained["train_result"], trained["train_s"]
                 policy = str(d / "run")
             elif cell.family != "analytic":

@@ -95,12 +95,18 @@ def finished(out: Path, cell, seed: int, by_name: dict | None = None) -> dict | 
     if source:
         if by_name is None or source not in by_name:
             return None
-        src = finished(out, by_name[source], seed, by_name)
         # the first attempt's start (a resumed cell read its data then)
-        started = rec.get("first_started", rec.get("started", -math.inf))
-        if src is None or float(src.get("ended", math.inf)) > float(started):
+        if stale_against(finished(out, by_name[source], seed, by_name), rec.get("first_started", rec.get("started"))):
             return None
     return rec
+
+
+def stale_against(source: dict | None, started: float | None) -> bool:
+    """Whether a cell that began reading its ``data_from`` source's aggregate at ``started`` is stale: the
+    source (its completion marker) is not finished, or finished after that."""
+    if source is None:
+        return True
+    return float(source.get("ended", math.inf)) > float(-math.inf if started is None else started)
 
 
 def _num(x):
