@@ -86,6 +86,40 @@ def test_quick_suite_on_ray_runs_every_family(quick_ray):
     assert a["ray_first_worker_start_s"] >= 0
 
 
+def test_ray_pool_submits_a_task_only_when_its_cpus_are_free():
+    """A 2-CPU task behind a 1-CPU one on a 2-CPU Ray is not submitted (nor shown running) while the first
+    runs, and the tasks after it keep their place; without the CPU count it was submitted at once and waited
+    inside Ray, its wait counted as scheduling overhead."""
+    import ray
+
+    from vitreo.eval.benchmark import _Progress, _ray_pool, _RayItem
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        @ray.remote(max_retries=0)
+        def work(seconds):
+            t = time.time()
+            time.sleep(seconds)
+            return {"status": "finished", "started": t, "ended": time.time()}
+
+        def items():
+            return [_RayItem((k,), work.options(num_cpus=c), (s,), k, cpus=c)
+                    for k, c, s in (("a", 1, 1.5), ("b", 2, 0.3), ("c", 1, 0.8), ("d", 1, 0.8))]
+
+        recs = {it.key[0]: rec for it, rec in _ray_pool(ray, items(), 2, _Progress(4, 0, False), cpus=2)}
+        old = {it.key[0]: rec for it, rec in _ray_pool(ray, items(), 2, _Progress(4, 0, False))}
+    finally:
+        ray.shutdown()
+    assert all(r["status"] == "finished" for r in recs.values())
+    a, b, c, d = (recs[k] for k in "abcd")
+    assert b["submitted"] >= a["returned"]  # b waited for a's CPU outside Ray
+    assert b["started"] - b["submitted"] < a["ended"] - a["started"]  # so its own wait is Ray's, not a's run
+    assert c["submitted"] >= b["returned"] and d["submitted"] >= b["returned"]  # c, d did not jump ahead of b
+    assert c["submitted"] < d["returned"] and d["submitted"] < c["returned"]  # then two at a time
+    # the same queue without the CPU count: b is submitted beside a and its wait for a shows as overhead
+    assert old["b"]["submitted"] < old["a"]["returned"] and old["b"]["started"] >= old["a"]["ended"]
+
+
 def test_speedup_anatomy_splits_the_wall_time():
     def task(start, end, **kw):
         return dict(status="finished", cell="c", seed=0, started=start, ended=end, **kw)
@@ -348,16 +382,18 @@ train = { steps = 10, batch_size = 16, save_every = 10 }
 """
 
 
-def test_a_cell_trains_on_a_dagger_cells_aggregate(tmp_path):
+def test_a_cell_trains_on_a_dagger_cells_aggregate(tmp_path, monkeypatch):
     from vitreo.datasets.store import read_sidecar
 
     suite = tmp_path / "suite.toml"
     suite.write_text(SUITE_DATA_FROM)
     out = tmp_path / "out"
     src, dst = out / "cells" / "dagger-src" / "seed-0", out / "cells" / "bc-from" / "seed-0"
-    cfg = BenchmarkConfig(suite=str(suite), out=str(out), only="bc-*", progress=False)
+    monkeypatch.chdir(tmp_path)  # a relative --out: the paths the markers record are absolute all the same
+    cfg = BenchmarkConfig(suite=str(suite), out="out", only="bc-*", progress=False)
     r = run(cfg)  # --only bc-* brings the cell it trains on, not the others
     assert (r["cells_run"], r["finished"], r["failed"]) == (2, 2, 0)
+    assert json.loads((dst / DONE).read_text())["train_result"]["run"] == str(dst.resolve() / "run")
     assert not (out / "cells" / "analytic-between").exists()
     agg = (src / "run" / "data" / "round-01").resolve()
     assert json.loads((dst / "cell.json").read_text())["dataset"] == str(agg)

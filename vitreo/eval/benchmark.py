@@ -50,7 +50,10 @@ use ``s`` as their own seed (weights, data order; DAgger's rollouts draw 32-bit 
 
 Backends: ``local`` runs the cells one at a time in this process; ``ray`` runs each (cell, seed) — and
 before them each set of demonstrations — as a Ray task with the cell's ``num_cpus`` / ``num_gpus``,
-at most ``workers`` at a time. Every stage seeds its RNGs and fixes its thread counts itself, so the two
+at most ``workers`` at a time. On the local Ray, a task is submitted only when its CPUs are free (the
+queue's first ready task waits for them), so the progress display's running tasks are the ones running and
+a task's submit-to-start time is Ray's scheduling, not a wait for another cell; a cluster (``--ray-address``)
+queues tasks beyond its free CPUs itself. Every stage seeds its RNGs and fixes its thread counts itself, so the two
 backends give the same figures (tested).
 """
 
@@ -681,7 +684,7 @@ class _Progress:
 
 
 def _run(cfg: BenchmarkConfig, suite: Suite, cells: list[Cell]) -> dict:
-    out = Path(cfg.out)
+    out = Path(cfg.out).resolve()  # the paths the markers record (run, dataset) are absolute, whatever --out
     out.mkdir(parents=True, exist_ok=True)
     fileio.write_json(out / "config.json", {**asdict(cfg), "suite_path": suite.path})
     fileio.atomic_write(out / "suite.toml", suite.text)
@@ -809,6 +812,8 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
             ray.init(num_cpus=need, **kw)
         started = True
     timing["ray_init_s"] = time.perf_counter() - t0
+    # the local cluster's CPUs, to submit only what can start (a cluster may grow: Ray queues there)
+    local_cpus = None if cfg.ray_address else float(ray.cluster_resources().get("CPU", 0)) or None
     try:
         gpus = ray.cluster_resources().get("GPU", 0)
         for c, _ in pending:
@@ -826,15 +831,16 @@ def _run_ray(cfg: BenchmarkConfig, out: Path, pending, demo_jobs: dict, progress
             need = ("demos", demos_key(spec)) if spec is not None and demos_key(spec) in demo_jobs else None
             if need is not None and all(it.key != need for it in items):
                 items.append(_RayItem(need, demo_task.options(num_cpus=1),
-                                      (demo_jobs[need[1]], str(out / "demos" / need[1])), f"demos {need[1]}"))
+                                      (demo_jobs[need[1]], str(out / "demos" / need[1])), f"demos {need[1]}",
+                                      cpus=1))
             if cell.data_from and (cell.data_from, seed) in running:
                 need = ("cell", cell.data_from, seed)
             dataset, _ = _dataset_for(out, cell, seed, {}, by_name)
             items.append(_RayItem(("cell", cell.name, seed), cell_task.options(num_cpus=cell.cpus, num_gpus=cell.gpus),
                                   (asdict(cell), seed, str(seed_dir(out, cell, seed)), dataset),
-                                  f"{cell.name} seed {seed}", need, counted=True, cell=cell))
+                                  f"{cell.name} seed {seed}", need, counted=True, cell=cell, cpus=cell.cpus))
         demo_results, results = {}, []
-        for item, rec in _ray_pool(ray, items, cfg.workers, progress):
+        for item, rec in _ray_pool(ray, items, cfg.workers, progress, local_cpus):
             if item.key[0] == "demos":
                 demo_results[item.key[1]] = rec
                 continue
@@ -860,13 +866,16 @@ class _RayItem:
     need: tuple | None = None  # the key of the item that must have finished first
     counted: bool = False  # a (cell, seed) of the progress bar
     cell: Cell | None = None
+    cpus: float = 1  # what the task asks of Ray
 
 
-def _ray_pool(ray, items: list[_RayItem], workers: int, progress: _Progress):
+def _ray_pool(ray, items: list[_RayItem], workers: int, progress: _Progress, cpus: float | None = None):
     """Run ``items`` with at most ``workers`` in flight, each once what it needs has finished; yields (item,
-    result) as they end. An item whose need failed is not submitted (its result says why). Each result gets
-    ``submitted`` and ``returned`` (driver wall clock), beside the ``started`` / ``ended`` the task records,
-    for the scheduling overhead."""
+    result) as they end. With ``cpus`` (the cluster's), the items in flight ask for at most that many CPUs
+    together: the first ready item waits until its CPUs are free (one asking for more than ``cpus`` runs
+    alone), so nothing waits inside Ray and the items after it keep their order. An item whose need failed
+    is not submitted (its result says why). Each result gets ``submitted`` and ``returned`` (driver wall
+    clock), beside the ``started`` / ``ended`` the task records, for the scheduling overhead."""
     queue = list(items)
     status: dict = {}
     flight: dict = {}
@@ -882,6 +891,9 @@ def _ray_pool(ray, items: list[_RayItem], workers: int, progress: _Progress):
             if not ready:
                 break
             item = ready[0]
+            used = sum(it.cpus for it, _ in flight.values())
+            if cpus is not None and flight and used + item.cpus > cpus + 1e-9:
+                break  # its CPUs are not free yet
             queue.remove(item)
             ref = item.fn.remote(*item.args)
             flight[ref] = (item, time.time())
