@@ -476,6 +476,8 @@ def test_shipped_default_suite_holds_the_readme_rows():
     # issue #15's rows: the sensors set, the filter, the residual on miscalibrated robots
     assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors", "steps": 2_000_000}
     assert by_name["ppo-iorbis"].train == {"steps": 2_000_000}  # the README's PPO budget
+    # one CPU per RL cell: a second env process does not pay (default.toml), two cells share two cores
+    assert all(c.cpus == 1 for c in suite.cells if c.family in ("ppo", "sac", "residual"))
     res = by_name["residual-iorbis-miscalibrated"]
     assert res.action_mode == "joint_stage" and res.train == {"obs_set": "sensors", "assembly_errors": "3,3",
                                                               "steps": 2_000_000}
