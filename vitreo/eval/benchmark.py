@@ -566,9 +566,11 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
         fileio.write_json(d / "error.json", {"status": "failed", "error": msg, "started": start, "ended": time.time()})
         return {"status": "failed", "cell": cell.name, "seed": seed, "error": msg, "started": start,
                 "ended": time.time()}
-    marker = {"status": "finished", "cell": cell.name, "seed": seed, "started": start, "ended": time.time(),
-              **timings, "wall_s": time.time() - start, "train_result": train_result, "dataset": dataset,
-              "provenance": runs.provenance(), "attempts": len(attempts),
+    prov = runs.provenance()  # before "ended": its git calls (~25 ms) are the cell's, not Ray's scheduling
+    ended = time.time()
+    marker = {"status": "finished", "cell": cell.name, "seed": seed, "started": start, "ended": ended,
+              **timings, "wall_s": ended - start, "train_result": train_result, "dataset": dataset,
+              "provenance": prov, "attempts": len(attempts),
               "resumed": [a["resumed"] for a in attempts[1:]], "first_started": attempts[0]["started"]}
     fileio.write_json(d / DONE, marker, default=str)  # last: everything above is complete
     return marker
