@@ -298,10 +298,11 @@ def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
     # --status reads the folder as it stands (the suite's copy in it), without running or writing anything
     before = sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*"))
     st = status(BenchmarkConfig(out=str(out), status=True, progress=False))
-    assert st["counts"] == {"finished": 1, "failed": 0, "running": 1, "stale": 0, "not run": 0}
+    assert st["counts"] == {"finished": 1, "failed": 0, "running": 0, "interrupted": 1, "stale": 0, "not run": 0}
     assert sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*")) == before
-    assert "1 (cell, seed) runs finished, 0 failed, 1 running (or interrupted), 0 pending" in st["markdown"]
-    assert "| short |" in st["markdown"] and "seed 0: running" in st["markdown"]
+    assert "1 (cell, seed) runs finished, 0 failed, 0 running, 1 interrupted, 0 pending" in st["markdown"]
+    assert "| short |" in st["markdown"] and "seed 0: interrupted" in st["markdown"]
+    assert "- **long** seed 0: interrupted (a rerun starts it afresh)" in st["markdown"]  # analytic: no checkpoint
     r = run(BenchmarkConfig(suite=str(suite), out=str(out), progress=False))
     assert r["cells_run"] == 1 and (r["finished"], r["failed"]) == (2, 0)
     assert (short / DONE).stat().st_mtime_ns == mark
@@ -535,15 +536,28 @@ def test_a_cell_killed_mid_training_resumes_from_its_checkpoint_to_the_uninterru
     pixel BC, its 2M-step PPO) could never finish. Now its training goes on from the latest checkpoint."""
     from vitreo.eval.benchmark import ATTEMPTS, TRAINED
 
+    seen = []
+
     def third_checkpoint(out):
         last = out / "cells" / "bc" / "seed-0" / "run" / "checkpoints" / "last"
-        return last.is_file() and last.read_text().strip() >= "step-000000300"
+        if last.is_file() and last.read_text().strip() >= "step-000000300":
+            seen.append(status(BenchmarkConfig(out=str(out), status=True, progress=False)))  # while it runs
+            return True
+        return False
 
     suite, out = _kill_benchmark_when(tmp_path, SUITE_TO_RESUME, third_checkpoint, "its third checkpoint", 300, 0.02)
     d = out / "cells" / "bc" / "seed-0"
     last = d / "run" / "checkpoints" / "last"
     assert not (d / DONE).exists() and not (d / TRAINED).exists()  # killed mid-training
     kept = last.read_text().strip()
+    # --status told the running training from the killed one (its lock's holder is gone), and what comes next
+    running = seen[0]["cells"][0]["seeds"]["0"]
+    assert seen[0]["counts"]["running"] == 1 and running["status"] == "running"
+    assert running["detail"].startswith("training, latest checkpoint step-") and "of 1,500 steps" in running["detail"]
+    st = status(BenchmarkConfig(out=str(out), status=True, progress=False))
+    assert (st["counts"]["running"], st["counts"]["interrupted"]) == (0, 1)
+    assert (f"- **bc** seed 0: interrupted (a rerun resumes its training from checkpoint {kept} of 1,500 steps)"
+            in st["markdown"])
     kept_mtime = (d / "run" / "checkpoints" / kept).stat().st_mtime_ns
     r = run(BenchmarkConfig(suite=str(suite), out=str(out), progress=False))
     assert (r["finished"], r["failed"]) == (1, 0)
@@ -565,6 +579,8 @@ def test_a_cell_killed_mid_training_resumes_from_its_checkpoint_to_the_uninterru
     # killed after its training finished (the marker and the evaluation not yet written): evaluated again,
     # the training not run again
     (ref_d / DONE).unlink()
+    st = status(BenchmarkConfig(out=str(ref), status=True, progress=False))["cells"][0]["seeds"]["0"]
+    assert (st["status"], st["detail"]) == ("interrupted", "its training finished: a rerun evaluates it again")
     before = {p: p.stat().st_mtime_ns for p in (ref_d / "run").rglob("*")}
     figures = _figures(ref_d)
     run(BenchmarkConfig(suite=str(suite), out=str(ref), progress=False))

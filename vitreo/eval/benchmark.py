@@ -62,6 +62,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import datetime
 import fnmatch
 import hashlib
 import json
@@ -69,6 +70,7 @@ import math
 import os
 import re
 import shutil
+import socket
 import sys
 import time
 import tomllib
@@ -619,8 +621,9 @@ def run(cfg: BenchmarkConfig) -> dict:
 def status(cfg: BenchmarkConfig) -> dict:
     """What ``cfg.out`` holds so far, without running or writing anything (no lock: safe beside the
     ``vitreo benchmark`` that is filling it): the suite that folder runs (its copy ``suite.toml``, or
-    ``--suite`` / ``--quick`` where given), each (cell, seed) as finished, failed, running (started, no
-    marker yet: or interrupted) or pending, and the table ``benchmark.md`` would hold now. Returns the rows
+    ``--suite`` / ``--quick`` where given), each (cell, seed) as finished, failed, running, interrupted (started,
+    no marker, nothing running it: :func:`_started_status`, with what it does or what a rerun does with it in
+    ``detail``) or pending, and the table ``benchmark.md`` would hold now. Returns the rows
     (as :func:`benchmark_report.collect`), the counts and ``markdown``."""
     out = Path(cfg.out)
     if not (out / "config.json").is_file():
@@ -633,18 +636,81 @@ def status(cfg: BenchmarkConfig) -> dict:
         raise ValueError(f"--out {out} has no copy of its suite (suite.toml); give --suite FILE")
     cells = select(suite, cfg.only)
     rows = benchmark_report.collect(out, cells, {})
+    by_name = {c.name: c for c in suite.cells}
     for row, cell in zip(rows, cells):
         for s, e in row["seeds"].items():
             if e["status"] == "not run" and (seed_dir(out, cell, int(s)) / "cell.json").is_file():
-                e["status"] = "running"  # started, no marker or error yet (or killed mid-cell)
+                # started, no marker or error yet: running now, or killed mid-cell
+                e["status"], e["detail"] = _started_status(out, cell, int(s), by_name)
     counts = {k: sum(e["status"] == k for r in rows for e in r["seeds"].values())
-              for k in ("finished", "failed", "running", "stale", "not run")}
+              for k in ("finished", "failed", "running", "interrupted", "stale", "not run")}
     ran = fileio.read_json(out / "config.json")
     result = {"suite": suite.path, "backend": ran.get("backend", "?"), "workers": ran.get("workers", "?"),
               "status_only": True, "counts": counts, "finished": counts["finished"], "failed": counts["failed"],
-              "not_run": counts["not run"] + counts["stale"] + counts["running"], "cells": rows, "plots": []}
+              "not_run": counts["not run"] + counts["stale"] + counts["running"] + counts["interrupted"],
+              "cells": rows, "plots": []}
     result["markdown"] = benchmark_report.render_markdown(result)
     return result
+
+
+def _checkpoint_name(run_dir: Path) -> str | None:
+    """The name of a run's latest checkpoint (``step-000120000``, LeRobot's ``006000``), or None."""
+    last = _last_checkpoint(run_dir)
+    if last is None:
+        return None
+    if last.is_symlink():  # LeRobot's link to its newest checkpoint folder
+        return Path(os.readlink(last)).name
+    try:
+        return last.read_text().strip() or None
+    except (OSError, UnicodeDecodeError):
+        return None
+
+
+def _started_status(out: Path, cell: Cell, seed: int, by_name: dict) -> tuple[str, str]:
+    """(``"running"`` | ``"interrupted"``, what it is doing or what a rerun does with it) of a (cell, seed)
+    that started and has neither a marker nor an error. Running: its training or evaluation holds its
+    folder's lock (the holder's side file names a live process; one on another host is taken as running), or
+    the benchmark holding ``out`` started this attempt (it is between two stages). Otherwise it was killed."""
+    from vitreo import locks
+
+    d = seed_dir(out, cell, seed)
+    holders = [(sub, rec) for sub in ("run", "eval") if (rec := locks.read_holder(d / sub)) is not None]
+    live = [(sub, rec) for sub, rec in holders if locks.holder_state(rec) != "gone"]
+    try:
+        attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
+    except (OSError, ValueError, KeyError, TypeError):
+        attempts = []
+    if not live and attempts:
+        bench = locks.read_holder(out)
+        if bench is not None and locks.holder_state(bench) != "gone":
+            try:
+                since = datetime.datetime.strptime(bench["started"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
+            except (KeyError, TypeError, ValueError):
+                since = math.inf
+            if float(attempts[-1].get("started", -math.inf)) >= since - 1.0:  # the side file has whole seconds
+                live = [("cell", bench)]
+    name = _checkpoint_name(d / "run")
+    steps = cell.train.get("steps") if cell.family != "dagger" else None  # DAgger's are per round
+    of = f" of {steps:,} steps" if isinstance(steps, int) else ""
+    n = f"attempt {len(attempts)}, " if len(attempts) > 1 else ""
+    if live:
+        sub, rec = live[0]
+        where = "" if rec.get("host") in (None, socket.gethostname()) else f" on host {rec['host']}"
+        if sub == "eval" or (d / TRAINED).is_file():
+            doing = "evaluating"
+        elif cell.family == "analytic":
+            doing = "evaluating the analytic expert"
+        else:
+            doing = f"training, latest checkpoint {name}{of}" if name else "training, no checkpoint yet"
+        return "running", f"{n}{doing}{where}"
+    dataset, _ = _dataset_for(out, cell, seed, {}, by_name)
+    how, _, _ = _resumable(d, {"cell": asdict(cell), "seed": seed, "dataset": dataset}, cell) \
+        if cell.family != "analytic" else (None, [], None)
+    if how == "eval":
+        return "interrupted", f"{n}its training finished: a rerun evaluates it again"
+    if how == "train":
+        return "interrupted", f"{n}a rerun resumes its training from checkpoint {name}{of}"
+    return "interrupted", f"{n}a rerun starts it afresh"
 
 
 class _Progress:

@@ -284,8 +284,8 @@ def render_markdown(result: dict) -> str:
     if result.get("status_only"):  # `vitreo benchmark --status`: a look at a folder, maybe while it runs
         c = result["counts"]
         head = (f"Status of a suite run with backend {result['backend']} ({result['workers']} worker(s)): "
-                f"{c['finished']} (cell, seed) runs finished, {c['failed']} failed, {c['running']} running (or "
-                f"interrupted), {c['not run'] + c['stale']} pending.")
+                f"{c['finished']} (cell, seed) runs finished, {c['failed']} failed, {c['running']} running, "
+                f"{c['interrupted']} interrupted, {c['not run'] + c['stale']} pending.")
     else:
         head = (f"Backend {result['backend']} ({result['workers']} worker(s)); {result['finished']} (cell, seed) "
                 f"runs finished, {result['failed']} failed, {result['not_run']} not run; this invocation ran "
@@ -336,6 +336,10 @@ def render_markdown(result: dict) -> str:
         lines += ["", "Training resumed after a kill from the run's latest checkpoint (BC and DAgger runs resume "
                   "exactly; PPO / SAC start their environments' episodes again there, and ACT / Diffusion their data "
                   "order): " + ", ".join(resumed)]
+    going = [f"- **{r['name']}** seed {s}: {e['status']} ({e['detail']})" for r in result["cells"]
+             for s, e in r["seeds"].items() if e.get("detail")]
+    if going:  # `--status`: what each started (cell, seed) is doing, or what a rerun does with it
+        lines += ["", "Started, not finished:", *going]
     if notes:
         lines += ["", "Notes:", *notes]
     if errors:
