@@ -303,6 +303,17 @@ def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
     assert "1 (cell, seed) runs finished, 0 failed, 0 running, 1 interrupted, 0 pending" in st["markdown"]
     assert "| short |" in st["markdown"] and "seed 0: interrupted" in st["markdown"]
     assert "- **long** seed 0: interrupted (a rerun starts it afresh)" in st["markdown"]  # analytic: no checkpoint
+    # a side file from another host (a copied folder, a renamed container) is not checked, and says so
+    side = long_ / ".eval.lock.json"
+    rec = json.loads(side.read_text())
+    side.write_text(json.dumps(dict(rec, host="elsewhere")))
+    e = status(BenchmarkConfig(out=str(out), status=True, progress=False))["cells"][1]["seeds"]["0"]
+    assert e["status"] == "running" and "on host elsewhere, not this one, so not checked" in e["detail"]
+    side.write_text(json.dumps(rec))
+    # an attempts file of the wrong shape: what the run does with it (start afresh), no traceback
+    (long_ / "attempts.json").write_text('{"attempts": 5}')
+    e = status(BenchmarkConfig(out=str(out), status=True, progress=False))["cells"][1]["seeds"]["0"]
+    assert (e["status"], e["detail"]) == ("interrupted", "a rerun starts it afresh")
     r = run(BenchmarkConfig(suite=str(suite), out=str(out), progress=False))
     assert r["cells_run"] == 1 and (r["finished"], r["failed"]) == (2, 0)
     assert (short / DONE).stat().st_mtime_ns == mark

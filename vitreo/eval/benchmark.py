@@ -678,24 +678,30 @@ def _started_status(out: Path, cell: Cell, seed: int, by_name: dict) -> tuple[st
     live = [(sub, rec) for sub, rec in holders if locks.holder_state(rec) != "gone"]
     try:
         attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
-    except (OSError, ValueError, KeyError, TypeError):
-        attempts = []
-    if not live and attempts:
+        last_start = float(attempts[-1]["started"]) if attempts else None
+    except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError):
+        attempts, last_start = [], None  # a file cut short or not ours: the run starts such a cell afresh
+    if not isinstance(attempts, list):
+        attempts, last_start = [], None
+    if not live and last_start is not None:
         bench = locks.read_holder(out)
         if bench is not None and locks.holder_state(bench) != "gone":
             try:
                 since = datetime.datetime.strptime(bench["started"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
             except (KeyError, TypeError, ValueError):
                 since = math.inf
-            if float(attempts[-1].get("started", -math.inf)) >= since - 1.0:  # the side file has whole seconds
+            if last_start >= since - 1.0:  # the side file has whole seconds
                 live = [("cell", bench)]
     name = _checkpoint_name(d / "run")
     steps = cell.train.get("steps") if cell.family != "dagger" else None  # DAgger's are per round
     of = f" of {steps:,} steps" if isinstance(steps, int) else ""
+    if cell.family == "dagger" and name and name.startswith("step-") and name[5:].isdigit():
+        of = f" (DAgger's round {int(name[5:])})"
     n = f"attempt {len(attempts)}, " if len(attempts) > 1 else ""
     if live:
         sub, rec = live[0]
-        where = "" if rec.get("host") in (None, socket.gethostname()) else f" on host {rec['host']}"
+        where = "" if rec.get("host") in (None, socket.gethostname()) else (
+            f" on host {rec['host']}, not this one, so not checked: interrupted if no process there runs it")
         if sub == "eval" or (d / TRAINED).is_file():
             doing = "evaluating"
         elif cell.family == "analytic":
