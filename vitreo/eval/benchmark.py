@@ -449,19 +449,35 @@ ATTEMPTS = "attempts.json"  # in a seed's folder: each attempt's start and the t
 TRAINED = "trained.json"  # in a seed's folder: the training's result, written when it returned
 
 
+def _cell_spec(cell_dict: dict, seed: int, dataset: str | None) -> dict:
+    """What a seed folder's ``cell.json`` holds: the suite entry, the seed and the data it trains on."""
+    return {"cell": cell_dict, "seed": seed, "dataset": dataset}
+
+
+def _read_attempts(d: Path) -> list[dict]:
+    """The attempts ``d``'s ``attempts.json`` records; [] where it is missing, cut short or not ours."""
+    try:
+        attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    ok = isinstance(attempts, list) and all(isinstance(a, dict) and isinstance(a.get("started"), (int, float))
+                                             for a in attempts)
+    return attempts if ok else []
+
+
 def _resumable(d: Path, spec: dict, cell: Cell) -> tuple[str | None, list[dict], dict | None]:
     """How an interrupted attempt in ``d`` goes on: ``"eval"`` (its training finished), ``"train"`` (from the
-    run's latest checkpoint), or None (start afresh: nothing there, a failure, another spec, no checkpoint, or
-    a ``data_from`` cell whose source has run again since its first attempt: trained on an older aggregate);
-    with the attempts so far and ``trained.json`` (None where training had not returned)."""
+    run's latest checkpoint), or None (start afresh: an analytic cell, nothing there, a failure, another spec,
+    no checkpoint, or a ``data_from`` cell whose source has run again since its first attempt: trained on an
+    older aggregate); with the attempts so far and ``trained.json`` (None where training had not returned)."""
     afresh = None, [], None
-    if not d.is_dir() or (d / "error.json").exists() or not (d / ATTEMPTS).is_file():
+    if cell.family == "analytic" or not d.is_dir() or (d / "error.json").exists():
         return afresh
+    attempts = _read_attempts(d)
     try:
         same = fileio.read_json(d / "cell.json") == json.loads(json.dumps(spec, default=str))
-        attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
         trained = fileio.read_json(d / TRAINED) if (d / TRAINED).is_file() else None
-    except (ValueError, KeyError, TypeError):  # a file cut short or not ours
+    except (OSError, ValueError, KeyError, TypeError):  # a file cut short or not ours
         return afresh
     if not same or not attempts:
         return afresh
@@ -515,8 +531,8 @@ def run_cell(cell_dict: dict, seed: int, seed_dir: str, dataset: str | None = No
     start = time.time()
     cell = Cell(**cell_dict)
     d = Path(seed_dir)
-    spec = {"cell": cell_dict, "seed": seed, "dataset": dataset}
-    how, attempts, trained = _resumable(d, spec, cell) if cell.family != "analytic" else (None, [], None)
+    spec = _cell_spec(cell_dict, seed, dataset)
+    how, attempts, trained = _resumable(d, spec, cell)
     if how is None:
         if d.exists():  # an earlier attempt that failed, or was killed before anything could be kept
             shutil.rmtree(d)
@@ -676,21 +692,15 @@ def _started_status(out: Path, cell: Cell, seed: int, by_name: dict) -> tuple[st
     d = seed_dir(out, cell, seed)
     holders = [(sub, rec) for sub in ("run", "eval") if (rec := locks.read_holder(d / sub)) is not None]
     live = [(sub, rec) for sub, rec in holders if locks.holder_state(rec) != "gone"]
-    try:
-        attempts = fileio.read_json(d / ATTEMPTS)["attempts"]
-        last_start = float(attempts[-1]["started"]) if attempts else None
-    except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError):
-        attempts, last_start = [], None  # a file cut short or not ours: the run starts such a cell afresh
-    if not isinstance(attempts, list):
-        attempts, last_start = [], None
-    if not live and last_start is not None:
+    attempts = _read_attempts(d)  # [] for a file cut short or not ours: the run starts such a cell afresh
+    if not live and attempts:
         bench = locks.read_holder(out)
         if bench is not None and locks.holder_state(bench) != "gone":
             try:
                 since = datetime.datetime.strptime(bench["started"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
             except (KeyError, TypeError, ValueError):
                 since = math.inf
-            if last_start >= since - 1.0:  # the side file has whole seconds
+            if attempts[-1]["started"] >= since - 1.0:  # the side file has whole seconds
                 live = [("cell", bench)]
     name = _checkpoint_name(d / "run")
     steps = cell.train.get("steps") if cell.family != "dagger" else None  # DAgger's are per round
@@ -710,8 +720,7 @@ def _started_status(out: Path, cell: Cell, seed: int, by_name: dict) -> tuple[st
             doing = f"training, latest checkpoint {name}{of}" if name else "training, no checkpoint yet"
         return "running", f"{n}{doing}{where}"
     dataset, _ = _dataset_for(out, cell, seed, {}, by_name)
-    how, _, _ = _resumable(d, {"cell": asdict(cell), "seed": seed, "dataset": dataset}, cell) \
-        if cell.family != "analytic" else (None, [], None)
+    how, _, _ = _resumable(d, _cell_spec(asdict(cell), seed, dataset), cell)
     if how == "eval":
         return "interrupted", f"{n}its training finished: a rerun evaluates it again"
     if how == "train":
