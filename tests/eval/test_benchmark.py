@@ -290,8 +290,10 @@ def _kill_benchmark_when(tmp_path: Path, suite_text: str, ready, what: str, limi
 
 def test_killed_benchmark_resumes_without_rerunning_finished_cells(tmp_path):
     suite, out = _kill_benchmark_when(tmp_path, SUITE_TO_KILL,
-                                      lambda out: (out / "cells" / "long" / "seed-0" / "cell.json").is_file(),
-                                      "its second cell", 120, 0.05)  # killed once the long cell has started
+                                      lambda out: (out / "cells" / "long" / "seed-0" / ".eval.lock.json").is_file(),
+                                      "its second cell's evaluation", 120, 0.05)
+    # killed once the long cell's evaluation holds its folder lock (its side file is written atomically right
+    # after the lock is taken; cell.json comes earlier, and a kill between the two left no side file on CI)
     short, long_ = out / "cells" / "short" / "seed-0", out / "cells" / "long" / "seed-0"
     assert (short / DONE).is_file() and not (long_ / DONE).exists()  # killed mid-cell
     mark = (short / DONE).stat().st_mtime_ns
