@@ -209,6 +209,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--safety-filter: only for ppo, sac and dagger (their rollouts run behind it)")
     if algo not in ("ppo", "sac") and args.safety_penalty is not None:
         raise ValueError("--safety-penalty: only for ppo and sac (with --safety-filter)")
+    if algo not in ("ppo", "sac") and args.log_std_init is not None:
+        raise ValueError("--log-std-init: only for ppo and sac (their Gaussian policies)")
     if algo not in ("ppo", "sac") and args.workers is not None:
         raise ValueError("--workers: only for ppo and sac (their environment processes)")
     if algo not in ("act", "diffusion") and args.data_workers is not None:
@@ -269,7 +271,7 @@ DATASET_ALGOS = ("bc", *_LEROBOT)  # the algorithms that train on a dataset alon
 TRAIN_OPTION_ALGOS = {
     "dataset": ("bc", "dagger", *_LEROBOT), "env_id": ("dagger", "ppo", "sac"),
     "residual": ("ppo", "sac"), "safety_filter": ("dagger", "ppo", "sac"), "safety_penalty": ("ppo", "sac"),
-    "workers": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
+    "workers": ("ppo", "sac"), "log_std_init": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
     "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
     "action_std_floor": ("bc", "dagger"), "fine_inputs": ("bc", "dagger"), "fine_outputs": ("bc", "dagger"),
     "loss": ("bc", "dagger"),
@@ -476,7 +478,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--save-every", type=_positive_int, default=None, metavar="N",
                    help="checkpoint every N training steps (env steps for ppo/sac; default: the algorithm's)")
-    add_options(t, SB3Config, ["residual", "safety_filter", "safety_penalty", "workers"])
+    add_options(t, SB3Config, ["residual", "safety_filter", "safety_penalty", "workers", "log_std_init"])
     # no default here (None): bc / act / diffusion take the observation set of their dataset
     add_options(t, SB3Config, ["lr_schedule"], lr_schedule={
         "choices": ["constant", "linear", "cosine"],

@@ -148,6 +148,31 @@ def test_residual_with_zero_action_is_the_expert():
     assert s["mean_return"] == pytest.approx(exp["mean_return"])
 
 
+def test_a_short_residual_run_keeps_the_expert_s_success(tmp_path):
+    """Issue #15: a residual PPO starts with a small action noise (RESIDUAL_PPO_LOG_STD_INIT), so its training
+    episodes succeed as the expert's do and the policy learns to keep them; with SB3's std of 1 (+-30 % of full
+    speed on the expert's commands) none met the task's 0.2 mm/s rule and 10k steps left 0.23 of 30 episodes
+    (measured). The run records the value; a resumed run keeps its own, and a different one is refused."""
+    import torch
+
+    from vitreo.train.sb3 import RESIDUAL_PPO_LOG_STD_INIT
+
+    out = tmp_path / "res"
+    train(SB3Config(algo="ppo", out=str(out), steps=10_240, residual=True, workers=1, progress=False))
+    assert json.loads((out / "config.json").read_text())["log_std_init"] == RESIDUAL_PPO_LOG_STD_INIT
+    policy = SB3Policy.load(out)
+    env = policy.wrap_env(gym.make(ENV_ID))
+    assert summarize([rollout(env, policy, 100_000 + i) for i in range(20)])["success_rate"] >= 0.95
+    initial = SB3Policy.load(out, out / "checkpoints" / "step-000000000")
+    assert torch.allclose(initial.model.policy.log_std, torch.full((4,), RESIDUAL_PPO_LOG_STD_INIT))
+    with pytest.raises(ValueError, match="has log_std_init -3.0, not 0.0"):
+        train(SB3Config(algo="ppo", out=str(out), steps=20_480, residual=True, workers=1, log_std_init=0.0,
+                        progress=False), resume=True)
+    plain = tmp_path / "plain"  # PPO from scratch keeps SB3's default
+    train(SB3Config(algo="ppo", out=str(plain), steps=256, n_envs=1, workers=1, progress=False))
+    assert json.loads((plain / "config.json").read_text())["log_std_init"] == 0.0
+
+
 def test_env_worker_processes_give_the_same_learning_as_one_process():
     """Issue #16: `--workers K` splits the run's environments over K processes; each environment sees the
     same actions as in one process, so PPO learns the same parameters (and the VecEnv answers its queries

@@ -9,7 +9,7 @@ from vitreo.cli import TRAIN_ALGOS, TRAIN_OPTION_ALGOS, build_parser, main
 # a value each option accepts on the command line (None: a flag without a value)
 VALUES = {
     "dataset": "data/x", "env_id": "vitreo/RetinalReach-iORBIS-v0", "residual": None, "safety_filter": None,
-    "safety_penalty": "0.1", "workers": "2", "lr_schedule": "constant", "obs_set": "sensors",
+    "safety_penalty": "0.1", "workers": "2", "log_std_init": "-2", "lr_schedule": "constant", "obs_set": "sensors",
     "action_mode": "joint", "assembly_errors": "1,1", "drop_velocities": None, "action_std_floor": "0.05",
     "loss": "huber", "state_input": "robot", "image_encoder": "keypoints", "image_aux": "goal", "image_feed": "estimate",
     "batch_size": "8", "fine_inputs": "task", "fine_outputs": "0.002",

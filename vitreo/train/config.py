@@ -217,6 +217,10 @@ class SB3Config:
     lr_schedule: str | None = option(None, "ppo/sac: learning rate 3e-4 constant, or linear down to 0 at --steps "
                                      "(default: ppo linear, sac constant; --resume: the run's own)",
                                      choices=("constant", "linear"))
+    # the initial log standard deviation of the policy's Gaussian (SB3's log_std_init); None: the default,
+    # vitreo.train.sb3.default_log_std_init (a resumed run keeps its own)
+    log_std_init: float | None = option(None, "ppo/sac: initial log standard deviation of the policy's actions "
+                                        "(default: ppo 0, ppo --residual -3, sac -3; --resume: the run's own)")
     # the iORBIS with assembly errors drawn anew every episode (RetinalReachIORBISEnv's assembly_error_range),
     # "PHI_MAX_DEG,OFFSET_MAX_MM"; None: the nominal robot
     assembly_errors: str | None = option(None, "ppo/sac, iORBIS: assembly errors drawn per episode within "

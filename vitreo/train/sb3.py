@@ -93,15 +93,29 @@ def count_episode_ends(infos, dones, counters: dict) -> None:
 
 
 LEARNING_RATE = 3e-4  # PPO and SAC (SB3's defaults)
+# The initial log standard deviation of the policy's Gaussian actions (SB3's log_std_init) of a run that names
+# none. PPO: SB3's 0 (a standard deviation of 1 in [-1, 1] actions); SAC: SB3's own -3. A residual PPO (chosen,
+# issue #15): -3. Its actions are scaled by RESIDUAL_SCALE (0.3) onto the expert's, so SB3's std of 1 is noise of
+# +-30 % of full speed on top of a perfect expert. Measured here, nominal iORBIS reach, seed 100000, 50k steps:
+# with std 1 no training episode ended slow enough for the task's success rule (0 of 124) and the evaluation
+# fell to 0.34 (50 episodes; the expert 1.00), its failures stalled 0.1-0.2 mm from the target; with -1.5, 0.96;
+# with -3, every training episode from the start succeeded and the evaluation kept the expert's 1.00.
+DEFAULT_LOG_STD_INIT = {"ppo": 0.0, "sac": -3.0}
+RESIDUAL_PPO_LOG_STD_INIT = -3.0
+
+
+def default_log_std_init(cfg: SB3Config) -> float:
+    """The initial log standard deviation of a new run of ``cfg`` that names none (see DEFAULT_LOG_STD_INIT)."""
+    return RESIDUAL_PPO_LOG_STD_INIT if cfg.algo == "ppo" and cfg.residual else DEFAULT_LOG_STD_INIT[cfg.algo]
 # the schedule of a run that names none (SB3Config.lr_schedule, with the measurements behind it)
 DEFAULT_LR_SCHEDULE = {"ppo": "linear", "sac": "constant"}
 
 
 def resolved_config(cfg: SB3Config, resume: bool = False) -> SB3Config:
     """``cfg`` with the options it leaves at None filled in: each from the resumed run's saved configuration
-    (runs saved before an option: the constant rate, no penalty), else its default (the learning-rate
-    schedule: :data:`DEFAULT_LR_SCHEDULE`; the safety penalty: :data:`SAFETY_CORRECTION_PENALTY` with
-    ``--safety-filter``, else 0). A clear error for a penalty without the filter or a negative one."""
+    (runs saved before an option: the constant rate, no penalty, SB3's log_std_init), else its default (the
+    learning-rate schedule: :data:`DEFAULT_LR_SCHEDULE`; the safety penalty: :data:`SAFETY_CORRECTION_PENALTY`
+    with ``--safety-filter``, else 0; the initial log std: :func:`default_log_std_init`). A clear error for a penalty without the filter or a negative one."""
     if cfg.safety_penalty is not None:
         if not cfg.safety_filter:
             raise ValueError("--safety-penalty: only with --safety-filter (it prices the filter's corrections)")
@@ -109,10 +123,12 @@ def resolved_config(cfg: SB3Config, resume: bool = False) -> SB3Config:
     saved = run_config(Path(cfg.out)) if resume and has_checkpoint(cfg.out) else {}
     if saved.get("kind") == "SB3Config":
         defaults = {"lr_schedule": saved.get("lr_schedule", "constant"),
-                    "safety_penalty": float(saved.get("safety_penalty") or 0.0)}
+                    "safety_penalty": float(saved.get("safety_penalty") or 0.0),
+                    "log_std_init": float(saved.get("log_std_init", DEFAULT_LOG_STD_INIT[cfg.algo]))}
     else:
         defaults = {"lr_schedule": DEFAULT_LR_SCHEDULE[cfg.algo],
-                    "safety_penalty": SAFETY_CORRECTION_PENALTY if cfg.safety_filter else 0.0}
+                    "safety_penalty": SAFETY_CORRECTION_PENALTY if cfg.safety_filter else 0.0,
+                    "log_std_init": default_log_std_init(cfg)}
     return replace(cfg, **{k: v if getattr(cfg, k) is None else getattr(cfg, k) for k, v in defaults.items()})
 
 
@@ -156,15 +172,17 @@ def _silent_logger(model):
 def _new_model(cfg: SB3Config, venv):
     from stable_baselines3 import PPO, SAC
 
+    kw = {"policy_kwargs": {"log_std_init": default_log_std_init(cfg) if cfg.log_std_init is None
+                            else float(cfg.log_std_init)}}
     if cfg.algo == "ppo":
         # 256 steps x n_envs per rollout, 4 epochs of minibatches of 256: a fast-updating setting for
         # short CPU budgets (chosen)
         return _silent_logger(PPO("MlpPolicy", venv, n_steps=PPO_ROLLOUT_STEPS, batch_size=256, n_epochs=4,
                                   learning_rate=learning_rate(cfg), gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
-                                  seed=cfg.seed, verbose=0, device="cpu"))
+                                  seed=cfg.seed, verbose=0, device="cpu", **kw))
     return _silent_logger(SAC("MlpPolicy", venv, learning_starts=1000, batch_size=256, buffer_size=200_000,
                               learning_rate=learning_rate(cfg), train_freq=1, gradient_steps=1, gamma=0.99,
-                              seed=cfg.seed, verbose=0, device="cpu"))
+                              seed=cfg.seed, verbose=0, device="cpu", **kw))
 
 
 def _load_model(cfg: SB3Config, folder: Path, venv):
@@ -210,9 +228,9 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
     rc = run_config(out)
     if resume and rc.get("kind") == "SB3Config":  # the checkpoint's environment, or a clear error (not SB3's)
         check_resumed_config(out, rc, cfg, ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual",
-                                            "safety_filter", "safety_penalty", "n_envs", "lr_schedule"),
-                             older={"obs_set": "privileged", "lr_schedule": "constant",
-                                    "safety_penalty": 0.0})  # runs before the options
+                                            "safety_filter", "safety_penalty", "n_envs", "lr_schedule", "log_std_init"),
+                             older={"obs_set": "privileged", "lr_schedule": "constant", "safety_penalty": 0.0,
+                                    "log_std_init": DEFAULT_LOG_STD_INIT[cfg.algo]})  # runs before the options
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     venv = make_vec_env(cfg)
