@@ -165,7 +165,7 @@ def test_a_short_residual_run_keeps_the_expert_s_success(tmp_path):
     assert summarize([rollout(env, policy, 100_000 + i) for i in range(20)])["success_rate"] >= 0.95
     initial = SB3Policy.load(out, out / "checkpoints" / "step-000000000")
     assert torch.allclose(initial.model.policy.log_std, torch.full((4,), RESIDUAL_PPO_LOG_STD_INIT))
-    with pytest.raises(ValueError, match="has log_std_init -3.0, not 0.0"):
+    with pytest.raises(ValueError, match="has log_std_init -2.0, not 0.0"):
         train(SB3Config(algo="ppo", out=str(out), steps=20_480, residual=True, workers=1, log_std_init=0.0,
                         progress=False), resume=True)
     plain = tmp_path / "plain"  # PPO from scratch keeps SB3's default

@@ -220,7 +220,7 @@ class SB3Config:
     # the initial log standard deviation of the policy's Gaussian (SB3's log_std_init); None: the default,
     # vitreo.train.sb3.default_log_std_init (a resumed run keeps its own)
     log_std_init: float | None = option(None, "ppo/sac: initial log standard deviation of the policy's actions "
-                                        "(default: ppo 0, ppo --residual -3, sac -3; --resume: the run's own)")
+                                        "(default: ppo 0, ppo --residual -2, sac -3; --resume: the run's own)")
     # the iORBIS with assembly errors drawn anew every episode (RetinalReachIORBISEnv's assembly_error_range),
     # "PHI_MAX_DEG,OFFSET_MAX_MM"; None: the nominal robot
     assembly_errors: str | None = option(None, "ppo/sac, iORBIS: assembly errors drawn per episode within "

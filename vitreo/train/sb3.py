@@ -95,13 +95,17 @@ def count_episode_ends(infos, dones, counters: dict) -> None:
 LEARNING_RATE = 3e-4  # PPO and SAC (SB3's defaults)
 # The initial log standard deviation of the policy's Gaussian actions (SB3's log_std_init) of a run that names
 # none. PPO: SB3's 0 (a standard deviation of 1 in [-1, 1] actions); SAC: SB3's own -3. A residual PPO (chosen,
-# issue #15): -3. Its actions are scaled by RESIDUAL_SCALE (0.3) onto the expert's, so SB3's std of 1 is noise of
-# +-30 % of full speed on top of a perfect expert. Measured here, nominal iORBIS reach, seed 100000, 50k steps:
-# with std 1 no training episode ended slow enough for the task's success rule (0 of 124) and the evaluation
-# fell to 0.34 (50 episodes; the expert 1.00), its failures stalled 0.1-0.2 mm from the target; with -1.5, 0.96;
-# with -3, every training episode from the start succeeded and the evaluation kept the expert's 1.00.
+# issue #15): -2. Its actions are scaled by RESIDUAL_SCALE (0.3) onto the expert's, so SB3's std of 1 is noise of
+# +-30 % of full speed on top of the expert's commands. Measured here on the nominal iORBIS reach at the command's
+# 50k steps: with std 1 no training episode ended slow enough for the task's success rule (0 of 124) and the
+# policy reached 0.34 of 50 episodes (the expert 1.00; its misses stalled 0.1-0.2 mm from the target); over the
+# default suite's three training seeds (200 episodes each) log std -1 gave 0.782 +- 0.249, -2 and -3 1.000 +- 0.
+# Less noise also explores less: on the miscalibrated iORBIS (assembly errors <= 3 deg / 3 mm, joint_stage,
+# sensors; 500k steps) the RCM error p95 fell from the nominal expert's 0.485 mm to 0.173 (log std 0), 0.174
+# (-1), 0.269 (-1.5), and not at all with -3 (0.505). -2 is the largest noise measured that keeps a correct
+# expert's success on every seed; a run whose expert cannot succeed may want more (--log-std-init, README).
 DEFAULT_LOG_STD_INIT = {"ppo": 0.0, "sac": -3.0}
-RESIDUAL_PPO_LOG_STD_INIT = -3.0
+RESIDUAL_PPO_LOG_STD_INIT = -2.0
 
 
 def default_log_std_init(cfg: SB3Config) -> float:
