@@ -494,7 +494,8 @@ def test_shipped_default_suite_holds_the_readme_rows():
     assert all(c.cpus == 1 for c in suite.cells if c.family in ("ppo", "sac", "residual"))
     res = by_name["residual-iorbis-miscalibrated"]
     assert res.action_mode == "joint_stage" and res.train == {"obs_set": "sensors", "assembly_errors": "3,3",
-                                                              "steps": 2_000_000}
+                                                              "steps": 2_000_000, "log_std_init": 0.0}
+    assert by_name["residual-iorbis"].train == {}  # the command's defaults (a residual PPO's log std: -2)
 
 
 def test_a_dagger_cells_final_aggregate_follows_its_tasks_default_rounds(tmp_path):

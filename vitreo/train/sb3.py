@@ -102,8 +102,9 @@ LEARNING_RATE = 3e-4  # PPO and SAC (SB3's defaults)
 # default suite's three training seeds (200 episodes each) log std -1 gave 0.782 +- 0.249, -2 and -3 1.000 +- 0.
 # Less noise also explores less: on the miscalibrated iORBIS (assembly errors <= 3 deg / 3 mm, joint_stage,
 # sensors; 500k steps) the RCM error p95 fell from the nominal expert's 0.485 mm to 0.173 (log std 0), 0.174
-# (-1), 0.269 (-1.5), and not at all with -3 (0.505). -2 is the largest noise measured that keeps a correct
-# expert's success on every seed; a run whose expert cannot succeed may want more (--log-std-init, README).
+# (-1) and 0.269 (-1.5), and not with -2 (0.587) or -3 (0.505). -2 is the largest noise measured that keeps a
+# correct expert's success on every seed; a run whose expert cannot succeed wants more (--log-std-init 0: the
+# default suite's miscalibrated cell; README, issue #15).
 DEFAULT_LOG_STD_INIT = {"ppo": 0.0, "sac": -3.0}
 RESIDUAL_PPO_LOG_STD_INIT = -2.0
 
