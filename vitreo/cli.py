@@ -271,7 +271,8 @@ DATASET_ALGOS = ("bc", *_LEROBOT)  # the algorithms that train on a dataset alon
 TRAIN_OPTION_ALGOS = {
     "dataset": ("bc", "dagger", *_LEROBOT), "env_id": ("dagger", "ppo", "sac"),
     "residual": ("ppo", "sac"), "safety_filter": ("dagger", "ppo", "sac"), "safety_penalty": ("ppo", "sac"),
-    "workers": ("ppo", "sac"), "log_std_init": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"), "obs_set": ("dagger", "ppo", "sac"),
+    "workers": ("ppo", "sac"), "log_std_init": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"),
+    "obs_set": ("dagger", "ppo", "sac"),
     "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
     "action_std_floor": ("bc", "dagger"), "fine_inputs": ("bc", "dagger"), "fine_outputs": ("bc", "dagger"),
     "loss": ("bc", "dagger"),

@@ -112,6 +112,8 @@ RESIDUAL_PPO_LOG_STD_INIT = -2.0
 def default_log_std_init(cfg: SB3Config) -> float:
     """The initial log standard deviation of a new run of ``cfg`` that names none (see DEFAULT_LOG_STD_INIT)."""
     return RESIDUAL_PPO_LOG_STD_INIT if cfg.algo == "ppo" and cfg.residual else DEFAULT_LOG_STD_INIT[cfg.algo]
+
+
 # the schedule of a run that names none (SB3Config.lr_schedule, with the measurements behind it)
 DEFAULT_LR_SCHEDULE = {"ppo": "linear", "sac": "constant"}
 
@@ -120,7 +122,8 @@ def resolved_config(cfg: SB3Config, resume: bool = False) -> SB3Config:
     """``cfg`` with the options it leaves at None filled in: each from the resumed run's saved configuration
     (runs saved before an option: the constant rate, no penalty, SB3's log_std_init), else its default (the
     learning-rate schedule: :data:`DEFAULT_LR_SCHEDULE`; the safety penalty: :data:`SAFETY_CORRECTION_PENALTY`
-    with ``--safety-filter``, else 0; the initial log std: :func:`default_log_std_init`). A clear error for a penalty without the filter or a negative one."""
+    with ``--safety-filter``, else 0; the initial log std: :func:`default_log_std_init`). A clear error for a
+    penalty without the filter or a negative one."""
     if cfg.safety_penalty is not None:
         if not cfg.safety_filter:
             raise ValueError("--safety-penalty: only with --safety-filter (it prices the filter's corrections)")
