@@ -199,8 +199,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--loss: only for bc and dagger (act and diffusion take LeRobot's own losses)")
     if algo not in ("bc", "dagger") and args.action_std_floor is not None:
         raise ValueError("--action-std-floor: only for bc and dagger")
-    if algo not in ("bc", "dagger") and args.fine_inputs is not None:
-        raise ValueError("--fine-inputs: only for bc and dagger")
+    if algo not in ("bc", "dagger", "ppo", "sac") and args.fine_inputs is not None:
+        raise ValueError("--fine-inputs: only for bc, dagger, ppo and sac")
     if algo not in ("bc", "dagger") and args.fine_outputs is not None:
         raise ValueError("--fine-outputs: only for bc and dagger")
     if algo not in ("ppo", "sac") and args.residual:
@@ -274,7 +274,7 @@ TRAIN_OPTION_ALGOS = {
     "workers": ("ppo", "sac"), "log_std_init": ("ppo", "sac"), "lr_schedule": ("act", "ppo", "sac"),
     "obs_set": ("dagger", "ppo", "sac"),
     "action_mode": ("dagger", "ppo", "sac"), "assembly_errors": ("ppo", "sac"), "drop_velocities": ("bc",),
-    "action_std_floor": ("bc", "dagger"), "fine_inputs": ("bc", "dagger"), "fine_outputs": ("bc", "dagger"),
+    "action_std_floor": ("bc", "dagger"), "fine_inputs": ("bc", "dagger", "ppo", "sac"), "fine_outputs": ("bc", "dagger"),
     "loss": ("bc", "dagger"),
     "state_input": ("bc",), "image_encoder": ("bc",),
     "image_aux": ("bc",), "image_feed": ("bc",),
@@ -496,10 +496,12 @@ def build_parser() -> argparse.ArgumentParser:
                                  f"(full-scale units; default {BCConfig.action_std_floor})"})
     add_options(t, BCConfig, ["loss"], loss={"default": None, "help": LOSS_HELP})
     add_options(t, BCConfig, ["fine_inputs"], fine_inputs={
-        "default": None, "help": "bc, dagger: fine inputs beside the state, none or task (the task's FINE_INPUTS, "
-                                 "log-compressed: on the tool change the stage's offsets from its holders and home, "
-                                 "on the TUM reach goal - tip and the RCM error; default: bc none, dagger task on "
-                                 "the tool change and the TUM reach (privileged state), none elsewhere)"})
+        "default": None, "help": "bc, dagger, ppo, sac: fine inputs beside the state, none or task (the task's "
+                                 "FINE_INPUTS, log-compressed: on the tool change the stage's offsets from its "
+                                 "holders and home, on the TUM reach goal - tip and the RCM error; ppo/sac with "
+                                 "--obs-set sensors: goal - the model's tip on the iORBIS and TUM reach; default: "
+                                 "dagger task on the tool change and the TUM reach (privileged state), none "
+                                 "elsewhere)"})
     add_options(t, BCConfig, ["fine_outputs"], fine_outputs={
         "default": None, "metavar": "S", "help": "bc, dagger: fit the actions log-compressed, sign(a) log(1 + |a| / S) "
                                  "(full-scale units; 0: the actions themselves; default: bc 0, dagger "

@@ -489,6 +489,8 @@ def test_shipped_default_suite_holds_the_readme_rows():
     assert px.eval == {"episodes": 200, "targets": "grid"} and px.target == {"success_min": 0.8}
     # issue #15's rows: the sensors set, the filter, the residual on miscalibrated robots
     assert by_name["ppo-iorbis-sensors"].train == {"obs_set": "sensors", "steps": 2_000_000}
+    assert by_name["ppo-iorbis-sensors-fine"].train == {"obs_set": "sensors", "fine_inputs": "task",
+                                                        "steps": 2_000_000}
     assert by_name["ppo-iorbis"].train == {"steps": 2_000_000}  # the README's PPO budget
     # one CPU per RL cell: a second env process does not pay (default.toml), two cells share two cores
     assert all(c.cpus == 1 for c in suite.cells if c.family in ("ppo", "sac", "residual"))

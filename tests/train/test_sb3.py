@@ -233,3 +233,50 @@ def test_workers_are_checked():
     assert resolved_workers(SB3Config(workers=2)) == 2
     with pytest.raises(ValueError, match="between 1 and the number of environments"):
         resolved_workers(SB3Config(workers=5))
+
+
+def test_fine_inputs_append_goal_minus_model_tip_log_compressed(tmp_path):
+    """--fine-inputs task on the sensors set: the training env's observation gains sign(x) log(1 + |x| / 0.02)
+    of goal - the model's tip (SENSOR_FINE_INPUTS), so 0.05 mm from the goal is ~1.25 where VecNormalize left
+    it a hundredth of an input; the run records the option, evaluation appends the same features to the env's
+    own observation, a resumed run keeps it and a different one is refused, and a set without a table is a
+    clear error before anything is written."""
+    from vitreo.envs.retinal_reach import IORBIS_SENSOR_LABELS, SENSOR_FINE_INPUTS
+    from vitreo.policies.wrappers import FineInputsWrapper, fine_feature_values
+
+    env = FineInputsWrapper(gym.make(ENV_ID, obs_set="sensors"))
+    names = [IORBIS_SENSOR_LABELS[i] for i, _, _ in env.rows]
+    assert names == [n for n, _, _ in SENSOR_FINE_INPUTS] == [f"tip_to_goal_w_{a}_mm" for a in "xyz"]
+    obs, _ = env.reset(seed=3)
+    assert obs.shape == (len(IORBIS_SENSOR_LABELS) + 3,) == env.observation_space.shape
+    x = obs[[i for i, _, _ in env.rows]].astype(np.float64)
+    np.testing.assert_allclose(obs[-3:], np.sign(x) * np.log1p(np.abs(x) / 0.02), rtol=1e-6)
+    near = np.zeros(len(IORBIS_SENSOR_LABELS))
+    near[env.rows[0][0]] = 0.05  # 0.05 mm of goal - tip on x: the success bound
+    assert fine_feature_values(near, env.rows)[0] == pytest.approx(np.log1p(2.5), rel=1e-6)
+
+    out = tmp_path / "fine"
+    train(SB3Config(algo="ppo", out=str(out), steps=512, n_envs=1, workers=1, obs_set="sensors",
+                    fine_inputs="task", progress=False))
+    assert json.loads((out / "config.json").read_text())["fine_inputs"] == "task"
+    policy = SB3Policy.load(out)
+    assert policy.model.observation_space.shape == (len(IORBIS_SENSOR_LABELS) + 3,)
+    plain = gym.make(ENV_ID, obs_set="sensors")
+    with pytest.raises(ValueError, match="wrap_env"):
+        policy.act(plain.reset(seed=1)[0])
+    eval_env = policy.wrap_env(plain)
+    o, _ = eval_env.reset(seed=1)
+    assert o.shape == (len(IORBIS_SENSOR_LABELS),)  # the evaluated env keeps its own observations
+    wide = np.concatenate([o, fine_feature_values(o, env.rows)])
+    normed = np.clip((wide - policy.obs_rms.mean) / np.sqrt(policy.obs_rms.var + policy.epsilon), -10, 10)
+    np.testing.assert_array_equal(policy.act(o), policy.model.predict(normed.astype(np.float32),
+                                                                      deterministic=True)[0])
+    train(SB3Config(algo="ppo", out=str(out), steps=1024, n_envs=1, workers=1, obs_set="sensors", progress=False),
+          resume=True)  # keeps its fine inputs
+    assert json.loads((out / "config.json").read_text())["fine_inputs"] == "task"
+    with pytest.raises(ValueError, match="has fine_inputs 'task', not 'none'"):
+        train(SB3Config(algo="ppo", out=str(out), steps=1536, n_envs=1, workers=1, obs_set="sensors",
+                        fine_inputs="none", progress=False), resume=True)
+    with pytest.raises(ValueError, match="declares no fine inputs for obs_set='privileged'"):
+        train(SB3Config(algo="ppo", out=str(tmp_path / "priv"), steps=512, fine_inputs="task", progress=False))
+    assert not (tmp_path / "priv").exists()

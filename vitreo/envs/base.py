@@ -440,6 +440,9 @@ class VitreoEnv(gym.Env):
     # are fixed points of an absolute coordinate and must be reached far more finely than its range (the tool
     # change's holders and home: 0.05 mm on a 100 mm stage travel). Empty: none.
     FINE_INPUTS: tuple[tuple[str, float, float], ...] = ()
+    # The same for obs_set="sensors", whose entries have other labels (vitreo train ppo|sac --fine-inputs task
+    # reads the table of the observation set it trains on: :meth:`fine_input_table`). Empty: none.
+    SENSOR_FINE_INPUTS: tuple[tuple[str, float, float], ...] = ()
     # The keys ``reset(options=...)`` takes (a key close to one of them is a ValueError, see _check_reset_options;
     # TARGET_OPTIONS a task without a retinal target refuses by name): the retinal target, as a point or as
     # angles; a task with more adds its own.
@@ -653,6 +656,16 @@ class VitreoEnv(gym.Env):
 
     def _observed_state(self) -> np.ndarray:
         return self._sensor_vector() if self.obs_set == "sensors" else self._state_vector()
+
+    def fine_input_table(self) -> list[tuple[int, float, float]]:
+        """The task's fine inputs for this instance's observation set (``FINE_INPUTS``, or
+        ``SENSOR_FINE_INPUTS`` with ``obs_set="sensors"``) as (state index, offset, scale) rows; a
+        ``ValueError`` where the set has none."""
+        table = self.SENSOR_FINE_INPUTS if self.obs_set == "sensors" else self.FINE_INPUTS
+        if not table:
+            raise ValueError(f"--fine-inputs task: {type(self).__name__} declares no fine inputs for "
+                             f"obs_set={self.obs_set!r} ({'SENSOR_' if self.obs_set == 'sensors' else ''}FINE_INPUTS)")
+        return [(self.STATE_LABELS.index(name), float(offset), float(scale)) for name, offset, scale in table]
 
     def _progress_value(self) -> float:
         """The quantity whose decrease the progress reward pays (default: tip error [mm])."""

@@ -174,6 +174,13 @@ SENSOR_TASK_LABELS = (
     "model_axis_w_x", "model_axis_w_y", "model_axis_w_z",
 )
 MODEL_TIP_LABELS = ("model_tip_w_x_mm", "model_tip_w_y_mm", "model_tip_w_z_mm")
+# Fine inputs of obs_set="sensors" on both reach tasks (VitreoEnv.SENSOR_FINE_INPUTS; `vitreo train ppo|sac
+# --fine-inputs task`): goal - the model's tip, scale 0.02 mm, as TUM_FINE_INPUTS's goal - tip and for its reason.
+# Measured (README, issue #15): PPO on the iORBIS sensors set missed its episodes by stalling 0.052-0.090 mm from
+# the goal (75 of 200 on the default suite's training seed 2), where VecNormalize leaves 0.05 mm of goal - tip a
+# hundredth of an input beside the force instrument's noise.
+SENSOR_FINE_INPUTS = tuple((f"tip_to_goal_w_{ax}_mm", 0.0, 0.02) for ax in "xyz")
+
 IORBIS_SENSOR_LABELS = (*IORBIS_STATE_LABELS[:8], "stage_dx_mm", "stage_dy_mm", "stage_dz_mm",
                         *MODEL_TIP_LABELS, *SENSOR_TASK_LABELS)
 # named slices of the sensors state (iORBIS)
@@ -333,6 +340,7 @@ class RetinalReachIORBISEnv(RetinalReachTask, base.VitreoEnv):
 
     STATE_LABELS = IORBIS_STATE_LABELS
     SENSOR_LABELS = IORBIS_SENSOR_LABELS
+    SENSOR_FINE_INPUTS = SENSOR_FINE_INPUTS
     ZOOM_VIEW = True
     ACTION_NAMES = IORBIS_ACTION_NAMES
     RESET_OPTIONS = ("target", "target_angles", "stage_offset_m")
@@ -619,6 +627,7 @@ class RetinalReachTUMEnv(RetinalReachTask, base.VitreoEnv):
     ZOOM_VIEW = True
     ACTION_NAMES = TUM_ACTION_NAMES
     FINE_INPUTS = TUM_FINE_INPUTS
+    SENSOR_FINE_INPUTS = SENSOR_FINE_INPUTS
     robot = "tum"
     tip_speed_max = TUM_TIP_SPEED_MAX_MM_S * 1e-3  # m/s at full scale of the tip mode
 

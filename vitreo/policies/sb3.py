@@ -8,7 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from vitreo.policies.wrappers import wrap_for_training
+from vitreo.policies.wrappers import fine_feature_values, wrap_for_training
 from vitreo.runs import CheckpointError, latest_checkpoint, run_config
 
 
@@ -20,6 +20,7 @@ class SB3Policy:
         self.model, self.obs_rms, self.clip_obs, self.epsilon, self.cfg = model, obs_rms, clip_obs, epsilon, cfg
         self.name = cfg.get("algo", "sb3")
         self.obs_mode = "state"
+        self.fine_rows = None  # --fine-inputs task: the env's fine-input table, read by wrap_env
 
     @classmethod
     def load(cls, run_dir: str | Path, checkpoint: str | Path | None = None) -> "SB3Policy":
@@ -39,7 +40,10 @@ class SB3Policy:
         return cls(model, vn.obs_rms, vn.clip_obs, vn.epsilon, cfg)
 
     def wrap_env(self, env: gym.Env) -> gym.Env:
-        """The wrappers the policy was trained with (residual / safety filter), around an evaluation env."""
+        """The wrappers the policy was trained with (residual / safety filter), around an evaluation env; a run
+        trained with ``--fine-inputs task`` reads the env's fine-input table here (:meth:`act` appends them)."""
+        if self.cfg.get("fine_inputs", "none") == "task":
+            self.fine_rows = env.unwrapped.fine_input_table()
         return wrap_for_training(env, residual=bool(self.cfg.get("residual")),
                                  safety_filter=bool(self.cfg.get("safety_filter")),
                                  safety_penalty=float(self.cfg.get("safety_penalty") or 0.0))
@@ -48,7 +52,14 @@ class SB3Policy:
         pass
 
     def act(self, observation) -> np.ndarray:
-        obs = np.clip((np.asarray(observation) - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
+        observation = np.asarray(observation)
+        if self.cfg.get("fine_inputs", "none") == "task":
+            if self.fine_rows is None:
+                raise ValueError("this run was trained with --fine-inputs task: pass its environment through "
+                                 "wrap_env(env) first (it reads the task's fine-input table)")
+            observation = np.concatenate([observation.astype(np.float32),
+                                          fine_feature_values(observation, self.fine_rows)])
+        obs = np.clip((observation - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
                       -self.clip_obs, self.clip_obs)
         a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
         return np.asarray(a, dtype=np.float32)

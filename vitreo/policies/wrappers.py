@@ -163,6 +163,37 @@ class SafetyFilterWrapper(gym.Wrapper):
                 "mean_correction": self.correction_sum / max(self.interventions, 1)}
 
 
+def fine_feature_values(state: np.ndarray, rows: list[tuple[int, float, float]]) -> np.ndarray:
+    """sign(x) log(1 + |x| / scale) of x = state[index] - offset for each (index, offset, scale) row of
+    :meth:`~vitreo.envs.base.VitreoEnv.fine_input_table` (as BC's fine inputs, ``vitreo.policies.bc``), float32."""
+    s = np.asarray(state, dtype=np.float64)
+    x = np.array([s[i] - o for i, o, _ in rows])
+    return (np.sign(x) * np.log1p(np.abs(x) / np.array([c for _, _, c in rows]))).astype(np.float32)
+
+
+class FineInputsWrapper(gym.ObservationWrapper):
+    """``vitreo train ppo|sac --fine-inputs task``: the state observation with the task's fine inputs for its
+    observation set appended (:meth:`~vitreo.envs.base.VitreoEnv.fine_input_table`, log-compressed by
+    :func:`fine_feature_values`), so that the network, behind ``VecNormalize``, resolves a fraction of the
+    table's scale near its offset (goal - tip at 0.02 mm) where the raw entry spans ~10 mm. Evaluation appends
+    the same features in :class:`~vitreo.policies.sb3.SB3Policy` (the evaluated env keeps its own
+    observations)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        if not isinstance(env.observation_space, gym.spaces.Box):
+            raise ValueError("--fine-inputs: state observations only (obs_mode='state')")
+        self.rows = env.unwrapped.fine_input_table()
+        sp, k = env.observation_space, len(self.rows)
+        self.observation_space = gym.spaces.Box(np.concatenate([sp.low, np.full(k, -np.inf, np.float32)]),
+                                                np.concatenate([sp.high, np.full(k, np.inf, np.float32)]),
+                                                dtype=np.float32)
+
+    def observation(self, observation):
+        return np.concatenate([np.asarray(observation, dtype=np.float32),
+                               fine_feature_values(observation, self.rows)])
+
+
 def wrap_for_training(env: gym.Env, residual: bool = False, safety_filter: bool = False,
                       safety_penalty: float = 0.0) -> gym.Env:
     """The wrappers of ``vitreo train ppo|sac --residual / --safety-filter [--safety-penalty W]``, in the

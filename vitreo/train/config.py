@@ -221,6 +221,12 @@ class SB3Config:
     # vitreo.train.sb3.default_log_std_init (a resumed run keeps its own)
     log_std_init: float | None = option(None, "ppo/sac: initial log standard deviation of the policy's actions "
                                         "(default: ppo 0, ppo --residual -2, sac -3; --resume: the run's own)")
+    # the task's fine inputs for the observation set beside the state (vitreo.policies.wrappers.FineInputsWrapper;
+    # VitreoEnv.FINE_INPUTS / SENSOR_FINE_INPUTS): none, or task; None: none (a resumed run keeps its own)
+    fine_inputs: str | None = option(None, "ppo/sac: fine inputs beside the state, none or task (the task's table "
+                                     "for the observation set, log-compressed: goal - tip at 0.02 mm on the "
+                                     "sensors set of the iORBIS and TUM reach; default none; --resume: the run's "
+                                     "own)", choices=FINE_INPUT_CHOICES)
     # the iORBIS with assembly errors drawn anew every episode (RetinalReachIORBISEnv's assembly_error_range),
     # "PHI_MAX_DEG,OFFSET_MAX_MM"; None: the nominal robot
     assembly_errors: str | None = option(None, "ppo/sac, iORBIS: assembly errors drawn per episode within "

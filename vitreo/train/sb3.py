@@ -21,7 +21,8 @@ from vitreo.train.config import PPO_ROLLOUT_STEPS, SB3Config  # noqa: F401  (the
 import vitreo.envs as venvs
 from vitreo.locks import folder_lock
 from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
-from vitreo.policies.wrappers import SAFETY_CORRECTION_PENALTY, check_correction_penalty, wrap_for_training
+from vitreo.policies.wrappers import (SAFETY_CORRECTION_PENALTY, FineInputsWrapper, check_correction_penalty,
+                                     wrap_for_training)
 from vitreo.runs import run_config
 from vitreo.train.common import (CheckpointError, CsvLog, check_resumed_config, has_checkpoint, latest_checkpoint,
                                  prepare_run_dir, rng_state, save_checkpoint, seed_everything, set_rng_state, write_json)
@@ -50,6 +51,8 @@ def make_env_fn(cfg: SB3Config, rank: int):
 
         env = wrap_for_training(venvs.make(cfg.env_id, **env_kwargs(cfg)), residual=cfg.residual,
                                 safety_filter=cfg.safety_filter, safety_penalty=cfg.safety_penalty or 0.0)
+        if cfg.fine_inputs == "task":  # what the policy sees, outside the robot's wrappers (the expert reads the env's)
+            env = FineInputsWrapper(env)
         env = Monitor(env, info_keywords=("is_success",))
         env.reset(seed=cfg.seed + rank)
         return env
@@ -132,11 +135,12 @@ def resolved_config(cfg: SB3Config, resume: bool = False) -> SB3Config:
     if saved.get("kind") == "SB3Config":
         defaults = {"lr_schedule": saved.get("lr_schedule", "constant"),
                     "safety_penalty": float(saved.get("safety_penalty") or 0.0),
-                    "log_std_init": float(saved.get("log_std_init", DEFAULT_LOG_STD_INIT[cfg.algo]))}
+                    "log_std_init": float(saved.get("log_std_init", DEFAULT_LOG_STD_INIT[cfg.algo])),
+                    "fine_inputs": saved.get("fine_inputs") or "none"}
     else:
         defaults = {"lr_schedule": DEFAULT_LR_SCHEDULE[cfg.algo],
                     "safety_penalty": SAFETY_CORRECTION_PENALTY if cfg.safety_filter else 0.0,
-                    "log_std_init": default_log_std_init(cfg)}
+                    "log_std_init": default_log_std_init(cfg), "fine_inputs": "none"}
     return replace(cfg, **{k: v if getattr(cfg, k) is None else getattr(cfg, k) for k, v in defaults.items()})
 
 
@@ -215,6 +219,13 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
         from vitreo.envs.retinal_reach import check_assembly_error_env
 
         check_assembly_error_env(cfg.env_id)
+    cfg = resolved_config(cfg, resume)
+    if cfg.fine_inputs not in ("none", "task"):
+        raise ValueError(f"--fine-inputs must be none or task, got {cfg.fine_inputs!r}")
+    if cfg.fine_inputs == "task":
+        cls = venvs.env_class(cfg.env_id)
+        if not (cls.SENSOR_FINE_INPUTS if cfg.obs_set == "sensors" else cls.FINE_INPUTS):
+            raise ValueError(f"--fine-inputs task: {cfg.env_id} declares no fine inputs for obs_set={cfg.obs_set!r}")
     if cfg.steps < 1:
         raise ValueError("--steps must be at least 1")
     if cfg.torch_threads < 1:
@@ -222,7 +233,6 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
     if cfg.save_every < 1:
         raise ValueError("--save-every must be at least 1")
     resolved_workers(cfg)  # a bad --workers is refused before anything is written
-    cfg = resolved_config(cfg, resume)
     with folder_lock(cfg.out, f"vitreo train {cfg.algo}"):
         return _train(cfg, resume)
 
@@ -236,9 +246,11 @@ def _train(cfg: SB3Config, resume: bool) -> dict:
     rc = run_config(out)
     if resume and rc.get("kind") == "SB3Config":  # the checkpoint's environment, or a clear error (not SB3's)
         check_resumed_config(out, rc, cfg, ("algo", "env_id", "obs_set", "action_mode", "assembly_errors", "residual",
-                                            "safety_filter", "safety_penalty", "n_envs", "lr_schedule", "log_std_init"),
+                                            "safety_filter", "safety_penalty", "n_envs", "lr_schedule", "log_std_init",
+                                            "fine_inputs"),
                              older={"obs_set": "privileged", "lr_schedule": "constant", "safety_penalty": 0.0,
-                                    "log_std_init": DEFAULT_LOG_STD_INIT[cfg.algo]})  # runs before the options
+                                    "log_std_init": DEFAULT_LOG_STD_INIT[cfg.algo],
+                                    "fine_inputs": "none"})  # runs before the options
     torch.set_num_threads(cfg.torch_threads)
     seed_everything(cfg.seed)
     venv = make_vec_env(cfg)
