@@ -25,18 +25,21 @@ if "datasets" in sys.modules:  # imported already (by a plugin): it read the var
     sys.modules["datasets"].config.HF_DATASETS_CACHE = Path(os.environ["HF_DATASETS_CACHE"])
 
 # The suite runs on two pytest-xdist workers (pyproject's addopts: -n 2 --dist loadfile), one test file
-# per worker at a time, handed out in the order below (--no-loadscope-reorder: by default xdist hands out the
-# files with the most tests first, which on 25 December 2026 started the single-test DAgger files of the tool
-# change, the TUM reach and the two-arm reach, 155, 102 and ~110 s, at 517, 570 and ~672 s of a 783 s run, the
-# last of them with the other worker idle). These
-# files take the longest (seconds, fresh clone on the 2-core development machine, 25 December 2026: 198, 169,
-# 155, ~110, 102, 72, 58, 52, 37, 31, 31, 28); started first, they no longer leave one worker running the last
-# of them while the other idles. Only the order of files changes, never their tests'.
+# per worker at a time. xdist hands the files out with the most tests first (its --loadscope-reorder default), so
+# the order below only decides among files with as many tests. Handing them out in this order instead
+# (--no-loadscope-reorder) was measured slower on 25 December 2026: 779 s under .ci/run, with 22.3 min of CPU
+# time, against 696 s for .ci/run the day before and 689 s (16.5 min of CPU, the browser test skipped) in the
+# working tree that morning (one run each; the long training tests then ran side by side, their torch threads
+# more than the 2 cores). These files take the longest (seconds on the 2-core development machine,
+# December 2026: 213, 172, 140, 115, 113, 97, 89, 77; the two small DAgger runs added later, the tool
+# change's and the two-arm reach's, 180 and 145 s while a benchmark held both cores); started first, they no
+# longer leave one worker running the last of them while the other idles. Only the order of files changes,
+# never their tests'.
 LONGEST_FIRST = (
-    "train/test_lerobot_policies.py", "eval/test_benchmark.py", "train/test_dagger_tool_change.py",
-    "train/test_dagger_two_arm.py", "train/test_dagger_tum.py", "datasets/test_demos.py", "eval/test_eval_cli.py",
-    "train/test_bc.py", "train/test_dagger.py", "train/test_lerobot_entry.py", "datasets/test_lerobot_training.py",
-    "train/test_sb3.py",
+    "eval/test_benchmark.py", "train/test_lerobot_policies.py", "train/test_dagger_tool_change.py",
+    "train/test_dagger_two_arm.py", "datasets/test_demos.py", "train/test_bc.py",
+    "eval/test_eval_cli.py", "train/test_dagger.py", "datasets/test_lerobot_training.py",
+    "faults/test_interrupts.py",
 )
 
 
