@@ -28,7 +28,7 @@ if "datasets" in sys.modules:  # imported already (by a plugin): it read the var
 # per worker at a time. xdist hands the files out with the most tests first (its --loadscope-reorder default), so
 # the order below only decides among files with as many tests. Handing them out in this order instead
 # (--no-loadscope-reorder) was measured slower on 25 December 2026: 779 s under .ci/run, with 22.3 min of CPU
-# time, against 696 s for .ci/run the day before and 689 s (16.5 min of CPU, the browser test skipped) in the
+# time, against 696 s under .ci/run earlier that day and 689 s (16.5 min of CPU, the browser test skipped) in the
 # working tree that morning (one run each; the long training tests then ran side by side, their torch threads
 # more than the 2 cores). These files take the longest (seconds on the 2-core development machine,
 # December 2026: 213, 172, 140, 115, 113, 97, 89, 77; the two small DAgger runs added later, the tool
