@@ -237,8 +237,8 @@ def test_workers_are_checked():
 
 def test_fine_inputs_append_goal_minus_model_tip_log_compressed(tmp_path):
     """--fine-inputs task on the sensors set: the training env's observation gains sign(x) log(1 + |x| / 0.02)
-    of goal - the model's tip (SENSOR_FINE_INPUTS), so 0.05 mm from the goal is ~1.25 where VecNormalize left
-    it a hundredth of an input; the run records the option, evaluation appends the same features to the env's
+    of goal - the model's tip (SENSOR_FINE_INPUTS), so 0.05 mm from the goal is log(3.5) ~ 1.25 (the raw entry
+    spans mm); the run records the option, evaluation appends the same features to the env's
     own observation, a resumed run keeps it and a different one is refused, and a set without a table is a
     clear error before anything is written."""
     from vitreo.envs.retinal_reach import IORBIS_SENSOR_LABELS, SENSOR_FINE_INPUTS

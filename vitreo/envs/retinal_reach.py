@@ -177,8 +177,9 @@ MODEL_TIP_LABELS = ("model_tip_w_x_mm", "model_tip_w_y_mm", "model_tip_w_z_mm")
 # Fine inputs of obs_set="sensors" on both reach tasks (VitreoEnv.SENSOR_FINE_INPUTS; `vitreo train ppo|sac
 # --fine-inputs task`): goal - the model's tip, scale 0.02 mm, as TUM_FINE_INPUTS's goal - tip and for its reason.
 # Measured (README, issue #15): PPO on the iORBIS sensors set missed its episodes by stalling 0.052-0.090 mm from
-# the goal (75 of 200 on the default suite's training seed 2), where VecNormalize leaves 0.05 mm of goal - tip a
-# hundredth of an input beside the force instrument's noise.
+# the goal (75 of 200 on the default suite's training seed 2), where VecNormalize leaves 0.05 mm of goal - tip
+# 0.013-0.125 of a unit (the entries spread 0.4-3.9 mm over a run); as fine inputs it is 0.47-0.65. With them:
+# 600 of 600 over the suite's three training seeds.
 SENSOR_FINE_INPUTS = tuple((f"tip_to_goal_w_{ax}_mm", 0.0, 0.02) for ax in "xyz")
 
 IORBIS_SENSOR_LABELS = (*IORBIS_STATE_LABELS[:8], "stage_dx_mm", "stage_dy_mm", "stage_dz_mm",
