@@ -28,9 +28,9 @@ if "datasets" in sys.modules:  # imported already (by a plugin): it read the var
 # per worker at a time. xdist hands the files out with the most tests first (its --loadscope-reorder default), so
 # the order below only decides among files with as many tests. Handing them out in this order instead
 # (--no-loadscope-reorder) was measured slower on 25 December 2026: 779 s under .ci/run, with 22.3 min of CPU
-# time, against 696 s under .ci/run earlier that day and 689 s (16.5 min of CPU, the browser test skipped) in the
-# working tree that morning (one run each; the long training tests then ran side by side, their torch threads
-# more than the 2 cores). These files take the longest (seconds on the 2-core development machine,
+# time, against 735 s (21.4 min of CPU) in xdist's own order half an hour later, 696 s earlier that day, and 689 s
+# (16.5 min, the browser test skipped) in the working tree that morning (the long training tests then ran side
+# by side, their torch threads more than the 2 cores). These files take the longest (seconds on the 2-core development machine,
 # December 2026: 213, 172, 140, 115, 113, 97, 89, 77; the two small DAgger runs added later, the tool
 # change's and the two-arm reach's, 180 and 145 s while a benchmark held both cores); started first, they no
 # longer leave one worker running the last of them while the other idles. Only the order of files changes,
