@@ -657,15 +657,20 @@ class VitreoEnv(gym.Env):
     def _observed_state(self) -> np.ndarray:
         return self._sensor_vector() if self.obs_set == "sensors" else self._state_vector()
 
-    def fine_input_table(self) -> list[tuple[int, float, float]]:
-        """The task's fine inputs for this instance's observation set (``FINE_INPUTS``, or
-        ``SENSOR_FINE_INPUTS`` with ``obs_set="sensors"``) as (state index, offset, scale) rows; a
-        ``ValueError`` where the set has none."""
-        table = self.SENSOR_FINE_INPUTS if self.obs_set == "sensors" else self.FINE_INPUTS
+    @classmethod
+    def fine_inputs_of(cls, obs_set: str) -> tuple[tuple[str, float, float], ...]:
+        """The task's fine inputs (label, offset, scale) for ``obs_set``: ``FINE_INPUTS``, or
+        ``SENSOR_FINE_INPUTS`` for ``"sensors"``; a ``ValueError`` where the set has none."""
+        table = cls.SENSOR_FINE_INPUTS if obs_set == "sensors" else cls.FINE_INPUTS
         if not table:
-            raise ValueError(f"--fine-inputs task: {type(self).__name__} declares no fine inputs for "
-                             f"obs_set={self.obs_set!r} ({'SENSOR_' if self.obs_set == 'sensors' else ''}FINE_INPUTS)")
-        return [(self.STATE_LABELS.index(name), float(offset), float(scale)) for name, offset, scale in table]
+            raise ValueError(f"--fine-inputs task: {cls.__name__} declares no fine inputs for obs_set={obs_set!r} "
+                             f"({'SENSOR_' if obs_set == 'sensors' else ''}FINE_INPUTS)")
+        return table
+
+    def fine_input_table(self) -> list[tuple[int, float, float]]:
+        """:meth:`fine_inputs_of` this instance's observation set as (state index, offset, scale) rows."""
+        return [(self.STATE_LABELS.index(name), float(offset), float(scale))
+                for name, offset, scale in self.fine_inputs_of(self.obs_set)]
 
     def _progress_value(self) -> float:
         """The quantity whose decrease the progress reward pays (default: tip error [mm])."""

@@ -8,7 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from vitreo.policies.wrappers import fine_feature_values, wrap_for_training
+from vitreo.policies.wrappers import with_fine_inputs, wrap_for_training
 from vitreo.runs import CheckpointError, latest_checkpoint, run_config
 
 
@@ -57,8 +57,7 @@ class SB3Policy:
             if self.fine_rows is None:
                 raise ValueError("this run was trained with --fine-inputs task: pass its environment through "
                                  "wrap_env(env) first (it reads the task's fine-input table)")
-            observation = np.concatenate([observation.astype(np.float32),
-                                          fine_feature_values(observation, self.fine_rows)])
+            observation = with_fine_inputs(observation, self.fine_rows)
         obs = np.clip((observation - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
                       -self.clip_obs, self.clip_obs)
         a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)

@@ -171,13 +171,19 @@ def fine_feature_values(state: np.ndarray, rows: list[tuple[int, float, float]])
     return (np.sign(x) * np.log1p(np.abs(x) / np.array([c for _, _, c in rows]))).astype(np.float32)
 
 
+def with_fine_inputs(observation, rows: list[tuple[int, float, float]]) -> np.ndarray:
+    """The state ``observation`` (float32) with :func:`fine_feature_values` of ``rows`` appended: what a run
+    of ``--fine-inputs task`` sees, in training (:class:`FineInputsWrapper`) and evaluation (``SB3Policy``)."""
+    return np.concatenate([np.asarray(observation, dtype=np.float32), fine_feature_values(observation, rows)])
+
+
 class FineInputsWrapper(gym.ObservationWrapper):
     """``vitreo train ppo|sac --fine-inputs task``: the state observation with the task's fine inputs for its
     observation set appended (:meth:`~vitreo.envs.base.VitreoEnv.fine_input_table`, log-compressed by
     :func:`fine_feature_values`), so that the network, behind ``VecNormalize``, resolves a fraction of the
-    table's scale near its offset (goal - tip at 0.02 mm) where the raw entry spans ~10 mm. Evaluation appends
-    the same features in :class:`~vitreo.policies.sb3.SB3Policy` (the evaluated env keeps its own
-    observations)."""
+    table's scale near its offset (goal - tip at 0.02 mm) where the raw entry spreads over millimetres.
+    Evaluation appends the same features in :class:`~vitreo.policies.sb3.SB3Policy` (the evaluated env keeps
+    its own observations)."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
@@ -190,8 +196,7 @@ class FineInputsWrapper(gym.ObservationWrapper):
                                                 dtype=np.float32)
 
     def observation(self, observation):
-        return np.concatenate([np.asarray(observation, dtype=np.float32),
-                               fine_feature_values(observation, self.rows)])
+        return with_fine_inputs(observation, self.rows)
 
 
 def wrap_for_training(env: gym.Env, residual: bool = False, safety_filter: bool = False,

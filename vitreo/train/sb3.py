@@ -17,7 +17,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vitreo.train.config import PPO_ROLLOUT_STEPS, SB3Config  # noqa: F401  (the configuration of this entry point)
+# SB3Config: the configuration of this entry point
+from vitreo.train.config import FINE_INPUT_CHOICES, PPO_ROLLOUT_STEPS, SB3Config  # noqa: F401
 import vitreo.envs as venvs
 from vitreo.locks import folder_lock
 from vitreo.policies.sb3 import SB3Policy  # noqa: F401  (the policy of a run of this trainer)
@@ -220,12 +221,10 @@ def train(cfg: SB3Config, resume: bool = False) -> dict:
 
         check_assembly_error_env(cfg.env_id)
     cfg = resolved_config(cfg, resume)
-    if cfg.fine_inputs not in ("none", "task"):
-        raise ValueError(f"--fine-inputs must be none or task, got {cfg.fine_inputs!r}")
+    if cfg.fine_inputs not in FINE_INPUT_CHOICES:
+        raise ValueError(f"--fine-inputs must be one of {', '.join(FINE_INPUT_CHOICES)}, got {cfg.fine_inputs!r}")
     if cfg.fine_inputs == "task":
-        cls = venvs.env_class(cfg.env_id)
-        if not (cls.SENSOR_FINE_INPUTS if cfg.obs_set == "sensors" else cls.FINE_INPUTS):
-            raise ValueError(f"--fine-inputs task: {cfg.env_id} declares no fine inputs for obs_set={cfg.obs_set!r}")
+        venvs.env_class(cfg.env_id).fine_inputs_of(cfg.obs_set)  # a task without them: refused before any write
     if cfg.steps < 1:
         raise ValueError("--steps must be at least 1")
     if cfg.torch_threads < 1:
